@@ -1,0 +1,1 @@
+"""baseline layer of swarm_fg."""

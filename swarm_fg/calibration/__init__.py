@@ -1,0 +1,1 @@
+"""calibration layer of swarm_fg."""

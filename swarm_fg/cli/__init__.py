@@ -1,0 +1,1 @@
+"""Entry points: one module per ``swarm-fg`` subcommand, each with ``register(subparsers)``."""

@@ -1,0 +1,82 @@
+"""``swarm-fg``: the command-line entry point.
+
+Each subcommand lives in its own module ``swarm_fg.cli.<name>`` exposing
+``register(subparsers)``, which adds its parser and sets ``func(args) -> int``. Heavy imports
+happen inside ``func`` so ``swarm-fg --help`` stays fast. Library errors
+(:class:`swarm_fg.errors.SwarmFGError`) become one line on stderr and a non-zero exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import logging
+import sys
+
+from .. import __version__
+from ..errors import SwarmFGError
+
+__all__ = ["main", "build_parser", "SUBCOMMAND_MODULES"]
+
+#: Subcommand modules, in the order ``--help`` lists them.
+SUBCOMMAND_MODULES = (
+    "demo",
+    "simulate",
+    "batch",
+    "track",
+    "ukf",
+    "compare",
+    "import_cmd",
+    "calibrate",
+    "mocap",
+    "decode",
+    "send",
+    "info",
+    "sweep",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full argument parser with every available subcommand registered."""
+    parser = argparse.ArgumentParser(
+        prog="swarm-fg",
+        description=(
+            "Relative localization for low-cost robot swarms: simulate runs, estimate poses with a "
+            "factor graph (live iSAM2 or batch), compare with the paper's UKF, talk to the gateway."
+        ),
+    )
+    parser.add_argument("--version", action="version", version=f"swarm-fg {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in SUBCOMMAND_MODULES:
+        module_name = f"{__package__}.{name}"
+        if importlib.util.find_spec(module_name) is None:
+            continue  # not built yet in this checkout
+        importlib.import_module(module_name).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``swarm-fg``; returns the process exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except SwarmFGError as exc:
+        print(f"swarm-fg {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"swarm-fg {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

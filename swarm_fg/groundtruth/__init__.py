@@ -1,0 +1,1 @@
+"""groundtruth layer of swarm_fg."""

@@ -1,0 +1,1 @@
+"""init layer of swarm_fg."""

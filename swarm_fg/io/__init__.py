@@ -1,0 +1,1 @@
+"""Edges: log files, serial transport, exporters."""

@@ -1,0 +1,1 @@
+"""Shared motion and measurement models (numpy only), used by the simulator, graph and UKF."""

@@ -1,0 +1,18 @@
+"""Progress bars for long work (tqdm on stderr; silent when disabled or not a terminal)."""
+
+from __future__ import annotations
+
+import sys
+from typing import Iterable, Iterator, TypeVar
+
+__all__ = ["progress"]
+
+T = TypeVar("T")
+
+
+def progress(iterable: Iterable[T], total: int | None = None, desc: str = "", enabled: bool = True, unit: str = "it") -> Iterator[T]:
+    """Wrap ``iterable`` in a progress bar on stderr when ``enabled`` and stderr is a terminal."""
+    from tqdm import tqdm
+
+    show = enabled and sys.stderr.isatty()
+    return iter(tqdm(iterable, total=total, desc=desc, unit=unit, disable=not show, leave=False, file=sys.stderr))

@@ -1,0 +1,1 @@
+"""protocol layer of swarm_fg."""

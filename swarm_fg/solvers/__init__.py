@@ -1,0 +1,1 @@
+"""solvers layer of swarm_fg."""

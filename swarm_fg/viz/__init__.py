@@ -1,0 +1,1 @@
+"""viz layer of swarm_fg."""
