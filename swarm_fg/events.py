@@ -226,7 +226,10 @@ def event_time(event: Event) -> float:
 
 def merge_events(*streams: Iterable[Event]) -> Iterator[Event]:
     """Merge time-sorted event streams into one time-ordered stream (stable on ties)."""
-    keyed = (((e.t, i, n, e) for n, e in enumerate(s)) for i, s in enumerate(streams))
-    for _, _, _, e in heapq.merge(*keyed):
+    def keyed(index: int, stream: Iterable[Event]) -> Iterator[tuple[float, int, int, Event]]:
+        for n, e in enumerate(stream):
+            yield (e.t, index, n, e)
+
+    for _, _, _, e in heapq.merge(*(keyed(i, s) for i, s in enumerate(streams))):
         yield e
 

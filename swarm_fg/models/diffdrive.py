@@ -27,7 +27,8 @@ def arc_delta(v_mps: float, omega_radps: float, dt_s: float) -> np.ndarray:
         # second-order series of sin(dth)/w and (1-cos(dth))/w
         return np.array([v_mps * dt_s, 0.5 * v_mps * dt_s * dth, dth])
     r = v_mps / omega_radps
-    return np.array([r * math.sin(dth), r * (1.0 - math.cos(dth)), dth])
+    # 1 - cos(x) = 2 sin^2(x/2) avoids cancellation for small turns
+    return np.array([r * math.sin(dth), 2.0 * r * math.sin(0.5 * dth) ** 2, dth])
 
 
 def compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
