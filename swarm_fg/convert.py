@@ -35,12 +35,20 @@ __all__ = [
     "power_law_m_to_cm",
     "magnitude_to_range_m",
     "range_to_magnitude",
+    "WHEEL_M_PER_STEP",
+    "steps_to_wheel_m",
+    "step_rate_to_wheel_mps",
+    "wheel_mps_to_step_rate",
 ]
 
 #: Wheel surface speed per effective speed unit: 0.2 px/s at 5 px/cm (Controller/node.py).
 WHEEL_SPEED_MPS_PER_UNIT = 0.0004
 #: Largest |speed| the stepper driver honours; above it the period is 0 and the motor stops.
 FIRMWARE_MAX_SPEED_UNITS = 1024
+#: Wheel travel per stepper step, m. The step ISR runs every 300 us and toggles STEP every
+#: ``period = 1024 // |s|`` ticks, so one step takes 600 us * period: ``steps/s = eff / 0.6144``
+#: for ``eff = 1024 / period`` effective units, i.e. 0.0004 m/s * 0.6144 s = 0.24576 mm per step.
+WHEEL_M_PER_STEP = WHEEL_SPEED_MPS_PER_UNIT * 0.6144
 
 
 def wrap_angle(angle_rad):
@@ -122,3 +130,18 @@ def range_to_magnitude(range_m, a: float, b: float):
     r = np.asarray(range_m, dtype=float)
     m = a * r**b
     return float(m) if np.ndim(m) == 0 else m
+
+
+def steps_to_wheel_m(steps, m_per_step: float = WHEEL_M_PER_STEP):
+    """Executed stepper steps (signed, positive = forward) -> wheel travel in metres."""
+    return steps * m_per_step
+
+
+def step_rate_to_wheel_mps(steps_per_s: float, m_per_step: float = WHEEL_M_PER_STEP) -> float:
+    """Executed step rate (steps/s, signed, positive = forward) -> wheel surface speed, m/s."""
+    return steps_per_s * m_per_step
+
+
+def wheel_mps_to_step_rate(v_mps: float, m_per_step: float = WHEEL_M_PER_STEP) -> float:
+    """Wheel surface speed (m/s) -> step rate (steps/s); inverse of :func:`step_rate_to_wheel_mps`."""
+    return v_mps / m_per_step

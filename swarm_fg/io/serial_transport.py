@@ -1,0 +1,243 @@
+"""The gateway's USB serial port (pyserial): raw bytes in, SI events out, commands back.
+
+:class:`SerialSource` is what ``swarm-fg track --port`` reads: iterating it yields
+``(raw, events)`` pairs where ``raw`` is the :class:`~swarm_fg.events.RawSerial` chunk exactly
+as it crossed the link (record it **before** using the events) and ``events`` what the
+:class:`~swarm_fg.protocol.stream.StreamConverter` made of it. Host writes (commands and v2
+retransmissions) are yielded too, as ``direction="tx"`` chunks with the Command events (and,
+for legacy robots, the Odometry they imply).
+
+Times are host seconds on ``time.monotonic()`` since the port was opened (or since ``t0``).
+:func:`load_registry` reads a robots TOML file into a :class:`~swarm_fg.events.RunConfig`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import tomllib
+from collections import deque
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+from ..convert import power_law_cm_to_m
+from ..errors import ConfigError, InputError
+from ..events import Command, Event, Landmark, RawSerial, RobotInfo, RunConfig
+from ..protocol.commands import CommandEncoder, CommandLink, check_protocol
+from ..protocol.legacy import EepromData
+from ..protocol.stream import StreamConverter
+
+__all__ = ["SerialSource", "open_serial", "load_registry", "write_registry"]
+
+log = logging.getLogger(__name__)
+
+
+def open_serial(port: str, baudrate: int = 115200, timeout_s: float = 0.05) -> Any:
+    """Open ``port`` with pyserial (8N1, no flow control); InputError with a readable message if it fails."""
+    import serial  # lazily: the core must not import pyserial
+
+    try:
+        return serial.Serial(port, baudrate=baudrate, timeout=timeout_s, write_timeout=2.0)
+    except (serial.SerialException, OSError, ValueError) as exc:
+        raise InputError(f"cannot open serial port {port}: {exc}") from None
+
+
+class SerialSource:
+    """Live bytes from a gateway on ``port``, decoded and converted with ``config``.
+
+    ``idle_timeout_s``: stop iterating after this long without a byte (None = never; the
+    iteration also ends when the device goes away or :meth:`close` is called).
+    v2 commands sent with :meth:`send` are retransmitted until acknowledged
+    (``command_timeout_s``, ``max_retries``; see ``protocol.commands.CommandLink``).
+    """
+
+    def __init__(
+        self,
+        port: str,
+        config: RunConfig,
+        protocol: str,
+        baudrate: int = 115200,
+        idle_timeout_s: float | None = None,
+        read_timeout_s: float = 0.05,
+        command_timeout_s: float = 0.25,
+        max_retries: int = 3,
+        t0: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.port = port
+        self.config = config
+        self.protocol = check_protocol(protocol)
+        self._clock = clock
+        self._serial = open_serial(port, baudrate, read_timeout_s)
+        self._t0 = clock() if t0 is None else t0
+        self.converter = StreamConverter(config, protocol)
+        self._encoder = CommandEncoder(protocol)
+        self._link = CommandLink(command_timeout_s, max_retries)
+        self._idle_timeout_s = idle_timeout_s
+        self._tx: deque[tuple[RawSerial, list[Event]]] = deque()
+        self._closed = False
+        self.bytes_read = 0
+        self.bytes_written = 0
+
+    def now(self) -> float:
+        """Host time of this source, s."""
+        return self._clock() - self._t0
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        """Decoder + converter counters, command delivery counters, byte counts."""
+        s = dict(self.converter.stats)
+        s.update(self._link.counts)
+        s["bytes_read"] = self.bytes_read
+        s["bytes_written"] = self.bytes_written
+        return s
+
+    def send(self, command: Command, eeprom: EepromData | None = None) -> RawSerial:
+        """Validate, encode and write ``command`` now (its ``t`` is replaced by the host time).
+
+        Returns the tx record; it is also yielded by the iterator with its events. Raises
+        ProtocolError for invalid commands (nothing is written).
+        """
+        t = self.now()
+        cmd = Command(t, command.robot, command.name, command.right_speed, command.left_speed)
+        data, seq = self._encoder.encode(cmd, eeprom, t)
+        self._write(data)
+        raw = RawSerial(t, data, "tx", self.protocol)
+        events: list[Event] = [cmd]
+        events.extend(self.converter.on_command(cmd))
+        if seq is not None:
+            self._link.sent(seq, cmd.robot, data, t)
+        self._tx.append((raw, events))
+        return raw
+
+    def _write(self, data: bytes) -> None:
+        self._serial.write(data)
+        self._serial.flush()
+        self.bytes_written += len(data)
+
+    def close(self) -> None:
+        """Close the port (the iterator ends)."""
+        self._closed = True
+        try:
+            self._serial.close()
+        except Exception:  # noqa: BLE001 - closing a vanished device must not fail
+            pass
+
+    def __enter__(self) -> "SerialSource":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __iter__(self) -> Iterator[tuple[RawSerial, list[Event]]]:
+        import serial
+
+        last_data = self.now()
+        while not self._closed:
+            while self._tx:
+                yield self._tx.popleft()
+            for data in self._link.poll(self.now()):
+                self._write(data)
+                yield RawSerial(self.now(), data, "tx", self.protocol), []
+            try:
+                waiting = self._serial.in_waiting
+                data = self._serial.read(max(1, min(waiting, 65536)))
+            except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+                if not self._closed:
+                    log.info("serial port %s closed: %s", self.port, exc)
+                return
+            t = self.now()
+            if not data:
+                if self._idle_timeout_s is not None and t - last_data > self._idle_timeout_s:
+                    return
+                continue
+            last_data = t
+            self.bytes_read += len(data)
+            raw = RawSerial(t, bytes(data), "rx", self.protocol)
+            events = self.converter.feed(raw.data, t)
+            for robot, ack in self.converter.acks:
+                self._link.on_ack(robot, ack)
+            self.converter.acks.clear()
+            yield raw, events
+
+
+def load_registry(path: str | Path) -> RunConfig:
+    """Read a robots TOML file into a RunConfig (source "serial").
+
+    Format::
+
+        [[robots]]
+        id = 2              # radio node id (2..254)
+        beacon_hz = 1000    # IR beacon frequency
+        bin = 0             # optional: default (beacon_hz - 1000) / 200
+        range_a = 0.32      # optional power law magnitude = range_a * d_m ** range_b ...
+        range_b = -1.93
+        # ... or the firmware's constants: sensor_calib1 = 3160.9 (A, cm), sensor_calib2 = -0.5175 (1/B)
+        wheel_base_m = 0.11
+
+        [[landmarks]]       # optional anchors
+        id = 100
+        x_m = 0.0
+        y_m = 0.0
+    """
+    p = Path(path)
+    try:
+        doc = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise InputError(f"robot registry {p} does not exist") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"robot registry {p} is not valid TOML: {exc}") from None
+    robots = []
+    for i, r in enumerate(doc.get("robots", [])):
+        where = f"{p}: robots[{i}]"
+        if "id" not in r:
+            raise ConfigError(f"{where} has no id")
+        rid = r["id"]
+        if not isinstance(rid, int) or not 2 <= rid <= 254:
+            raise ConfigError(f"{where}: id {rid!r} must be a radio node id 2..254 (0 = broadcast, 1 = gateway)")
+        hz = r.get("beacon_hz")
+        if hz is not None and not (isinstance(hz, (int, float)) and 733 <= hz <= 20000):
+            raise ConfigError(f"{where}: beacon_hz {hz!r} outside 733..20000 Hz (the beacon timer cannot go lower)")
+        b = r.get("bin", None if hz is None else int(round((hz - 1000) / 200)))
+        if b is not None and (not isinstance(b, int) or b < 0):
+            raise ConfigError(f"{where}: bin {b!r} must be a channel index >= 0")
+        a = float(r.get("range_a", 0.0))
+        expo = float(r.get("range_b", -2.0))
+        if "sensor_calib1" in r:
+            c2 = float(r.get("sensor_calib2", 0.0))
+            if c2 == 0.0:
+                raise ConfigError(f"{where}: sensor_calib2 (1/B) must be nonzero")
+            expo = 1.0 / c2
+            a = power_law_cm_to_m(float(r["sensor_calib1"]), expo)
+        wb = float(r.get("wheel_base_m", 0.11))
+        if wb <= 0:
+            raise ConfigError(f"{where}: wheel_base_m must be > 0")
+        robots.append(RobotInfo(id=rid, beacon_hz=None if hz is None else float(hz), bin=b, range_a=a, range_b=expo, wheel_base_m=wb))
+    if not robots:
+        raise ConfigError(f"robot registry {p} lists no [[robots]]")
+    landmarks = []
+    for i, lm in enumerate(doc.get("landmarks", [])):
+        try:
+            landmarks.append(Landmark(int(lm["id"]), float(lm["x_m"]), float(lm["y_m"]), float(lm.get("sigma_m", 1e-3))))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"{p}: landmarks[{i}] is invalid: {exc}") from None
+    return RunConfig(robots=tuple(robots), landmarks=tuple(landmarks), source="serial", params={"registry": str(p)})
+
+
+def write_registry(config: RunConfig, path: str | Path) -> None:
+    """Write the robots (and landmarks) of ``config`` as a registry TOML that :func:`load_registry` reads."""
+    lines = [f"# robot registry written by swarm_fg from a {config.source} run", ""]
+    for r in config.robots:
+        lines.append("[[robots]]")
+        lines.append(f"id = {r.id}")
+        if r.beacon_hz is not None:
+            lines.append(f"beacon_hz = {r.beacon_hz!r}")
+        if r.bin is not None:
+            lines.append(f"bin = {r.bin}")
+        lines.append(f"range_a = {r.range_a!r}")
+        lines.append(f"range_b = {r.range_b!r}")
+        lines.append(f"wheel_base_m = {r.wheel_base_m!r}")
+        lines.append("")
+    for lm in config.landmarks:
+        lines += ["[[landmarks]]", f"id = {lm.id}", f"x_m = {lm.x_m!r}", f"y_m = {lm.y_m!r}", f"sigma_m = {lm.sigma_m!r}", ""]
+    Path(path).write_text("\n".join(lines))

@@ -1,0 +1,158 @@
+"""Host commands for either protocol: validation, encoding, and v2's acknowledged delivery.
+
+A :class:`swarm_fg.events.Command` (``drive``/``stop``/``auto``/``dump``/``set_consts``) becomes
+the bytes the host writes to the gateway. Speeds outside what the firmware executes
+(``|s| > 1024``) and invalid robot ids are refused with a :class:`ProtocolError`.
+
+Legacy robots ignore STOP (not implemented in the 2018 firmware), so ``stop`` is sent as
+DRIVE 0 0 there. v2 COMMAND frames are acknowledged; :class:`CommandLink` retransmits an
+unacknowledged command (same sequence number, so the robot can drop duplicates) every
+``timeout_s`` up to ``max_retries`` times, then gives up and counts it as failed. Broadcast
+commands (robot 0) are sent once and not retried.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+from dataclasses import dataclass
+
+from ..errors import ProtocolError
+from ..events import Command
+from . import legacy, v2
+from .legacy import Cmd, EepromData
+
+__all__ = ["COMMAND_NAMES", "PROTOCOLS", "check_protocol", "CommandEncoder", "CommandLink", "command_from_v2", "command_from_legacy"]
+
+log = logging.getLogger(__name__)
+
+COMMAND_NAMES = ("drive", "stop", "auto", "dump", "set_consts")
+PROTOCOLS = ("legacy", "v2")
+_CMD_OF_NAME = {"drive": Cmd.DRIVE, "stop": Cmd.STOP, "auto": Cmd.AUTO, "dump": Cmd.DUMP, "set_consts": Cmd.SET_CONSTS}
+_NAME_OF_CMD = {int(v): k for k, v in _CMD_OF_NAME.items()}
+
+
+def check_protocol(protocol: str) -> str:
+    """Return ``protocol`` if known, else ProtocolError naming the valid ones."""
+    if protocol not in PROTOCOLS:
+        raise ProtocolError(f"unknown protocol {protocol!r}; use one of {', '.join(PROTOCOLS)}")
+    return protocol
+
+
+class CommandEncoder:
+    """Turns Command events into wire bytes (keeps v2's host sequence counter)."""
+
+    def __init__(self, protocol: str, first_seq: int = 0) -> None:
+        self.protocol = check_protocol(protocol)
+        self._seq = first_seq & 0xFFFF
+
+    def encode(self, command: Command, eeprom: EepromData | None = None, t_host_s: float = 0.0) -> tuple[bytes, int | None]:
+        """(bytes, v2 sequence number or None) for ``command``; ProtocolError if invalid.
+
+        ``eeprom`` is required for ``set_consts``; ``t_host_s`` stamps v2 frames (host clock).
+        """
+        name = command.name
+        if name not in _CMD_OF_NAME:
+            raise ProtocolError(f"unknown command {name!r}; valid commands: {', '.join(COMMAND_NAMES)}")
+        robot = int(command.robot)
+        if robot == legacy.CONTROLLER_ID or not 0 <= robot <= 254:
+            raise ProtocolError(f"robot id {robot} is not a robot address (0 = broadcast, 2..254)")
+        args = b""
+        if name == "drive" or (name == "stop" and self.protocol == "legacy"):
+            r = legacy.validate_speed(command.right_speed if name == "drive" else 0, "right speed")
+            lft = legacy.validate_speed(command.left_speed if name == "drive" else 0, "left speed")
+            args = struct.pack("<ii", r, lft)
+            cmd = Cmd.DRIVE
+        else:
+            cmd = _CMD_OF_NAME[name]
+        if name == "set_consts":
+            if eeprom is None:
+                raise ProtocolError("set_consts needs the robot's full EEPROM data (dump it first)")
+            args = eeprom.pack()
+        if self.protocol == "legacy":
+            return legacy.encode_command(robot, cmd, args), None
+        seq = self._seq
+        self._seq = (self._seq + 1) & 0xFFFF
+        t_us = int(round(t_host_s * 1e6)) & 0xFFFFFFFF
+        return v2.encode_message(v2.CommandMsg(int(cmd), args), v2.HOST_ID, robot, seq, t_us), seq
+
+
+def command_from_legacy(frame: legacy.CommandFrame, t: float) -> Command | None:
+    """The Command event a legacy command frame carries (None for commands without one)."""
+    return _command(frame.target, frame.cmd, frame.args, t)
+
+
+def command_from_v2(msg: v2.CommandMsg, dst: int, t: float) -> Command | None:
+    """The Command event a v2 COMMAND message carries."""
+    return _command(dst, msg.cmd, msg.args, t)
+
+
+def _command(robot: int, cmd: int, args: bytes, t: float) -> Command | None:
+    name = _NAME_OF_CMD.get(cmd)
+    if name is None:
+        return None
+    if name == "drive":
+        speeds = legacy.decode_drive_args(args)
+        if speeds is None:
+            return None
+        return Command(t, robot, "drive", speeds[0], speeds[1])
+    return Command(t, robot, name)
+
+
+@dataclass
+class _Pending:
+    robot: int
+    data: bytes
+    t_sent: float
+    retries: int = 0
+
+
+class CommandLink:
+    """Sans-I/O acknowledged delivery of v2 commands: ``sent`` / ``on_ack`` / ``poll``."""
+
+    def __init__(self, timeout_s: float = 0.25, max_retries: int = 3) -> None:
+        self.timeout_s = timeout_s
+        self.max_retries = max_retries
+        self._pending: dict[int, _Pending] = {}
+        self.counts = {"commands_sent": 0, "commands_acked": 0, "command_retries": 0, "commands_failed": 0}
+        self.failed: list[int] = []  #: sequence numbers given up on
+
+    def sent(self, seq: int, robot: int, data: bytes, t_s: float) -> None:
+        """Register a command just written (broadcasts are not tracked)."""
+        self.counts["commands_sent"] += 1
+        if robot != 0:
+            self._pending[seq] = _Pending(robot, data, t_s)
+
+    def on_ack(self, src: int, ack: v2.Ack) -> bool:
+        """Record an ACK from robot ``src``; True if it completed a pending command."""
+        p = self._pending.get(ack.acked_seq)
+        if p is None or p.robot != src:
+            return False
+        del self._pending[ack.acked_seq]
+        self.counts["commands_acked"] += 1
+        if ack.status != v2.AckStatus.OK:
+            log.warning("robot %d rejected command seq %d (status %d)", src, ack.acked_seq, ack.status)
+        return True
+
+    def poll(self, t_s: float) -> list[bytes]:
+        """Frames to retransmit now; commands out of retries are dropped and counted as failed."""
+        out = []
+        for seq, p in list(self._pending.items()):
+            if t_s - p.t_sent < self.timeout_s:
+                continue
+            if p.retries >= self.max_retries:
+                del self._pending[seq]
+                self.counts["commands_failed"] += 1
+                self.failed.append(seq)
+                log.warning("robot %d never acknowledged command seq %d (%d retries)", p.robot, seq, p.retries)
+                continue
+            p.retries += 1
+            p.t_sent = t_s
+            self.counts["command_retries"] += 1
+            out.append(p.data)
+        return out
+
+    @property
+    def pending(self) -> int:
+        """Commands still waiting for their ACK."""
+        return len(self._pending)
