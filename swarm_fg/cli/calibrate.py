@@ -1,0 +1,290 @@
+"""``swarm-fg calibrate {range,noise,camera,import-camera}``: sensor and camera calibration.
+
+* ``range SWEEP.csv``: fit magnitude = A d^B (d in m) excluding saturated short-range readings;
+  per receiver x transmitter pair when the CSV has ``receiver``/``transmitter`` columns.
+* ``noise RUN.mcap --distance 0.61``: range/bearing noise of two robots a known distance
+  apart, one rotating (the paper's procedure); recommended sigmas and Huber threshold.
+* ``camera IMAGES... --board SPEC``: camera intrinsics from ChArUco views.
+* ``import-camera camera_calib.json``: the original project's calibration as CAM.toml.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+__all__ = ["register", "run_range", "run_noise", "run_camera", "run_import_camera"]
+
+DEFAULT_BOARD = "5x7:0.033:0.0165:DICT_6X6_250"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("calibrate", help="range power-law fits, noise characterisation, camera calibration",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    csub = p.add_subparsers(dest="calibrate_command", metavar="WHAT", required=True)
+
+    r = csub.add_parser("range", help="fit the range power law to a distance sweep (CSV)",
+                        description="Fit magnitude = A * d^B (d in metres) to a calibration sweep, excluding the "
+                                    "saturated short-range plateau and the compressed knee after it automatically. "
+                                    "CSV layouts: 'Dist (cm),Return strength' (one sweep) or "
+                                    "'receiver,transmitter,distance_cm,magnitude' (per pair).")
+    r.add_argument("sweep", help="sweep CSV (distance unit taken from the header: cm, mm or m)")
+    r.add_argument("--robot", type=int, default=None,
+                   help="receiver robot id the sweep belongs to (default: a [default] entry for all robots, "
+                        "or the file's receiver column)")
+    r.add_argument("--out", default=None, help="write the calibration TOML here (e.g. calibration/robot_3.toml)")
+    r.add_argument("--plot", default=None, help="write a figure of the fit and its residuals (PNG)")
+    r.add_argument("--json", action="store_true", help="print the fit as JSON (A, B, d_min_m, d_max_m, rms_residual, ...)")
+    r.add_argument("--units", choices=("cm", "mm", "m"), default=None, help="distance unit if the header has none")
+    r.add_argument("--keep-saturated", action="store_true", help="fit all points (no saturation exclusion)")
+    r.add_argument("--plateau-tol", type=float, default=0.02,
+                   help="relative distance to the maximum that counts as saturated (default 0.02)")
+    r.add_argument("--knee-sigmas", type=float, default=2.0,
+                   help="drop short-range points whose mean log residual is this many standard errors below the "
+                        "line (default 2)")
+    r.add_argument("--push", action="store_true",
+                   help="write the constants into robot --robot's EEPROM (SensorCalib1 = A for cm, SensorCalib2 = 1/B) "
+                        "through the gateway: DUMP, change the two fields, SET_CONSTS")
+    r.add_argument("--port", default=None, help="gateway serial device for --push")
+    r.add_argument("--protocol", choices=("legacy", "v2"), default="legacy", help="gateway protocol for --push")
+    r.set_defaults(func=run_range)
+
+    n = csub.add_parser("noise", help="range/bearing noise from a two-robot log (one rotating)",
+                        description="Characterise range and bearing noise from a log where two robots sit a known "
+                                    "distance apart and one rotates in place (the paper's 61 cm test); recommends "
+                                    "sigma_range, sigma_bearing and the Huber threshold.")
+    n.add_argument("log", help="run log (.mcap) with scans (and ground truth or odometry)")
+    n.add_argument("--distance", type=float, default=None,
+                   help="true distance between the robots, m (default: from the log's ground truth)")
+    n.add_argument("--observer", type=int, default=None, help="observing robot id (default: the busiest pair)")
+    n.add_argument("--target", type=int, default=None, help="observed robot id (default: the busiest pair)")
+    n.add_argument("--outlier-above", type=float, default=None,
+                   help="count ranges above this (m) as outliers, like the paper's 0.9 m (default: 3-sigma clipping)")
+    n.add_argument("--plot", default=None, help="write the range histogram with the Gaussian fits (PNG)")
+    n.add_argument("--json", action="store_true", help="print the result as JSON")
+    n.add_argument("--out", default=None, help="write the recommendations as a calibration TOML [noise] table")
+    n.set_defaults(func=run_noise)
+
+    c = csub.add_parser("camera", help="camera intrinsics from ChArUco board images",
+                        description="Calibrate a camera from images of a ChArUco board (cv2.aruco.CharucoDetector, "
+                                    "cv2.calibrateCamera). Board spec COLSxROWS:SQUARE_M:MARKER_M[:DICT][:legacy].")
+    c.add_argument("images", nargs="+", help="board images (one camera, one resolution)")
+    c.add_argument("--board", default=DEFAULT_BOARD,
+                   help=f"ChArUco board spec (default: the original project's {DEFAULT_BOARD})")
+    c.add_argument("--out", required=True, help="camera calibration TOML to write (CAM.toml)")
+    c.add_argument("--min-corners", type=int, default=8, help="skip views with fewer board corners (default 8)")
+    c.add_argument("--fix-k3", action="store_true", help="fix the k3 distortion term at 0 (few or central views)")
+    c.add_argument("--json", action="store_true", help="print the result as JSON")
+    c.set_defaults(func=run_camera)
+
+    i = csub.add_parser("import-camera", help="convert the original camera_calib.json / .npy into CAM.toml",
+                        description="Convert the original swarm-thesis camera calibration (camera_calib.json, or "
+                                    "camera_calib_mtx.npy with its _dist.npy) into a swarm_fg CAM.toml.")
+    i.add_argument("source", help="camera_calib.json or camera_calib_mtx.npy")
+    i.add_argument("--set", dest="which", default="Controller", choices=("Controller", "ImageTracking"),
+                   help="which set of camera_calib.json (default: Controller, the one used at run time)")
+    i.add_argument("--size", default="1920x1080", help="image size WxH the calibration belongs to (default 1920x1080)")
+    i.add_argument("--out", required=True, help="CAM.toml to write")
+    i.set_defaults(func=run_import_camera)
+
+
+def _fmt(v: float | None, scale: float = 1.0, digits: int = 3) -> str:
+    return "n/a" if v is None else f"{v * scale:.{digits}f}"
+
+
+def run_range(args: argparse.Namespace) -> int:
+    from ..calibration.files import CalibrationFile, save_calibration
+    from ..calibration.range_fit import fit_power_law
+    from ..calibration.sweep import read_sweep_csv
+    from ..errors import InputError
+
+    if args.push and (args.port is None or args.robot is None):
+        raise InputError("--push needs --port DEVICE (the gateway) and --robot ID (the robot to program)")
+    sweep = read_sweep_csv(args.sweep, args.units)
+    kw = dict(exclude_saturated=not args.keep_saturated, plateau_tol=args.plateau_tol, knee_sigmas=args.knee_sigmas)
+    pooled = fit_power_law(sweep.distance_m, sweep.magnitude, **kw)
+    groups = sweep.groups()
+    per_pair = {}
+    per_rx = {}
+    if sweep.receiver is not None:
+        for rx in sorted(set(sweep.receiver.tolist())):
+            idx = sweep.receiver == rx
+            per_rx[rx] = fit_power_law(sweep.distance_m[idx], sweep.magnitude[idx], **kw)
+        if sweep.transmitter is not None:
+            for (rx, tx), idx in sorted(groups.items()):
+                per_pair[(rx, tx)] = fit_power_law(sweep.distance_m[idx], sweep.magnitude[idx], **kw)
+
+    def entry(f):
+        return {"range_a": f.a, "range_b": f.b, "d_min_m": f.d_min_m, "d_max_m": f.d_max_m,
+                "rms_residual": f.rms_residual, "rms_range_error_m": f.rms_range_error_m, "n_points": f.n_points,
+                "saturation_end_m": f.saturation.plateau_end_m, "firmware_sensor_calib1": f.firmware_constants[0],
+                "firmware_sensor_calib2": f.firmware_constants[1]}
+
+    if args.out:
+        cal = CalibrationFile(meta={
+            "method": ("power law magnitude = range_a * d_m^range_b, least squares in log-log; saturated plateau "
+                       f"(within {args.plateau_tol:g} of the maximum) and compressed knee excluded automatically"
+                       if not args.keep_saturated else "power law, log-log least squares on all points"),
+            "source": str(args.sweep), "tool": "swarm-fg calibrate range"})
+        if per_rx:
+            cal.robots = {rx: entry(f) for rx, f in per_rx.items()}
+            cal.pairs = {k: entry(f) for k, f in per_pair.items()}
+            cal.default = entry(pooled) if args.robot is None else None
+        elif args.robot is not None:
+            cal.robots = {args.robot: entry(pooled)}
+        else:
+            cal.default = entry(pooled)
+        save_calibration(args.out, cal)
+    if args.plot:
+        from ..calibration.plots import plot_range_fit
+
+        plot_range_fit(pooled, sweep.distance_m, sweep.magnitude, args.plot, title=f"Range calibration: {args.sweep}")
+    if args.push:
+        _push(args, per_rx.get(args.robot, pooled))
+    if args.json:
+        out = pooled.summary()
+        if per_rx:
+            out["receivers"] = {str(k): f.summary() for k, f in per_rx.items()}
+        if per_pair:
+            out["pairs"] = [{"receiver": k[0], "transmitter": k[1], **f.summary()} for k, f in per_pair.items()]
+        print(json.dumps(out, indent=2))
+        return 0
+    f = pooled
+    print(f"{args.sweep}: {f.n_total} points, fitted {f.n_points} from {f.d_min_m:.3f} to {f.d_max_m:.3f} m")
+    print(f"  magnitude = {f.a:.5g} * d_m^{f.b:.4f}   (= {f.a_cm:.5g} * d_cm^{f.b:.4f})")
+    print(f"  firmware constants: SensorCalib1 = {f.firmware_constants[0]:.5g}, SensorCalib2 = {f.firmware_constants[1]:.5f}")
+    sat = f.saturation
+    if sat.plateau_end_m is not None:
+        print(f"  saturated: plateau at {sat.plateau_level:.3g} up to {sat.plateau_end_m:.3f} m ({sat.n_plateau} points)"
+              + (f", knee up to {sat.knee_end_m:.3f} m ({sat.n_knee} points)" if sat.knee_end_m else ""))
+    print(f"  residuals: RMS {f.rms_residual:.4g} (magnitude), {f.rms_log_residual * 100:.2f} % (relative), "
+          f"range RMS {f.rms_range_error_m * 100:.2f} cm, max {f.max_range_error_m * 100:.2f} cm")
+    for rx, g in per_rx.items():
+        print(f"  receiver {rx}: A = {g.a:.5g}, B = {g.b:.4f}, valid {g.d_min_m:.2f}-{g.d_max_m:.2f} m")
+    for (rx, tx), g in per_pair.items():
+        print(f"  pair {rx}<-{tx}: A = {g.a:.5g}, B = {g.b:.4f}, valid {g.d_min_m:.2f}-{g.d_max_m:.2f} m")
+    if args.out:
+        print(f"  wrote {args.out}")
+    if args.push:
+        print(f"  pushed SensorCalib1/2 to robot {args.robot} via {args.port}")
+    return 0
+
+
+def _push(args: argparse.Namespace, fit) -> None:
+    """Write the fitted law into the robot's EEPROM (SensorCalib1 = A for cm, SensorCalib2 = 1/B)
+    with ``swarm-fg send set-consts`` (dump, change the two fields, SET_CONSTS)."""
+    import contextlib
+    import io
+
+    from ..errors import SwarmFGError
+    from .main import main as cli_main
+
+    calib1, calib2 = fit.firmware_constants
+    argv = ["send", "--port", args.port, "--protocol", args.protocol, "set-consts", str(args.robot),
+            "--sensor-calib1", repr(float(calib1)), "--sensor-calib2", repr(float(calib2))]
+    err = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        code = cli_main(argv)
+    if code != 0:
+        msg = err.getvalue().strip().splitlines()
+        raise SwarmFGError(f"pushing the constants to robot {args.robot} failed: "
+                           f"{msg[-1] if msg else f'exit code {code}'}")
+
+
+def run_noise(args: argparse.Namespace) -> int:
+    from ..calibration.files import CalibrationFile, save_calibration
+    from ..calibration.noise import characterise_noise, pair_samples
+    from ..errors import InputError
+    from ..io.log import read_log
+
+    run = read_log(args.log)
+    ps = pair_samples(run, args.observer, args.target)
+    if args.distance is not None:
+        if not args.distance > 0:
+            raise InputError("--distance must be positive (metres)")
+        truth = args.distance
+    elif ps.true_range_m is not None:
+        truth = ps.true_range_m
+    else:
+        raise InputError("the log has no ground truth: give the true separation with --distance (m)")
+    nc = characterise_noise(ps.range_m, truth, ps.bearing_rad, ps.true_bearing_rad, ps.bearing_reference,
+                            outlier_threshold_m=args.outlier_above)
+    if args.plot:
+        from ..calibration.plots import plot_noise_histogram
+
+        plot_noise_histogram(nc, ps.range_m, args.plot, title=f"Range, robot {ps.observer} seeing {ps.target}")
+    rec = {"sigma_range_m": nc.recommended_sigma_range_m, "sigma_range_gaussian_m": nc.recommended_sigma_range_gaussian_m,
+           "huber_k": nc.recommended_huber_k}
+    if nc.recommended_sigma_bearing_rad is not None:
+        rec["sigma_bearing_rad"] = nc.recommended_sigma_bearing_rad
+    if args.out:
+        save_calibration(args.out, CalibrationFile(
+            meta={"method": "noise characterisation: two robots a known distance apart, one rotating; robust sigma "
+                            "by iterative 3-sigma clipping; Huber minimax k for the outlier share",
+                  "source": str(args.log), "tool": "swarm-fg calibrate noise"},
+            noise={**rec, "observer": ps.observer, "target": ps.target, "n_samples": nc.n_samples,
+                   "true_distance_m": nc.true_distance_m, "sigma_range_all_m": nc.sigma_range_all_m,
+                   "outlier_fraction": nc.outlier_fraction, "range_bias_m": nc.range_bias_m,
+                   "bearing_reference": nc.bearing_reference}))
+    if args.json:
+        print(json.dumps({"observer": ps.observer, "target": ps.target, **nc.summary(), "recommended": rec}, indent=2))
+        return 0
+    print(f"{args.log}: robot {ps.observer} seeing {ps.target}, {nc.n_samples} detections, "
+          f"true distance {nc.true_distance_m:.3f} m")
+    print(f"  range: mean {nc.mean_range_m:.3f} m, sigma {nc.sigma_range_all_m * 100:.1f} cm with outliers, "
+          f"{nc.sigma_range_robust_m * 100:.1f} cm without ({nc.n_range_outliers} outliers, "
+          f"{nc.outlier_fraction * 100:.1f} %), inlier bias {nc.range_bias_m * 100:+.1f} cm")
+    if nc.sigma_bearing_rad is not None:
+        print(f"  bearing ({nc.bearing_reference} reference): sigma {nc.sigma_bearing_rad:.4f} rad "
+              f"({math.degrees(nc.sigma_bearing_rad):.2f} deg), {nc.n_bearing_outliers} outliers")
+    else:
+        print("  bearing: no reference (no ground truth and no odometry for the observer)")
+    print(f"  recommended: sigma_range_m = {rec['sigma_range_m']:.4f} with huber_k = {rec['huber_k']:.2f} "
+          f"(robust estimator); sigma_range_m = {rec['sigma_range_gaussian_m']:.4f} for a Gaussian-only filter"
+          + (f"; sigma_bearing_rad = {rec['sigma_bearing_rad']:.4f}" if "sigma_bearing_rad" in rec else ""))
+    if args.plot:
+        print(f"  wrote {args.plot}")
+    return 0
+
+
+def run_camera(args: argparse.Namespace) -> int:
+    import cv2
+
+    from ..groundtruth.aruco import load_image_gray
+    from ..groundtruth.camera import save_camera_calibration
+    from ..groundtruth.charuco import calibrate_camera_charuco, parse_board_spec
+    from ..progress import progress
+
+    spec = parse_board_spec(args.board)
+    flags = cv2.CALIB_FIX_K3 if args.fix_k3 else 0
+    images = ((p, load_image_gray(p)) for p in progress(args.images, total=len(args.images), desc="views"))
+    cam, report = calibrate_camera_charuco(images, spec, args.min_corners, flags)
+    save_camera_calibration(args.out, cam)
+    if args.json:
+        print(json.dumps({"camera_matrix": cam.camera_matrix.tolist(), "dist_coeffs": cam.dist_coeffs.tolist(),
+                          "image_size": [cam.image_width, cam.image_height], **report}, indent=2))
+        return 0
+    k = cam.camera_matrix
+    print(f"{len(report['views_used'])} views used ({len(report['views_skipped'])} skipped), {report['corners']} corners, "
+          f"RMS reprojection {report['rms_px']:.3f} px")
+    print(f"  fx {k[0, 0]:.2f}  fy {k[1, 1]:.2f}  cx {k[0, 2]:.2f}  cy {k[1, 2]:.2f} px; "
+          f"dist {', '.join(f'{v:.5f}' for v in cam.dist_coeffs)}")
+    print(f"  wrote {args.out}")
+    return 0
+
+
+def run_import_camera(args: argparse.Namespace) -> int:
+    from ..errors import InputError
+    from ..groundtruth.camera import import_swarm_thesis_calibration, save_camera_calibration
+
+    try:
+        w, h = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--size must look like 1920x1080, got {args.size!r}") from None
+    cam = import_swarm_thesis_calibration(args.source, args.which, image_size=(w, h))
+    save_camera_calibration(args.out, cam)
+    k = cam.camera_matrix
+    print(f"{args.source} [{args.which}]: fx {k[0, 0]:.3f} fy {k[1, 1]:.3f} cx {k[0, 2]:.3f} cy {k[1, 2]:.3f} px, "
+          f"{w}x{h}; wrote {args.out}")
+    return 0

@@ -1,0 +1,209 @@
+"""Which ArUco markers sit where on which robot: the marker map (MAP.toml).
+
+Board frame (per robot): x and y in the marker plane, z out of the markers toward the camera,
+metres; a marker drawn upright has its top edge toward board +y (OpenCV's marker frame).
+The robot's heading is the board +x direction turned by ``heading_offset_rad`` (CCW), and
+the robot's centre is ``center_offset_m`` (robot frame: forward, left) from the board origin.
+
+MAP.toml (``format = "swarm_fg.markers/1"``)::
+
+    format = "swarm_fg.markers/1"
+    dictionary = "DICT_6X6_250"
+    marker_size_m = 0.071                  # default for every marker (printed black square side)
+    heading_offset_rad = -1.5707963267948966   # default: robot forward = board -y (original boards)
+
+    [[robots]]                             # a two-marker board: first id at +x, second at -x,
+    id = 2                                 # inner edges gap_m apart (default marker_size_m / 2)
+    markers = [0, 1]
+
+    [[robots]]                             # one marker centred on the robot
+    id = 7
+    markers = [12]
+    heading_offset_rad = 0.0               # forward = marker +x (its right edge)
+
+    [[robots]]                             # any layout: marker centres (and in-plane rotation)
+    id = 9
+    center_offset_m = [0.0, 0.0]
+    layout = [{id = 20, x_m = 0.0, y_m = 0.04}, {id = 21, x_m = 0.0, y_m = -0.04, yaw_rad = 0.0}]
+
+:func:`swarm_thesis_marker_map` builds the original project's convention (robot k carries
+markers 2(k-2) at +x and 2(k-2)+1 at -x, 7.1 cm, 3.55 cm gap, forward = board -y).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from ..errors import ConfigError, InputError
+
+__all__ = ["MarkerPlacement", "RobotBoard", "MarkerMap", "load_marker_map", "marker_map_from_dict",
+           "swarm_thesis_marker_map", "marker_map_to_toml"]
+
+FORMAT = "swarm_fg.markers/1"
+SWARM_THESIS_MARKER_SIZE_M = 0.071
+SWARM_THESIS_GAP_M = 0.0355
+
+
+@dataclass(frozen=True)
+class MarkerPlacement:
+    """One marker on a board: centre and in-plane rotation in the board frame."""
+
+    id: int
+    x_m: float
+    y_m: float
+    size_m: float  #: side of the black square, m
+    yaw_rad: float = 0.0  #: rotation of the marker about board z, CCW
+
+    def object_points(self) -> np.ndarray:
+        """(4, 3) corners TL, TR, BR, BL in the board frame, m (z = 0)."""
+        h = 0.5 * self.size_m
+        local = np.array([[-h, h], [h, h], [h, -h], [-h, -h]])
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        xy = local @ np.array([[c, s], [-s, c]]) + [self.x_m, self.y_m]
+        return np.column_stack([xy, np.zeros(4)])
+
+
+@dataclass(frozen=True)
+class RobotBoard:
+    """The markers one robot carries and how its pose follows from the board's."""
+
+    robot: int
+    markers: tuple[MarkerPlacement, ...]
+    heading_offset_rad: float = 0.0  #: robot heading = yaw of board +x + this, rad CCW
+    center_offset_m: tuple[float, float] = (0.0, 0.0)  #: robot centre from board origin (forward, left), m
+
+    @property
+    def marker_ids(self) -> tuple[int, ...]:
+        """Ids of this board's markers."""
+        return tuple(m.id for m in self.markers)
+
+    def placement(self, marker_id: int) -> MarkerPlacement:
+        """The placement of ``marker_id`` on this board."""
+        for m in self.markers:
+            if m.id == marker_id:
+                return m
+        raise KeyError(marker_id)
+
+
+@dataclass(frozen=True)
+class MarkerMap:
+    """All robots' boards plus the dictionary they are printed from."""
+
+    boards: tuple[RobotBoard, ...]
+    dictionary: str = "DICT_6X6_250"
+    _by_marker: dict[int, RobotBoard] = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        by: dict[int, RobotBoard] = {}
+        robots = set()
+        for b in self.boards:
+            if b.robot in robots:
+                raise ConfigError(f"robot {b.robot} appears twice in the marker map")
+            robots.add(b.robot)
+            for m in b.markers:
+                if m.id in by:
+                    raise ConfigError(f"marker {m.id} is on robots {by[m.id].robot} and {b.robot}")
+                by[m.id] = b
+        object.__setattr__(self, "_by_marker", by)
+
+    def board_of(self, marker_id: int) -> RobotBoard | None:
+        """The board carrying ``marker_id`` (None for markers not in the map)."""
+        return self._by_marker.get(marker_id)
+
+    @property
+    def robot_ids(self) -> tuple[int, ...]:
+        """Robot ids in map order."""
+        return tuple(b.robot for b in self.boards)
+
+
+def _pair_layout(ids: list[int], size: float, gap: float) -> tuple[MarkerPlacement, ...]:
+    off = 0.5 * (gap + size)
+    return (MarkerPlacement(ids[0], off, 0.0, size), MarkerPlacement(ids[1], -off, 0.0, size))
+
+
+def marker_map_from_dict(data: Mapping[str, Any], where: str = "marker map") -> MarkerMap:
+    """Build a :class:`MarkerMap` from parsed MAP.toml content; ConfigError when invalid."""
+    if data.get("format", FORMAT) != FORMAT:
+        raise ConfigError(f"{where}: unsupported marker map format {data.get('format')!r}")
+    size0 = float(data.get("marker_size_m", SWARM_THESIS_MARKER_SIZE_M))
+    off0 = float(data.get("heading_offset_rad", 0.0))
+    boards = []
+    entries = data.get("robots", [])
+    if not entries:
+        raise ConfigError(f"{where}: no [[robots]] entries")
+    for i, e in enumerate(entries):
+        if not isinstance(e.get("id"), int):
+            raise ConfigError(f"{where}: robots entry {i} has no integer 'id'")
+        size = float(e.get("marker_size_m", size0))
+        if not size > 0:
+            raise ConfigError(f"{where}: robot {e['id']}: marker_size_m must be positive")
+        try:
+            if "layout" in e:
+                placements = tuple(MarkerPlacement(int(m["id"]), float(m.get("x_m", 0.0)), float(m.get("y_m", 0.0)),
+                                                   float(m.get("size_m", size)), float(m.get("yaw_rad", 0.0)))
+                                   for m in e["layout"])
+            else:
+                ids = [int(x) for x in e.get("markers", [])]
+                if len(ids) == 1:
+                    placements = (MarkerPlacement(ids[0], 0.0, 0.0, size),)
+                elif len(ids) == 2:
+                    placements = _pair_layout(ids, size, float(e.get("gap_m", 0.5 * size)))
+                else:
+                    raise ConfigError(f"{where}: robot {e['id']}: 'markers' must list 1 or 2 ids "
+                                      f"(use 'layout' for other boards)")
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"{where}: robot {e['id']}: bad marker layout ({exc})") from None
+        if not placements:
+            raise ConfigError(f"{where}: robot {e['id']} has no markers")
+        co = e.get("center_offset_m", [0.0, 0.0])
+        boards.append(RobotBoard(int(e["id"]), placements, float(e.get("heading_offset_rad", off0)),
+                                 (float(co[0]), float(co[1]))))
+    return MarkerMap(tuple(boards), str(data.get("dictionary", "DICT_6X6_250")))
+
+
+def load_marker_map(path: str | os.PathLike[str]) -> MarkerMap:
+    """Read MAP.toml; InputError if missing, ConfigError if invalid."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"no such marker map: {p}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    return marker_map_from_dict(data, str(p))
+
+
+def swarm_thesis_marker_map(robot_ids: Iterable[int] = (2, 3, 4, 5, 6),
+                            marker_size_m: float = SWARM_THESIS_MARKER_SIZE_M,
+                            gap_m: float = SWARM_THESIS_GAP_M) -> MarkerMap:
+    """The original convention: robot k has markers 2(k-2) (+x) and 2(k-2)+1 (-x); forward = board -y."""
+    boards = []
+    for k in robot_ids:
+        i = int(k) - 2
+        if i < 0:
+            raise ConfigError(f"the original convention numbers robots from 2, got {k}")
+        boards.append(RobotBoard(int(k), _pair_layout([2 * i, 2 * i + 1], marker_size_m, gap_m), -0.5 * math.pi))
+    return MarkerMap(tuple(boards), "DICT_6X6_250")
+
+
+def marker_map_to_toml(mm: MarkerMap) -> str:
+    """MAP.toml text for ``mm`` (explicit layouts)."""
+    import tomlkit
+
+    doc: dict[str, Any] = {"format": FORMAT, "dictionary": mm.dictionary, "robots": []}
+    for b in mm.boards:
+        doc["robots"].append({
+            "id": b.robot,
+            "heading_offset_rad": b.heading_offset_rad,
+            "center_offset_m": list(b.center_offset_m),
+            "layout": [{"id": m.id, "x_m": m.x_m, "y_m": m.y_m, "size_m": m.size_m, "yaw_rad": m.yaw_rad}
+                       for m in b.markers],
+        })
+    return tomlkit.dumps(doc)

@@ -1,0 +1,121 @@
+"""Noise characterisation: robust statistics, Huber's k, synthetic logs, the simulator's noise_test."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from swarm_fg.calibration.noise import characterise_noise, huber_minimax_k, pair_samples, robust_sigma
+from swarm_fg.cli.main import main
+from swarm_fg.convert import wrap_angle
+from swarm_fg.events import Detection, GroundTruth, Odometry, RobotInfo, RunConfig, Scan
+from swarm_fg.io.log import RunLog, read_log, write_log
+
+
+def test_robust_sigma_is_unbiased_on_gaussian_and_ignores_outliers():
+    rng = np.random.default_rng(11)
+    x = rng.normal(2.0, 0.5, 20000)
+    st = robust_sigma(x)
+    assert st.sigma == pytest.approx(0.5, rel=0.02)
+    assert st.center == pytest.approx(2.0, abs=0.01)
+    y = np.concatenate([x, rng.uniform(6.0, 12.0, 2000)])
+    st2 = robust_sigma(y)
+    assert st2.sigma == pytest.approx(0.5, rel=0.03)
+    assert st2.n_outliers >= 2000
+
+
+def test_huber_minimax_k_matches_hubers_table():
+    # Huber (1964) / Huber & Ronchetti Table 4.1: eps -> k
+    for eps, k in [(0.01, 1.945), (0.05, 1.399), (0.10, 1.140), (0.20, 0.862)]:
+        assert huber_minimax_k(eps) == pytest.approx(k, abs=2e-3)
+
+
+def _synthetic_run(rng, n_scans=400, d=0.61, sigma_r=0.07, sigma_b=0.03, outlier_share=0.08, with_truth=True,
+                   omega=math.radians(20.0)):
+    """Robot 2 static at the origin; robot 3 at (d, 0) rotating in place; robot 3 observes robot 2.
+
+    Robot 3's heading is omega * t, so the true bearing to robot 2 is pi - omega * t.
+    """
+    cfg = RunConfig(robots=(RobotInfo(2, bin=0), RobotInfo(3, bin=1)), source="test")
+    scans, gts, odo = [], [], [Odometry(0.0, 3, 0.0, omega), Odometry(0.0, 2, 0.0, 0.0)]
+    for k in range(n_scans):
+        t = 1.0 + k * 1.04
+        true_b = wrap_angle(math.pi - omega * t)
+        r = d + rng.normal(0.0, sigma_r)
+        if rng.uniform() < outlier_share:
+            r = rng.uniform(0.95, 1.6)
+        dets = (Detection(t, r, wrap_angle(true_b + rng.normal(0.0, sigma_b)), 2, 0),
+                Detection(t + 0.2, 0.05, 0.0, 3, 1))  # a self-detection: never counted
+        scans.append(Scan(t + 0.5, 3, dets))
+    if with_truth:
+        for k in range(int(n_scans * 1.04) + 3):
+            t = float(k)
+            gts += [GroundTruth(t, 2, 0.0, 0.0, 0.0), GroundTruth(t, 3, d, 0.0, wrap_angle(omega * t))]
+    return cfg, scans, gts, odo
+
+
+@pytest.mark.parametrize("with_truth", [True, False])
+def test_synthetic_log_recovers_sigmas(with_truth):
+    rng = np.random.default_rng(5)
+    cfg, scans, gts, odo = _synthetic_run(rng, with_truth=with_truth)
+    run = RunLog(config=cfg, odometry=odo, scans=scans, ground_truth=gts)
+    ps = pair_samples(run)
+    assert (ps.observer, ps.target) == (3, 2)
+    assert ps.bearing_reference == ("ground_truth" if with_truth else "odometry")
+    nc = characterise_noise(ps.range_m, 0.61, ps.bearing_rad, ps.true_bearing_rad, ps.bearing_reference)
+    assert nc.n_samples == 400
+    assert nc.sigma_range_robust_m == pytest.approx(0.07, rel=0.10)
+    assert nc.sigma_bearing_rad == pytest.approx(0.03, rel=0.10)
+    assert nc.outlier_fraction == pytest.approx(0.08, abs=0.03)
+    assert nc.sigma_range_all_m > 2 * nc.sigma_range_robust_m
+    assert nc.recommended_huber_k == pytest.approx(huber_minimax_k(nc.outlier_fraction))
+    # the paper's fixed rule (ranges above 0.9 m are outliers) finds the same core
+    fixed = characterise_noise(ps.range_m, 0.61, outlier_threshold_m=0.9)
+    assert fixed.sigma_range_robust_m == pytest.approx(0.07, rel=0.10)
+    assert fixed.sigma_bearing_rad is None and fixed.bearing_reference == "none"
+
+
+def test_noise_cli_json_plot_and_out(tmp_path, capsys):
+    rng = np.random.default_rng(6)
+    cfg, scans, gts, odo = _synthetic_run(rng, n_scans=150)
+    log = tmp_path / "noise.mcap"
+    write_log(log, cfg, [*odo, *scans, *gts])
+    fig, out = tmp_path / "hist.png", tmp_path / "noise.toml"
+    assert main(["calibrate", "noise", str(log), "--distance", "0.61", "--plot", str(fig), "--json",
+                 "--out", str(out)]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["observer"] == 3 and res["target"] == 2
+    assert res["recommended"]["sigma_range_m"] == pytest.approx(0.07, rel=0.15)
+    assert fig.stat().st_size > 10_000
+    from swarm_fg.calibration.files import load_calibration_file
+
+    assert load_calibration_file(out).noise["sigma_range_m"] == pytest.approx(res["recommended"]["sigma_range_m"])
+    assert main(["calibrate", "noise", str(log), "--observer", "2"]) == 2  # robot 2 never observes
+    assert main(["calibrate", "noise", str(log)]) == 0  # distance from the ground truth
+    assert "recommended" in capsys.readouterr().out
+
+
+def test_simulated_noise_test_recovers_simulator_sigmas(tmp_path):
+    sim = pytest.importorskip("swarm_fg.sim")
+    jitter = math.radians(3.0)
+    settings = sim.SimSettings(scenario="noise_test", robots=2, duration_s=400.0, seed=3,
+                               sigma_bearing_jitter_rad=jitter)
+    res = sim.simulate(settings)
+    log = tmp_path / "nt.mcap"
+    write_log(log, res.config, res.events)
+    run = read_log(log)
+    for observer, target in [(2, 3), (3, 2)]:
+        ps = pair_samples(run, observer, target)
+        assert ps.bearing_reference == "ground_truth"
+        nc = characterise_noise(ps.range_m, ps.true_range_m, ps.bearing_rad, ps.true_bearing_rad, ps.bearing_reference)
+        assert nc.n_samples > 300
+        # simulator: implied range = d * exp(sigma_range_rel * N(0,1)); bearing = jitter + 2-degree quantisation
+        expected_range = settings.sigma_range_rel * nc.true_distance_m
+        expected_bearing = math.sqrt(jitter**2 + math.radians(2.0) ** 2 / 12.0)
+        assert nc.sigma_range_robust_m == pytest.approx(expected_range, rel=0.10)
+        assert nc.sigma_bearing_rad == pytest.approx(expected_bearing, rel=0.10)
+        # outliers: the standoff blind spots only occur looking at the rotating robot
+    assert res.stats["outliers"] > 0
