@@ -9,10 +9,22 @@ Channels (topic -> schema):
 * ``/ground_truth`` -> ``swarm_fg.GroundTruth``
 * ``/commands`` -> ``swarm_fg.Command``
 * ``/estimates/<method>`` -> ``swarm_fg.PoseEstimate``
+* ``/odometry_blocks`` -> ``swarm_fg.OdometryBlock`` and ``/ground_truth_blocks`` ->
+  ``swarm_fg.GroundTruthBlock`` (only from a writer made with ``blocks=True``): many events of
+  one robot per message, each field a column of little-endian float64 values, base64-encoded
+  (``seq`` is int64: the writer's running event number, which orders events with equal times
+  exactly as a per-event log would). This keeps high-rate streams (MRCLAM: ~600k events) fast
+  to write and read; :func:`read_log` returns the same events either way.
 
-Channels whose schema name starts with ``foxglove.`` (visualisation) are skipped by the
-reader; any other unknown schema is an error. A file whose writer died (no summary, a
-partial last chunk) is read up to its last complete record; :class:`Recovery` says how much.
+Channels whose schema name starts with ``foxglove.`` or ``swarm_fg.viz.`` (visualisation:
+``/scene``, ``/status``) are skipped by the reader; any other unknown schema is an error. A
+file whose writer died (no summary, a partial last chunk) is read up to its last complete
+record; :class:`Recovery` says how much.
+A block writer that is killed also loses its open blocks (at most ``block_span_s`` of odometry
+and ground truth per robot).
+
+Every message carries the writer's running event number in the MCAP ``sequence`` field; the
+reader sorts each stream by (time, sequence), so ties keep the order they were written in.
 """
 
 from __future__ import annotations
@@ -24,9 +36,13 @@ import json
 import logging
 import os
 import struct
+import sys
 from dataclasses import dataclass, field
+from itertools import repeat
 from pathlib import Path
 from typing import Any, Iterator
+
+import numpy as np
 
 from ..errors import InputError, LogFormatError
 from ..events import (
@@ -47,7 +63,7 @@ __all__ = ["LogWriter", "RunLog", "Recovery", "read_log", "write_log", "MCAP_MAG
 log = logging.getLogger(__name__)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-_PASSTHROUGH_PREFIXES = ("foxglove.",)
+_PASSTHROUGH_PREFIXES = ("foxglove.", "swarm_fg.viz.")  # visualisation channels (swarm_fg.viz.foxglove_stream)
 
 _NUM = {"type": "number"}
 _INT = {"type": "integer"}
@@ -108,6 +124,43 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     ),
 }
 
+_B64 = {"type": "string", "contentEncoding": "base64"}
+
+
+def _block_schema(name: str, columns: dict[str, str], optional: tuple[str, ...] = ()) -> dict[str, Any]:
+    props: dict[str, Any] = {"robot": _INT, "n": {"type": "integer", "description": "number of events"}}
+    for col, what in columns.items():
+        props[col] = dict(_B64, description=f"{what}: n little-endian float64, base64")
+    props["seq"] = dict(_B64, description="writer's event numbers: n little-endian int64, base64")
+    required = ["robot", "n", *[c for c in columns if c not in optional], "seq"]
+    return _object(name, props, required)
+
+
+SCHEMAS["swarm_fg.OdometryBlock"] = _block_schema(
+    "swarm_fg.OdometryBlock",
+    {"t": "start of validity, s", "v_mps": "forward speed, m/s", "omega_radps": "yaw rate, rad/s CCW",
+     "v_left_mps": "left wheel speed, m/s (absent when unknown)", "v_right_mps": "right wheel speed, m/s (absent when unknown)"},
+    optional=("v_left_mps", "v_right_mps"),
+)
+SCHEMAS["swarm_fg.GroundTruthBlock"] = _block_schema(
+    "swarm_fg.GroundTruthBlock",
+    {"t": "time, s", "x_m": "world x, m", "y_m": "world y, m", "theta_rad": "heading, rad CCW"},
+)
+
+_LE = sys.byteorder == "little"
+
+
+def _b64_array(values: list[float] | list[int], dtype: str) -> str:
+    return base64.b64encode(np.asarray(values, dtype=dtype).tobytes()).decode("ascii")
+
+
+def _array_b64(text: str, dtype: str, n: int) -> np.ndarray:
+    a = np.frombuffer(base64.b64decode(text), dtype=dtype)
+    if a.shape != (n,):
+        raise ValueError(f"block column holds {a.size} values, expected {n}")
+    return a
+
+
 _TOPIC_OF_TYPE = {
     Odometry: ("/odometry", "swarm_fg.Odometry"),
     Scan: ("/scans", "swarm_fg.Scan"),
@@ -117,13 +170,23 @@ _TOPIC_OF_TYPE = {
 }
 
 
+def _detection_dict(d: Detection) -> dict[str, Any]:
+    return {"t": d.t, "range_m": d.range_m, "bearing_rad": d.bearing_rad, "target": d.target, "bin": d.bin,
+            "magnitude": d.magnitude, "quality": d.quality}
+
+
 def _encode(event: Event) -> dict[str, Any]:
+    if isinstance(event, Odometry):
+        return {"t": event.t, "robot": event.robot, "v_mps": event.v_mps, "omega_radps": event.omega_radps,
+                "v_left_mps": event.v_left_mps, "v_right_mps": event.v_right_mps}
+    if isinstance(event, GroundTruth):
+        return {"t": event.t, "robot": event.robot, "x_m": event.x_m, "y_m": event.y_m, "theta_rad": event.theta_rad}
     if isinstance(event, RawSerial):
         return {"t": event.t, "data_base64": base64.b64encode(event.data).decode("ascii"),
                 "direction": event.direction, "protocol": event.protocol}
     if isinstance(event, Scan):
         return {"t": event.t, "robot": event.robot, "t_start": event.t_start,
-                "detections": [dataclasses.asdict(d) for d in event.detections]}
+                "detections": [_detection_dict(d) for d in event.detections]}
     d = dataclasses.asdict(event)
     if isinstance(event, PoseEstimate):
         d["cov"] = list(event.cov)
@@ -151,9 +214,15 @@ class LogWriter:
 
     Chunks are small (``chunk_size`` bytes) and flushed to the OS as soon as they are written,
     so a writer that is killed loses at most the chunk it was filling. Use as a context manager.
+
+    With ``blocks=True`` odometry and ground truth are gathered per robot into block messages
+    (``/odometry_blocks``, ``/ground_truth_blocks``), each closed after ``block_span_s`` seconds
+    of data or ``block_max`` events, and at :meth:`close`; a killed writer then also loses the
+    open blocks. Other events are written one per message either way.
     """
 
-    def __init__(self, path: str | os.PathLike[str], config: RunConfig, chunk_size: int = 64 * 1024) -> None:
+    def __init__(self, path: str | os.PathLike[str], config: RunConfig, chunk_size: int = 64 * 1024,
+                 blocks: bool = False, block_span_s: float = 1.0, block_max: int = 4096) -> None:
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
@@ -166,8 +235,14 @@ class LogWriter:
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
         self._closed = False
-        self._t0 = 0.0
-        self.messages_written = 0
+        self._seq = 0
+        self.blocks = blocks
+        self.block_span_s = float(block_span_s)
+        self.block_max = int(block_max)
+        #: open blocks: (kind, robot, has_wheels) -> rows (t, *fields, seq)
+        self._open: dict[tuple[str, int, bool], list[tuple]] = {}
+        self.messages_written = 0  #: MCAP messages written so far (a block counts once)
+        self.events_written = 0  #: events accepted so far (incl. those in open blocks)
         self._write_json("/config", "swarm_fg.RunConfig", config.to_dict(), 0.0)
 
     def _channel(self, topic: str, schema: str) -> int:
@@ -181,19 +256,68 @@ class LogWriter:
             self._channel_ids[topic] = cid
         return cid
 
-    def _write_json(self, topic: str, schema: str, payload: dict[str, Any], t: float) -> None:
+    def _write_json(self, topic: str, schema: str, payload: dict[str, Any], t: float, seq: int | None = None) -> None:
         t_ns = max(0, int(round(t * 1e9)))
-        self._writer.add_message(self._channel(topic, schema), t_ns, json.dumps(payload, separators=(",", ":")).encode(), t_ns)
+        if seq is None:
+            seq = self._seq
+            self._seq += 1
+        self._writer.add_message(self._channel(topic, schema), t_ns, json.dumps(payload, separators=(",", ":")).encode(),
+                                 t_ns, seq & 0xFFFFFFFF)
         self._file.flush()  # a no-op unless a chunk was just completed
         self.messages_written += 1
 
     def write(self, event: Event) -> None:
         """Append one event (any :data:`~swarm_fg.events.Event`)."""
+        self.events_written += 1
         if isinstance(event, PoseEstimate):
             self._write_json(f"/estimates/{event.method}", "swarm_fg.PoseEstimate", _encode(event), event.t)
             return
+        if self.blocks:
+            if isinstance(event, Odometry):
+                wheels = event.v_left_mps is not None and event.v_right_mps is not None
+                row = ((event.t, event.v_mps, event.omega_radps, event.v_left_mps, event.v_right_mps, self._seq) if wheels
+                       else (event.t, event.v_mps, event.omega_radps, self._seq))
+                self._add_row(("odometry", event.robot, wheels), row)
+                return
+            if isinstance(event, GroundTruth):
+                self._add_row(("ground_truth", event.robot, False),
+                              (event.t, event.x_m, event.y_m, event.theta_rad, self._seq))
+                return
         topic, schema = _TOPIC_OF_TYPE[type(event)]
         self._write_json(topic, schema, _encode(event), event.t)
+
+    def _add_row(self, key: tuple[str, int, bool], row: tuple) -> None:
+        self._seq += 1
+        rows = self._open.get(key)
+        if rows is None:
+            self._open[key] = [row]
+            return
+        rows.append(row)
+        if len(rows) >= self.block_max or row[0] - rows[0][0] >= self.block_span_s:
+            self._flush_block(key)
+
+    def _flush_block(self, key: tuple[str, int, bool]) -> None:
+        rows = self._open.pop(key, None)
+        if not rows:
+            return
+        kind, robot, wheels = key
+        cols = list(zip(*rows))
+        if kind == "odometry":
+            names = ["t", "v_mps", "omega_radps"] + (["v_left_mps", "v_right_mps"] if wheels else [])
+            topic, schema = "/odometry_blocks", "swarm_fg.OdometryBlock"
+        else:
+            names = ["t", "x_m", "y_m", "theta_rad"]
+            topic, schema = "/ground_truth_blocks", "swarm_fg.GroundTruthBlock"
+        payload: dict[str, Any] = {"robot": robot, "n": len(rows)}
+        for name, col in zip(names, cols):
+            payload[name] = _b64_array(col, "<f8")
+        payload["seq"] = _b64_array(cols[-1], "<i8")
+        self._write_json(topic, schema, payload, min(cols[0]), seq=cols[-1][0])
+
+    def flush_blocks(self) -> None:
+        """Write every open block now (in the order their first events arrived)."""
+        for key in sorted(self._open, key=lambda k: self._open[k][0][-1]):
+            self._flush_block(key)
 
     def write_all(self, events: Iterator[Event] | list[Event]) -> None:
         """Append many events."""
@@ -212,13 +336,15 @@ class LogWriter:
             cid = self._writer.register_channel(topic, message_encoding, sid)
             self._channel_ids[topic] = cid
         t_ns = max(0, int(round(t * 1e9)))
-        self._writer.add_message(cid, t_ns, data, t_ns)
+        self._writer.add_message(cid, t_ns, data, t_ns, self._seq & 0xFFFFFFFF)
+        self._seq += 1
         self._file.flush()
         self.messages_written += 1
 
     def close(self) -> None:
-        """Finish the file (summary and footer). Safe to call twice."""
+        """Finish the file (open blocks, summary and footer). Safe to call twice."""
         if not self._closed:
+            self.flush_blocks()
             self._writer.finish()
             self._file.flush()
             self._file.close()
@@ -272,11 +398,74 @@ class RunLog:
         return merge_events(self.odometry, self.scans, self.ground_truth, self.commands, self.raw_serial)
 
 
+class _Stream:
+    """Events of one type gathered while reading: per-event messages and column blocks."""
+
+    def __init__(self) -> None:
+        self.events: list[Event] = []
+        self.seqs: list[int] = []
+        self.blocks: list[tuple[int, list[np.ndarray | None], np.ndarray]] = []  # robot, columns, seq
+
+    def finish(self, build: Any) -> list[Any]:
+        """All events sorted by (t, seq); ``build(robot, columns)`` turns a block into events."""
+        if not self.blocks:
+            if any(self.seqs):
+                order = sorted(range(len(self.events)), key=lambda i: (self.events[i].t, self.seqs[i]))
+                return [self.events[i] for i in order]
+            return sorted(self.events, key=lambda e: e.t)
+        by_shape: dict[tuple[bool, ...], list[tuple[int, list[np.ndarray | None], np.ndarray]]] = {}
+        for blk in self.blocks:
+            by_shape.setdefault(tuple(c is None for c in blk[1]), []).append(blk)
+        built: list[Any] = []
+        keys_t: list[np.ndarray] = []
+        keys_s: list[np.ndarray] = []
+        for group in by_shape.values():
+            robots = np.concatenate([np.full(len(b[2]), b[0], dtype=np.int64) for b in group])
+            cols = [None if group[0][1][j] is None else np.concatenate([b[1][j] for b in group])
+                    for j in range(len(group[0][1]))]
+            built.extend(build(robots.tolist(), [None if c is None else c.tolist() for c in cols]))
+            keys_t.append(cols[0])
+            keys_s.append(np.concatenate([b[2] for b in group]))
+        if self.events:
+            built.extend(self.events)
+            keys_t.append(np.array([e.t for e in self.events], dtype=float))
+            keys_s.append(np.array(self.seqs, dtype=np.int64))
+        t_all = np.concatenate(keys_t)
+        s_all = np.concatenate(keys_s)
+        order = np.lexsort((s_all, t_all))
+        return [built[i] for i in order.tolist()]
+
+
+def _build_odometry(robots: list[int], cols: list[list[float] | None]) -> list[Odometry]:
+    t, v, w, vl, vr = cols
+    n = len(t)
+    return list(map(Odometry, t, robots, v, w, vl if vl is not None else repeat(None, n),
+                    vr if vr is not None else repeat(None, n)))
+
+
+def _build_truth(robots: list[int], cols: list[list[float] | None]) -> list[GroundTruth]:
+    t, x, y, th = cols
+    return list(map(GroundTruth, t, robots, x, y, th))
+
+
+def _block_columns(schema: str, d: dict[str, Any]) -> tuple[str, int, list[np.ndarray | None], np.ndarray]:
+    n = int(d["n"])
+    if schema == "swarm_fg.OdometryBlock":
+        names, optional = ("t", "v_mps", "omega_radps", "v_left_mps", "v_right_mps"), ("v_left_mps", "v_right_mps")
+        kind = "odometry"
+    else:
+        names, optional = ("t", "x_m", "y_m", "theta_rad"), ()
+        kind = "ground_truth"
+    cols = [None if (name in optional and name not in d) else _array_b64(d[name], "<f8", n) for name in names]
+    return kind, int(d["robot"]), cols, _array_b64(d["seq"], "<i8", n)
+
+
 def read_log(path: str | os.PathLike[str]) -> RunLog:
     """Read a run log; recovers what it can from a truncated file (see ``RunLog.recovery``).
 
-    Raises LogFormatError for a file that is not MCAP, has unknown schemas or lacks the
-    ``/config`` message; InputError for a missing file.
+    Per-event and block channels give the same events; each stream is sorted by time (ties in
+    the order they were written). Raises LogFormatError for a file that is not MCAP, has unknown
+    schemas or lacks the ``/config`` message; InputError for a missing file.
     """
     from mcap.exceptions import McapError
     from mcap.records import Channel, Footer, Message, Schema
@@ -298,6 +487,10 @@ def read_log(path: str | os.PathLike[str]) -> RunLog:
     channels: dict[int, tuple[str, str]] = {}
     config: RunConfig | None = None
     out = RunLog(config=RunConfig(robots=()))
+    streams = {k: _Stream() for k in ("odometry", "scans", "ground_truth", "commands", "raw_serial")}
+    estimates: dict[str, _Stream] = {}
+    kind_of = {Odometry: "odometry", Scan: "scans", GroundTruth: "ground_truth", Command: "commands",
+               RawSerial: "raw_serial"}
     complete = False
     reason = ""
     n_messages = 0
@@ -321,19 +514,15 @@ def read_log(path: str | os.PathLike[str]) -> RunLog:
                 if schema == "swarm_fg.RunConfig":
                     config = RunConfig.from_dict(payload)
                     continue
+                if schema.endswith("Block"):
+                    kind, robot, cols, seq = _block_columns(schema, payload)
+                    streams[kind].blocks.append((robot, cols, seq))
+                    continue
                 ev = _decode(schema, payload)
-                if isinstance(ev, Odometry):
-                    out.odometry.append(ev)
-                elif isinstance(ev, Scan):
-                    out.scans.append(ev)
-                elif isinstance(ev, GroundTruth):
-                    out.ground_truth.append(ev)
-                elif isinstance(ev, Command):
-                    out.commands.append(ev)
-                elif isinstance(ev, RawSerial):
-                    out.raw_serial.append(ev)
-                elif isinstance(ev, PoseEstimate):
-                    out.estimates.setdefault(ev.method, []).append(ev)
+                st = (estimates.setdefault(ev.method, _Stream()) if isinstance(ev, PoseEstimate)
+                      else streams[kind_of[type(ev)]])
+                st.events.append(ev)
+                st.seqs.append(record.sequence)
             elif isinstance(record, Footer):
                 complete = True
             last_good = stream.tell()
@@ -346,16 +535,24 @@ def read_log(path: str | os.PathLike[str]) -> RunLog:
     if config is None:
         raise LogFormatError(f"{p}: no readable /config message; not a swarm_fg log or damaged at its start")
     out.config = config
-    for lst in (out.odometry, out.scans, out.ground_truth, out.commands, out.raw_serial, *out.estimates.values()):
-        lst.sort(key=lambda e: e.t)
+    out.odometry = streams["odometry"].finish(_build_odometry)
+    out.ground_truth = streams["ground_truth"].finish(_build_truth)
+    out.scans = streams["scans"].finish(None)
+    out.commands = streams["commands"].finish(None)
+    out.raw_serial = streams["raw_serial"].finish(None)
+    out.estimates = {m: st.finish(None) for m, st in estimates.items()}
     out.recovery = Recovery(complete, n_messages, last_good if not complete else len(raw), len(raw), reason)
     if not complete:
         log.warning("%s: %s", p, out.recovery.describe())
     return out
 
 
-def write_log(path: str | os.PathLike[str], config: RunConfig, events: list[Event] | Iterator[Event]) -> int:
-    """Write a whole run at once; returns the number of messages written."""
-    with LogWriter(path, config) as w:
+def write_log(path: str | os.PathLike[str], config: RunConfig, events: list[Event] | Iterator[Event],
+              blocks: bool = False) -> int:
+    """Write a whole run at once; returns the number of MCAP messages written.
+
+    ``blocks=True`` stores odometry and ground truth in block messages (see :class:`LogWriter`).
+    """
+    with LogWriter(path, config, blocks=blocks) as w:
         w.write_all(events)
-        return w.messages_written
+    return w.messages_written
