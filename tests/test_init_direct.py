@@ -1,0 +1,132 @@
+"""Direct estimation (method "fg"): exact recovery, gauge, robust loss, inputs, Jacobians."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from swarm_fg.errors import InputError
+from swarm_fg.init import DirectResult, RelObservation, direct_estimate
+from swarm_fg.init.cases import observe, random_poses, random_rigid_cases
+from swarm_fg.init.direct import _residuals_and_jacobian, _weights
+from swarm_fg.init.se2 import compose, inverse
+from swarm_fg.init.types import observation_arrays
+
+
+def _relative_to(poses: np.ndarray, k: int) -> np.ndarray:
+    """Poses (N, 3) expressed in the frame of pose k (the gauge convention)."""
+    return compose(inverse(poses[k]), poses)
+
+
+def _pose_errors(result: DirectResult, ids: tuple[int, ...], truth: np.ndarray) -> tuple[float, float]:
+    """Max position (m) and heading (rad) error of the determined robots, in the result's gauge."""
+    g = ids.index(result.gauge_robot)
+    ref = _relative_to(truth, g)
+    pos = head = 0.0
+    for rid, pose in result.poses.items():
+        k = ids.index(rid)
+        pos = max(pos, float(np.hypot(*(pose[:2] - ref[k, :2]))))
+        head = max(head, abs(math.remainder(pose[2] - ref[k, 2], 2 * math.pi)))
+    return pos, head
+
+
+def test_random_rigid_noise_free_cases_are_recovered_exactly() -> None:
+    cases = random_rigid_cases(40, seed=11, n_min=5, n_max=50)
+    hits = 0
+    for case in cases:
+        res = direct_estimate(case.robot_ids, case.observations)
+        pos, head = _pose_errors(res, case.robot_ids, case.true_poses)
+        if res.status == "ok" and len(res.poses) == len(case.robot_ids) and pos < 1e-6 and head < 1e-6:
+            hits += 1
+    assert hits == len(cases)
+
+
+def test_gauge_is_first_robot_at_origin_and_ids_are_kept() -> None:
+    rng = np.random.default_rng(3)
+    ids = (7, 3, 11, 5)
+    poses = random_poses(rng, 4, 1.0)
+    res = direct_estimate(ids, observe(poses, ids))
+    assert res.status == "ok" and res.gauge_robot == 7 and res.unconstrained == ()
+    assert set(res.poses) == set(ids)
+    np.testing.assert_allclose(res.poses[7], 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.array([res.poses[i] for i in ids]), _relative_to(poses, 0), atol=1e-9)
+    assert res.residual_rms < 1e-9 and res.runtime_s > 0
+
+
+def test_self_detections_unknown_ids_and_invalid_ranges_are_dropped_and_counted() -> None:
+    rng = np.random.default_rng(4)
+    ids = (1, 2, 3)
+    poses = random_poses(rng, 3, 1.0)
+    obs = list(observe(poses, ids))
+    extra = [RelObservation(2, 2, 0.05, 0.1), RelObservation(1, 99, 0.5, 0.0), RelObservation(3, 1, float("nan"), 0.0)]
+    res = direct_estimate(ids, obs + extra)
+    assert res.status == "ok"
+    assert res.n_self_detections == 1 and res.n_observations == len(obs)
+    assert "1 self-detections dropped" in res.message and "unknown ids" in res.message
+    assert _pose_errors(res, ids, poses)[0] < 1e-9
+
+
+def test_single_robot_and_input_errors() -> None:
+    res = direct_estimate([4], [])
+    assert res.status == "ok" and set(res.poses) == {4}
+    np.testing.assert_allclose(res.poses[4], 0.0)
+    with pytest.raises(InputError):
+        direct_estimate([], [])
+    with pytest.raises(InputError):
+        direct_estimate([1, 1], [])
+    with pytest.raises(InputError):
+        direct_estimate([1, 2], [], method="magic")
+    with pytest.raises(InputError):
+        direct_estimate([1, 2], [], loss="tukey")
+    with pytest.raises(InputError):
+        direct_estimate([1, 2], [], sigma_range_m=0.0)
+
+
+def test_cauchy_loss_mostly_ignores_a_blind_spot_range_that_plain_least_squares_follows() -> None:
+    rng = np.random.default_rng(8)
+    ids = tuple(range(1, 7))
+    poses = random_poses(rng, 6, 1.2)
+    obs = list(observe(poses, ids))
+    k = next(i for i, o in enumerate(obs) if o.observer == 1 and o.target == 2)
+    obs[k] = RelObservation(1, 2, obs[k].range_m + 2.0, obs[k].bearing_rad)  # blocked line of sight: far too long
+    robust = direct_estimate(ids, obs)
+    plain = direct_estimate(ids, obs, loss="linear")
+    err_robust = _pose_errors(robust, ids, poses)[0]
+    err_plain = _pose_errors(plain, ids, poses)[0]
+    # measured: 0.011 m (Cauchy) vs 0.30 m (plain); the redescending loss still pulls a little
+    assert robust.status == "ok" and err_robust < 0.02
+    assert err_plain > 10 * err_robust
+
+
+def test_noisy_estimate_is_close_and_weights_matter() -> None:
+    rng = np.random.default_rng(21)
+    ids = tuple(range(1, 11))
+    poses = random_poses(rng, 10, 2.0)
+    obs = observe(poses, ids, 1.5, rng, sigma_range_m=0.02, sigma_bearing_rad=math.radians(2.0))
+    res = direct_estimate(ids, obs, sigma_range_m=0.02, sigma_bearing_rad=math.radians(2.0))
+    pos, head = _pose_errors(res, ids, poses)
+    assert res.status == "ok" and pos < 0.15 and head < 0.15
+    assert 0.005 < res.residual_rms < 0.1
+
+
+def test_residual_jacobian_matches_numerical_derivative() -> None:
+    rng = np.random.default_rng(2)
+    ids = (1, 2, 3, 4)
+    poses = random_poses(rng, 4, 1.0)
+    obs_arr = observation_arrays(ids, observe(poses, ids, rng=rng, sigma_range_m=0.05, sigma_bearing_rad=0.1))
+    weights = _weights(obs_arr, 0.1, 0.1)
+    use = np.ones(len(obs_arr), bool)
+    x = poses + rng.normal(0, 0.1, poses.shape)
+    res, jac = _residuals_and_jacobian(x, obs_arr, weights, use)
+    num = np.zeros((res.size, x.size))
+    h = 1e-6
+    for c in range(x.size):
+        xp, xm = x.copy().reshape(-1), x.copy().reshape(-1)
+        xp[c] += h
+        xm[c] -= h
+        rp = _residuals_and_jacobian(xp.reshape(-1, 3), obs_arr, weights, use, jac=False)[0]
+        rm = _residuals_and_jacobian(xm.reshape(-1, 3), obs_arr, weights, use, jac=False)[0]
+        num[:, c] = (rp - rm) / (2 * h)
+    np.testing.assert_allclose(jac.toarray(), num, atol=1e-6)
