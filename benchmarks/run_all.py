@@ -1,0 +1,297 @@
+"""Run every benchmarks/bench_*.py in one go and write benchmarks/RESULTS.md.
+
+Each script runs in its own process, one after the other (so they do not slow each other down),
+with its own defaults, and writes benchmarks/results/<name>.json and <name>.md. Then
+RESULTS.md is built from those files: one table of the figures and targets of issue 10 (which
+target is met and which is not, with the numbers and the script that measured them), the state
+of every benchmark (ran now, failed, or an older result), and each benchmark's own table.
+
+    python benchmarks/run_all.py                     # run all, then write RESULTS.md
+    python benchmarks/run_all.py --only realtime sweep
+    python benchmarks/run_all.py --skip live mrclam
+    python benchmarks/run_all.py --no-run            # only rebuild RESULTS.md from results/
+
+A benchmark that fails or times out is recorded as such and the others still run; the exit
+code is 1 if any did. Logs go to benchmarks/results/logs/<name>.log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+
+#: What each benchmark measures (README and RESULTS.md); scripts not listed are still run.
+DESCRIPTIONS = {
+    "live": "live iSAM2 update latency per keyframe vs swarm size, full smoother and fixed lag; memory growth",
+    "realtime": "compute time per simulated second (real-time factor): live tracker (full, fixed lag) vs UKF",
+    "direct": "direct estimation (ours) vs the paper's SLSQP method: success rate and runtime, 5-200 robots",
+    "mrclam": "MRCLAM dataset 6 end to end: import, log write/read, live tracking and batch",
+    "protocol": "protocol decoding throughput (legacy and v2) vs the link rates",
+    "sim": "simulator speed",
+    "view": "live view (Foxglove, plot) overhead on the tracker's update latency",
+    "mocap": "ArUco motion capture accuracy and time per frame",
+    "compare": "estimator accuracy: UKF vs iSAM2 vs batch vs direct; Huber vs Gaussian with outliers",
+    "sweep": "swarm-fg sweep of 40 short runs: 4-worker Dask local cluster vs serial, identical results, resumable",
+}
+
+
+def _load(name: str) -> dict[str, Any] | None:
+    p = RESULTS / f"{name}.json"
+    try:
+        return json.loads(p.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _f(x: Any, fmt: str = ".2f") -> str:
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, fmt)
+
+
+Row = dict[str, Any]  # target, measured, met (True/False/None = not measured), source
+
+
+def _live_rows(d: dict[str, Any]) -> list[Row]:
+    rows: list[Row] = []
+    cases = [c for c in d.get("cases", []) if "error" not in c]
+    for c in cases:
+        if c["robots"] == 20 and c["duration_s"] < 600:
+            p95 = c.get("latency_p95_ms")
+            rows.append({"target": f"20 robots: p95 live update latency <= 5 ms ({c['mode']})",
+                         "measured": f"p95 {_f(p95, '.1f')} ms wall (CPU p95 {_f(c.get('cpu_latency_p95_ms'), '.1f')} ms), "
+                                     f"median {_f(c.get('latency_median_ms'), '.1f')} ms",
+                         "met": None if p95 is None else p95 <= 5.0, "source": "live"})
+    for n, need, label in ((100, 5.0, "100 robots: live tracker >= 5x faster than real time with fixed lag"),
+                           (200, 1.0, "200 robots: live tracker still faster than real time")):
+        for c in cases:
+            if c["robots"] == n and (c["mode"] != "full" or n == 200) and c.get("cpu_s"):
+                rtf_cpu, rtf_wall = c["duration_s"] / c["cpu_s"], c["duration_s"] / c["wall_s"]
+                rows.append({"target": f"{label} ({c['mode']})",
+                             "measured": f"{rtf_cpu:.1f}x on CPU time, {rtf_wall:.1f}x on wall time ({c['duration_s']:g} s simulated)",
+                             "met": rtf_cpu >= need, "source": "live"})
+    long = [c for c in cases if c["mode"] != "full" and c["duration_s"] >= 600]
+    hour20 = [c for c in long if c["robots"] >= 20 and c["duration_s"] >= 3600]
+    for c in hour20 or long:
+        exact = c in hour20
+        g = c.get("rss_growth_mb")
+        rows.append({"target": "memory growth with fixed lag <= 50 MB over 1 simulated hour of 20 robots"
+                               + ("" if exact else f" (measured on {c['robots']} robots, {c['duration_s']:g} s instead)"),
+                     "measured": f"{_f(g, '.1f')} MB", "met": (g <= 50.0) if (g is not None and exact) else None,
+                     "source": "live"})
+    for c in (c for c in cases if c["mode"] == "full" and c["duration_s"] >= 600):
+        rows.append({"target": f"(memory without fixed lag, {c['robots']} robots, {c['duration_s']:g} s)",
+                     "measured": f"{_f(c.get('rss_growth_mb'), '.1f')} MB", "met": None, "source": "live"})
+    return rows
+
+
+def _realtime_rows(d: dict[str, Any]) -> list[Row]:
+    rows: list[Row] = []
+    for c in d.get("cases", []):
+        ms = c["methods"]
+        parts = []
+        for name, m in ms.items():
+            if "error" in m:
+                parts.append(f"{name}: error")
+            else:
+                parts.append(f"{name} {m['realtime_factor_cpu']:.1f}x")
+        lag = next((m for k, m in ms.items() if k.startswith("isam2 lag")), {})
+        ukf = ms.get("ukf", {})
+        ratio = (lag.get("cpu_s") / ukf["cpu_s"]) if lag.get("cpu_s") and ukf.get("cpu_s") else None
+        rows.append({"target": f"real-time factor, {c['robots']} robots, {c['duration_s']:g} s simulated (CPU time; lag/UKF ratio)",
+                     "measured": ", ".join(parts) + (f"; fixed-lag CPU = {ratio:.2f} x UKF" if ratio else ""),
+                     "met": None, "source": "realtime"})
+    for t in d.get("targets", []):
+        rows.append({"target": t["target"], "measured": f"{_f(t.get('value'), '.1f')}x (CPU time)", "met": t.get("met"),
+                     "source": "realtime"})
+    return rows
+
+
+def _direct_rows(d: dict[str, Any]) -> list[Row]:
+    rows: list[Row] = []
+    rt = {r["n"]: r for r in d.get("runtime", [])}
+    if 20 in rt:
+        r = rt[20]
+        rows.append({"target": "direct estimation, 20 robots: >= 25x faster than the paper's method",
+                     "measured": f"{_f(r.get('speedup_wall'), '.1f')}x wall, {_f(r.get('speedup_cpu'), '.1f')}x CPU "
+                                 f"({_f(r.get('fg_wall_s'), '.4f')} s vs {_f(r.get('paper_wall_s'), '.3f')} s)",
+                     "met": None if r.get("speedup_wall") is None else r["speedup_wall"] >= 25.0, "source": "direct"})
+    if 200 in rt:
+        r = rt[200]
+        rows.append({"target": "direct estimation, 200 robots: under 1 s",
+                     "measured": f"{_f(r.get('fg_wall_s'), '.3f')} s wall ({_f(r.get('fg_cpu_s'), '.3f')} s CPU)",
+                     "met": None if r.get("fg_wall_s") is None else r["fg_wall_s"] < 1.0, "source": "direct"})
+    s = d.get("success") or {}
+    if s:
+        rows.append({"target": "(direct estimation success rate, rigid limited-range cases)",
+                     "measured": f"ours {_f(100 * s.get('fg_reached_rate', float('nan')), '.1f')} %, paper "
+                                 f"{_f(100 * s.get('paper_reached_rate', float('nan')), '.1f')} % of {s.get('cases')}",
+                     "met": None, "source": "direct"})
+    return rows
+
+
+def _mrclam_rows(d: dict[str, Any]) -> list[Row]:
+    w, c = d.get("wall_s", {}), d.get("cpu_s", {})
+    rows = []
+    if "import+batch" in w:
+        rows.append({"target": "MRCLAM dataset 6 batch (5 robots, ~900 s), import included: under 10 s",
+                     "measured": f"{w['import+batch']:.2f} s wall ({_f(c.get('import+batch'))} s CPU)",
+                     "met": w["import+batch"] < 10.0, "source": "mrclam"})
+    if "import+track" in w:
+        rows.append({"target": f"(MRCLAM dataset 6 import + live tracking; the run lasts {_f(d.get('duration_s'), '.0f')} s)",
+                     "measured": f"{w['import+track']:.2f} s wall ({_f(c.get('import+track'))} s CPU)", "met": None,
+                     "source": "mrclam"})
+    return rows
+
+
+def _protocol_rows(d: dict[str, Any]) -> list[Row]:
+    rows = []
+    for proto in ("v2", "legacy"):
+        p = d.get(proto)
+        if p:
+            need = p.get("stream_bytes_per_s_needed")
+            x = p["decode_and_convert_MBps"] * 1e6 / need if need else None
+            rows.append({"target": f"protocol decoding throughput, {proto} (decode + convert)",
+                         "measured": f"{p['decode_and_convert_MBps']:.2f} MB/s = {_f(x, ',.0f')}x the 5-robot swarm's data rate "
+                                     f"(frames only: {p['decode_MBps']:.2f} MB/s)", "met": None, "source": "protocol"})
+    return rows
+
+
+def _sweep_rows(d: dict[str, Any]) -> list[Row]:
+    return [{"target": d.get("target", "sweep"),
+             "measured": f"{d['runs']} runs: serial {d['serial']['wall_time_s']:.1f} s, {d['workers']} workers "
+                         f"{d['dask']['wall_time_s']:.1f} s ({d['speedup_execution']:.2f}x); identical: "
+                         f"{'yes' if d['matches_serial'] else 'NO'}; rerun redid {d['rerun_redid']}",
+             "met": d.get("met"), "source": "sweep"}]
+
+
+EXTRACTORS: dict[str, Callable[[dict[str, Any]], list[Row]]] = {
+    "live": _live_rows, "realtime": _realtime_rows, "direct": _direct_rows, "mrclam": _mrclam_rows,
+    "protocol": _protocol_rows, "sweep": _sweep_rows,
+}
+#: The targets of issue 10 that must appear (as "not measured" if no result has them).
+REQUIRED = [
+    ("20 robots: p95 live update latency", "live"),
+    ("100 robots: live tracker", "live"),
+    ("200 robots: live tracker", "live"),
+    ("memory growth with fixed lag", "live"),
+    ("direct estimation, 20 robots", "direct"),
+    ("direct estimation, 200 robots", "direct"),
+    ("MRCLAM dataset 6 batch", "mrclam"),
+    ("a 4-worker local-cluster sweep", "sweep"),
+]
+
+
+def _run(script: Path, timeout_s: float) -> dict[str, Any]:
+    name = script.stem.removeprefix("bench_")
+    logs = RESULTS / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with (logs / f"{name}.log").open("w") as log:
+        try:
+            p = subprocess.run([sys.executable, str(script)], stdout=log, stderr=subprocess.STDOUT, timeout=timeout_s,
+                               cwd=HERE.parent)
+            status = "ok" if p.returncode == 0 else f"failed (exit {p.returncode})"
+        except subprocess.TimeoutExpired:
+            status = f"timed out after {timeout_s:g} s"
+    return {"status": status, "wall_s": time.perf_counter() - t0, "finished": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")}
+
+
+def write_results_md(scripts: list[Path], runs: dict[str, dict[str, Any]]) -> Path:
+    """Build RESULTS.md from results/*.json|md; ``runs`` = what run_all.py ran (now or before)."""
+    rows: list[Row] = []
+    problems: list[str] = []
+    for script in scripts:
+        name = script.stem.removeprefix("bench_")
+        d = _load(name)
+        if d is None or name not in EXTRACTORS:
+            continue
+        try:
+            rows.extend(EXTRACTORS[name](d))
+        except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
+            problems.append(f"results/{name}.json could not be read for the table ({type(exc).__name__}: {exc})")
+    for prefix, source in REQUIRED:
+        if not any(r["target"].startswith(prefix) for r in rows):
+            rows.append({"target": prefix + " ...", "measured": f"not measured (no result in results/{source}.json)",
+                         "met": None, "source": source})
+    verdict = {True: "**met**", False: "**NOT met**", None: "-"}
+    lines = ["# Benchmark results", "",
+             f"Built {dt.datetime.now(dt.UTC).isoformat(timespec='seconds')} by `python benchmarks/run_all.py` on "
+             f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}; load average now "
+             f"{' / '.join(f'{x:.1f}' for x in os.getloadavg())}. The machine is shared with other jobs: wall times include "
+             "waiting for a core, so CPU times are given beside them where the benchmark measures both.", "",
+             "## Targets of issue 10 and other headline figures", "",
+             "| figure / target | measured | target met | benchmark |", "|---|---|---|---|"]
+    lines += [f"| {r['target']} | {r['measured']} | {verdict[r['met']]} | {r['source']} |" for r in rows]
+    met = sum(r["met"] is True for r in rows)
+    missed = sum(r["met"] is False for r in rows)
+    lines += ["", f"{met} targets met, {missed} not met; rows with '-' are figures without a target or not measured.", ""]
+    lines += ["## Benchmarks", "", "| benchmark | measures | last run by run_all.py | result file |", "|---|---|---|---|"]
+    for script in scripts:
+        name = script.stem.removeprefix("bench_")
+        run = runs.get(name)
+        state = f"{run['status']} in {run['wall_s']:.0f} s ({run['finished']})" if run else "not run by run_all.py"
+        p = RESULTS / f"{name}.json"
+        when = dt.datetime.fromtimestamp(p.stat().st_mtime, dt.UTC).isoformat(timespec="seconds") if p.exists() else "none"
+        lines.append(f"| {name} | {DESCRIPTIONS.get(name, '-')} | {state} | {f'results/{name}.json ({when})' if p.exists() else 'none'} |")
+    if problems:
+        lines += ["", *[f"- {p}" for p in problems]]
+    for script in scripts:
+        name = script.stem.removeprefix("bench_")
+        md = RESULTS / f"{name}.md"
+        if md.exists():
+            body = md.read_text().strip().splitlines()
+            if body and body[0].startswith("# "):
+                body = body[1:]
+            lines += ["", f"## {name}", "", *[("#" + b if b.startswith("#") else b) for b in body]]
+    out = HERE / "RESULTS.md"
+    out.write_text("\n".join(lines) + "\n")
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--only", nargs="+", metavar="NAME", help="run only these (names without bench_ and .py)")
+    ap.add_argument("--skip", nargs="+", default=[], metavar="NAME", help="do not run these")
+    ap.add_argument("--no-run", action="store_true", help="run nothing, only rebuild RESULTS.md")
+    ap.add_argument("--timeout", type=float, default=1800.0, help="per-benchmark time limit, s (default 1800)")
+    args = ap.parse_args()
+    scripts = sorted(HERE.glob("bench_*.py"))
+    names = {s.stem.removeprefix("bench_") for s in scripts}
+    unknown = (set(args.only or []) | set(args.skip)) - names
+    if unknown:
+        ap.error(f"no such benchmark(s): {', '.join(sorted(unknown))}; have {', '.join(sorted(names))}")
+    runs: dict[str, dict[str, Any]] = {}
+    try:  # what earlier invocations ran, so --no-run and --only keep their state
+        runs.update(json.loads((RESULTS / "run_all.json").read_text()))
+    except (OSError, ValueError):
+        pass
+    ran_now: set[str] = set()
+    if not args.no_run:
+        for script in scripts:
+            name = script.stem.removeprefix("bench_")
+            if (args.only and name not in args.only) or name in args.skip:
+                continue
+            print(f"running {script.name} ...", flush=True)
+            runs[name] = _run(script, args.timeout)
+            ran_now.add(name)
+            print(f"  {runs[name]['status']} in {runs[name]['wall_s']:.0f} s", flush=True)
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        (RESULTS / "run_all.json").write_text(json.dumps(runs, indent=2))
+    out = write_results_md(scripts, runs)
+    print(f"wrote {out}")
+    return 0 if all(runs[n]["status"] == "ok" for n in ran_now) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
