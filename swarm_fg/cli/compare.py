@@ -1,0 +1,90 @@
+"""``swarm-fg compare RUN.mcap --report DIR``: run estimators on one log and score them against truth.
+
+Runs the chosen methods (ukf: the paper's UKF; isam2: live factor-graph smoother; batch:
+batch factor graph; direct: direct estimation per round of scans) on the same log with the
+same initialisation, and writes DIR/summary.json, DIR/report.md and figures (error vs time,
+trajectories, error distribution). Relative mode (default) scores the aligned relative
+positions; --landmarks uses the run's anchors and also reports the absolute error.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["register", "run", "load_estimates"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("compare", help="compare estimators (UKF, iSAM2, batch, direct) on a run against truth",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("log", help="a swarm_fg run log (.mcap) with ground truth")
+    p.add_argument("--methods", default="ukf,isam2,batch,direct",
+                   help="comma-separated methods to run (default: ukf,isam2,batch,direct; 'none' for only --estimates)")
+    p.add_argument("--landmarks", action="store_true", help="landmark mode: use anchors, report absolute error too")
+    p.add_argument("--estimates", nargs="+", default=[], metavar="EST.mcap",
+                   help="ready-made estimate logs to score too (their /estimates/<method> channels)")
+    p.add_argument("--report", default="report", metavar="DIR", help="report folder (default: ./report)")
+    p.add_argument("--dt", type=float, default=1.0, help="evaluation interval, s (default: 1.0)")
+    p.add_argument("--robust", choices=("huber", "cauchy", "none"), default=None,
+                   help="robust kernel of the factor-graph methods (default: the estimator's own, huber)")
+    p.add_argument("--fg-init", choices=("direct", "placement"), default="direct",
+                   help="how the factor-graph methods start: direct estimation like the UKF (default) or "
+                        "joining robots one by one as they see each other")
+    p.add_argument("--no-progress", action="store_true", help="no progress display")
+    p.set_defaults(func=run)
+
+
+def load_estimates(paths: list[str], taken: set[str]) -> dict:
+    """Read every ``/estimates/<method>`` of the given logs as SwarmEstimates, named uniquely."""
+    from ..errors import InputError
+    from ..estimate import SwarmEstimate
+    from ..io.log import read_log
+
+    out = {}
+    for path in paths:
+        log = read_log(path)
+        if not log.estimates:
+            raise InputError(f"{path} holds no estimates (/estimates/<method> channels)")
+        for method, events in log.estimates.items():
+            name = method
+            if name in taken or name in out:
+                name = f"{method}@{path.rsplit('/', 1)[-1]}"
+            out[name] = SwarmEstimate.from_pose_events(method, events)
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from ..compare import compare_run, parse_methods
+    from ..io.log import read_log
+    from ..viz.report import markdown_table, write_report
+
+    methods = () if args.methods.strip() == "none" else parse_methods(args.methods)
+    log = read_log(args.log)
+    estimates = load_estimates(args.estimates, set(methods))
+    if not methods and not estimates:
+        from ..errors import InputError
+
+        raise InputError("nothing to compare: give --methods or --estimates")
+    est_settings = None
+    if any(m in methods for m in ("isam2", "batch")):
+        from ..solvers import EstimatorSettings
+
+        kw = {"initializer": args.fg_init, "robust": args.robust}  # None = keep
+        est_settings = EstimatorSettings().with_overrides(**(log.config.params.get("estimator_defaults") or {})).with_overrides(**kw)
+    show = not args.no_progress and sys.stderr.isatty()
+
+    def on_method(name: str) -> None:
+        if show:
+            print(f"compare: running {name} ...", file=sys.stderr, flush=True)
+
+    comparison = compare_run(log, methods, landmarks=args.landmarks, estimates=estimates, dt_s=args.dt,
+                             estimator_settings=est_settings, on_method=on_method)
+    paths = write_report(comparison, args.report)
+    print(markdown_table(comparison.summary()))
+    for r in comparison.results.values():
+        if r.status != "ok":
+            print(f"{r.name} {r.status}: {r.message}")
+    print(f"report: {paths['report']} (summary {paths['summary']}, figures in {paths['report'].parent})")
+    return 0

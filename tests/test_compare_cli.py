@@ -1,0 +1,72 @@
+"""Smoke tests of ``swarm-fg ukf``, ``swarm-fg compare`` and ``swarm-fg demo`` on small runs."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from swarm_fg.cli.main import main
+from swarm_fg.io.log import read_log, write_log
+
+pytest.importorskip("swarm_fg.sim")
+from swarm_fg.sim import SimSettings, simulate  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def run_path(tmp_path_factory):
+    sim = simulate(SimSettings("flock", 3, 12.0, seed=4))
+    path = tmp_path_factory.mktemp("cli") / "run.mcap"
+    write_log(path, sim.config, sim.events)
+    return path
+
+
+@pytest.fixture(scope="module")
+def est_path(run_path):
+    out = run_path.parent / "est.mcap"
+    assert main(["ukf", str(run_path), "--out", str(out), "--no-progress"]) == 0
+    return out
+
+
+def test_ukf_writes_causal_estimates(run_path, est_path):
+    log = read_log(est_path)
+    assert list(log.estimates) == ["ukf"]
+    assert {e.robot for e in log.estimates["ukf"]} == set(read_log(run_path).config.robot_ids)
+    assert all(len(e.cov) == 9 for e in log.estimates["ukf"])
+    ts = sorted({e.t for e in log.estimates["ukf"]})
+    assert ts[-1] - ts[0] > 9.0 and max(b - a for a, b in zip(ts, ts[1:])) <= 0.1 + 1e-6
+
+
+def test_compare_scores_methods_and_ready_made_estimates(run_path, est_path, tmp_path, capsys):
+    from swarm_fg.estimate import SwarmEstimate
+    from swarm_fg.metrics import evaluate
+
+    rep = tmp_path / "rep"
+    assert main(["compare", str(run_path), "--methods", "direct", "--estimates", str(est_path), "--report", str(rep), "--no-progress"]) == 0
+    s = json.loads((rep / "summary.json").read_text())
+    assert set(s["methods"]) == {"direct", "ukf"}
+    # the ready-made estimate is scored exactly like any other
+    run = read_log(run_path)
+    m = evaluate(SwarmEstimate.from_pose_events("ukf", read_log(est_path).estimates["ukf"]), run.ground_truth)
+    assert s["methods"]["ukf"]["mean_position_error_m"] == pytest.approx(m.mean_position_error_m, rel=1e-9)
+    assert s["methods"]["ukf"]["status"] == "ok" and s["methods"]["ukf"]["mean_position_error_m"] < 0.2
+    out = capsys.readouterr().out
+    assert "| ukf | ok |" in out and "report.md" in out
+    assert (rep / "report.md").exists() and (rep / "error_vs_time.png").exists()
+
+
+def test_compare_bad_input_is_one_line_error(run_path, tmp_path, capsys):
+    assert main(["compare", str(run_path), "--methods", "ukf,kalman", "--report", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "kalman" in err
+    assert main(["compare", str(run_path), "--landmarks", "--methods", "direct", "--report", str(tmp_path / "r")]) == 2
+
+
+def test_demo_runs_end_to_end(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--robots", "3", "--duration", "12", "--methods", "ukf,isam2,direct", "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "| isam2 | ok |" in text and "figures:" in text
+    s = json.loads((out / "report" / "summary.json").read_text())
+    assert s["scenario"] == "flock" and set(s["methods"]) == {"ukf", "isam2", "direct"}
+    assert (out / "run.mcap").exists() and (out / "report" / "trajectories.png").exists()

@@ -1,0 +1,107 @@
+"""The comparison on a short simulated log: every method scored, thresholds, failures shown."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from swarm_fg.compare import METHODS, compare_run, detection_census, estimate_direct_rounds, parse_methods
+from swarm_fg.errors import InputError
+from swarm_fg.estimate import RobotTrajectory, SwarmEstimate
+from swarm_fg.io.log import RunLog, read_log, write_log
+
+pytest.importorskip("swarm_fg.sim")
+from swarm_fg.sim import SimSettings, simulate  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def short_log(tmp_path_factory) -> RunLog:
+    sim = simulate(SimSettings("flock", 4, 30.0, seed=2))
+    path = tmp_path_factory.mktemp("cmp") / "run.mcap"
+    write_log(path, sim.config, sim.events)
+    return read_log(path)
+
+
+@pytest.fixture(scope="module")
+def comparison(short_log):
+    return compare_run(short_log, METHODS)
+
+
+def test_every_method_is_scored_below_thresholds(comparison):
+    s = comparison.summary()
+    assert list(s["methods"]) == list(METHODS) and s["mode"] == "relative"
+    for name, d in s["methods"].items():
+        assert d["status"] == "ok", (name, d["message"])
+        for key in ("mean_position_error_m", "rmse_position_error_m", "p95_position_error_m", "mean_heading_error_rad", "runtime_s"):
+            assert d[key] is not None and d[key] >= 0.0, (name, key)
+        assert d["rmse_position_error_m"] >= d["mean_position_error_m"]
+        assert "mean_absolute_position_error_m" not in d
+    m = s["methods"]
+    assert m["isam2"]["mean_position_error_m"] < 0.08
+    assert m["batch"]["mean_position_error_m"] < 0.06
+    assert m["ukf"]["mean_position_error_m"] < 0.2
+    assert m["direct"]["mean_position_error_m"] < 0.12
+    assert m["batch"]["mean_position_error_m"] < m["ukf"]["mean_position_error_m"]
+    assert m["direct"]["nees_mean"] is None  # direct estimation gives no covariance
+    assert 0.2 < m["batch"]["nees_mean"] < 6.0
+    assert s["initialisation"]["status"] == "ok"
+    assert s["detections"]["self"] > 0 and s["detections"]["robot_to_robot"] > 0
+    json.dumps(s)  # JSON-able as written
+
+
+def test_failed_and_diverged_methods_are_shown_not_hidden(short_log, monkeypatch):
+    import swarm_fg.solvers as solvers
+
+    def broken(run, settings=None):
+        raise RuntimeError("Indeterminant linear system detected")
+
+    monkeypatch.setattr(solvers, "estimate_batch", broken)
+    truth_t = np.array([g.t for g in short_log.ground_truth if g.robot == short_log.config.robot_ids[0]])
+    wild = {rid: RobotTrajectory(rid, truth_t, np.column_stack([np.random.default_rng(rid).normal(0, 5, (len(truth_t), 2)), np.zeros(len(truth_t))]))
+            for rid in short_log.config.robot_ids}
+    c = compare_run(short_log, ("batch", "direct"), estimates={"wild": SwarmEstimate("wild", wild)})
+    assert c.results["batch"].status == "failed" and "Indeterminant" in c.results["batch"].message
+    assert c.results["wild"].status == "diverged" and "p95" in c.results["wild"].message
+    assert c.results["direct"].status == "ok"
+    s = c.summary()
+    assert s["methods"]["batch"]["mean_position_error_m"] is None
+
+
+def test_direct_rounds_are_dated_at_round_ends(short_log):
+    est = estimate_direct_rounds(short_log)
+    assert est.info["rounds"] >= 25 and est.info["ok"] >= 0.8 * est.info["rounds"]
+    t = next(iter(est.trajectories.values())).t
+    assert np.all(np.diff(t) > 0.9 * est.info["round_s"] - 1e-9)
+
+
+def test_inputs_are_checked(short_log):
+    with pytest.raises(InputError):
+        parse_methods("ukf,kalman")
+    assert parse_methods(" ukf , batch ") == ("ukf", "batch")
+    with pytest.raises(InputError):
+        compare_run(short_log, ("ukf",), landmarks=True)  # no anchors in this run
+    with pytest.raises(InputError):
+        compare_run(RunLog(short_log.config, short_log.odometry, short_log.scans, []), ("direct",))
+    census = detection_census(short_log, use_landmarks=False)
+    assert census["total"] == sum(len(s.detections) for s in short_log.scans)
+    assert census["total"] == sum(v for k, v in census.items() if k != "total")
+
+
+def test_report_files_and_table(comparison, tmp_path):
+    from swarm_fg.viz.report import FIGURES, markdown_table, write_report
+
+    paths = write_report(comparison, tmp_path / "rep")
+    s = json.loads(paths["summary"].read_text())
+    assert set(s["methods"]) == set(METHODS)
+    for f in FIGURES:
+        assert (tmp_path / "rep" / f).stat().st_size > 5000
+    md = paths["report"].read_text()
+    assert "| ukf | ok |" in md and "error_vs_time.png" in md
+    table = markdown_table(s)
+    assert table.count("\n") == 1 + len(METHODS)
+    ukf = s["methods"]["ukf"]["mean_position_error_m"]
+    assert f"{ukf:.3f}" in table
+    assert math.isfinite(ukf)
