@@ -1,0 +1,115 @@
+"""Live iSAM2 update latency vs swarm size, full smoother vs fixed lag, and memory growth.
+
+For each swarm size (default 5, 20, 100, 200 robots; the simulator's 1 m sensing range, so
+large swarms see only their neighbours) a simulated ``flock`` run is replayed through the live
+tracker twice, full smoother and fixed lag, each case in its own process (so peak memory is the
+case's own). Per keyframe update: median, p95 and max latency; per case: CPU time, factors,
+resident memory at the end. ``--long S`` adds a long small-swarm run to show memory growth with
+and without the fixed lag (issue 10).
+
+Writes ``benchmarks/results/live.json`` and ``live.md``.
+
+    python benchmarks/bench_live.py [--sizes 5 20 100 200] [--duration 30] [--lag 5] [--long 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        pages = int(f.read().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def one_case(robots: int, duration_s: float, lag: float | None, seed: int) -> dict:
+    """Simulate and replay one case in this process; returns its figures."""
+    import numpy as np
+
+    from swarm_fg.events import Odometry, Scan
+    from swarm_fg.pipeline import LiveTracker
+    from swarm_fg.sim import SimSettings, simulate
+    from swarm_fg.solvers import EstimatorSettings
+
+    res = simulate(SimSettings("flock", robots, duration_s, seed=seed))
+    events = [e for e in res.events if isinstance(e, (Odometry, Scan))]
+    rss0 = _rss_mb()
+    settings = EstimatorSettings(fixed_lag_s=lag, live_covariance=False)
+    tracker = LiveTracker(res.config, settings)
+    c0, w0 = time.process_time(), time.perf_counter()
+    for e in events:
+        tracker.feed(e)
+    est = tracker.finish()
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    lat = np.array(est.info["latency_s"]) * 1e3
+    lat_cpu = np.array(est.info["latency_cpu_s"]) * 1e3
+    return {
+        "robots": robots, "duration_s": duration_s, "mode": "full" if lag is None else f"lag {lag:g} s",
+        "updates": int(len(lat)), "latency_median_ms": float(np.median(lat)) if len(lat) else None,
+        "latency_p95_ms": float(np.percentile(lat, 95)) if len(lat) else None,
+        "latency_max_ms": float(lat.max()) if len(lat) else None,
+        "cpu_latency_median_ms": float(np.median(lat_cpu)) if len(lat) else None,
+        "cpu_latency_p95_ms": float(np.percentile(lat_cpu, 95)) if len(lat) else None,
+        "cpu_latency_max_ms": float(lat_cpu.max()) if len(lat) else None,
+        "cpu_s": cpu, "wall_s": wall, "factors_added": tracker.factors_added, "factors_held": tracker.factor_count,
+        "robots_estimated": len(est.trajectories), "rss_growth_mb": _rss_mb() - rss0,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[5, 20, 100, 200])
+    ap.add_argument("--duration", type=float, default=30.0, help="simulated seconds per case")
+    ap.add_argument("--lag", type=float, default=5.0, help="fixed-lag window, s")
+    ap.add_argument("--long", type=float, default=0.0, help="also a 5-robot run this long (memory growth), s")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
+    ap.add_argument("--one", nargs=3, metavar=("ROBOTS", "DURATION", "LAG"), help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.one:
+        n, d, lag = int(args.one[0]), float(args.one[1]), None if args.one[2] == "none" else float(args.one[2])
+        print(json.dumps(one_case(n, d, lag, args.seed)))
+        return
+    cases = [(n, args.duration, lag) for n in args.sizes for lag in (None, args.lag)]
+    if args.long > 0:
+        cases += [(5, args.long, None), (5, args.long, args.lag)]
+    rows = []
+    for n, d, lag in cases:
+        cmd = [sys.executable, __file__, "--seed", str(args.seed), "--one", str(n), str(d), "none" if lag is None else str(lag)]
+        out = subprocess.run(cmd, capture_output=True, text=True)
+        if out.returncode != 0:
+            rows.append({"robots": n, "duration_s": d, "mode": "full" if lag is None else f"lag {lag:g} s",
+                         "error": out.stderr.strip().splitlines()[-1] if out.stderr.strip() else "failed"})
+        else:
+            rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        print(rows[-1], flush=True)
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "live.json").write_text(json.dumps({"cases": rows, "cpu_count": os.cpu_count()}, indent=2))
+    lines = ["Latency per keyframe update: wall clock, and CPU time of the process (on a shared machine the wall",
+             "clock includes waiting for a core).", "",
+             "| robots | sim s | mode | updates | median ms | p95 ms | max ms | CPU median/p95/max ms | CPU s | factors held/added | RSS growth MB |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | error: {r['error']} | | | | | | | |")
+            continue
+        lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | {r['updates']} | {r['latency_median_ms']:.1f} | "
+                     f"{r['latency_p95_ms']:.1f} | {r['latency_max_ms']:.1f} | {r['cpu_latency_median_ms']:.1f}/"
+                     f"{r['cpu_latency_p95_ms']:.1f}/{r['cpu_latency_max_ms']:.1f} | {r['cpu_s']:.1f} | "
+                     f"{r['factors_held']}/{r['factors_added']} | {r['rss_growth_mb']:.1f} |")
+    (out_dir / "live.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

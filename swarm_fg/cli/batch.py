@@ -1,0 +1,140 @@
+"""``swarm-fg batch RUN.mcap --out EST.mcap``: re-optimise a whole recorded run with
+Levenberg-Marquardt over every odometry and range/bearing factor, with marginal covariances.
+
+The output log holds the run's configuration and the estimate on ``/estimates/batch``;
+``--csv DIR`` and ``--tum DIR`` also export it (TUM: one file per robot, readable by evo).
+Estimator settings: the paper's defaults, then the run's own ``estimator_defaults`` (an MRCLAM
+import stores its camera model there), then a TOML file (``--settings``, table ``[estimator]``
+or top level, field names of ``swarm_fg.solvers.EstimatorSettings``), then the flags below.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["register", "run", "add_estimator_arguments", "estimator_settings"]
+
+
+def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
+    """Add the estimator-settings flags shared by ``batch`` and ``track``."""
+    g = p.add_argument_group("estimator settings (defaults from the paper)")
+    g.add_argument("--settings", metavar="FILE.toml", default=None,
+                   help="estimator settings file (TOML; flags given here override it)")
+    g.add_argument("--sigma-range", type=float, default=None, metavar="M",
+                   help="1-sigma range noise in metres (default: 0.15)")
+    g.add_argument("--sigma-bearing", type=float, default=None, metavar="RAD",
+                   help="1-sigma bearing noise in radians (default: 0.15)")
+    g.add_argument("--robust", choices=("huber", "cauchy", "none"), default=None,
+                   help="robust kernel on range/bearing factors (default: huber)")
+    g.add_argument("--huber-k", type=float, default=None, metavar="K",
+                   help="robust kernel threshold in sigmas (default: 1.345)")
+    g.add_argument("--keyframe-interval", type=float, default=None, metavar="S",
+                   help="seconds between keyframes / live updates (default: 1.0)")
+    g.add_argument("--timing", choices=("per_detection", "snap"), default=None,
+                   help="evaluate each detection at its own sample time or at the scan's arrival (default: per_detection)")
+    g.add_argument("--no-landmarks", action="store_true",
+                   help="ignore the run's landmarks/anchors (relative mode)")
+
+
+def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = None, **extra):
+    """EstimatorSettings: defaults, then the run's own ``params["estimator_defaults"]`` (e.g. the
+    MRCLAM camera model), then ``--settings``, then the flags; ConfigError on bad values."""
+    import tomllib
+
+    from ..errors import ConfigError, InputError
+    from ..solvers import EstimatorSettings
+
+    base = EstimatorSettings()
+    if run_defaults:
+        base = base.with_overrides(**run_defaults)
+    if getattr(args, "settings", None):
+        try:
+            with open(args.settings, "rb") as f:
+                doc = tomllib.load(f)
+        except FileNotFoundError:
+            raise InputError(f"no such settings file: {args.settings}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{args.settings}: not valid TOML: {exc}") from None
+        table = doc.get("estimator", doc)
+        if not isinstance(table, dict):
+            raise ConfigError(f"{args.settings}: [estimator] must be a table")
+        base = base.with_overrides(**table)
+    overrides = dict(
+        sigma_range_m=args.sigma_range, sigma_bearing_rad=args.sigma_bearing, robust=args.robust,
+        huber_k=args.huber_k, keyframe_interval_s=args.keyframe_interval, timing=args.timing,
+        use_landmarks=False if args.no_landmarks else None,
+    )
+    overrides.update(extra)
+    return base.with_overrides(**overrides)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("batch", help="re-optimise a recorded run (batch Levenberg-Marquardt)", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("log", help="a swarm_fg run log (.mcap)")
+    p.add_argument("--out", required=True, metavar="EST.mcap", help="output log with the config and /estimates/batch")
+    p.add_argument("--csv", metavar="DIR", default=None, help="also write DIR/batch.csv (all robots)")
+    p.add_argument("--tum", metavar="DIR", default=None, help="also write DIR/batch_robot<id>.tum per robot (for evo)")
+    p.add_argument("--initializer", choices=("placement", "direct"), default=None,
+                   help="how the first robots are placed: one by one from detections, or all at once by "
+                        "the paper's direct estimation (default: placement)")
+    p.add_argument("--init", choices=("dead_reckoning", "live"), default=None,
+                   help="LM initial values: odometry-composed guesses, or the live iSAM2 result "
+                        "(safer on long real runs) (default: dead_reckoning)")
+    p.add_argument("--no-covariance", action="store_true", help="skip the marginal covariances (faster)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--self-calibrate", choices=("range", "odometry", "both"), default=None,
+                   help="estimate per-robot range scale and/or odometry (forward, angular) scale in the graph")
+    p.add_argument("--write-calibration", metavar="FILE.toml", default=None,
+                   help="write the run's calibration updated with the estimated scales (needs --self-calibrate)")
+    add_estimator_arguments(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..io.export import write_csv, write_tum
+    from ..io.log import LogWriter, read_log
+    from ..progress import progress
+    from ..solvers import estimate_batch
+
+    log = read_log(args.log)
+    settings = estimator_settings(args, log.config.params.get("estimator_defaults"), batch_init=args.init,
+                                  initializer=args.initializer,
+                                  batch_covariance=False if args.no_covariance else None,
+                                  self_calibrate_range=True if getattr(args, "self_calibrate", None) in ("range", "both") else None,
+                                  self_calibrate_odometry=True if getattr(args, "self_calibrate", None) in ("odometry", "both") else None)
+    if getattr(args, "write_calibration", None) and not getattr(args, "self_calibrate", None):
+        from ..errors import InputError
+
+        raise InputError("--write-calibration needs --self-calibrate range|odometry|both")
+    if not log.odometry:
+        from ..errors import InputError
+
+        raise InputError(f"{args.log} has no odometry: nothing to estimate")
+    n_events = len(log.odometry) + len(log.scans)
+    est = estimate_batch(log, settings, wrap_events=lambda it: progress(
+        it, total=n_events, desc="batch", enabled=not args.no_progress, unit="ev"))
+    with LogWriter(args.out, log.config) as w:
+        w.write_all(est.to_pose_events())
+    extra = []
+    if args.csv:
+        extra.append(str(write_csv(est, args.csv)))
+    if args.tum:
+        extra.append(f"{len(write_tum(est, args.tum))} TUM files in {args.tum}")
+    info = est.info
+    missing = info.get("robots_not_placed") or []
+    print(f"batch: {len(est.trajectories)} robots, {info.get('keyframes', 0)} keyframes, "
+          f"{info.get('factors_added', 0)} factors, {info.get('iterations', 0)} LM iterations, "
+          f"runtime {est.runtime_s:.2f} s -> {args.out}" + (f"; not placed: {missing}" if missing else ""))
+    if getattr(args, "write_calibration", None):
+        from ..calibration.files import save_calibration
+        from ..graph.selfcal import updated_calibration
+
+        path = save_calibration(args.write_calibration, updated_calibration(log.config, info, source=str(args.log)))
+        extra.append(f"calibration {path}")
+    for name in ("range_scale", "odometry_scale"):
+        if info.get(name):
+            print(f"  {name}: " + ", ".join(f"{rid}: " + "/".join(f"{x:.4f}" for x in v) for rid, v in sorted(info[name].items())))
+    for line in extra:
+        print(f"  wrote {line}")
+    return 0

@@ -1,0 +1,865 @@
+"""The causal factor-graph builder shared by the live (iSAM2) and batch (LM) solvers.
+
+Events go in in time order (:meth:`GraphBuilder.feed`); at every keyframe tick
+``T_k = t_origin + k * keyframe_interval_s`` the builder emits one :class:`GraphIncrement`: the
+new factors and new variables only (never a factor twice), which the live solver hands to iSAM2
+and the batch solver accumulates for Levenberg-Marquardt. Both solvers therefore optimise the
+very same factors.
+
+Model (see ``factors`` and ``odometry``):
+
+* a ``Pose2`` keyframe per robot at its first odometry time and then at every tick while its
+  odometry is live (last message no older than ``max_extrapolation_s``); consecutive keyframes
+  are joined by one ``BetweenFactorPose2`` of the exactly integrated zero-order-hold odometry
+  with its propagated covariance (inflated across an odometry gap), robust against slip;
+* each detection relates the observer's and the target's poses at the detection's own sample
+  time (``timing="per_detection"``) or at the scan's arrival time (``"snap"``), through
+  odometry offsets from their latest keyframes before that time;
+* gauge: with anchors (``RunConfig.landmarks`` and ``use_landmarks``) the landmark priors;
+  otherwise a prior on the first keyframe of a reference robot chosen when the first usable
+  robot-to-robot detection appears (the robot involved in most of them);
+* a robot enters the graph only once detections against robots/landmarks already in it place
+  it unambiguously (:mod:`placement`); until then its keyframes, odometry factors and
+  detections wait, and are all added when it joins (so the graph is never indeterminate);
+* new keyframes of robots in the graph are initialised as ``estimate(previous) * delta``.
+
+Self-detections, unidentified targets (``target is None``), unknown ids, landmark detections in
+relative mode, detections outside a robot's odometry span and (fixed-lag) detections of poses
+already marginalised are dropped and counted in :attr:`GraphBuilder.counts`.
+"""
+
+from __future__ import annotations
+
+import bisect
+import logging
+import math
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from .odometry import wrap as wrap_angle
+from ..events import Detection, Event, Odometry, RunConfig, Scan
+from ..solvers.settings import EstimatorSettings
+from .factors import (
+    MAX_KEYFRAMES_PER_ROBOT,
+    between_factor,
+    detection_pose_key,
+    known_point_range_bearing_factor,
+    landmark_key,
+    landmark_prior,
+    pose_key,
+    pose_prior,
+    range_bearing_factor,
+)
+from .odometry import OdometryNoiseParams, OdometryTrack, compose_delta, invert_delta
+from .placement import PlacementObservation, place_robot
+from . import selfcal as _selfcal
+
+__all__ = ["GraphBuilder", "GraphIncrement", "KeyframeRef"]
+
+log = logging.getLogger(__name__)
+
+_EPS_T = 1e-9
+
+
+@dataclass(frozen=True)
+class KeyframeRef:
+    """One keyframe: robot id, index, time (s) and gtsam key."""
+
+    robot: int
+    index: int
+    t: float
+    key: int
+
+
+@dataclass
+class GraphIncrement:
+    """What one tick adds: factors and variables never handed out before.
+
+    ``key_times``: keyframe time (s) of every variable in ``values`` and of landmarks refreshed
+    (fixed-lag timestamps); ``keyframes``: the keyframes created at this tick for robots in the
+    graph (their latest pose at ``t``); ``detections``: (observer, Detection) turned into factors,
+    with the index of each in ``factors``.
+    """
+
+    t: float
+    factors: gtsam.NonlinearFactorGraph = field(default_factory=gtsam.NonlinearFactorGraph)
+    values: gtsam.Values = field(default_factory=gtsam.Values)
+    key_times: dict[int, float] = field(default_factory=dict)
+    keyframes: list[KeyframeRef] = field(default_factory=list)
+    detections: list[tuple[int, Detection]] = field(default_factory=list)
+    detection_factor_index: list[int] = field(default_factory=list)
+    joined: list[int] = field(default_factory=list)
+
+    @property
+    def empty(self) -> bool:
+        """True when nothing was added."""
+        return self.factors.size() == 0 and self.values.size() == 0
+
+
+@dataclass
+class _Det:
+    t: float  # evaluation time (own sample time or scan arrival)
+    observer: int
+    target: int
+    is_landmark: bool
+    det: Detection
+
+
+@dataclass
+class _Robot:
+    rid: int
+    track: OdometryTrack
+    kf_t: list[float] = field(default_factory=list)
+    #: odometry factor data waiting for the robot to join: (index from, delta, cov)
+    chain: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)
+    connected: bool = False
+    first_in_graph: int = 0  # first keyframe index inserted (fixed-lag joins start late)
+    rejoin_from: int = 0  # after losing its chain (fixed lag), the robot rejoins from this keyframe
+    resume_t: float | None = None  # first odometry after a gap longer than max_extrapolation_s
+    last_attempt: tuple = ()  # what the last failed placement saw (not retried on the same data)
+    active: bool = False
+
+
+class GraphBuilder:
+    """Turns a time-ordered event stream into per-tick factor-graph increments (see module doc).
+
+    ``estimates`` maps gtsam keys of variables in the graph to their current estimates
+    ((3,) poses, (2,) landmark points); the solver refreshes it after each update with
+    :meth:`set_estimate`, the builder seeds it with initial values.
+    """
+
+    def __init__(self, config: RunConfig, settings: EstimatorSettings | None = None, live: bool = False) -> None:
+        self.config = config
+        self.settings = s = settings or EstimatorSettings()
+        #: anchors as constants (unary factors) rather than variables (see settings.landmark_model)
+        self.landmark_constant = s.landmark_model == "constant" or (s.landmark_model == "auto" and live)
+        self._noise = OdometryNoiseParams(
+            s.odom_sigma_per_sqrt_m, s.odom_sigma_rad_per_sqrt_rad, s.odom_sigma_rad_per_sqrt_m,
+            s.odom_sigma_per_sqrt_s_m, s.odom_sigma_floor_m, s.odom_sigma_floor_rad)
+        self.robots: dict[int, _Robot] = {}
+        self.landmarks = {lm.id: lm for lm in config.landmarks} if s.use_landmarks else {}
+        self._landmark_ids_all = {lm.id for lm in config.landmarks}
+        self._landmark_refresh: dict[int, float] = {}  # landmark id -> last timestamp given
+        self._known_robot_ids = set(config.robot_ids)
+        self.estimates: dict[int, np.ndarray] = {}
+        #: set by a fixed-lag solver: whether a key is still a variable (not marginalised)
+        self.key_exists = None
+        self._scans: list[Scan] = []
+        self._aux_cache: dict[tuple[int, int, float], int] = {}
+        self._aux_count = 0
+        self._aux_cache_limit = 4096
+        self._pending: list[_Det] = []
+        self._init_scans: list[Scan] = []
+        self.t_origin: float | None = None
+        self._tick_index = 0
+        self.t_last_event: float | None = None
+        self.t_last_tick: float | None = None
+        self.gauge_fixed = False
+        self.reference_robot: int | None = None
+        self.factors_added = 0
+        self.counts: dict[str, int] = {
+            "detections_total": 0, "used_robot": 0, "used_landmark": 0, "dropped_self": 0,
+            "dropped_ambiguous_identity": 0, "dropped_unknown_target": 0, "dropped_landmark_unused": 0,
+            "dropped_before_odometry": 0, "dropped_after_odometry": 0, "dropped_outside_lag": 0,
+            "dropped_stale_unconnected": 0, "odometry_gaps": 0,
+        }
+        #: self-calibration variables handed out (swarm_fg.graph.selfcal)
+        self.scale_keys: set[int] = set()
+        #: frequency-reuse data association (swarm_fg.graph.association), None = "given"
+        self.associator = None
+        if s.association != "given":
+            from .association import Associator
+
+            self.associator = Associator(s.association, s.sigma_range_m, s.sigma_bearing_rad, s.association_gate_chi2,
+                                         s.association_min_confidence, max_wait_s=s.placement_window_s)
+
+    # ------------------------------------------------------------------ intake
+    @property
+    def next_tick_time(self) -> float | None:
+        """Time of the next keyframe tick (s), None before the first sensor event."""
+        if self.t_origin is None:
+            return None
+        return self.t_origin + (self._tick_index + 1) * self.settings.keyframe_interval_s
+
+    def due_ticks(self, t: float) -> list[float]:
+        """Tick times <= ``t`` not yet processed (call :meth:`tick` for each before feeding an event at ``t``)."""
+        out = []
+        if self.t_origin is None:
+            return out
+        k = self._tick_index + 1
+        dt = self.settings.keyframe_interval_s
+        while self.t_origin + k * dt <= t + _EPS_T:
+            out.append(self.t_origin + k * dt)
+            k += 1
+        return out
+
+    def feed(self, event: Event) -> None:
+        """Take one event (Odometry and Scan are used; others ignored). Ticks must be run first."""
+        if isinstance(event, Odometry):
+            self._start(event.t)
+            r = self.robots.get(event.robot)
+            if r is None:
+                r = self.robots[event.robot] = _Robot(event.robot, OdometryTrack(event.robot, self._noise))
+            elif event.t > r.track.t_last + self.settings.max_extrapolation_s + _EPS_T:
+                r.resume_t = event.t
+            r.track.add(event.t, event.v_mps, event.omega_radps)
+        elif isinstance(event, Scan):
+            self._start(event.t)
+            self._scans.append(event)
+        else:
+            return
+        self.t_last_event = event.t if self.t_last_event is None else max(self.t_last_event, event.t)
+
+    def _start(self, t: float) -> None:
+        if self.t_origin is None:
+            self.t_origin = t
+
+    # ------------------------------------------------------------------ helpers
+    def _odom_valid(self, r: _Robot, t: float) -> str | None:
+        if not len(r.track) or t < r.track.t_first - _EPS_T:
+            return "dropped_before_odometry"
+        if t > r.track.t_last + self.settings.max_extrapolation_s + _EPS_T:
+            return "dropped_after_odometry"
+        return None
+
+    def _kf_before(self, r: _Robot, t: float) -> int:
+        return max(0, bisect.bisect_right(r.kf_t, t + _EPS_T) - 1)
+
+    def _lag_floor(self, t_now: float) -> float:
+        lag = self.settings.fixed_lag_s
+        if lag is None:
+            return -math.inf
+        return t_now - lag + self.settings.keyframe_interval_s
+
+    def _pose_at(self, r: _Robot, t: float) -> np.ndarray | None:
+        """Current estimate of robot r's pose at time t (from the keyframe before t), or None."""
+        j = self._kf_before(r, t)
+        est = self.estimates.get(pose_key(r.rid, j))
+        if est is None:
+            return None
+        d = r.track.delta(r.kf_t[j], t)
+        p = compose_delta(est, d)
+        return np.array([p[0], p[1], wrap_angle(p[2])])
+
+    def _sigmas(self, range_m: float) -> tuple[float, float]:
+        s = self.settings
+        return s.sigma_range_m + s.sigma_range_per_m * max(range_m, 0.0), s.sigma_bearing_rad
+
+    # ------------------------------------------------------------------ tick
+    def tick(self, t: float) -> GraphIncrement:
+        """Create keyframes at ``t``, turn waiting scans into factors, place joining robots."""
+        inc = GraphIncrement(t=t)
+        self.t_last_tick = t
+        if self.t_origin is not None and t > self.t_origin:
+            self._tick_index = max(self._tick_index, int(math.floor((t - self.t_origin) / self.settings.keyframe_interval_s + 1e-9)))
+        self._make_keyframes(t, inc)
+        self._take_scans(t)
+        if not self.gauge_fixed:
+            if self.associator is not None:
+                # every candidate of a shared bin counts for choosing the reference robot
+                n0 = len(self._pending)
+                self._pending.extend(_Det(it.t, it.observer, c, False, it.det)
+                                     for it in self.associator.pending for c in it.candidates)
+                try:
+                    self._fix_gauge(t, inc)
+                finally:
+                    del self._pending[n0:]
+            else:
+                self._fix_gauge(t, inc)
+        if self.gauge_fixed:
+            if self.associator is not None:
+                self._place_with_hypotheses(t, inc)
+                self._resolve_ambiguous(t, inc)
+            else:
+                self._place_robots(t, inc)
+            self._add_ready_detections(t, inc)
+        self._prune(t)
+        self.factors_added += inc.factors.size()
+        return inc
+
+    def finish_tick(self) -> GraphIncrement | None:
+        """A last tick at the latest event time when it is past the last tick (end of the run)."""
+        if self.t_last_event is None:
+            return None
+        if self.t_last_tick is not None and self.t_last_event <= self.t_last_tick + _EPS_T:
+            return None
+        return self.tick(self.t_last_event)
+
+    def _make_keyframes(self, t: float, inc: GraphIncrement) -> None:
+        s = self.settings
+        for r in self.robots.values():
+            if not len(r.track) or r.track.t_first > t + _EPS_T:
+                continue
+            live = t <= r.track.t_last + s.max_extrapolation_s + _EPS_T
+            if not r.kf_t:
+                self._new_keyframe(r, r.track.t_first, inc, gap=False)
+                r.active = True
+            if live and not r.active and r.resume_t is not None and r.kf_t[-1] + _EPS_T < r.resume_t < t - _EPS_T:
+                # back after a gap: a keyframe where its odometry resumed
+                self._new_keyframe(r, r.resume_t, inc, gap=True)
+                r.active = True
+            if live and t > r.kf_t[-1] + _EPS_T:
+                self._new_keyframe(r, t, inc, gap=not r.active)
+            r.active = live
+
+    def _new_keyframe(self, r: _Robot, t: float, inc: GraphIncrement, gap: bool) -> None:
+        k = len(r.kf_t)
+        if k >= MAX_KEYFRAMES_PER_ROBOT:
+            raise OverflowError(f"robot {r.rid}: too many keyframes")
+        r.kf_t.append(t)
+        if k == 0:
+            return
+        t0 = r.kf_t[k - 1]
+        delta, cov, _, _ = r.track.delta_with_cov(t0, t)
+        if gap:
+            self.counts["odometry_gaps"] += 1
+            dt = t - t0
+            cov = cov + np.diag([(self.settings.gap_sigma_m_per_s * dt) ** 2] * 2 + [(self.settings.gap_sigma_rad_per_s * dt) ** 2])
+        if r.connected and t0 < self._lag_floor(t) - _EPS_T:
+            # its previous keyframe is marginalised: the robot has to join again
+            log.info("robot %d back after %.1f s: joins again", r.rid, t - t0)
+            r.connected = False
+            r.chain.clear()
+            r.rejoin_from = k
+            return
+        if r.connected:
+            self._insert_between(r, k - 1, delta, cov, inc)
+            prev = self.estimates[pose_key(r.rid, k - 1)]
+            p = compose_delta(prev, delta)
+            self._insert_pose(r, k, np.array([p[0], p[1], wrap_angle(p[2])]), inc)
+            inc.keyframes.append(KeyframeRef(r.rid, k, t, pose_key(r.rid, k)))
+        else:
+            r.chain.append((k - 1, delta, cov))
+
+    def _insert_between(self, r: _Robot, k0: int, delta: np.ndarray, cov: np.ndarray, inc: GraphIncrement) -> None:
+        s = self.settings
+        if s.self_calibrate_odometry:
+            skey = _selfcal.ensure_scale_variable(self.scale_keys, _selfcal.odometry_scale_key(r.rid), 2,
+                                                  s.odometry_scale_prior_sigma, r.kf_t[k0 + 1], inc, self.key_exists)
+            d0, jac = _selfcal.odometry_scale_jacobian(r.track, r.kf_t[k0], r.kf_t[k0 + 1])
+            inc.factors.push_back(_selfcal.scaled_between_factor(pose_key(r.rid, k0), pose_key(r.rid, k0 + 1), skey,
+                                                                 d0, jac, cov, s.odom_robust, s.odom_huber_k))
+            return
+        inc.factors.push_back(between_factor(pose_key(r.rid, k0), pose_key(r.rid, k0 + 1), delta, cov, s.odom_robust, s.odom_huber_k))
+
+    def _insert_pose(self, r: _Robot, k: int, pose: np.ndarray, inc: GraphIncrement) -> None:
+        key = pose_key(r.rid, k)
+        inc.values.insert(key, gtsam.Pose2(float(pose[0]), float(pose[1]), float(pose[2])))
+        inc.key_times[key] = r.kf_t[k]
+        self.estimates[key] = np.asarray(pose, dtype=float)
+
+    def _take_scans(self, t: float) -> None:
+        keep: list[Scan] = []
+        for scan in self._scans:
+            if scan.t > t + _EPS_T:
+                keep.append(scan)
+                continue
+            if not self.gauge_fixed and self.settings.initializer == "direct":
+                self._init_scans.append(scan)
+            if self.associator is not None:
+                self.associator.note_scan(scan.robot, scan.t)
+            for d in scan.detections:
+                self._classify(scan, d)
+        self._scans = keep
+
+    def _classify(self, scan: Scan, d: Detection) -> None:
+        c = self.counts
+        c["detections_total"] += 1
+        if d.target is None:
+            if self.associator is not None and d.bin is not None and self._queue_ambiguous(scan, d):
+                return
+            c["dropped_ambiguous_identity"] += 1
+            return
+        if d.target == scan.robot:
+            c["dropped_self"] += 1
+            return
+        is_lm = d.target in self._landmark_ids_all
+        if is_lm and d.target not in self.landmarks:
+            c["dropped_landmark_unused"] += 1
+            return
+        if not is_lm and d.target not in self._known_robot_ids and d.target not in self.robots:
+            c["dropped_unknown_target"] += 1
+            return
+        t_eval = d.t if self.settings.timing == "per_detection" else scan.t
+        obs = self.robots.get(scan.robot)
+        if obs is None:
+            c["dropped_before_odometry"] += 1
+            return
+        why = self._odom_valid(obs, t_eval)
+        if why is None and not is_lm:
+            tgt = self.robots.get(d.target)
+            why = "dropped_before_odometry" if tgt is None else self._odom_valid(tgt, t_eval)
+        if why is not None:
+            c[why] += 1
+            return
+        self._pending.append(_Det(t_eval, scan.robot, d.target, is_lm, d))
+
+    # ------------------------------------------------------------------ gauge and joining
+    def _fix_gauge(self, t: float, inc: GraphIncrement) -> None:
+        if self.landmarks:
+            self.gauge_fixed = True  # anchors' priors fix it; robots join against them
+            return
+        if self.settings.initializer == "direct" and self._direct_init(t, inc):
+            return
+        # the reference robot: one that both sees and is seen (so that its neighbours can be fully
+        # placed against it), then the one involved in most detections
+        seen: dict[int, int] = {}
+        sees: dict[int, int] = {}
+        for p in self._pending:
+            if not p.is_landmark:
+                sees[p.observer] = sees.get(p.observer, 0) + 1
+                seen[p.target] = seen.get(p.target, 0) + 1
+        ids = set(seen) | set(sees)
+        if not ids:
+            return
+        if not any(min(seen.get(r, 0), sees.get(r, 0)) for r in ids):
+            # nobody both sees and is seen yet: wait a while for a better reference robot
+            t_first = min(p.t for p in self._pending if not p.is_landmark)
+            if t - t_first < self.settings.placement_window_s:
+                return
+        ref = min(ids, key=lambda rid: (-min(seen.get(rid, 0), sees.get(rid, 0)), -(seen.get(rid, 0) + sees.get(rid, 0)), rid))
+        r = self.robots[ref]
+        self.reference_robot = ref
+        self.gauge_fixed = True
+        k0 = self._first_insertable(r, t)
+        origin = np.zeros(3)
+        inc.factors.push_back(pose_prior(pose_key(ref, k0), origin, self.settings.gauge_sigma_m, self.settings.gauge_sigma_rad))
+        self._connect(r, k0, origin, inc, t)
+        log.info("gauge: robot %d's keyframe %d at (0, 0, 0)", ref, k0)
+
+    def _direct_init(self, t: float, inc: GraphIncrement) -> bool:
+        """Place the first robots all at once with the direct estimator (swarm_fg.init)."""
+        from ..errors import SwarmFGError
+        from ..init import initialize_from_scans
+
+        if not self._init_scans:
+            return False
+        try:
+            t_ref, res = initialize_from_scans(self.config, self._init_scans, max_window_s=self.settings.placement_window_s)
+        except SwarmFGError as exc:
+            log.debug("direct initialisation not possible yet: %s", exc)
+            return False
+        placed = {}
+        for rid, pose in res.poses.items():
+            r = self.robots.get(rid)
+            if rid in res.unconstrained or r is None or not r.kf_t or self._odom_valid(r, t_ref) is not None:
+                continue
+            placed[rid] = (r, np.asarray(pose, dtype=float))
+        if res.status == "failed" or len(placed) < 2:
+            return False
+        ref = min(placed)
+        self.reference_robot = ref
+        self.gauge_fixed = True
+        for rid in sorted(placed):
+            r, pose_ref = placed[rid]
+            k0 = self._first_insertable(r, t)
+            p0 = compose_delta(pose_ref, r.track.delta(t_ref, r.kf_t[k0]))
+            pose0 = np.array([p0[0], p0[1], wrap_angle(p0[2])])
+            if rid == ref:
+                inc.factors.push_back(pose_prior(pose_key(rid, k0), pose0, self.settings.gauge_sigma_m, self.settings.gauge_sigma_rad))
+            self._connect(r, k0, pose0, inc, t)
+        log.info("direct initialisation at t_ref=%.2f: robots %s (status %s)", t_ref, sorted(placed), res.status)
+        self._init_scans = []
+        return True
+
+    def _first_insertable(self, r: _Robot, t: float) -> int:
+        floor = self._lag_floor(t)
+        return min(len(r.kf_t) - 1, max(0, bisect.bisect_left(r.kf_t, floor - _EPS_T)))
+
+    def _connect(self, r: _Robot, k_start: int, pose_start: np.ndarray, inc: GraphIncrement, t: float) -> None:
+        """Insert robot r's keyframes from k_start on (pose_start at k_start), with their odometry."""
+        r.connected = True
+        r.first_in_graph = k_start
+        self._insert_pose(r, k_start, pose_start, inc)
+        pose = pose_start
+        for k0, delta, cov in r.chain:
+            if k0 < k_start:
+                continue
+            self._insert_between(r, k0, delta, cov, inc)
+            p = compose_delta(pose, delta)
+            pose = np.array([p[0], p[1], wrap_angle(p[2])])
+            self._insert_pose(r, k0 + 1, pose, inc)
+        r.chain.clear()
+        last = len(r.kf_t) - 1
+        inc.keyframes.append(KeyframeRef(r.rid, last, r.kf_t[last], pose_key(r.rid, last)))
+        inc.joined.append(r.rid)
+
+    def _known_entity(self, p: _Det, other: int, other_is_lm: bool) -> np.ndarray | None:
+        if other_is_lm:
+            lm = self.landmarks[other]
+            return np.array([lm.x_m, lm.y_m])
+        ro = self.robots[other]
+        j = self._kf_before(ro, p.t)
+        if not ro.connected or j < ro.first_in_graph or ro.kf_t[j] < self._lag_floor(self.t_last_tick) - _EPS_T:
+            return None
+        return self._pose_at(ro, p.t)
+
+    def _place_robots(self, t: float, inc: GraphIncrement) -> None:
+        s = self.settings
+        t_min = t - s.placement_window_s
+        progress = True
+        while progress:
+            progress = False
+            for r in self.robots.values():
+                if r.connected or not r.kf_t or not r.active:
+                    continue
+                obs: list[PlacementObservation] = []
+                obs_times: list[float] = []
+                t_ref = r.kf_t[-1]
+                k_start = max(self._first_insertable(r, t), r.rejoin_from)
+                for p in self._pending:
+                    if p.t < t_min or (p.observer != r.rid and p.target != r.rid):
+                        continue
+                    if self._kf_before(r, p.t) < k_start:
+                        continue  # would not become a factor (keyframe not inserted)
+                    if p.observer == r.rid:
+                        known = self._known_entity(p, p.target, p.is_landmark)
+                        if known is None:
+                            continue
+                        kind, known = "sees", known[:2]
+                    else:
+                        known = self._known_entity(p, p.observer, False)
+                        if known is None:
+                            continue
+                        kind = "seen_by"
+                    sr, sb = self._sigmas(p.det.range_m)
+                    off = np.array(r.track.delta(t_ref, p.t))
+                    obs_times.append(p.t)
+                    obs.append(PlacementObservation(kind, known, off, p.det.range_m, p.det.bearing_rad, sr, sb))
+                if len(obs) < s.placement_min_detections:
+                    continue
+                signature = (len(obs), max(o_t for o_t in obs_times))
+                if signature == r.last_attempt:
+                    continue
+                r.last_attempt = signature
+                res = place_robot(obs, s.huber_k, s.placement_max_sigma_m, s.placement_max_sigma_rad, s.placement_min_detections)
+                if not res.ok:
+                    log.debug("t=%.2f robot %d not placed yet: %s", t, r.rid, res.reason)
+                    continue
+                k_last = len(r.kf_t) - 1
+                pose = res.pose
+                # walk back from the reference keyframe to k_start through the waiting odometry
+                deltas = {k0: d for k0, d, _ in r.chain}
+                for k in range(k_last - 1, k_start - 1, -1):
+                    p2 = compose_delta(pose, invert_delta(deltas[k]))
+                    pose = np.array([p2[0], p2[1], wrap_angle(p2[2])])
+                self._connect(r, k_start, pose, inc, t)
+                log.info("t=%.2f robot %d joined from %d detections", t, r.rid, len(obs))
+                progress = True
+
+    def _add_ready_detections(self, t: float, inc: GraphIncrement) -> None:
+        s = self.settings
+        floor = self._lag_floor(t)
+        keep: list[_Det] = []
+        for p in self._pending:
+            ro = self.robots[p.observer]
+            if not ro.connected or (not p.is_landmark and not self.robots[p.target].connected):
+                keep.append(p)
+                continue
+            ja = self._kf_before(ro, p.t)
+            if ja < ro.first_in_graph or ro.kf_t[ja] < floor - _EPS_T:
+                self.counts["dropped_outside_lag"] += 1
+                continue
+            rt = jb = None
+            if not p.is_landmark:
+                rt = self.robots[p.target]
+                jb = self._kf_before(rt, p.t)
+                if jb < rt.first_in_graph or rt.kf_t[jb] < floor - _EPS_T:
+                    self.counts["dropped_outside_lag"] += 1
+                    continue
+            sr, sb = self._sigmas(p.det.range_m)
+            if p.is_landmark and self.landmark_constant:
+                lm = self.landmarks[p.target]
+                sl = max(lm.sigma_m, s.landmark_sigma_floor_m)
+                d_a = np.array(ro.track.delta(ro.kf_t[ja], p.t))
+                f = known_point_range_bearing_factor(
+                    pose_key(ro.rid, ja), d_a, np.array([lm.x_m, lm.y_m]), p.det.range_m, p.det.bearing_rad,
+                    math.hypot(sr, sl), math.hypot(sb, sl / max(p.det.range_m, 0.1)), s.robust, s.huber_k)
+                self.counts["used_landmark"] += 1
+                inc.detection_factor_index.append(inc.factors.size())
+                inc.factors.push_back(f)
+                inc.detections.append((p.observer, p.det))
+                continue
+            tkey = self._ensure_landmark(p.target, t, inc) if p.is_landmark else None
+            if s.detection_factor == "custom":
+                d_a = np.array(ro.track.delta(ro.kf_t[ja], p.t))
+                d_b = None if rt is None else np.array(rt.track.delta(rt.kf_t[jb], p.t))
+                f = range_bearing_factor(pose_key(ro.rid, ja), tkey if rt is None else pose_key(rt.rid, jb), d_a, d_b,
+                                         p.det.range_m, p.det.bearing_rad, sr, sb, s.robust, s.huber_k,
+                                         is_landmark=rt is None)
+            else:
+                okey = self._pose_var_at(ro, ja, p.t, inc)
+                if rt is not None:
+                    tkey = self._pose_var_at(rt, jb, p.t, inc)
+                if s.self_calibrate_range:
+                    skey = _selfcal.ensure_scale_variable(self.scale_keys, _selfcal.range_scale_key(ro.rid), 1,
+                                                          s.range_scale_prior_sigma, t, inc, self.key_exists)
+                    f = _selfcal.scaled_range_bearing_factor(okey, tkey, skey, p.det.range_m, p.det.bearing_rad,
+                                                             sr, sb, s.robust, s.huber_k, is_landmark=rt is None)
+                else:
+                    f = range_bearing_factor(okey, tkey, np.zeros(3), np.zeros(3), p.det.range_m, p.det.bearing_rad,
+                                             sr, sb, s.robust, s.huber_k, is_landmark=rt is None)
+            self.counts["used_landmark" if rt is None else "used_robot"] += 1
+            inc.detection_factor_index.append(inc.factors.size())
+            inc.factors.push_back(f)
+            inc.detections.append((p.observer, p.det))
+        self._pending = keep
+
+    def _pose_var_at(self, r: _Robot, j: int, t: float, inc: GraphIncrement) -> int:
+        """Key of a pose variable of robot r at time t: its keyframe j when t is the keyframe time,
+        else an auxiliary pose tied to keyframe j by the odometry offset (shared per robot and time)."""
+        t_kf = r.kf_t[j]
+        if abs(t - t_kf) <= _EPS_T:
+            return pose_key(r.rid, j)
+        ck = (r.rid, j, round(t, 9))
+        key = self._aux_cache.get(ck)
+        if key is not None:
+            return key
+        key = detection_pose_key(self._aux_count)
+        self._aux_count += 1
+        delta, cov, _, _ = r.track.delta_with_cov(t_kf, t)
+        kf_key = pose_key(r.rid, j)
+        inc.factors.push_back(between_factor(kf_key, key, delta, cov))
+        p = compose_delta(self.estimates[kf_key], delta)
+        pose = np.array([p[0], p[1], wrap_angle(p[2])])
+        inc.values.insert(key, gtsam.Pose2(float(pose[0]), float(pose[1]), float(pose[2])))
+        inc.key_times[key] = t_kf
+        self._aux_cache[ck] = key
+        return key
+
+    def _ensure_landmark(self, lid: int, t: float, inc: GraphIncrement) -> int:
+        key = landmark_key(lid)
+        alive = lid in self._landmark_refresh and (self.key_exists is None or self.key_exists(key))
+        if not alive and not inc.values.exists(key):
+            lm = self.landmarks[lid]
+            xy = np.array([lm.x_m, lm.y_m])
+            inc.values.insert(key, xy)
+            inc.factors.push_back(landmark_prior(key, xy, max(lm.sigma_m, self.settings.landmark_sigma_floor_m)))
+            self.estimates[key] = xy
+        inc.key_times[key] = t
+        self._landmark_refresh[lid] = t
+        return key
+
+    def _prune(self, t: float) -> None:
+        # waiting detections of robots that never join are kept for the placement window only
+        # in fixed-lag mode (older ones could not be added anyway); in full mode they are kept so
+        # a late joiner's history is complete
+        floor = self._lag_floor(t)
+        if len(self._aux_cache) > self._aux_cache_limit:
+            # an auxiliary pose is shared only by detections of the same robot and time, which
+            # arrive within a sweep or two; older entries are only dropped from this lookup
+            horizon = max(floor, t - 2.0 * self.settings.placement_window_s)
+            self._aux_cache = {k: v for k, v in self._aux_cache.items() if self.robots[k[0]].kf_t[k[1]] >= horizon}
+            self._aux_cache_limit = max(4096, 2 * len(self._aux_cache))
+        if self.settings.fixed_lag_s is None:
+            return
+        before = len(self._pending)
+        self._pending = [p for p in self._pending if p.t >= floor]
+        self.counts["dropped_stale_unconnected"] += before - len(self._pending)
+
+    # ------------------------------------------------------------------ frequency reuse
+    def _queue_ambiguous(self, scan: Scan, d: Detection) -> bool:
+        """Hand a detection of a shared bin to the associator; False if it cannot be used."""
+        from .association import AmbiguousDetection
+
+        t_eval = d.t if self.settings.timing == "per_detection" else scan.t
+        obs = self.robots.get(scan.robot)
+        if obs is None or self._odom_valid(obs, t_eval) is not None:
+            return False
+        cands = tuple(rid for rid in self.config.robots_on_bin(d.bin) if rid != scan.robot
+                      and rid in self.robots and self._odom_valid(self.robots[rid], t_eval) is None)
+        if not cands:
+            return False
+        if len(cands) == 1 and scan.robot not in self.config.robots_on_bin(d.bin):
+            # the only robot on this bin (and not the observer's own bin: no self-detection)
+            self._pending.append(_Det(t_eval, scan.robot, cands[0], False, d))
+            return True
+        self.associator.add(AmbiguousDetection(t_eval, scan.robot, cands, d))
+        return True
+
+    def _assoc_pose(self, rid: int, t: float) -> np.ndarray | None:
+        r = self.robots.get(rid)
+        if r is None or not r.connected:
+            return None
+        j = self._kf_before(r, t)
+        if j < r.first_in_graph or r.kf_t[j] < self._lag_floor(self.t_last_tick) - _EPS_T:
+            return None
+        return self._pose_at(r, t)
+
+    def _place_with_hypotheses(self, t: float, inc: GraphIncrement) -> None:
+        """Place joining robots from identified detections and from detections of shared bins whose
+        identity is one of several candidates (max-mixture placement, swarm_fg.graph.association)."""
+        from .association import place_with_alternatives, score_candidates
+
+        self._place_robots(t, inc)
+        s = self.settings
+        t_min = t - s.placement_window_s
+        # one robot per tick, the best supported: the next ones are placed against optimised estimates
+        self.associator.prune(t_min - 2.0)
+        best = None
+        if True:
+            for r in self.robots.values():
+                if r.connected or not r.kf_t or not r.active:
+                    continue
+                t_ref = r.kf_t[-1]
+                k_start = max(self._first_insertable(r, t), r.rejoin_from)
+
+                def usable(tt: float) -> bool:
+                    return tt >= t_min and self._kf_before(r, tt) >= k_start
+
+                def obs(kind: str, known: np.ndarray, tt: float, det: Detection) -> PlacementObservation:
+                    sr, sb = self._sigmas(det.range_m)
+                    return PlacementObservation(kind, known, np.array(r.track.delta(t_ref, tt)), det.range_m,
+                                                det.bearing_rad, sr, sb)
+
+                groups: list[list[PlacementObservation]] = []
+                sources: list[tuple] = []  # per group: (ambiguous item or None, target id per alternative)
+                t_last = -math.inf
+                for p in self._pending:
+                    if (p.observer != r.rid and p.target != r.rid) or not usable(p.t):
+                        continue
+                    other = p.target if p.observer == r.rid else p.observer
+                    known = self._known_entity(p, other, p.is_landmark and p.observer == r.rid)
+                    if known is None:
+                        continue
+                    groups.append([obs("sees" if p.observer == r.rid else "seen_by", known[:2] if p.observer == r.rid else known, p.t, p.det)])
+                    sources.append((None, ()))
+                    t_last = max(t_last, p.t)
+                for it in self.associator.pending:
+                    if not usable(it.t):
+                        continue
+                    if it.observer == r.rid:
+                        alts, ids = [], []
+                        for c in it.candidates:
+                            q = self._assoc_pose(c, it.t)
+                            if q is not None:
+                                alts.append(obs("sees", q[:2], it.t, it.det))
+                                ids.append(c)
+                        if alts:
+                            groups.append(alts)
+                            sources.append((it, tuple(ids)))
+                            t_last = max(t_last, it.t)
+                    elif r.rid in it.candidates:
+                        po = self._assoc_pose(it.observer, it.t)
+                        if po is None:
+                            continue
+                        known_c = {c: self._assoc_pose(c, it.t) for c in it.candidates if c != r.rid}
+                        if any(q is None for q in known_c.values()):
+                            continue  # another robot on this bin not estimated yet could be the one seen
+                        known_c = {c: q[:2] for c, q in known_c.items()}
+                        if known_c:
+                            sr, sb = self._sigmas(it.det.range_m)
+                            d2, _ = score_candidates(po, known_c, it.det.range_m, it.det.bearing_rad, sr, sb, 0.1,
+                                                     s.association_gate_chi2)
+                            if min(d2.values()) <= s.association_gate_chi2:
+                                continue  # explained by a robot already estimated
+                        groups.append([obs("seen_by", po, it.t, it.det)])
+                        sources.append((it, (r.rid,)))
+                        t_last = max(t_last, it.t)
+                # identities are uncertain: ask for twice the detections, at least the minimum of
+                # them the robot's own (its observer identity is certain)
+                n_sees = sum(1 for g in groups if g[0].kind == "sees")
+                if len(groups) < 2 * s.placement_min_detections or n_sees < s.placement_min_detections:
+                    continue
+                signature = ("alt", len(groups), t_last)
+                if signature == r.last_attempt:
+                    continue
+                res, chosen, confidence = place_with_alternatives(groups, s.huber_k, s.placement_max_sigma_m, s.placement_max_sigma_rad,
+                                                 s.placement_min_detections, s.association_gate_chi2)
+                if not res.ok:
+                    r.last_attempt = signature
+                    log.debug("t=%.2f robot %d not placed (shared bins): %s", t, r.rid, res.reason)
+                    continue
+                # negative evidence: robots estimated near the placed pose must have seen its bin there
+                rb = self.config.robot(r.rid).bin
+                if rb is not None:
+                    def pose_at(tt: float, _p=res.pose, _r=r, _tref=t_ref) -> np.ndarray:
+                        return np.array(compose_delta(_p, _r.track.delta(_tref, tt)))
+                    others = [c for c in self.config.robots_on_bin(rb) if c != r.rid]
+                    expected, found = self.associator.verify(rb, pose_at, self._assoc_pose, others)
+                    if expected and found < 0.5 * expected:
+                        r.last_attempt = signature
+                        log.debug("t=%.2f robot %d: placement refuted (%d of %d sweeps saw it)", t, r.rid, found, expected)
+                        continue
+                score = sum(cf for cf, j in zip(confidence, chosen) if j >= 0)
+                if best is None or score > best[0]:
+                    best = (score, r, res, chosen, confidence, sources, k_start, len(groups))
+        if best is not None:
+            _, r, res, chosen, confidence, sources, k_start, n_groups = best
+            if True:
+                pose = res.pose
+                deltas = {k0: d for k0, d, _ in r.chain}
+                for k in range(len(r.kf_t) - 2, k_start - 1, -1):
+                    p2 = compose_delta(pose, invert_delta(deltas[k]))
+                    pose = np.array([p2[0], p2[1], wrap_angle(p2[2])])
+                self._connect(r, k_start, pose, inc, t)
+                # the detections that placed it become its factors (else it would float free)
+                n_used = 0
+                for (it, ids), j, cf in zip(sources, chosen, confidence):
+                    if it is not None and j >= 0:
+                        dec = self.associator.take(it, ids[j], cf)
+                        self._pending.append(_Det(it.t, it.observer, dec.target, False, it.det))
+                        n_used += 1
+                log.info("t=%.2f robot %d joined from %d detections (shared bins, %d kept)", t, r.rid, n_groups, n_used)
+
+    def _resolve_ambiguous(self, t: float, inc: GraphIncrement) -> None:
+        """Decide waiting ambiguous detections against the current estimate; assigned ones become
+        ordinary detections, mixtures one max-mixture factor."""
+        from .association import max_mixture_factor
+
+        s = self.settings
+        for dec in self.associator.resolve(t, self._assoc_pose):
+            it = dec.item
+            if dec.status == "assigned":
+                self._pending.append(_Det(it.t, it.observer, dec.target, False, it.det))
+            elif dec.status == "mixture":
+                ro = self.robots[it.observer]
+                okey = self._pose_var_at(ro, self._kf_before(ro, it.t), it.t, inc)
+                tkeys = [self._pose_var_at(self.robots[c], self._kf_before(self.robots[c], it.t), it.t, inc)
+                         for c in dec.targets]
+                sr, sb = self._sigmas(it.det.range_m)
+                inc.detection_factor_index.append(inc.factors.size())
+                inc.factors.push_back(max_mixture_factor(okey, tkeys, it.det.range_m, it.det.bearing_rad, sr, sb,
+                                                         s.robust, s.huber_k))
+                inc.detections.append((it.observer, it.det))
+                self.counts["used_robot"] += 1
+
+    # ------------------------------------------------------------------ solver side
+    def set_estimate(self, key: int, value: np.ndarray) -> None:
+        """Record the solver's current estimate of ``key`` ((3,) pose or (2,) point)."""
+        self.estimates[key] = value
+
+    def refresh_keys(self, t: float) -> list[int]:
+        """Keys whose estimates the builder will use next (recent keyframes of robots in the graph)."""
+        t_min = max(t - self.settings.placement_window_s - 2.0 * self.settings.keyframe_interval_s, self._lag_floor(t))
+        keys = []
+        for r in self.robots.values():
+            if not r.connected:
+                continue
+            j = max(r.first_in_graph, bisect.bisect_left(r.kf_t, t_min - _EPS_T))
+            keys.extend(pose_key(r.rid, k) for k in range(j, len(r.kf_t)))
+        return keys
+
+    def pending_count(self) -> int:
+        """Detections still waiting for a robot to join."""
+        return len(self._pending)
+
+    def connected_robots(self) -> list[int]:
+        """Ids of robots in the graph."""
+        return sorted(r.rid for r in self.robots.values() if r.connected)
+
+    def keyframes_of(self, rid: int) -> list[KeyframeRef]:
+        """All keyframes of robot ``rid`` in the graph."""
+        r = self.robots[rid]
+        if not r.connected:
+            return []
+        return [KeyframeRef(rid, k, r.kf_t[k], pose_key(rid, k)) for k in range(r.first_in_graph, len(r.kf_t))]
+
+    def live_pose(self, rid: int, t: float) -> np.ndarray | None:
+        """Robot ``rid``'s pose at ``t`` = latest keyframe estimate composed with odometry since."""
+        r = self.robots.get(rid)
+        if r is None or not r.connected or self._odom_valid(r, t) is not None:
+            return None
+        return self._pose_at(r, t)

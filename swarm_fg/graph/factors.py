@@ -1,0 +1,224 @@
+"""gtsam factors of the swarm model: keys, noise models, odometry, priors and the
+offset range/bearing factor that evaluates a detection at its own sample time.
+
+A detection taken at ``t_det`` relates the observer's pose at ``t_det`` to the target's position
+at ``t_det``. Poses are variables only at keyframes, so the factor connects the two keyframe poses
+``X_a`` (observer) and ``X_b`` (target robot; or a landmark point ``l``) through the known body-frame
+odometry offsets ``d_a = T_kfa_det`` and ``d_b = T_kfb_det``::
+
+    P = X_a * d_a                      (observer pose at t_det)
+    q = t_b + R_b * d_b.t              (target position at t_det; q = l for a landmark)
+    l_P = R_P^T (q - t_P)              (target in the observer's frame)
+    error = [ |l_P| - range,  wrap(atan2(l_P.y, l_P.x) - bearing) ]
+
+This is exact for both sides. It is a ``gtsam.CustomFactor`` (analytic Jacobians, tested against
+numerical ones); when both offsets are zero the built-in ``BearingRangeFactor*`` is used instead
+because a CustomFactor costs far more per linearization in Python.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+
+import gtsam
+import numpy as np
+
+from .odometry import wrap as wrap_angle
+
+__all__ = [
+    "pose_key",
+    "landmark_key",
+    "detection_pose_key",
+    "robust_model",
+    "between_factor",
+    "pose_prior",
+    "landmark_prior",
+    "range_bearing_factor",
+    "offset_range_bearing_error",
+    "known_point_range_bearing_factor",
+    "MAX_KEYFRAMES_PER_ROBOT",
+]
+
+#: keyframe indices of one robot must stay below this (key packing)
+MAX_KEYFRAMES_PER_ROBOT = 10_000_000
+_ZERO_OFFSET = 1e-12
+
+
+def pose_key(robot: int, k: int) -> int:
+    """gtsam key of robot ``robot``'s keyframe ``k`` (symbol 'x')."""
+    return gtsam.symbol("x", robot * MAX_KEYFRAMES_PER_ROBOT + k)
+
+
+def detection_pose_key(n: int) -> int:
+    """gtsam key of the ``n``-th auxiliary pose (a robot at a detection time; symbol 'd')."""
+    return gtsam.symbol("d", n)
+
+
+def landmark_key(landmark: int) -> int:
+    """gtsam key of landmark ``landmark``'s position (symbol 'l')."""
+    return gtsam.symbol("l", landmark)
+
+
+def robust_model(base: gtsam.noiseModel.Base, kernel: str, k: float) -> gtsam.noiseModel.Base:
+    """Wrap ``base`` in a robust kernel: "huber", "cauchy" (scale ``k``, whitened) or "none"."""
+    if kernel == "none":
+        return base
+    if kernel == "huber":
+        est = gtsam.noiseModel.mEstimator.Huber.Create(k)
+    elif kernel == "cauchy":
+        est = gtsam.noiseModel.mEstimator.Cauchy.Create(k)
+    else:
+        raise ValueError(f"unknown robust kernel {kernel!r}")
+    return gtsam.noiseModel.Robust.Create(est, base)
+
+
+def between_factor(key0: int, key1: int, delta: np.ndarray, cov: np.ndarray, kernel: str = "none", k: float = 3.0) -> gtsam.NonlinearFactor:
+    """Odometry ``T_kf0_kf1 = delta`` (x_m, y_m, theta_rad) with covariance ``cov`` (3x3, tangent space)."""
+    model = robust_model(gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov, dtype=float)), kernel, k)
+    return gtsam.BetweenFactorPose2(key0, key1, gtsam.Pose2(float(delta[0]), float(delta[1]), float(delta[2])), model)
+
+
+def pose_prior(key: int, pose: np.ndarray, sigma_m: float, sigma_rad: float) -> gtsam.NonlinearFactor:
+    """Prior on a Pose2 (x_m, y_m, theta_rad) with diagonal sigmas (tangent space)."""
+    model = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_m, sigma_m, sigma_rad]))
+    return gtsam.PriorFactorPose2(key, gtsam.Pose2(float(pose[0]), float(pose[1]), float(pose[2])), model)
+
+
+def landmark_prior(key: int, xy: np.ndarray, sigma_m: float) -> gtsam.NonlinearFactor:
+    """Prior on a landmark's Point2 position (m) with isotropic sigma (m)."""
+    return gtsam.PriorFactorPoint2(key, np.asarray(xy, dtype=float), gtsam.noiseModel.Isotropic.Sigma(2, sigma_m))
+
+
+def offset_range_bearing_error(
+    x_a: np.ndarray,
+    target: np.ndarray,
+    d_a: np.ndarray,
+    d_b: np.ndarray,
+    range_m: float,
+    bearing_rad: float,
+    want_jacobians: bool = False,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Error (2,) = (range, bearing) predicted minus measured, and optionally its Jacobians.
+
+    ``x_a``: observer keyframe pose (3,); ``target``: target keyframe pose (3,) or landmark point
+    (2,); ``d_a``: observer offset ``T_kfa_det`` (3,); ``d_b``: target offset translation (2,)
+    (ignored for a point). Jacobians are w.r.t. gtsam's right perturbation of each Pose2
+    (2x3) and the point's vector perturbation (2x2).
+    """
+    ca, sa = math.cos(x_a[2]), math.sin(x_a[2])
+    px = x_a[0] + ca * d_a[0] - sa * d_a[1]
+    py = x_a[1] + sa * d_a[0] + ca * d_a[1]
+    pth = x_a[2] + d_a[2]
+    cp, sp = math.cos(pth), math.sin(pth)
+    is_pose = len(target) == 3
+    if is_pose:
+        cb, sb = math.cos(target[2]), math.sin(target[2])
+        qx = target[0] + cb * d_b[0] - sb * d_b[1]
+        qy = target[1] + sb * d_b[0] + cb * d_b[1]
+    else:
+        qx, qy = float(target[0]), float(target[1])
+    gx, gy = qx - px, qy - py
+    lx, ly = cp * gx + sp * gy, -sp * gx + cp * gy
+    r2 = lx * lx + ly * ly
+    r = math.sqrt(r2)
+    err = np.array([r - range_m, wrap_angle(math.atan2(ly, lx) - bearing_rad)])
+    if not want_jacobians:
+        return err, None, None
+    if r < 1e-9:
+        r, r2 = 1e-9, 1e-18
+    j_l = np.array([[lx / r, ly / r], [-ly / r2, lx / r2]])
+    dl_dzeta = np.array([[-1.0, 0.0, ly], [0.0, -1.0, -lx]])
+    # right perturbation of X_a maps to P's tangent through Ad(d_a^-1)
+    ci, si = math.cos(-d_a[2]), math.sin(-d_a[2])
+    ix = -ci * d_a[0] + si * d_a[1]
+    iy = -si * d_a[0] - ci * d_a[1]
+    ad_inv = np.array([[ci, -si, iy], [si, ci, -ix], [0.0, 0.0, 1.0]])
+    h_a = j_l @ dl_dzeta @ ad_inv
+    rpt = np.array([[cp, sp], [-sp, cp]])
+    if is_pose:
+        dq = np.array([[cb, -sb, -cb * d_b[1] - sb * d_b[0]], [sb, cb, -sb * d_b[1] + cb * d_b[0]]])
+        h_b = j_l @ rpt @ dq
+    else:
+        h_b = j_l @ rpt
+    return err, h_a, h_b
+
+
+def _custom_error(d_a: np.ndarray, d_b: np.ndarray, range_m: float, bearing_rad: float, is_landmark: bool,
+                  this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
+    keys = this.keys()
+    pa = values.atPose2(keys[0])
+    x_a = np.array([pa.x(), pa.y(), pa.theta()])
+    if is_landmark:
+        target = np.asarray(values.atPoint2(keys[1]), dtype=float)
+    else:
+        pb = values.atPose2(keys[1])
+        target = np.array([pb.x(), pb.y(), pb.theta()])
+    err, h_a, h_b = offset_range_bearing_error(x_a, target, d_a, d_b, range_m, bearing_rad, jacobians is not None)
+    if jacobians is not None:
+        jacobians[0] = h_a
+        jacobians[1] = h_b
+    return err
+
+
+def range_bearing_factor(
+    observer_key: int,
+    target_key: int,
+    d_a: np.ndarray,
+    d_b: np.ndarray | None,
+    range_m: float,
+    bearing_rad: float,
+    sigma_range_m: float,
+    sigma_bearing_rad: float,
+    kernel: str,
+    k: float,
+    is_landmark: bool = False,
+) -> gtsam.NonlinearFactor:
+    """A detection as a factor between the observer's keyframe pose and the target's keyframe pose
+    (or landmark point), with body-frame offsets to the detection time (see module docstring).
+
+    ``d_a`` (3,) observer offset; ``d_b`` (3,) or (2,) target offset (None/ignored for landmarks).
+    """
+    d_a = np.asarray(d_a, dtype=float)
+    d_b = np.zeros(2) if d_b is None else np.asarray(d_b, dtype=float)[:2]
+    zero = bool(np.all(np.abs(d_a) < _ZERO_OFFSET) and (is_landmark or np.all(np.abs(d_b) < _ZERO_OFFSET)))
+    if zero:
+        # built-in factor, error order (bearing, range)
+        model = robust_model(gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_bearing_rad, sigma_range_m])), kernel, k)
+        cls = gtsam.BearingRangeFactor2D if is_landmark else gtsam.BearingRangeFactorPose2
+        return cls(observer_key, target_key, gtsam.Rot2(float(bearing_rad)), float(range_m), model)
+    model = robust_model(gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_range_m, sigma_bearing_rad])), kernel, k)
+    func = partial(_custom_error, d_a, d_b, float(range_m), float(bearing_rad), is_landmark)
+    return gtsam.CustomFactor(model, [observer_key, target_key], func)
+
+
+def _known_point_error(d_a: np.ndarray, xy: np.ndarray, range_m: float, bearing_rad: float,
+                       this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
+    pa = values.atPose2(this.keys()[0])
+    x_a = np.array([pa.x(), pa.y(), pa.theta()])
+    err, h_a, _ = offset_range_bearing_error(x_a, xy, d_a, _ZERO2, range_m, bearing_rad, jacobians is not None)
+    if jacobians is not None:
+        jacobians[0] = h_a
+    return err
+
+
+_ZERO2 = np.zeros(2)
+
+
+def known_point_range_bearing_factor(
+    observer_key: int,
+    d_a: np.ndarray,
+    point_xy: np.ndarray,
+    range_m: float,
+    bearing_rad: float,
+    sigma_range_m: float,
+    sigma_bearing_rad: float,
+    kernel: str,
+    k: float,
+) -> gtsam.NonlinearFactor:
+    """A detection of a point with a known position (an anchor treated as a constant): a unary
+    factor on the observer's keyframe pose, ``d_a`` (3,) the offset to the detection time."""
+    model = robust_model(gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_range_m, sigma_bearing_rad])), kernel, k)
+    func = partial(_known_point_error, np.asarray(d_a, dtype=float), np.asarray(point_xy, dtype=float)[:2],
+                   float(range_m), float(bearing_rad))
+    return gtsam.CustomFactor(model, [observer_key], func)

@@ -1,0 +1,241 @@
+"""Zero-order-hold odometry of one robot: exact arc integration between any two times, with
+the covariance of the integrated body-frame delta propagated through every composition.
+
+Conventions: a delta (dx, dy, dtheta) is the pose at ``t1`` expressed in the body frame of the
+pose at ``t0`` (``T_t0_t1``). Its covariance is in the tangent space at the delta with gtsam's
+right-perturbation convention (``T_t0_t1 * Exp(xi)``), the convention of
+``gtsam.BetweenFactorPose2``: composing ``D * d`` gives ``Sigma = Ad(d^-1) Sigma Ad(d^-1)^T + Q(d)``.
+
+Noise model (per amount of motion, a random walk): translational variance grows by
+``odom_sigma_per_sqrt_m**2`` per metre driven, heading variance by
+``odom_sigma_rad_per_sqrt_rad**2`` per radian turned and ``odom_sigma_rad_per_sqrt_m**2`` per metre,
+plus ``odom_sigma_per_sqrt_s_m**2`` per second; the floors are added once per factor.
+Pure numpy (no gtsam).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+__all__ = ["OdometryNoiseParams", "OdometryTrack", "compose_delta", "invert_delta", "adjoint_inverse", "wrap"]
+
+_SMALL = 1e-9
+_TWO_PI = 2.0 * math.pi
+#: covariance propagation sub-step, s (the mean is exact whatever the step)
+_MAX_STEP_S = 0.25
+
+
+@dataclass(frozen=True)
+class OdometryNoiseParams:
+    """Odometry noise growth (see the module docstring); SI units."""
+
+    sigma_per_sqrt_m: float = 0.03
+    sigma_rad_per_sqrt_rad: float = 0.05
+    sigma_rad_per_sqrt_m: float = 0.05
+    sigma_per_sqrt_s_m: float = 0.0
+    floor_m: float = 2e-3
+    floor_rad: float = 2e-3
+
+
+def _arc(v: float, w: float, dt: float) -> tuple[float, float, float]:
+    dth = w * dt
+    if abs(w) < _SMALL:
+        return v * dt, 0.5 * v * dt * dth, dth
+    r = v / w
+    return r * math.sin(dth), r * (1.0 - math.cos(dth)), dth
+
+
+def compose_delta(a: tuple[float, float, float] | np.ndarray, b: tuple[float, float, float] | np.ndarray) -> tuple[float, float, float]:
+    """``a ⊕ b`` for planar poses/deltas (x, y, theta); theta not wrapped (caller wraps)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2]
+
+
+def invert_delta(d: tuple[float, float, float] | np.ndarray) -> tuple[float, float, float]:
+    """``d^-1`` for a planar pose/delta (x, y, theta)."""
+    c, s = math.cos(d[2]), math.sin(d[2])
+    return -c * d[0] - s * d[1], s * d[0] - c * d[1], -d[2]
+
+
+def adjoint_inverse(d: tuple[float, float, float] | np.ndarray) -> np.ndarray:
+    """gtsam Pose2 adjoint map of ``d^-1`` (3x3), tangent order (x, y, theta)."""
+    x, y, th = invert_delta(d)
+    c, s = math.cos(th), math.sin(th)
+    return np.array([[c, -s, y], [s, c, -x], [0.0, 0.0, 1.0]])
+
+
+def wrap(angle_rad: float) -> float:
+    """Scalar angle wrap to (-pi, pi] (fast path of :func:`swarm_fg.convert.wrap_angle`)."""
+    r = math.remainder(angle_rad, _TWO_PI)
+    return r + _TWO_PI if r <= -math.pi else r
+
+
+def _ad_diag(x: float, y: float, a: float, b: float) -> tuple[float, float, float, float, float, float]:
+    """Ad(C) diag(a, a, b) Ad(C)^T for C = (x, y, any theta): (xx, xy, xt, yy, yt, tt)."""
+    return a + b * y * y, -b * x * y, b * y, a + b * x * x, -b * x, b
+
+
+class OdometryTrack:
+    """One robot's twist history (zero-order hold) and integration over it.
+
+    Segments are appended in time order with :meth:`add`; a twist holds until the next one.
+    Times before the first segment have no pose (``ValueError``); after the last one the last
+    twist is held (callers bound that horizon).
+
+    Queries are O(log n): the track keeps, per sample, the cumulative pose ``C_i = T_first_ti``
+    and the prefix sum ``S_i = sum_k Ad(C_k) Q_k Ad(C_k)^T`` of the noise injected by every
+    sub-step k (ending at pose ``C_k``), so that the covariance of ``T_t0_t1`` is
+    ``Ad(C_t1^-1) (S_t1 - S_t0) Ad(C_t1^-1)^T`` (sums of the pieces actually between t0 and t1).
+    """
+
+    def __init__(self, robot: int, noise: OdometryNoiseParams | None = None) -> None:
+        self.robot = robot
+        self.noise = noise or OdometryNoiseParams()
+        self._t: list[float] = []
+        self._v: list[float] = []
+        self._w: list[float] = []
+        self._c: list[tuple[float, float, float]] = []  # cumulative pose at _t[i] (theta unwrapped)
+        self._s: list[tuple[float, ...]] = []  # prefix noise sum at _t[i]
+        self._dist: list[float] = []
+        self._turn: list[float] = []
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    @property
+    def t_first(self) -> float | None:
+        """Time of the first twist, s (None before any)."""
+        return self._t[0] if self._t else None
+
+    @property
+    def t_last(self) -> float | None:
+        """Time of the latest twist, s (None before any)."""
+        return self._t[-1] if self._t else None
+
+    def add(self, t: float, v_mps: float, omega_radps: float) -> None:
+        """Append a twist valid from ``t`` (s); a twist at the same time as the last replaces it."""
+        if self._t and t < self._t[-1]:
+            raise ValueError(f"robot {self.robot}: odometry at t={t} is older than the last one ({self._t[-1]})")
+        if self._t and t == self._t[-1]:
+            self._v[-1], self._w[-1] = v_mps, omega_radps
+            return
+        if not self._t:
+            self._c.append((0.0, 0.0, 0.0))
+            self._s.append((0.0,) * 6)
+            self._dist.append(0.0)
+            self._turn.append(0.0)
+        else:
+            i = len(self._t) - 1
+            v, w, dt = self._v[i], self._w[i], t - self._t[i]
+            c0 = self._c[i]
+            if dt <= _MAX_STEP_S:
+                # one sub-step (the common case): inline of _arc, compose_delta and _ad_diag
+                dth = w * dt
+                if abs(w) < _SMALL:
+                    ax, ay = v * dt, 0.5 * v * dt * dth
+                else:
+                    rr = v / w
+                    ax, ay = rr * math.sin(dth), rr * (1.0 - math.cos(dth))
+                cc, ss = math.cos(c0[2]), math.sin(c0[2])
+                x1, y1 = c0[0] + cc * ax - ss * ay, c0[1] + ss * ax + cc * ay
+                self._c.append((x1, y1, c0[2] + dth))
+                p = self.noise
+                ds = abs(v) * dt
+                a = p.sigma_per_sqrt_m**2 * ds + p.sigma_per_sqrt_s_m**2 * dt
+                b = p.sigma_rad_per_sqrt_rad**2 * abs(w) * dt + p.sigma_rad_per_sqrt_m**2 * ds
+                s0 = self._s[i]
+                self._s.append((s0[0] + a + b * y1 * y1, s0[1] - b * x1 * y1, s0[2] + b * y1,
+                                s0[3] + a + b * x1 * x1, s0[4] - b * x1, s0[5] + b))
+            else:
+                self._c.append(compose_delta(c0, _arc(v, w, dt)))
+                self._s.append(_add6(self._s[i], self._piece_noise(c0, v, w, dt)))
+            self._dist.append(self._dist[i] + abs(v) * dt)
+            self._turn.append(self._turn[i] + abs(w) * dt)
+        self._t.append(t)
+        self._v.append(v_mps)
+        self._w.append(omega_radps)
+
+    def twist_at(self, t: float) -> tuple[float, float]:
+        """The (v_mps, omega_radps) held at time ``t``."""
+        i = self._index(t)
+        return self._v[i], self._w[i]
+
+    def _index(self, t: float) -> int:
+        if not self._t or t < self._t[0] - 1e-12:
+            raise ValueError(f"robot {self.robot}: no odometry before t={t}")
+        return max(0, bisect.bisect_right(self._t, t) - 1)
+
+    def _piece_noise(self, c0: tuple[float, float, float], v: float, w: float, dt: float) -> tuple[float, ...]:
+        """Noise sum of driving (v, w) for dt from cumulative pose c0, in sub-steps."""
+        if dt <= 0.0:
+            return (0.0,) * 6
+        p = self.noise
+        n_sub = max(1, int(math.ceil(dt / _MAX_STEP_S)))
+        h = dt / n_sub
+        ds, da = abs(v) * h, abs(w) * h
+        a = p.sigma_per_sqrt_m**2 * ds + p.sigma_per_sqrt_s_m**2 * h
+        b = p.sigma_rad_per_sqrt_rad**2 * da + p.sigma_rad_per_sqrt_m**2 * ds
+        acc = (0.0,) * 6
+        step = _arc(v, w, h)
+        c = c0
+        for _ in range(n_sub):
+            c = compose_delta(c, step)
+            acc = _add6(acc, _ad_diag(c[0], c[1], a, b))
+        return acc
+
+    def _cum(self, t: float) -> tuple[int, tuple[float, float, float]]:
+        i = self._index(t)
+        dt = t - self._t[i]
+        if dt <= 0.0:
+            return i, self._c[i]
+        return i, compose_delta(self._c[i], _arc(self._v[i], self._w[i], dt))
+
+    def delta(self, t0: float, t1: float) -> tuple[float, float, float]:
+        """Body-frame pose change ``T_t0_t1`` (x_m, y_m, theta_rad), exact arcs; ``t1 < t0`` allowed
+        (gives the inverse). Theta is wrapped."""
+        _, c0 = self._cum(t0)
+        _, c1 = self._cum(t1)
+        d = compose_delta(invert_delta(c0), c1)
+        return d[0], d[1], wrap(d[2])
+
+    def delta_with_cov(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """``T_t0_t1`` (3,), its covariance (3, 3) (gtsam right-perturbation tangent space,
+        floors included), and the distance driven (m) and angle turned (rad). Needs t1 >= t0."""
+        if t1 < t0:
+            raise ValueError("delta_with_cov needs t1 >= t0")
+        i, c0 = self._cum(t0)
+        j, c1 = self._cum(t1)
+        if i == j:
+            acc = self._piece_noise(c0, self._v[i], self._w[i], t1 - t0)
+            dist = abs(self._v[i]) * (t1 - t0)
+            turn = abs(self._w[i]) * (t1 - t0)
+        else:
+            acc = self._piece_noise(c0, self._v[i], self._w[i], self._t[i + 1] - t0)
+            acc = _add6(acc, _sub6(self._s[j], self._s[i + 1]))
+            acc = _add6(acc, self._piece_noise(self._c[j], self._v[j], self._w[j], t1 - self._t[j]))
+            dist = abs(self._v[i]) * (self._t[i + 1] - t0) + self._dist[j] - self._dist[i + 1] + abs(self._v[j]) * (t1 - self._t[j])
+            turn = abs(self._w[i]) * (self._t[i + 1] - t0) + self._turn[j] - self._turn[i + 1] + abs(self._w[j]) * (t1 - self._t[j])
+        xx, xy, xt, yy, yt, tt = acc
+        sm = np.array([[xx, xy, xt], [xy, yy, yt], [xt, yt, tt]])
+        a = adjoint_inverse(c1)
+        cov = a @ sm @ a.T
+        cov = 0.5 * (cov + cov.T)
+        p = self.noise
+        cov[0, 0] += p.floor_m**2
+        cov[1, 1] += p.floor_m**2
+        cov[2, 2] += p.floor_rad**2
+        d = compose_delta(invert_delta(c0), c1)
+        return np.array([d[0], d[1], wrap(d[2])]), cov, dist, turn
+
+
+def _add6(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3], a[4] + b[4], a[5] + b[5])
+
+
+def _sub6(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3], a[4] - b[4], a[5] - b[5])

@@ -1,0 +1,125 @@
+"""Batch re-optimisation of a whole log: Levenberg-Marquardt over every factor, with marginals.
+
+The factors are exactly those the live tracker would build (same :class:`GraphBuilder`), so
+the batch solution is what the full live smoother converges to. Initial values are the
+builder's odometry-composed guesses (``batch_init="dead_reckoning"``) or the live smoother's
+final estimate (``"live"``, which avoids wrong minima of LM on long real runs).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import replace
+from typing import Any, Callable, Iterable
+
+import gtsam
+import numpy as np
+
+from ..errors import EstimationError
+from ..estimate import RobotTrajectory, SwarmEstimate
+from ..io.log import RunLog
+from ..graph.builder import GraphBuilder
+from .live import IncrementalSmoother, world_covariance
+from .settings import EstimatorSettings
+
+__all__ = ["estimate_batch", "build_graph", "solve_lm"]
+
+log = logging.getLogger(__name__)
+
+
+def build_graph(run: RunLog, settings: EstimatorSettings, wrap_events: Callable[[Iterable], Iterable] | None = None,
+                ) -> tuple[GraphBuilder, gtsam.NonlinearFactorGraph, gtsam.Values]:
+    """Run the causal builder over a log without solving; returns it, all factors and initial values.
+    ``wrap_events`` may wrap the event iterator (e.g. a progress bar)."""
+    builder = GraphBuilder(run.config, settings)
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+
+    def take(inc):
+        if inc is not None and not inc.empty:
+            graph.push_back(inc.factors)
+            values.insert(inc.values)
+
+    events = run.sensor_events()
+    for e in (wrap_events(events) if wrap_events else events):
+        for t in builder.due_ticks(e.t):
+            take(builder.tick(t))
+        builder.feed(e)
+    take(builder.finish_tick())
+    return builder, graph, values
+
+
+def solve_lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int = 100) -> tuple[gtsam.Values, dict[str, Any]]:
+    """Levenberg-Marquardt; returns the optimum and figures (iterations, initial/final error)."""
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(max_iterations)
+    params.setRelativeErrorTol(1e-7)
+    params.setAbsoluteErrorTol(1e-9)
+    try:
+        opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
+        result = opt.optimize()
+    except RuntimeError as exc:
+        raise EstimationError(f"batch optimisation failed: {exc}") from None
+    return result, {"iterations": int(opt.iterations()), "initial_error": float(graph.error(initial)),
+                    "final_error": float(graph.error(result))}
+
+
+def estimate_batch(run: RunLog, settings: EstimatorSettings | None = None, *,
+                   wrap_events: Callable[[Iterable], Iterable] | None = None) -> SwarmEstimate:
+    """Batch estimate of a whole run (method "batch"): keyframe poses of every placed robot with
+    world-frame marginal covariances. ``info`` holds counts, LM figures and robots not placed.
+    ``wrap_events`` may wrap the event iterator (e.g. a progress bar)."""
+    s = settings or EstimatorSettings()
+    t_start = time.perf_counter()
+    if s.batch_init == "live":
+        live = IncrementalSmoother(run.config, replace(s, fixed_lag_s=None, live_covariance=False), keep_graph=True)
+        events = run.sensor_events()
+        live.feed_all(wrap_events(events) if wrap_events else events)
+        live.finish()
+        builder, graph = live.builder, live.all_factors
+        initial = live.current_values() if live.updates else gtsam.Values()
+        info: dict[str, Any] = live.info()
+    else:
+        builder, graph, initial = build_graph(run, replace(s, fixed_lag_s=None), wrap_events)
+        joined = builder.connected_robots()
+        info = {"counts": dict(builder.counts), "factors_added": int(graph.size()), "robots_estimated": joined,
+                "robots_not_placed": sorted(set(run.config.robot_ids) - set(joined)),
+                "reference_robot": builder.reference_robot, "pending_detections": builder.pending_count()}
+    if graph.size() == 0:
+        log.warning("batch: no robot could be placed; empty estimate")
+        return SwarmEstimate("batch", {}, time.perf_counter() - t_start, info)
+    result, lm_info = solve_lm(graph, initial, s.batch_max_iterations)
+    info.update(lm_info)
+    marginals = None
+    if s.batch_covariance:
+        try:
+            marginals = gtsam.Marginals(graph, result)
+        except RuntimeError as exc:
+            log.warning("batch: marginal covariances unavailable: %s", exc)
+    if builder.scale_keys:  # self-calibration variables (swarm_fg.graph.selfcal)
+        from ..graph.selfcal import read_scales
+
+        def _cov(key):
+            try:
+                return np.asarray(marginals.marginalCovariance(key)) if marginals is not None else None
+            except RuntimeError:
+                return None
+        info.update(read_scales(run.config.robot_ids, result.exists, result.atVector, _cov))
+    if builder.associator is not None:
+        info["association"] = builder.associator.summary()
+    trajs: dict[int, RobotTrajectory] = {}
+    n_kf = 0
+    for rid in builder.connected_robots():
+        kfs = builder.keyframes_of(rid)
+        poses = np.empty((len(kfs), 3))
+        cov = np.empty((len(kfs), 3, 3)) if marginals is not None else None
+        for i, kf in enumerate(kfs):
+            p = result.atPose2(kf.key)
+            poses[i] = (p.x(), p.y(), p.theta())
+            if cov is not None:
+                cov[i] = world_covariance(p.theta(), marginals.marginalCovariance(kf.key))
+        trajs[rid] = RobotTrajectory(rid, np.array([kf.t for kf in kfs]), poses, cov)
+        n_kf += len(kfs)
+    info["keyframes"] = n_kf
+    return SwarmEstimate("batch", trajs, time.perf_counter() - t_start, info)

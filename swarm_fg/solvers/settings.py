@@ -1,0 +1,159 @@
+"""Settings of the factor-graph estimators (batch LM and live iSAM2), one frozen dataclass.
+
+Every default traces to the paper (Miller & Wallace: sigma_dist = 15 cm, sigma_angle = 0.15 rad,
+~1 Hz scans) or to the hardware notes (stepper odometry: accurate except for occasional slip).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+from ..errors import ConfigError
+
+__all__ = ["EstimatorSettings", "ROBUST_KERNELS", "TIMING_MODES", "BATCH_INITS", "DETECTION_FACTORS", "INITIALIZERS", "LANDMARK_MODELS"]
+
+ROBUST_KERNELS = ("huber", "cauchy", "none")
+TIMING_MODES = ("per_detection", "snap")
+BATCH_INITS = ("dead_reckoning", "live")
+DETECTION_FACTORS = ("auxiliary", "custom")
+INITIALIZERS = ("placement", "direct")
+LANDMARK_MODELS = ("auto", "variable", "constant")
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """How the factor graph is built and solved. SI units throughout."""
+
+    sigma_range_m: float = 0.15
+    """1-sigma of a range measurement, m (paper: sigma_dist = 15 cm, outliers included)."""
+    sigma_bearing_rad: float = 0.15
+    """1-sigma of a bearing measurement, rad (paper: sigma_angle = 0.15 rad ~ 8 deg)."""
+    sigma_range_per_m: float = 0.0
+    """Extra range sigma per metre of range (m/m); 0 for the swarm's IR sensor, >0 for cameras."""
+    robust: str = "huber"
+    """Robust kernel on range/bearing factors: "huber", "cauchy" or "none"."""
+    huber_k: float = 1.345
+    """Threshold of the robust kernel in whitened units (sigmas); also the Cauchy scale."""
+    keyframe_interval_s: float = 1.0
+    """Time between keyframes of a robot (one iSAM2 update per keyframe tick), s."""
+    timing: str = "per_detection"
+    """"per_detection": each detection at its own sample time; "snap": at the scan's arrival time."""
+    detection_factor: str = "auxiliary"
+    """How a detection's own time is honoured: "auxiliary" (a pose variable per robot and detection
+    time, tied to its keyframe by the odometry offset with its covariance; built-in gtsam factors,
+    fast) or "custom" (one gtsam.CustomFactor with the offsets folded in; exact, ~40x slower)."""
+    odom_sigma_per_sqrt_m: float = 0.03
+    """Translational odometry noise growth: sigma (m) after 1 m of travel (random walk), m/sqrt(m)."""
+    odom_sigma_rad_per_sqrt_rad: float = 0.05
+    """Heading noise growth with the angle turned: sigma (rad) after 1 rad of turning."""
+    odom_sigma_rad_per_sqrt_m: float = 0.05
+    """Heading noise growth with the distance travelled: sigma (rad) after 1 m."""
+    odom_sigma_floor_m: float = 2e-3
+    """Translational sigma floor of one keyframe-to-keyframe odometry factor, m (never singular)."""
+    odom_sigma_floor_rad: float = 2e-3
+    """Heading sigma floor of one keyframe-to-keyframe odometry factor, rad."""
+    odom_sigma_per_sqrt_s_m: float = 0.0
+    """Translational noise that grows with time alone (slip while standing), m/sqrt(s)."""
+    odom_robust: str = "huber"
+    """Robust kernel on odometry factors against wheel slip: "huber", "cauchy" or "none"."""
+    odom_huber_k: float = 3.0
+    """Threshold of the odometry robust kernel, whitened units."""
+    max_extrapolation_s: float = 1.5
+    """How long a robot's last twist is held after its last odometry message before its pose is
+    unknown (detections later than that are dropped and counted), s."""
+    gap_sigma_m_per_s: float = 0.05
+    """Extra translational sigma per second of an odometry gap longer than max_extrapolation_s."""
+    gap_sigma_rad_per_s: float = 0.1
+    """Extra heading sigma per second of an odometry gap."""
+    gauge_sigma_m: float = 1e-2
+    """Prior sigma on the reference robot's first pose (relative mode gauge), m."""
+    gauge_sigma_rad: float = 1e-2
+    """Prior sigma on the reference robot's first heading, rad."""
+    landmark_model: str = "variable"
+    """Anchors as "variable" (Point2 with a prior: fast in batch LM), "constant" (a unary factor
+    per detection on the observer: no coupling through the anchor, so iSAM2 updates stay local)
+    or "auto" (constant in the live tracker, variable in batch)."""
+    landmark_sigma_floor_m: float = 1e-3
+    """Floor on a landmark's prior sigma, m (very tight priors make iSAM2 ill-conditioned)."""
+    use_landmarks: bool = True
+    """Use RunConfig.landmarks as anchors (gauge from them); False = relative mode."""
+    initializer: str = "placement"
+    """How the first robots of a relative-mode run are placed: "placement" (a reference robot at
+    the origin, the others joined one by one from detections, exact with moving robots) or
+    "direct" (swarm_fg.init.initialize_from_scans on the first scans: the paper's direct
+    estimation, all at once; robots it leaves undetermined join later by placement)."""
+    placement_window_s: float = 10.0
+    """Detections of the last this many seconds are used to place a robot that joins, s."""
+    placement_max_sigma_m: float = 0.3
+    """A joining robot is placed only when its position sigma from those detections is below this, m."""
+    placement_max_sigma_rad: float = 0.3
+    """... and its heading sigma is below this, rad."""
+    placement_min_detections: int = 3
+    """... and at least this many detections involve it (one is never enough for 3 DOF)."""
+    fixed_lag_s: float | None = None
+    """None = full smoother (iSAM2 keeps all); a number = IncrementalFixedLagSmoother lag, s."""
+    relinearize_threshold: float = 0.003
+    """iSAM2 relinearization threshold (tangent-space units)."""
+    relinearize_skip: int = 1
+    """iSAM2 relinearizes every this many updates."""
+    live_covariance: bool = True
+    """Compute marginal covariances of the live poses at every update (costs time with many robots)."""
+    batch_init: str = "dead_reckoning"
+    """Initial values of batch LM: "dead_reckoning" (the builder's odometry-composed guesses) or
+    "live" (the causal iSAM2 result; avoids wrong minima on long real runs)."""
+    batch_max_iterations: int = 100
+    """Levenberg-Marquardt iteration limit."""
+    batch_covariance: bool = True
+    """Compute marginal covariances of the batch keyframes."""
+    self_calibrate_range: bool = False
+    """Estimate a range scale per observer (measured = scale * true range) as a graph variable
+    (swarm_fg.graph.selfcal); needs detection_factor="auxiliary"."""
+    range_scale_prior_sigma: float = 0.1
+    """1-sigma of the range-scale prior around 1 (the calibration file's value), dimensionless."""
+    self_calibrate_odometry: bool = False
+    """Estimate per-robot forward and angular odometry scale factors as graph variables."""
+    odometry_scale_prior_sigma: float = 0.1
+    """1-sigma of the odometry-scale priors around 1, dimensionless."""
+    association: str = "given"
+    """Identity of detections whose beacon bin is shared (Detection.target None): "given" (drop
+    them), "gated" (gate candidates on the predicted relative position, keep confident unique
+    matches) or "max_mixture" (also keep gated-ambiguous ones as a max-mixture factor)."""
+    association_gate_chi2: float = 13.8
+    """Mahalanobis gate (2 dof chi-square, 99.9 %) on (range, bearing) of a candidate."""
+    association_min_confidence: float = 0.95
+    """A detection is assigned when its best candidate's posterior probability reaches this."""
+
+    def __post_init__(self) -> None:
+        if self.robust not in ROBUST_KERNELS:
+            raise ConfigError(f"robust must be one of {ROBUST_KERNELS}, got {self.robust!r}")
+        if self.odom_robust not in ROBUST_KERNELS:
+            raise ConfigError(f"odom_robust must be one of {ROBUST_KERNELS}, got {self.odom_robust!r}")
+        if self.timing not in TIMING_MODES:
+            raise ConfigError(f"timing must be one of {TIMING_MODES}, got {self.timing!r}")
+        if self.detection_factor not in DETECTION_FACTORS:
+            raise ConfigError(f"detection_factor must be one of {DETECTION_FACTORS}, got {self.detection_factor!r}")
+        if self.initializer not in INITIALIZERS:
+            raise ConfigError(f"initializer must be one of {INITIALIZERS}, got {self.initializer!r}")
+        if self.landmark_model not in LANDMARK_MODELS:
+            raise ConfigError(f"landmark_model must be one of {LANDMARK_MODELS}, got {self.landmark_model!r}")
+        if self.association not in ("given", "gated", "max_mixture"):
+            raise ConfigError(f"association must be one of ('given', 'gated', 'max_mixture'), got {self.association!r}")
+        if self.batch_init not in BATCH_INITS:
+            raise ConfigError(f"batch_init must be one of {BATCH_INITS}, got {self.batch_init!r}")
+        for name in ("sigma_range_m", "sigma_bearing_rad", "keyframe_interval_s", "huber_k", "odom_huber_k",
+                     "odom_sigma_floor_m", "odom_sigma_floor_rad", "gauge_sigma_m", "gauge_sigma_rad",
+                     "landmark_sigma_floor_m", "max_extrapolation_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if self.fixed_lag_s is not None and self.fixed_lag_s < 2.0 * self.keyframe_interval_s:
+            raise ConfigError(f"fixed_lag_s must be at least two keyframe intervals "
+                              f"({2 * self.keyframe_interval_s} s), got {self.fixed_lag_s}")
+
+    def with_overrides(self, **overrides: Any) -> "EstimatorSettings":
+        """A copy with some fields replaced (``None`` values are ignored); ConfigError on unknown names."""
+        known = {f.name for f in fields(self)}
+        unknown = set(overrides) - known
+        if unknown:
+            raise ConfigError(f"unknown estimator settings: {sorted(unknown)}")
+        return replace(self, **{k: v for k, v in overrides.items() if v is not None})

@@ -1,0 +1,160 @@
+"""Batch LM and live iSAM2: exact recovery, live == batch, iSAM2 bookkeeping, anchors, fixed lag."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from _core_synth import aligned_errors, make_run
+from swarm_fg.errors import ConfigError
+from swarm_fg.pipeline import LiveTracker
+from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live
+from swarm_fg.solvers.live import IncrementalSmoother, world_covariance
+
+
+@pytest.mark.parametrize("factor", ["auxiliary", "custom"])
+def test_noise_free_run_is_recovered_exactly_by_batch_and_live(factor):
+    run, truth = make_run(4, 12.0, seed=1)
+    s = EstimatorSettings(detection_factor=factor)
+    for est in (estimate_batch(run, s), estimate_live(run, s)):
+        p, h, n = aligned_errors(est, truth)
+        assert n >= 9
+        assert p < 1e-3 and h < 1e-3  # the brief's bound: 1 mm, 1 mrad
+        assert p < 1e-7 and h < 1e-7  # and in fact exact
+
+
+def test_snap_timing_is_exact_only_when_nothing_moves_during_the_sweep():
+    run, truth = make_run(3, 8.0, seed=2, stationary=(1, 2, 3))
+    est = estimate_batch(run, EstimatorSettings(timing="snap"))
+    p, h, _ = aligned_errors(est, truth)
+    assert p < 1e-7 and h < 1e-7
+    moving, truth_m = make_run(3, 8.0, seed=2)
+    snap = aligned_errors(estimate_batch(moving, EstimatorSettings(timing="snap")), truth_m)
+    per_det = aligned_errors(estimate_batch(moving, EstimatorSettings()), truth_m)
+    assert per_det[0] < 1e-7 < 1e-3 < snap[0]
+
+
+def test_noisy_live_final_equals_batch_solution():
+    run, truth = make_run(4, 20.0, seed=3, sigma_range_m=0.05, sigma_bearing_rad=0.05)
+    s = EstimatorSettings()
+    batch = estimate_batch(run, s)
+    tracker = LiveTracker(run.config, s)
+    tracker.feed_all(run.sensor_events())
+    tracker.finish()
+    smooth = tracker.smoothed_estimate()
+    assert set(smooth.trajectories) == set(batch.trajectories) == {1, 2, 3, 4}
+    for rid, tr in batch.trajectories.items():
+        sm = smooth.trajectories[rid]
+        assert np.array_equal(sm.t, tr.t)
+        assert np.max(np.abs(sm.poses[:, :2] - tr.poses[:, :2])) < 1e-4
+        assert np.max(np.abs(np.remainder(sm.poses[:, 2] - tr.poses[:, 2] + math.pi, 2 * math.pi) - math.pi)) < 1e-4
+    assert aligned_errors(batch, truth)[0] < 0.15
+
+
+def test_isam2_factor_count_equals_factors_added():
+    run, _ = make_run(4, 10.0, seed=4, start_times={3: 4.0})
+    tracker = LiveTracker(run.config)
+    tracker.feed_all(run.sensor_events())
+    tracker.finish()
+    assert tracker.factors_added > 100
+    assert tracker.factor_count == tracker.factors_added == tracker.smoother.builder.factors_added
+
+
+def test_batch_started_from_live_result_gives_the_same_optimum():
+    run, _ = make_run(3, 12.0, seed=5, sigma_range_m=0.05, sigma_bearing_rad=0.05)
+    a = estimate_batch(run, EstimatorSettings())
+    b = estimate_batch(run, EstimatorSettings(batch_init="live"))
+    for rid in a.trajectories:
+        assert np.allclose(a.trajectories[rid].poses, b.trajectories[rid].poses, atol=1e-5)
+
+
+def test_batch_covariances_are_world_frame_and_positive():
+    run, _ = make_run(3, 8.0, seed=6, sigma_range_m=0.05, sigma_bearing_rad=0.05)
+    est = estimate_batch(run)
+    for tr in est.trajectories.values():
+        assert tr.cov is not None
+        for c in tr.cov:
+            assert np.allclose(c, c.T) and np.all(np.linalg.eigvalsh(c) > 0)
+    # rotation of a tangent covariance: long axis along the robot's heading ends up in the world frame
+    c = world_covariance(math.pi / 2, np.diag([4.0, 1.0, 0.1]))
+    assert np.allclose(c, np.diag([1.0, 4.0, 0.1]))
+
+
+@pytest.mark.parametrize("model", ["variable", "constant"])
+def test_anchors_give_the_absolute_frame_exactly(model):
+    lms = ((101, 2.0, 2.0), (102, -2.0, 1.5), (103, 0.5, -2.5))
+    run, truth = make_run(3, 8.0, seed=7, landmarks=lms)
+    s = EstimatorSettings(landmark_model=model)
+    for est in (estimate_batch(run, s), estimate_live(run, s)):
+        assert est.info["reference_robot"] is None  # gauge from the anchors
+        assert est.info["counts"]["used_landmark"] > 0
+        for rid, tr in est.trajectories.items():
+            for t, pose in zip(tr.t, tr.poses):
+                j = int(np.argmin(np.abs(truth[rid][:, 0] - t)))
+                assert np.allclose(pose[:2], truth[rid][j, 1:3], atol=1e-6)
+    rel = estimate_batch(run, EstimatorSettings(use_landmarks=False))
+    assert rel.info["counts"]["dropped_landmark_unused"] > 0 and rel.info["reference_robot"] is not None
+
+
+def test_fixed_lag_mode_bounds_the_graph_and_stays_exact():
+    run, truth = make_run(3, 30.0, seed=8)
+    s = EstimatorSettings(fixed_lag_s=4.0)
+    sm = IncrementalSmoother(run.config, s)
+    sm.feed_all(run.sensor_events())
+    sm.finish()
+    full = IncrementalSmoother(run.config, EstimatorSettings())
+    full.feed_all(run.sensor_events())
+    full.finish()
+    assert sm.factor_count < 0.5 * full.factor_count
+    est = sm.causal_estimate()
+    p, h, n = aligned_errors(est, truth)
+    assert n >= 28 and p < 1e-6 and h < 1e-6
+
+
+def test_fixed_lag_robot_returning_after_a_long_gap_joins_again():
+    run, truth = make_run(3, 30.0, seed=9, end_times={2: 8.0})
+    late, _ = make_run(3, 30.0, seed=9, start_times={2: 20.0})
+    odo = sorted([o for o in run.odometry] + [o for o in late.odometry if o.robot == 2 and o.t >= 20.0], key=lambda o: o.t)
+    from swarm_fg.io.log import RunLog
+    gap_run = RunLog(config=run.config, odometry=odo, scans=run.scans)
+    est = estimate_live(gap_run, EstimatorSettings(fixed_lag_s=4.0, max_extrapolation_s=0.5))
+    t2 = est.trajectories[2].t
+    assert t2.min() < 8.6 and t2.max() > 25.0 and not np.any((t2 > 9.0) & (t2 < 20.0))
+    p, h, _ = aligned_errors(est, truth)
+    assert p < 1e-6 and h < 1e-6
+
+
+def test_live_info_has_latency_per_update():
+    run, _ = make_run(3, 6.0, seed=10)
+    est = estimate_live(run)
+    lat = est.info["latency_s"]
+    assert len(lat) == len(est.info["update_times_s"]) >= 5 and all(x >= 0 for x in lat)
+
+
+def test_settings_reject_bad_values():
+    with pytest.raises(ConfigError):
+        EstimatorSettings(robust="tukey")
+    with pytest.raises(ConfigError):
+        EstimatorSettings(timing="late")
+    with pytest.raises(ConfigError):
+        EstimatorSettings(fixed_lag_s=0.5)
+    with pytest.raises(ConfigError):
+        EstimatorSettings().with_overrides(sigma_rang_m=1.0)
+    assert EstimatorSettings().with_overrides(huber_k=2.0, sigma_range_m=None).huber_k == 2.0
+
+
+def test_direct_initializer_starts_the_graph_and_the_solution_is_still_exact():
+    pytest.importorskip("swarm_fg.init")
+    run, truth = make_run(4, 10.0, seed=11)
+    s = EstimatorSettings(initializer="direct")
+    batch = estimate_batch(run, s)
+    assert set(batch.trajectories) == {1, 2, 3, 4}
+    p, h, _ = aligned_errors(batch, truth)
+    assert p < 1e-6 and h < 1e-6
+    tracker = LiveTracker(run.config, s)
+    tracker.feed_all(run.sensor_events())
+    tracker.finish()
+    p, h, _ = aligned_errors(tracker.smoothed_estimate(), truth)
+    assert p < 1e-5 and h < 1e-5
