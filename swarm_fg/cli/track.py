@@ -76,9 +76,14 @@ def run(args: argparse.Namespace) -> int:
 
     writers = []
     sinks = []
-    out_writer = record_writer = None
+    out_writer = record_writer = serial_source = None
     try:
         from ..io.log import LogWriter
+
+        if args.port and source_log is None:
+            from ..io.serial_transport import SerialSource
+
+            serial_source = SerialSource(args.port, config, args.protocol)
 
         if args.out:
             out_writer = LogWriter(args.out, config)
@@ -93,7 +98,11 @@ def run(args: argparse.Namespace) -> int:
         if args.foxglove:
             from ..viz.foxglove_stream import FoxgloveSink
 
-            sinks.append(FoxgloveSink(config, args.host, _foxglove_port(args), log_writer=out_writer))
+            # the scene goes into whichever log this session writes; the decoder's error counts
+            # reach the operator's status panel
+            status_source = (lambda: serial_source.stats) if serial_source is not None else None
+            sinks.append(FoxgloveSink(config, args.host, _foxglove_port(args), log_writer=out_writer or record_writer,
+                                      status_source=status_source))
         if args.plot:
             from ..viz.live_plot import LivePlotSink
 
@@ -105,15 +114,15 @@ def run(args: argparse.Namespace) -> int:
             if source_log is not None:
                 _replay(source_log, tracker, args)
             else:
-                from ..io.serial_transport import SerialSource
-
-                run_source(SerialSource(args.port, config, args.protocol), tracker, record_writer)
+                run_source(serial_source, tracker, record_writer)
         except KeyboardInterrupt:
             interrupted = True
         est = tracker.finish()
         wall = time.perf_counter() - t0
         tracker.close()
     finally:
+        if serial_source is not None:
+            serial_source.close()
         for w in writers:
             w.close()
     lat = np.array(est.info.get("latency_s", []))
