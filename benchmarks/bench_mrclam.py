@@ -1,0 +1,113 @@
+"""How fast is a real MRCLAM run? Import, log write/read (per-event vs blocks), track and batch.
+
+Issue 7's targets on dataset 6 (900 s, ~600k events): import plus live tracking well under the
+run's duration; import plus batch under 10 s. Measured side by side in one process, rotating
+through the cases each round so machine noise hits all alike; the median over rounds is kept,
+with CPU time beside wall time (on a shared machine wall time can be several times the CPU).
+
+* ``import``: :func:`import_mrclam` (parse the 17 files, build the events);
+* ``write_events`` / ``write_blocks``: :func:`write_log` per-event vs ``blocks=True``;
+* ``read_events`` / ``read_blocks``: :func:`read_log` of those two files;
+* ``live`` / ``batch`` (unless ``--no-estimators``): :func:`estimate_live` /
+  :func:`estimate_batch` with the run's MRCLAM estimator defaults, landmark mode, on the
+  block log; ``import+track`` = import + write_blocks + read_blocks + live, likewise
+  ``import+batch``.
+
+Writes ``benchmarks/results/mrclam.json`` and ``mrclam.md``.
+
+    python benchmarks/bench_mrclam.py [--data DIR] [--duration S] [--rounds 1] [--no-estimators]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from swarm_fg.io.log import read_log, write_log
+from swarm_fg.io.mrclam import import_mrclam
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_DATA = ROOT.parent / "shared" / "data" / "mrclam" / "MRCLAM_Dataset6"
+
+
+def _timed(fn):
+    w0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - w0, time.process_time() - c0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", default=str(DEFAULT_DATA), help="an MRCLAM run folder")
+    ap.add_argument("--duration", type=float, default=None, help="import only the first S seconds")
+    ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--no-estimators", action="store_true", help="skip the live and batch estimators")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"), help="results folder")
+    args = ap.parse_args()
+
+    rows: dict[str, list[tuple[float, float]]] = {}
+    extra: dict[str, object] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        p_ev, p_bl = Path(tmp) / "events.mcap", Path(tmp) / "blocks.mcap"
+        for _ in range(args.rounds):
+            (config, events, stats), w, c = _timed(lambda: import_mrclam(args.data, None, args.duration))
+            rows.setdefault("import", []).append((w, c))
+            _, w, c = _timed(lambda: write_log(p_ev, config, events))
+            rows.setdefault("write_events", []).append((w, c))
+            _, w, c = _timed(lambda: write_log(p_bl, config, events, blocks=True))
+            rows.setdefault("write_blocks", []).append((w, c))
+            run_ev, w, c = _timed(lambda: read_log(p_ev))
+            rows.setdefault("read_events", []).append((w, c))
+            run, w, c = _timed(lambda: read_log(p_bl))
+            rows.setdefault("read_blocks", []).append((w, c))
+            assert run.odometry == run_ev.odometry and run.ground_truth == run_ev.ground_truth
+            extra.update(events=len(events), file_bytes_events=p_ev.stat().st_size, file_bytes_blocks=p_bl.stat().st_size,
+                         duration_s=config.duration_s)
+            if not args.no_estimators:
+                from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live
+
+                s = EstimatorSettings().with_overrides(**config.params["estimator_defaults"], use_landmarks=True)
+                _, w, c = _timed(lambda: estimate_live(run, s))
+                rows.setdefault("live", []).append((w, c))
+                _, w, c = _timed(lambda: estimate_batch(run, s))
+                rows.setdefault("batch", []).append((w, c))
+    med = {k: (float(np.median([a for a, _ in v])), float(np.median([b for _, b in v]))) for k, v in rows.items()}
+    pipeline = ["import", "write_blocks", "read_blocks"]
+    for est in ("live", "batch"):
+        if est in med:
+            name = "import+track" if est == "live" else "import+batch"
+            med[name] = tuple(sum(med[k][i] for k in pipeline + [est]) for i in (0, 1))  # type: ignore[assignment]
+    result = {
+        "data": args.data,
+        "rounds": args.rounds,
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
+        **extra,
+        "wall_s": {k: v[0] for k, v in med.items()},
+        "cpu_s": {k: v[1] for k, v in med.items()},
+        "ratios": {
+            "write_events/write_blocks": med["write_events"][0] / med["write_blocks"][0],
+            "read_events/read_blocks": med["read_events"][0] / med["read_blocks"][0],
+        },
+        "targets": {"import+batch_s": 10.0, "import+track_s": extra.get("duration_s")},
+    }
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "mrclam.json").write_text(json.dumps(result, indent=2))
+    lines = ["| step | wall s | CPU s |", "|---|---:|---:|"]
+    lines += [f"| {k} | {v[0]:.2f} | {v[1]:.2f} |" for k, v in med.items()]
+    lines += ["", f"{extra['events']} events; log {extra['file_bytes_events'] / 1e6:.1f} MB per-event, "
+              f"{extra['file_bytes_blocks'] / 1e6:.1f} MB blocks; write {result['ratios']['write_events/write_blocks']:.1f}x, "
+              f"read {result['ratios']['read_events/read_blocks']:.1f}x faster with blocks."]
+    (out / "mrclam.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,65 @@
+"""``swarm-fg import mrclam DIR --out RUN.mcap``: turn a dataset run into a swarm_fg log."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+__all__ = ["register", "run_mrclam"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("import", help="import a public dataset run as a swarm_fg log (.mcap)",
+                       description="Import a run of a public dataset as a swarm_fg log (.mcap).")
+    kinds = p.add_subparsers(dest="dataset", metavar="DATASET")
+    m = kinds.add_parser(
+        "mrclam",
+        help="a UTIAS MRCLAM run folder (MRCLAM_DatasetN/)",
+        description=(
+            "Import one run of the UTIAS MRCLAM dataset: odometry (v/omega), camera range/bearing to "
+            "robots and landmarks (barcodes mapped through the run's Barcodes.dat), landmarks as "
+            "anchors, Vicon ground truth. Times start at 0 at the start of the imported window."
+        ),
+    )
+    m.add_argument("folder", help="the run folder holding Barcodes.dat, Landmark_Groundtruth.dat, RobotK_*.dat")
+    m.add_argument("--out", "-o", required=True, help="the log to write (.mcap)")
+    m.add_argument("--start", type=float, default=None, metavar="S",
+                   help="window start, seconds from the run's first row (default: 0)")
+    m.add_argument("--duration", type=float, default=None, metavar="D",
+                   help="window length, s (default: to the end of the run)")
+    m.add_argument("--json", action="store_true", help="print the import statistics as JSON")
+    m.add_argument("--no-progress", action="store_true", help="no progress bar")
+    m.set_defaults(func=run_mrclam)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def run_mrclam(args: argparse.Namespace) -> int:
+    """Import, write the log, print a summary."""
+    import time
+
+    from ..io.log import write_log
+    from ..io.mrclam import import_mrclam, required_files
+    from ..progress import progress
+
+    t0 = time.perf_counter()
+    steps = iter(progress(range(len(required_files())), total=len(required_files()), desc="reading MRCLAM",
+                          enabled=not args.no_progress, unit="file"))
+    config, events, stats = import_mrclam(args.folder, args.start, args.duration, progress=lambda _s: next(steps, None))
+    for _ in steps:  # close the bar
+        pass
+    t_read = time.perf_counter() - t0
+    n_messages = write_log(args.out, config, progress(events, total=len(events), desc="writing log",
+                                                      enabled=not args.no_progress, unit="ev"), blocks=True)
+    t_total = time.perf_counter() - t0
+    if args.json:
+        d = stats.to_dict()
+        d.update(out=args.out, messages=n_messages, events=len(events), read_s=t_read, total_s=t_total)
+        print(json.dumps(d, indent=2))
+        return 0
+    print(stats.describe())
+    print(f"wrote {args.out}: {len(events)} events in {n_messages} messages, "
+          f"{config.duration_s:.1f} s of data, {len(config.landmarks)} landmarks ({t_total:.1f} s)")
+    if stats.bad_lines:
+        print("unparsable lines (skipped): " + "; ".join(stats.bad_lines[:5]), file=sys.stderr)
+    return 0

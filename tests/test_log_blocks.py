@@ -1,0 +1,90 @@
+"""Block-encoded high-rate streams in run logs: same events as per-event logs, recoverable when cut."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from swarm_fg.events import Detection, GroundTruth, Odometry, PoseEstimate, RobotInfo, RunConfig, Scan
+from swarm_fg.io.log import LogWriter, read_log, write_log
+
+
+def _config() -> RunConfig:
+    return RunConfig(robots=(RobotInfo(1), RobotInfo(2), RobotInfo(3)), source="test")
+
+
+def _events(n: int = 3000, seed: int = 4) -> list:
+    rng = np.random.default_rng(seed)
+    out: list = []
+    for i in range(n):
+        t = round(0.01 * (i // 3), 2)  # three robots share every time stamp: ties must keep write order
+        r = 3 - i % 3  # written 3, 2, 1 at each time
+        if i % 2:
+            out.append(Odometry.from_wheels(t, r, float(rng.normal()), float(rng.normal()), 0.11))
+        else:
+            out.append(Odometry(t, r, float(rng.normal()), float(rng.normal())))
+        out.append(GroundTruth(t, r, float(rng.normal()), float(rng.normal()), float(rng.uniform(-3, 3))))
+        if i % 50 == 0:
+            out.append(Scan(t + 0.005, r, (Detection(t, 1.5, 0.25, 1 + (r % 3)),)))
+    out.append(PoseEstimate(1.0, 1, 0.5, 0.6, -0.1, "batch", tuple(float(k) for k in range(9))))
+    return out
+
+
+def test_blocks_read_back_exactly_what_per_event_logs_give(tmp_path):
+    events = _events()
+    n_plain = write_log(tmp_path / "plain.mcap", _config(), events)
+    n_block = write_log(tmp_path / "block.mcap", _config(), events, blocks=True)
+    plain, block = read_log(tmp_path / "plain.mcap"), read_log(tmp_path / "block.mcap")
+    assert n_block < n_plain / 20
+    assert block.config == plain.config
+    assert block.odometry == plain.odometry  # float-exact, wheel speeds kept or None, tie order kept
+    assert block.ground_truth == plain.ground_truth
+    assert block.scans == plain.scans and block.estimates == plain.estimates
+    assert [e.robot for e in block.odometry[:6]] == [3, 2, 1, 3, 2, 1]
+    assert block.odometry == sorted((e for e in events if isinstance(e, Odometry)), key=lambda e: e.t)
+    assert block.recovery.complete
+
+
+def test_block_channels_are_json_schema_documented(tmp_path):
+    from mcap.reader import make_reader
+
+    write_log(tmp_path / "b.mcap", _config(), _events(300), blocks=True)
+    with open(tmp_path / "b.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        by_name = {s.name: s for s in summary.schemas.values()}
+        topics = {c.topic for c in summary.channels.values()}
+        first = next(m for _, c, m in reader.iter_messages() if c.topic == "/odometry_blocks")
+    assert {"/odometry_blocks", "/ground_truth_blocks", "/scans"} <= topics
+    schema = json.loads(by_name["swarm_fg.OdometryBlock"].data)
+    assert by_name["swarm_fg.OdometryBlock"].encoding == "jsonschema"
+    assert {"robot", "n", "t", "v_mps", "omega_radps", "seq"} <= set(schema["required"])
+    payload = json.loads(first.data)
+    t = np.frombuffer(__import__("base64").b64decode(payload["t"]), "<f8")
+    assert len(t) == payload["n"] and np.all(np.diff(t) >= 0)
+
+
+def test_blocks_close_after_their_time_span(tmp_path):
+    with LogWriter(tmp_path / "s.mcap", _config(), blocks=True, block_span_s=0.5) as w:
+        for k in range(100):  # 1 s of one robot at 100 Hz
+            w.write(Odometry(0.01 * k, 1, 0.1, 0.0))
+        assert w.messages_written == 1 + 1  # config + the block closed at 0.5 s
+    assert w.messages_written == 3 and w.events_written == 100
+    assert [e.t for e in read_log(tmp_path / "s.mcap").odometry] == [0.01 * k for k in range(100)]
+
+
+def test_cut_block_log_recovers_a_prefix(tmp_path):
+    events = [Odometry(0.01 * i, 1, 0.03, 0.1) for i in range(6000)]
+    with LogWriter(tmp_path / "full.mcap", _config(), chunk_size=4096, blocks=True, block_span_s=0.5) as w:
+        w.write_all(events)
+    data = (tmp_path / "full.mcap").read_bytes()
+    counts = []
+    for cut in range(len(data) // 5, len(data), max(1, len(data) // 17)):
+        p = tmp_path / f"cut{cut}.mcap"
+        p.write_bytes(data[:cut])
+        log = read_log(p)
+        assert not log.recovery.complete
+        assert log.odometry == events[: len(log.odometry)]
+        counts.append(len(log.odometry))
+    assert counts == sorted(counts) and counts[-1] > 0

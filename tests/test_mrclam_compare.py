@@ -1,0 +1,62 @@
+"""A short window of dataset 6 through the whole comparison: import -> log -> UKF, iSAM2, batch.
+
+Issue 7's targets hold for the whole 900 s run (relative: live <= 0.10 m, batch <= 0.06 m;
+landmark: live absolute <= 0.10 m, batch absolute <= 0.075 m). A 120 s window starts cold: the
+first seconds, before every robot is placed and converged, weigh ~7x more than in the whole run,
+and a batch solution has far less to smooth over. The thresholds here are the targets scaled for
+that: x1.5 for the live smoother, x2 for batch. The window (300-420 s) is outside the sensor
+model's calibration window (0-120 s). Estimator settings are the run's MRCLAM defaults.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from _mrclam_synth import SHARED_MRCLAM
+from swarm_fg.io.log import read_log, write_log
+from swarm_fg.io.mrclam import MRCLAM_CALIBRATION_WINDOW_S, import_mrclam
+
+pytestmark = pytest.mark.skipif(not (SHARED_MRCLAM / "Barcodes.dat").is_file(), reason="MRCLAM dataset 6 not present")
+
+WINDOW = (300.0, 120.0)
+TARGETS = {"relative": {"isam2": 0.10, "batch": 0.06}, "landmark": {"isam2": 0.10, "batch": 0.075}}
+SCALE = {"isam2": 1.5, "batch": 2.0}
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    assert WINDOW[0] >= MRCLAM_CALIBRATION_WINDOW_S[1]
+    config, events, _ = import_mrclam(SHARED_MRCLAM, *WINDOW)
+    path = tmp_path_factory.mktemp("mrclam") / "window.mcap"
+    write_log(path, config, events, blocks=True)
+    return read_log(path)
+
+
+def _settings(run):
+    from swarm_fg.solvers import EstimatorSettings
+
+    return EstimatorSettings().with_overrides(**run.config.params["estimator_defaults"])
+
+
+@pytest.mark.parametrize("mode", ["landmark", "relative"])
+def test_factor_graph_beats_the_scaled_targets_and_the_ukf(run, mode):
+    from swarm_fg.compare import compare_run
+
+    cmp = compare_run(run, ("ukf", "isam2", "batch"), landmarks=(mode == "landmark"), estimator_settings=_settings(run))
+    res = cmp.results
+    err = {}
+    for name in ("isam2", "batch"):
+        assert res[name].status == "ok", res[name].message
+        m = res[name].metrics
+        assert set(m.robot_ids) == {1, 2, 3, 4, 5}
+        err[name] = m.mean_absolute_position_error_m if mode == "landmark" else m.mean_position_error_m
+        assert math.isfinite(err[name])
+        assert err[name] <= TARGETS[mode][name] * SCALE[name], (mode, name, err[name])
+    assert err["batch"] < err["isam2"]  # smoothing with the future beats the causal estimate
+    # the paper's UKF runs too; diverged or not, it is reported, and the live factor graph beats it
+    ukf = res["ukf"]
+    assert ukf.status in ("ok", "diverged"), ukf.message
+    u = ukf.metrics.mean_absolute_position_error_m if mode == "landmark" else ukf.metrics.mean_position_error_m
+    assert err["isam2"] < u
