@@ -38,7 +38,6 @@ import math
 import os
 import socket
 import time
-import tomllib
 import traceback
 from dataclasses import dataclass, field
 from itertools import product
@@ -48,6 +47,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from .errors import ConfigError, InputError, SwarmFGError
+from .tomlfile import read_toml
 
 __all__ = [
     "KEY_VERSION",
@@ -338,12 +338,7 @@ def grid_from_toml(path: str | os.PathLike[str], **overrides: Any) -> SweepGrid:
     from .sim import SCENARIOS
 
     p = Path(path)
-    try:
-        d = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise InputError(f"grid file {p} not found") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"grid file {p}: {exc}") from None
+    d = read_toml(p, "grid file")
     known = {"scenarios", "robots", "seeds", "duration_s", "methods", "landmarks", "dt_s", "params"}
     unknown = set(d) - known
     if unknown:

@@ -46,12 +46,12 @@ import datetime as _dt
 import logging
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 from ..errors import ConfigError, InputError
+from ..tomlfile import read_toml
 from ..events import RobotInfo, RunConfig
 
 __all__ = [
@@ -105,12 +105,7 @@ def _check_law(entry: Mapping[str, Any], where: str) -> None:
 def load_calibration_file(path: str | os.PathLike[str]) -> CalibrationFile:
     """Read and validate a calibration TOML file; ConfigError/InputError with the reason."""
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"no such calibration file: {p}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    data = read_toml(p, "calibration file")
     fmt = data.get("format", FORMAT)
     if fmt != FORMAT:
         raise ConfigError(f"{p}: unsupported calibration format {fmt!r} (expected {FORMAT!r})")

@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, InputError
+from ..tomlfile import read_toml
 
 __all__ = ["CameraCalibration", "load_camera_calibration", "save_camera_calibration", "import_swarm_thesis_calibration"]
 
@@ -75,12 +75,7 @@ def _num_list(v: Any, where: str) -> np.ndarray:
 def load_camera_calibration(path: str | os.PathLike[str]) -> CameraCalibration:
     """Read a CAM.toml file; InputError if missing, ConfigError if invalid."""
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"no such camera calibration file: {p}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    data = read_toml(p, "camera calibration file")
     if data.get("format", FORMAT) != FORMAT:
         raise ConfigError(f"{p}: unsupported camera calibration format {data.get('format')!r}")
     for key in ("camera_matrix", "dist_coeffs"):

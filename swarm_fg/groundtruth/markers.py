@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -42,6 +41,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from ..errors import ConfigError, InputError
+from ..tomlfile import read_toml
 
 __all__ = ["MarkerPlacement", "RobotBoard", "MarkerMap", "load_marker_map", "marker_map_from_dict",
            "swarm_thesis_marker_map", "marker_map_to_toml"]
@@ -171,12 +171,7 @@ def marker_map_from_dict(data: Mapping[str, Any], where: str = "marker map") -> 
 def load_marker_map(path: str | os.PathLike[str]) -> MarkerMap:
     """Read MAP.toml; InputError if missing, ConfigError if invalid."""
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"no such marker map: {p}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    data = read_toml(p, "marker map")
     return marker_map_from_dict(data, str(p))
 
 

@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import logging
 import time
-import tomllib
 from collections import deque
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
 from ..convert import power_law_cm_to_m
 from ..errors import ConfigError, InputError
+from ..tomlfile import read_toml
 from ..events import Command, Event, Landmark, RawSerial, RobotInfo, RunConfig
 from ..protocol.commands import CommandEncoder, CommandLink, check_protocol
 from ..protocol.legacy import EepromData
@@ -181,12 +181,7 @@ def load_registry(path: str | Path) -> RunConfig:
         y_m = 0.0
     """
     p = Path(path)
-    try:
-        doc = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise InputError(f"robot registry {p} does not exist") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"robot registry {p} is not valid TOML: {exc}") from None
+    doc = read_toml(p, "robot registry")
     robots = []
     for i, r in enumerate(doc.get("robots", [])):
         where = f"{p}: robots[{i}]"
