@@ -16,7 +16,8 @@ its probability the confidence:
 * ``rejected``: none passes the gate (an outlier, or a target not yet in the estimate);
 * ``placed``: used to place a joining robot (max-mixture placement) and kept as its factor.
 
-Detections whose observer is not in the estimate yet wait (up to ``max_wait_s``); while a robot
+Detections wait (up to ``max_wait_s``) while their observer or one of their candidates is not in
+the estimate yet (after that, a candidate not estimated counts as the null hypothesis); while a robot
 is not placed, a detection whose only in-estimate candidate is one robot gives *placement
 hypotheses* (used to place robots, never as factors; placement is robust and refuses ambiguous
 fits). Pure numpy except :func:`max_mixture_factor`.
@@ -210,8 +211,8 @@ class Associator:
             for cid in it.candidates:
                 p = pose_of(cid, it.t)
                 cand[cid] = None if p is None else p[:2]
-            if all(v is None for v in cand.values()) and now - it.t <= self.max_wait_s:
-                keep.append(it)  # nothing to compare with yet
+            if any(v is None for v in cand.values()) and now - it.t <= self.max_wait_s:
+                keep.append(it)  # a candidate not estimated yet could be the one seen: wait for it
                 continue
             d2, prob = score_candidates(obs_pose, cand, it.det.range_m, it.det.bearing_rad, self.sigma_range_m,
                                         self.sigma_bearing_rad, self.sigma_prediction_m, self.gate_chi2)
@@ -320,7 +321,7 @@ def _obs_d2(pose: np.ndarray, o) -> float:
 
 def place_with_alternatives(groups: Sequence[Sequence], huber_k: float, max_sigma_m: float, max_sigma_rad: float,
                             min_observations: int, gate_chi2: float = 13.8, rounds: int = 4,
-                            min_inlier_share: float = 0.6):
+                            min_inlier_share: float = 0.8):
     """Place a joining robot when some detections have several possible identities.
 
     ``groups``: per detection the alternative :class:`~swarm_fg.graph.placement.PlacementObservation`

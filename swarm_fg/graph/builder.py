@@ -120,6 +120,7 @@ class _Robot:
     resume_t: float | None = None  # first odometry after a gap longer than max_extrapolation_s
     last_attempt: tuple = ()  # what the last failed placement saw (not retried on the same data)
     active: bool = False
+    estimates_from: int = 0  # fixed lag: estimates of keyframes before this index are forgotten
 
 
 class GraphBuilder:
@@ -658,6 +659,22 @@ class GraphBuilder:
         before = len(self._pending)
         self._pending = [p for p in self._pending if p.t >= floor]
         self.counts["dropped_stale_unconnected"] += before - len(self._pending)
+        self._forget(t, floor)
+
+    def _forget(self, t: float, floor: float) -> None:
+        """Fixed lag: drop odometry samples and keyframe estimates that no query can reach any more
+        (older than the lag and the placement window with a margin), so memory stays bounded."""
+        s = self.settings
+        horizon = min(floor, t - s.placement_window_s) - s.placement_window_s - 2.0 * s.keyframe_interval_s
+        for r in self.robots.values():
+            if not r.kf_t:
+                continue
+            keep_t = min(horizon, r.kf_t[-1])  # a robot back from a gap integrates from its last keyframe
+            r.track.forget_before(keep_t)
+            k_end = bisect.bisect_left(r.kf_t, keep_t - _EPS_T)
+            for k in range(r.estimates_from, k_end):
+                self.estimates.pop(pose_key(r.rid, k), None)
+            r.estimates_from = max(r.estimates_from, k_end)
 
     # ------------------------------------------------------------------ frequency reuse
     def _queue_ambiguous(self, scan: Scan, d: Detection) -> bool:

@@ -103,6 +103,7 @@ class OdometryTrack:
         self._s: list[tuple[float, ...]] = []  # prefix noise sum at _t[i]
         self._dist: list[float] = []
         self._turn: list[float] = []
+        self._t_start: float | None = None  # first twist ever (kept when old samples are forgotten)
 
     def __len__(self) -> int:
         return len(self._t)
@@ -110,7 +111,7 @@ class OdometryTrack:
     @property
     def t_first(self) -> float | None:
         """Time of the first twist, s (None before any)."""
-        return self._t[0] if self._t else None
+        return self._t_start
 
     @property
     def t_last(self) -> float | None:
@@ -125,6 +126,7 @@ class OdometryTrack:
             self._v[-1], self._w[-1] = v_mps, omega_radps
             return
         if not self._t:
+            self._t_start = t
             self._c.append((0.0, 0.0, 0.0))
             self._s.append((0.0,) * 6)
             self._dist.append(0.0)
@@ -159,6 +161,18 @@ class OdometryTrack:
         self._t.append(t)
         self._v.append(v_mps)
         self._w.append(omega_radps)
+
+    def forget_before(self, t: float) -> int:
+        """Drop the samples that queries at times >= ``t`` (s) no longer need (bounded memory in
+        fixed-lag mode; the sample holding at ``t`` is kept). Queries before the first kept sample
+        raise ``ValueError`` afterwards. Returns the number of samples dropped."""
+        i = bisect.bisect_right(self._t, t) - 1
+        if i <= 0:
+            return 0
+        # cumulative poses and prefix noise sums stay valid: queries use differences only
+        for lst in (self._t, self._v, self._w, self._c, self._s, self._dist, self._turn):
+            del lst[:i]
+        return i
 
     def twist_at(self, t: float) -> tuple[float, float]:
         """The (v_mps, omega_radps) held at time ``t``."""
@@ -221,14 +235,18 @@ class OdometryTrack:
             dist = abs(self._v[i]) * (self._t[i + 1] - t0) + self._dist[j] - self._dist[i + 1] + abs(self._v[j]) * (t1 - self._t[j])
             turn = abs(self._w[i]) * (self._t[i + 1] - t0) + self._turn[j] - self._turn[i + 1] + abs(self._w[j]) * (t1 - self._t[j])
         xx, xy, xt, yy, yt, tt = acc
-        sm = np.array([[xx, xy, xt], [xy, yy, yt], [xt, yt, tt]])
-        a = adjoint_inverse(c1)
-        cov = a @ sm @ a.T
-        cov = 0.5 * (cov + cov.T)
+        # cov = A S A^T with A = adjoint_inverse(c1) = [[c, -s, y], [s, c, -x], [0, 0, 1]], written
+        # out in scalars (this runs once per factor: numpy's 3x3 overhead dominated it)
+        x, y, th = invert_delta(c1)
+        c, sn = math.cos(th), math.sin(th)
+        m00, m01, m02 = c * xx - sn * xy + y * xt, c * xy - sn * yy + y * yt, c * xt - sn * yt + y * tt
+        m11, m12 = sn * xy + c * yy - x * yt, sn * xt + c * yt - x * tt
         p = self.noise
-        cov[0, 0] += p.floor_m**2
-        cov[1, 1] += p.floor_m**2
-        cov[2, 2] += p.floor_rad**2
+        fm, fr = p.floor_m**2, p.floor_rad**2
+        c00 = m00 * c - m01 * sn + m02 * y + fm
+        c01 = m00 * sn + m01 * c - m02 * x
+        c11 = (sn * xx + c * xy - x * xt) * sn + m11 * c - m12 * x + fm
+        cov = np.array([[c00, c01, m02], [c01, c11, m12], [m02, m12, tt + fr]])
         d = compose_delta(invert_delta(c0), c1)
         return np.array([d[0], d[1], wrap(d[2])]), cov, dist, turn
 

@@ -8,6 +8,15 @@ created, i.e. the latest smoothed keyframe composed with the odometry since) wit
 world-frame covariance, and the update's wall-clock latency. The sequence of these live poses
 is the causal estimate; :meth:`IncrementalSmoother.smoothed_estimate` gives the smoother's
 final keyframe trajectories (equal to the batch solution in full-smoother mode).
+
+Cost notes (measured, benchmarks/bench_live.py and bench_realtime.py): the live covariances of
+one update come from a single joint marginal query on the Bayes tree (the per-key queries each
+rebuilt the shortcuts iSAM2's update had invalidated: ~5x dearer at 100 robots), optionally
+rate-limited per robot (``live_covariance_interval_s``). iSAM2's relinearization threshold/skip
+and cacheLinearizedFactors changed the 100-robot fixed-lag update time by less than the
+run-to-run noise, QR factorization made it ~2.5x slower: the defaults stay. In fixed-lag mode
+iSAM2 reuses freed factor slots, and the builder forgets odometry and estimates older than the
+lag and placement window, so memory stays bounded.
 """
 
 from __future__ import annotations
@@ -15,7 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Iterable
 
 import gtsam
@@ -80,6 +89,8 @@ class IncrementalSmoother:
         params.relinearizeSkip = s.relinearize_skip
         self.fixed_lag = s.fixed_lag_s is not None
         if self.fixed_lag:
+            # marginalised factors leave empty slots in iSAM2's graph: reuse them (bounded memory)
+            params.findUnusedFactorSlots = True
             self._smoother = gtsam.IncrementalFixedLagSmoother(float(s.fixed_lag_s), params)
             self._isam = None
             self.builder.key_exists = lambda key: self._smoother.getISAM2().valueExists(key)
@@ -89,11 +100,14 @@ class IncrementalSmoother:
         self.keep_graph = keep_graph
         self.all_factors = gtsam.NonlinearFactorGraph()
         self.all_values = gtsam.Values()
+        #: every update's time, poses, covariances and status (detections/outliers only in what feed returns)
         self.results: list[TickResult] = []
         self.factors_added = 0
         self.updates = 0
         self._threshold = robust_threshold(s.robust, s.huber_k)
         self._any_update = False
+        self._cov_cache: dict[int, tuple[float, np.ndarray]] = {}  # robot -> (time, tangent cov) of its last marginal
+        self.covariance_updates = 0
 
     # -------------------------------------------------------------- feeding
     def feed(self, event: Event) -> list[TickResult]:
@@ -153,10 +167,10 @@ class IncrementalSmoother:
         poses: dict[int, np.ndarray] = {}
         covs: dict[int, np.ndarray] = {}
         for kf in inc.keyframes:
-            p = self._pose(kf.key)
-            poses[kf.robot] = p
-            if self.settings.live_covariance:
-                covs[kf.robot] = world_covariance(p[2], self._marginal(kf.key))
+            poses[kf.robot] = self._pose(kf.key)
+        cov_age = None
+        if self.settings.live_covariance:
+            covs, cov_age = self._live_covariances(inc.t, inc.keyframes, poses)
         outliers = tuple(self._is_outlier(inc, i) for i in inc.detection_factor_index)
         latency = time.perf_counter() - t0  # update, estimates, covariances: until the sinks can draw
         latency_cpu = time.process_time() - c0
@@ -168,14 +182,50 @@ class IncrementalSmoother:
             "pending_detections": self.builder.pending_count(),
             "reference_robot": self.builder.reference_robot,
         }
+        if cov_age is not None:
+            status["covariance_age_s"] = cov_age
         res = TickResult(inc.t, poses, covs, tuple(inc.detections), outliers, latency, status)
-        self.results.append(res)
+        # the detections and outlier flags are for the sinks (in the returned result); the kept record
+        # drops them so a long run's memory grows by the poses only (~50 MB/h less at 20 robots)
+        self.results.append(replace(res, detections=(), outliers=()))
         return res
 
     def _pose(self, key: int) -> np.ndarray:
         src = self._smoother if self.fixed_lag else self._isam
         p = src.calculateEstimatePose2(key)
         return np.array([p.x(), p.y(), p.theta()])
+
+    def _live_covariances(self, t: float, keyframes: list, poses: dict[int, np.ndarray]) -> tuple[dict[int, np.ndarray], float]:
+        """World-frame covariances (3, 3) of the live keyframes and the oldest one's age (s).
+
+        The robots due (all with ``live_covariance_interval_s == 0``) get exact marginals from one
+        joint query on iSAM2's Bayes tree (shared shortcuts: ~5x cheaper than one query per robot);
+        the others carry their last tangent-frame marginal rotated to their current heading.
+        """
+        interval = self.settings.live_covariance_interval_s
+        due = [kf for kf in keyframes if interval <= 0.0 or kf.robot not in self._cov_cache
+               or t - self._cov_cache[kf.robot][0] >= interval - 1e-9]
+        if due:
+            for kf, cov in zip(due, self._marginals([kf.key for kf in due])):
+                self._cov_cache[kf.robot] = (t, cov)
+            self.covariance_updates += 1
+        covs, age = {}, 0.0
+        for kf in keyframes:
+            t_c, cov = self._cov_cache[kf.robot]
+            covs[kf.robot] = world_covariance(poses[kf.robot][2], cov)
+            age = max(age, t - t_c)
+        return covs, age
+
+    def _marginals(self, keys: list[int]) -> list[np.ndarray]:
+        """Tangent-frame marginal covariances (3, 3) of ``keys`` (NaN where gtsam cannot)."""
+        if len(keys) > 1:
+            src = self._smoother.getISAM2() if self.fixed_lag else self._isam
+            try:
+                joint = src.jointMarginalCovariance(gtsam.KeyVector(keys))
+                return [np.asarray(joint.at(k, k)) for k in keys]
+            except RuntimeError:
+                pass
+        return [self._marginal(k) for k in keys]
 
     def _marginal(self, key: int) -> np.ndarray:
         src = self._smoother if self.fixed_lag else self._isam
@@ -208,7 +258,12 @@ class IncrementalSmoother:
         return int(self._isam.getFactorsUnsafe().nrFactors())
 
     def causal_estimate(self, method: str = "isam2") -> SwarmEstimate:
-        """Each robot's live pose as known at each update time (the causal estimate)."""
+        """Each robot's live pose as known at each update time (the causal estimate).
+
+        Covariances (world frame) are exact marginals at each update unless
+        ``settings.live_covariance_interval_s > 0`` (then up to that old, rotated to the current
+        heading; ``info["covariance_age_s"]`` per update), absent with ``live_covariance=False``.
+        """
         by_robot: dict[int, list[tuple[float, np.ndarray, np.ndarray | None]]] = {}
         for r in self.results:
             for rid, p in r.poses.items():
@@ -240,6 +295,9 @@ class IncrementalSmoother:
         info["latency_s"] = lat
         info["latency_cpu_s"] = [r.status["latency_cpu_s"] for r in self.results]
         info["update_times_s"] = [r.t for r in self.results]
+        if self.settings.live_covariance:
+            # age (s) of the oldest covariance of each update (0 with live_covariance_interval_s = 0)
+            info["covariance_age_s"] = [r.status.get("covariance_age_s", 0.0) for r in self.results]
         return SwarmEstimate(method, trajs, float(np.sum(lat)) if lat else 0.0, info)
 
     def smoothed_estimate(self, method: str = "isam2_smoothed", covariance: bool = False) -> SwarmEstimate:
@@ -287,4 +345,7 @@ class IncrementalSmoother:
             "reference_robot": b.reference_robot,
             "pending_detections": b.pending_count(),
             "fixed_lag_s": self.settings.fixed_lag_s,
+            "live_covariance": self.settings.live_covariance,
+            "live_covariance_interval_s": self.settings.live_covariance_interval_s,
+            "covariance_updates": self.covariance_updates,
         }

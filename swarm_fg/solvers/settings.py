@@ -99,6 +99,11 @@ class EstimatorSettings:
     """iSAM2 relinearizes every this many updates."""
     live_covariance: bool = True
     """Compute marginal covariances of the live poses at every update (costs time with many robots)."""
+    live_covariance_interval_s: float = 0.0
+    """With live_covariance: recompute a robot's marginal covariance at most every this many
+    seconds (0 = at every update, exact). Between recomputations a live pose carries its last
+    computed tangent-frame covariance rotated to its current heading (at most this old; the age
+    is in each update's status and the estimate's info)."""
     batch_init: str = "dead_reckoning"
     """Initial values of batch LM: "dead_reckoning" (the builder's odometry-composed guesses) or
     "live" (the causal iSAM2 result; avoids wrong minima on long real runs)."""
@@ -146,6 +151,8 @@ class EstimatorSettings:
                      "landmark_sigma_floor_m", "max_extrapolation_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not self.live_covariance_interval_s >= 0:
+            raise ConfigError(f"live_covariance_interval_s must be >= 0, got {self.live_covariance_interval_s!r}")
         if self.fixed_lag_s is not None and self.fixed_lag_s < 2.0 * self.keyframe_interval_s:
             raise ConfigError(f"fixed_lag_s must be at least two keyframe intervals "
                               f"({2 * self.keyframe_interval_s} s), got {self.fixed_lag_s}")
