@@ -39,22 +39,16 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
 def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = None, **extra):
     """EstimatorSettings: defaults, then the run's own ``params["estimator_defaults"]`` (e.g. the
     MRCLAM camera model), then ``--settings``, then the flags; ConfigError on bad values."""
-    import tomllib
-
-    from ..errors import ConfigError, InputError
+    from ..errors import ConfigError
     from ..solvers import EstimatorSettings
 
     base = EstimatorSettings()
     if run_defaults:
         base = base.with_overrides(**run_defaults)
     if getattr(args, "settings", None):
-        try:
-            with open(args.settings, "rb") as f:
-                doc = tomllib.load(f)
-        except FileNotFoundError:
-            raise InputError(f"no such settings file: {args.settings}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{args.settings}: not valid TOML: {exc}") from None
+        from ..tomlfile import read_toml
+
+        doc = read_toml(args.settings, "settings file")
         table = doc.get("estimator", doc)
         if not isinstance(table, dict):
             raise ConfigError(f"{args.settings}: [estimator] must be a table")
