@@ -4,8 +4,9 @@ For each swarm size (default 5, 20, 100, 200 robots; the simulator's 1 m sensing
 large swarms see only their neighbours) a simulated ``flock`` run is replayed through the live
 tracker twice, full smoother and fixed lag, each case in its own process (so peak memory is the
 case's own). Per keyframe update: median, p95 and max latency; per case: CPU time, factors,
-resident memory at the end. ``--long S`` adds a long small-swarm run to show memory growth with
-and without the fixed lag (issue 10).
+resident memory at the end. ``--long S`` adds a long run (``--long-robots``, default 20) to show
+memory growth with and without the fixed lag (issue 10): RSS is sampled every 60 simulated s and
+the growth rate after the first two minutes is reported per simulated hour.
 
 Writes ``benchmarks/results/live.json`` and ``live.md``.
 
@@ -42,12 +43,20 @@ def one_case(robots: int, duration_s: float, lag: float | None, seed: int) -> di
 
     res = simulate(SimSettings("flock", robots, duration_s, seed=seed))
     events = [e for e in res.events if isinstance(e, (Odometry, Scan))]
+    import swarm_fg.solvers.live  # noqa: F401 - gtsam's import is not the tracker's memory growth
+
     rss0 = _rss_mb()
     settings = EstimatorSettings(fixed_lag_s=lag, live_covariance=False)
     tracker = LiveTracker(res.config, settings)
     c0, w0 = time.process_time(), time.perf_counter()
+    t_start = events[0].t if events else 0.0
+    rss_series = []  # (simulated s, RSS growth MB) every 60 simulated s: memory growth over a long run
+    t_next = 60.0
     for e in events:
         tracker.feed(e)
+        if e.t - t_start >= t_next:
+            rss_series.append((t_next, _rss_mb() - rss0))
+            t_next += 60.0
     est = tracker.finish()
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     lat = np.array(est.info["latency_s"]) * 1e3
@@ -62,6 +71,12 @@ def one_case(robots: int, duration_s: float, lag: float | None, seed: int) -> di
         "cpu_latency_max_ms": float(lat_cpu.max()) if len(lat) else None,
         "cpu_s": cpu, "wall_s": wall, "factors_added": tracker.factors_added, "factors_held": tracker.factor_count,
         "robots_estimated": len(est.trajectories), "rss_growth_mb": _rss_mb() - rss0,
+        "rss_series_mb": rss_series,
+        # steady-state growth rate after the first 2 simulated minutes (warm-up: allocator pools,
+        # the first lag window), per simulated hour; measured, not extrapolated beyond the rate
+        "rss_growth_mb_per_h_after_2min": (
+            (rss_series[-1][1] - rss_series[1][1]) / (rss_series[-1][0] - rss_series[1][0]) * 3600.0
+            if len(rss_series) >= 4 else None),
     }
 
 
@@ -70,7 +85,8 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[5, 20, 100, 200])
     ap.add_argument("--duration", type=float, default=30.0, help="simulated seconds per case")
     ap.add_argument("--lag", type=float, default=5.0, help="fixed-lag window, s")
-    ap.add_argument("--long", type=float, default=0.0, help="also a 5-robot run this long (memory growth), s")
+    ap.add_argument("--long", type=float, default=0.0, help="also a long run this long (memory growth), s")
+    ap.add_argument("--long-robots", type=int, default=20, help="swarm size of the long run")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--one", nargs=3, metavar=("ROBOTS", "DURATION", "LAG"), help=argparse.SUPPRESS)
@@ -81,7 +97,7 @@ def main() -> None:
         return
     cases = [(n, args.duration, lag) for n in args.sizes for lag in (None, args.lag)]
     if args.long > 0:
-        cases += [(5, args.long, None), (5, args.long, args.lag)]
+        cases += [(args.long_robots, args.long, None), (args.long_robots, args.long, args.lag)]
     rows = []
     for n, d, lag in cases:
         cmd = [sys.executable, __file__, "--seed", str(args.seed), "--one", str(n), str(d), "none" if lag is None else str(lag)]
@@ -92,21 +108,31 @@ def main() -> None:
         else:
             rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
         print(rows[-1], flush=True)
-    out_dir = Path(args.out)
+    write_results(rows, Path(args.out))
+
+
+def write_results(rows: list[dict], out_dir: Path) -> None:
+    """Write ``live.json`` and the markdown table ``live.md`` of these cases into ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "live.json").write_text(json.dumps({"cases": rows, "cpu_count": os.cpu_count()}, indent=2))
     lines = ["Latency per keyframe update: wall clock, and CPU time of the process (on a shared machine the wall",
              "clock includes waiting for a core).", "",
-             "| robots | sim s | mode | updates | median ms | p95 ms | max ms | CPU median/p95/max ms | CPU s | factors held/added | RSS growth MB |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| robots | sim s | mode | updates | median ms | p95 ms | max ms | CPU median/p95/max ms | CPU s | factors held/added | RSS growth MB | MB per h after 2 min |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | error: {r['error']} | | | | | | | |")
+            lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | error: {r['error']} | | | | | | | | |")
             continue
         lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | {r['updates']} | {r['latency_median_ms']:.1f} | "
                      f"{r['latency_p95_ms']:.1f} | {r['latency_max_ms']:.1f} | {r['cpu_latency_median_ms']:.1f}/"
                      f"{r['cpu_latency_p95_ms']:.1f}/{r['cpu_latency_max_ms']:.1f} | {r['cpu_s']:.1f} | "
-                     f"{r['factors_held']}/{r['factors_added']} | {r['rss_growth_mb']:.1f} |")
+                     f"{r['factors_held']}/{r['factors_added']} | {r['rss_growth_mb']:.1f} | "
+                     f"{'' if r.get('rss_growth_mb_per_h_after_2min') is None else format(r['rss_growth_mb_per_h_after_2min'], '.1f')} |")
+    lines += ["", "RSS growth of a short run is mostly the tracker's peak working set (iSAM2's Bayes tree over the",
+              "whole swarm and the lag window), not retained state; retention shows in a long run (`--long S`) as",
+              "the growth rate after the first two simulated minutes (RSS sampled every 60 simulated s), per",
+              "simulated hour. The live covariances are off here (`live_covariance=False`); bench_realtime.py",
+              "measures them."]
     (out_dir / "live.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -7,6 +7,8 @@ run is then estimated, one after the other in this process, by
 * ``isam2 full``: ``swarm_fg.solvers.estimate_live`` with the default settings (full iSAM2, live
   covariances on);
 * ``isam2 lag``: the same with ``EstimatorSettings(fixed_lag_s=LAG)``;
+* ``isam2 lag, cov every LAG s``: fixed lag, each robot's marginal covariance recomputed at most
+  every LAG s (``live_covariance_interval_s``; carried, rotated, in between);
 * ``isam2 lag, no live cov``: fixed lag and ``live_covariance=False`` (no marginal covariances
   at every update: the fastest live configuration);
 * ``ukf``: ``swarm_fg.baseline.ukf.estimate_ukf`` (the paper's baseline, its direct-estimation
@@ -53,6 +55,8 @@ def _methods(lag: float):
     return {
         "isam2 full": lambda run: estimate_live(run, EstimatorSettings(use_landmarks=False)),
         f"isam2 lag {lag:g} s": lambda run: estimate_live(run, EstimatorSettings(use_landmarks=False, fixed_lag_s=lag)),
+        f"isam2 lag {lag:g} s, cov every {lag:g} s": lambda run: estimate_live(
+            run, EstimatorSettings(use_landmarks=False, fixed_lag_s=lag, live_covariance_interval_s=lag)),
         f"isam2 lag {lag:g} s, no live cov": lambda run: estimate_live(
             run, EstimatorSettings(use_landmarks=False, fixed_lag_s=lag, live_covariance=False)),
         "ukf": lambda run: estimate_ukf(run),
@@ -113,7 +117,8 @@ def main() -> int:
         for name, m in case["methods"].items():
             m["cpu_ratio_vs_ukf"] = (m["cpu_s"] / ukf_cpu) if (ukf_cpu and "error" not in m and "error" not in case["methods"]["ukf"]) else None
         cases.append(case)
-    lag_names = (f"isam2 lag {args.lag:g} s", f"isam2 lag {args.lag:g} s, no live cov")
+    lag_names = (f"isam2 lag {args.lag:g} s", f"isam2 lag {args.lag:g} s, cov every {args.lag:g} s",
+                 f"isam2 lag {args.lag:g} s, no live cov")
     targets = []
     for c in cases:
         for lag_name in lag_names:

@@ -614,7 +614,7 @@ class GraphBuilder:
         t_kf = r.kf_t[j]
         if abs(t - t_kf) <= _EPS_T:
             return pose_key(r.rid, j)
-        ck = (r.rid, j, round(t, 9))
+        ck = (r.rid, j, round(float(t), 9))  # float(): numpy scalars round through numpy (slow)
         key = self._aux_cache.get(ck)
         if key is not None:
             return key

@@ -18,6 +18,7 @@ because a CustomFactor costs far more per linearization in Python.
 
 from __future__ import annotations
 
+import functools
 import math
 from functools import partial
 
@@ -60,17 +61,27 @@ def landmark_key(landmark: int) -> int:
     return gtsam.symbol("l", landmark)
 
 
+@functools.lru_cache(maxsize=16)
+def _m_estimator(kernel: str, k: float):
+    # immutable and shared by every factor with the same kernel (built once, not per factor)
+    if kernel == "huber":
+        return gtsam.noiseModel.mEstimator.Huber.Create(k)
+    if kernel == "cauchy":
+        return gtsam.noiseModel.mEstimator.Cauchy.Create(k)
+    raise ValueError(f"unknown robust kernel {kernel!r}")
+
+
 def robust_model(base: gtsam.noiseModel.Base, kernel: str, k: float) -> gtsam.noiseModel.Base:
     """Wrap ``base`` in a robust kernel: "huber", "cauchy" (scale ``k``, whitened) or "none"."""
     if kernel == "none":
         return base
-    if kernel == "huber":
-        est = gtsam.noiseModel.mEstimator.Huber.Create(k)
-    elif kernel == "cauchy":
-        est = gtsam.noiseModel.mEstimator.Cauchy.Create(k)
-    else:
-        raise ValueError(f"unknown robust kernel {kernel!r}")
-    return gtsam.noiseModel.Robust.Create(est, base)
+    return gtsam.noiseModel.Robust.Create(_m_estimator(kernel, float(k)), base)
+
+
+@functools.lru_cache(maxsize=4096)
+def _diagonal_robust(sigma0: float, sigma1: float, kernel: str, k: float) -> gtsam.noiseModel.Base:
+    # detections with the same sigmas share one (immutable) noise model
+    return robust_model(gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma0, sigma1])), kernel, k)
 
 
 def between_factor(key0: int, key1: int, delta: np.ndarray, cov: np.ndarray, kernel: str = "none", k: float = 3.0) -> gtsam.NonlinearFactor:
@@ -184,7 +195,7 @@ def range_bearing_factor(
     zero = bool(np.all(np.abs(d_a) < _ZERO_OFFSET) and (is_landmark or np.all(np.abs(d_b) < _ZERO_OFFSET)))
     if zero:
         # built-in factor, error order (bearing, range)
-        model = robust_model(gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_bearing_rad, sigma_range_m])), kernel, k)
+        model = _diagonal_robust(float(sigma_bearing_rad), float(sigma_range_m), kernel, float(k))
         cls = gtsam.BearingRangeFactor2D if is_landmark else gtsam.BearingRangeFactorPose2
         return cls(observer_key, target_key, gtsam.Rot2(float(bearing_rad)), float(range_m), model)
     model = robust_model(gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_range_m, sigma_bearing_rad])), kernel, k)

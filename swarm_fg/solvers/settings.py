@@ -1,7 +1,10 @@
 """Settings of the factor-graph estimators (batch LM and live iSAM2), one frozen dataclass.
 
 Every default traces to the paper (Miller & Wallace: sigma_dist = 15 cm, sigma_angle = 0.15 rad,
-~1 Hz scans) or to the hardware notes (stepper odometry: accurate except for occasional slip).
+~1 Hz scans), the hardware notes (stepper odometry: exact except for ~1 s slip
+episodes) or a measurement on separate simulated calibration runs (the noise characterisation
+of the noise_test scenario, seed 101; the odometry fit on a flock run, seed 101): see
+``benchmarks/bench_accuracy.py``, which re-measures them beside the scored figures.
 """
 
 from __future__ import annotations
@@ -26,15 +29,23 @@ class EstimatorSettings:
     """How the factor graph is built and solved. SI units throughout."""
 
     sigma_range_m: float = 0.15
-    """1-sigma of a range measurement, m (paper: sigma_dist = 15 cm, outliers included)."""
+    """1-sigma of a range measurement, m (paper: sigma_dist = 15 cm, outliers included). The
+    noise characterisation (noise_test) measures a 7.5 cm core of good readings, the right sigma
+    beside the robust kernel: 0.075 with ``huber_k`` 1.31 halves the batch error in simulation
+    (``benchmarks/bench_accuracy.py``); not the default yet because the joining robots'
+    placement (graph/placement.py) then reports false ambiguities (see its Gauss-Newton)."""
     sigma_bearing_rad: float = 0.15
-    """1-sigma of a bearing measurement, rad (paper: sigma_angle = 0.15 rad ~ 8 deg)."""
+    """1-sigma of a bearing measurement, rad (paper: sigma_angle = 0.15 rad ~ 8 deg, which also
+    covers the ~0.5 s sweep delay that ``timing="per_detection"`` models; the noise
+    characterisation measures 0.018-0.020 rad against ground truth)."""
     sigma_range_per_m: float = 0.0
     """Extra range sigma per metre of range (m/m); 0 for the swarm's IR sensor, >0 for cameras."""
     robust: str = "huber"
     """Robust kernel on range/bearing factors: "huber", "cauchy" or "none"."""
     huber_k: float = 1.345
-    """Threshold of the robust kernel in whitened units (sigmas); also the Cauchy scale."""
+    """Threshold of the robust kernel in whitened units (sigmas); also the Cauchy scale (1.345:
+    95 % efficiency under Gaussian noise; the noise characterisation's minimax k for the natural
+    ~6 % outlier share is 1.31)."""
     keyframe_interval_s: float = 1.0
     """Time between keyframes of a robot (one iSAM2 update per keyframe tick), s."""
     timing: str = "per_detection"
@@ -43,15 +54,19 @@ class EstimatorSettings:
     """How a detection's own time is honoured: "auxiliary" (a pose variable per robot and detection
     time, tied to its keyframe by the odometry offset with its covariance; built-in gtsam factors,
     fast) or "custom" (one gtsam.CustomFactor with the offsets folded in; exact, ~40x slower)."""
-    odom_sigma_per_sqrt_m: float = 0.03
-    """Translational odometry noise growth: sigma (m) after 1 m of travel (random walk), m/sqrt(m)."""
-    odom_sigma_rad_per_sqrt_rad: float = 0.05
-    """Heading noise growth with the angle turned: sigma (rad) after 1 rad of turning."""
-    odom_sigma_rad_per_sqrt_m: float = 0.05
-    """Heading noise growth with the distance travelled: sigma (rad) after 1 m."""
-    odom_sigma_floor_m: float = 2e-3
-    """Translational sigma floor of one keyframe-to-keyframe odometry factor, m (never singular)."""
-    odom_sigma_floor_rad: float = 2e-3
+    odom_sigma_per_sqrt_m: float = 0.0082
+    """Translational odometry noise growth: sigma (m) after 1 m of travel (random walk), m/sqrt(m).
+    The odometry defaults are the Gaussian equivalent of the stepper robots' wheel slip (exact
+    otherwise), fitted on a separate simulated calibration run (flock, 5 robots, 300 s, seed
+    101; ``benchmarks/bench_accuracy.py``)."""
+    odom_sigma_rad_per_sqrt_rad: float = 0.038
+    """Heading noise growth with the angle turned: sigma (rad) after 1 rad of turning (same fit)."""
+    odom_sigma_rad_per_sqrt_m: float = 0.073
+    """Heading noise growth with the distance travelled: sigma (rad) after 1 m (same fit)."""
+    odom_sigma_floor_m: float = 1e-3
+    """Translational sigma floor of one keyframe-to-keyframe odometry factor, m (never singular;
+    numerical only: stepper odometry without slip is exact)."""
+    odom_sigma_floor_rad: float = 1e-3
     """Heading sigma floor of one keyframe-to-keyframe odometry factor, rad."""
     odom_sigma_per_sqrt_s_m: float = 0.0
     """Translational noise that grows with time alone (slip while standing), m/sqrt(s)."""
@@ -66,9 +81,11 @@ class EstimatorSettings:
     """Extra translational sigma per second of an odometry gap longer than max_extrapolation_s."""
     gap_sigma_rad_per_s: float = 0.1
     """Extra heading sigma per second of an odometry gap."""
-    gauge_sigma_m: float = 1e-2
-    """Prior sigma on the reference robot's first pose (relative mode gauge), m."""
-    gauge_sigma_rad: float = 1e-2
+    gauge_sigma_m: float = 1e-3
+    """Prior sigma on the reference robot's first pose (relative mode gauge), m. The gauge is
+    arbitrary; tight, so that the marginal covariances are those of the poses relative to that
+    first pose (what the gauge-frame NEES of ``swarm_fg.metrics.scoring`` checks)."""
+    gauge_sigma_rad: float = 1e-3
     """Prior sigma on the reference robot's first heading, rad."""
     landmark_model: str = "variable"
     """Anchors as "variable" (Point2 with a prior: fast in batch LM), "constant" (a unary factor
