@@ -154,3 +154,46 @@ def test_summary_is_json_able():
     s = json.loads(json.dumps(m.summary()))
     assert s["mean_position_error_m"] == pytest.approx(0.0, abs=1e-9)
     assert s["nees_mean"] is None and s["mean_absolute_position_error_m"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_gauge_frame_nees_of_known_offset():
+    # the estimate is the truth in another frame (gauge: robot 1's first pose), robot 3 is off by
+    # a known vector in that frame: its gauge-frame NEES is e^T S^-1 e, the others' is 0
+    tr = _truth(4, duration=5.0)
+    cov = np.diag([0.01, 0.04, 0.1])
+    est = _estimate(tr, transform=(2.1, np.array([5.0, -3.0])), offset={3: np.array([0.03, -0.04])}, cov=cov)
+    est.info["reference_robot"] = 1
+    m = evaluate(est, _gt_events(tr), dt_s=1.0)
+    expected = 0.03**2 / 0.01 + 0.04**2 / 0.04
+    col = m.robot_ids.index(3)
+    assert m.gauge_nees[:, col] == pytest.approx(np.full(len(m.times_s), expected), rel=1e-9)
+    others = [j for j, r in enumerate(m.robot_ids) if r != 3]
+    assert m.gauge_nees[:, others] == pytest.approx(np.zeros((len(m.times_s), 3)), abs=1e-12)
+    assert m.nees_mean == pytest.approx(expected / 4, rel=1e-9)
+    assert m.nees_gauge_mean == m.nees_mean and m.nees_aligned_mean != pytest.approx(m.nees_mean)
+    s = m.summary()
+    assert s["nees_kind"] == "gauge" and s["nees_aligned_mean"] == pytest.approx(m.nees_aligned_mean)
+
+
+def test_gauge_frame_nees_is_two_for_consistent_errors_and_absent_without_gauge():
+    rng = np.random.default_rng(7)
+    tr = _truth(6, duration=200.0, rate=1.0)
+    S = np.array([[0.02, 0.005], [0.005, 0.01]])
+    L = np.linalg.cholesky(S)
+    cov = np.zeros((3, 3))
+    cov[:2, :2] = S
+    cov[2, 2] = 0.1
+    trajs = {}
+    for r, (t, p) in tr.items():
+        q = apply_se2(0.7, np.array([1.0, 2.0]), p)
+        if r != 1:  # the gauge robot's first pose is exact by construction
+            q[:, :2] += rng.standard_normal((len(t), 2)) @ L.T
+        trajs[r] = RobotTrajectory(r, t.copy(), q, np.repeat(cov[None], len(t), axis=0))
+    est = SwarmEstimate("m", trajs, info={"reference_robot": 1})
+    m = evaluate(est, _gt_events(tr), dt_s=1.0)
+    others = [j for j, r in enumerate(m.robot_ids) if r != 1]
+    v = m.gauge_nees[:, others]
+    assert np.mean(v) == pytest.approx(2.0, abs=0.15)  # chi-square(2) mean over 1000 samples
+    plain = evaluate(SwarmEstimate("m", trajs), _gt_events(tr), dt_s=1.0)
+    assert plain.gauge_nees is None and plain.summary()["nees_kind"] == "aligned"
+    assert plain.nees_mean == pytest.approx(plain.nees_aligned_mean)

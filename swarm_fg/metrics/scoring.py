@@ -23,6 +23,19 @@ cover):
    dimension 2 (expected 2 for such an estimator); ``nees_mean`` is the plain per-robot mean.
 6. ``absolute=True`` (runs in an anchor frame): the same errors without alignment, plus an
    absolute NEES.
+7. Gauge-frame NEES (dimension 2), for estimates that name their gauge: a relative-mode
+   smoother (``estimate.info["reference_robot"]``) fixes the free 3 dof with a prior on the
+   reference robot's first pose, and its marginal covariances describe each pose's error *in
+   that frame* (gauge prior and the swarm's drift away from it included). The truth is mapped
+   into that frame by the rigid transform taking the reference robot's true pose at the first
+   time of its estimate onto that first estimate (exact as the gauge prior's sigma goes to 0),
+   and ``e^T S^-1 e`` is taken with the unrotated covariance S. Error and covariance then
+   describe the same quantity, so a consistent estimator gives a mean of 2. The aligned NEES
+   of step 5 compares an error with the gauge removed against a covariance that keeps it: it is
+   biased low for such a smoother, and blows up for a tight gauge (the reference robot's
+   covariance near its first pose goes to 0 while its aligned error does not), so it is no
+   consistency test for it. ``nees_mean`` is the gauge-frame mean when the estimate names a
+   gauge, else the aligned mean; ``nees_aligned_mean`` is always the aligned one.
 
 Run statistics are over all (time, robot) samples: mean, RMSE, 95th percentile, max.
 """
@@ -41,7 +54,7 @@ from ..estimate import RobotTrajectory, SwarmEstimate
 from ..events import GroundTruth
 from .alignment import align_se2, apply_se2
 
-__all__ = ["MethodMetrics", "ErrorStats", "evaluate", "interpolate_trajectory", "truth_arrays"]
+__all__ = ["MethodMetrics", "ErrorStats", "evaluate", "gauge_transform", "interpolate_trajectory", "truth_arrays"]
 
 
 @dataclass(frozen=True)
@@ -88,6 +101,7 @@ class MethodMetrics:
     absolute_heading_error_rad: np.ndarray | None = None  #: (K, R) unaligned, rad (absolute mode)
     absolute_nees: np.ndarray | None = None  #: (K, R) unaligned position NEES (absolute mode)
     alignments: np.ndarray | None = None  #: (K, 3) alignment (angle_rad, tx_m, ty_m) per time
+    gauge_nees: np.ndarray | None = None  #: (K, R) gauge-frame position NEES (step 7), None without a named gauge
     info: dict[str, Any] = field(default_factory=dict)
 
     nees_dim: int = 2
@@ -130,8 +144,24 @@ class MethodMetrics:
 
     @property
     def nees_mean(self) -> float:
-        """Mean aligned position NEES (dimension :attr:`nees_dim`); NaN without covariances."""
+        """Mean position NEES (dimension :attr:`nees_dim`): gauge-frame if the estimate named its
+        gauge, else aligned (module docstring, steps 5 and 7); NaN without covariances."""
+        if self.gauge_nees is not None:
+            return self.nees_gauge_mean
+        return self.nees_aligned_mean
+
+    @property
+    def nees_aligned_mean(self) -> float:
+        """Mean aligned position NEES (step 5, dimension 2); NaN without covariances."""
         v = self.nees[np.isfinite(self.nees)]
+        return float(v.mean()) if len(v) else float("nan")
+
+    @property
+    def nees_gauge_mean(self) -> float:
+        """Mean gauge-frame position NEES (step 7, dimension 2); NaN without a gauge or covariances."""
+        if self.gauge_nees is None:
+            return float("nan")
+        v = self.gauge_nees[np.isfinite(self.gauge_nees)]
         return float(v.mean()) if len(v) else float("nan")
 
     @property
@@ -184,6 +214,9 @@ class MethodMetrics:
             "nees_mean": f(self.nees_mean),
             "nees_dim": self.nees_dim,
             "nees_alignment_corrected": f(self.nees_alignment_corrected),
+            "nees_aligned_mean": f(self.nees_aligned_mean),
+            "nees_gauge_mean": f(self.nees_gauge_mean),
+            "nees_kind": "gauge" if self.gauge_nees is not None else "aligned",
             "runtime_s": f(self.runtime_s),
             "evaluated_times": int(len(self.times_s)),
             "evaluated_samples": self.position.count,
@@ -229,6 +262,30 @@ def interpolate_trajectory(tr: RobotTrajectory, t: float) -> tuple[np.ndarray, n
     pose = np.array([p0[0] + a * (p1[0] - p0[0]), p0[1] + a * (p1[1] - p0[1]), wrap_angle(p0[2] + a * wrap_angle(p1[2] - p0[2]))])
     cov = None if tr.cov is None else (1 - a) * tr.cov[i] + a * tr.cov[i + 1]
     return pose, cov
+
+
+def _se2_matrix(pose: np.ndarray) -> np.ndarray:
+    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
+    return np.array([[c, -s, float(pose[0])], [s, c, float(pose[1])], [0.0, 0.0, 1.0]])
+
+
+def gauge_transform(estimate: SwarmEstimate, gt: dict[int, tuple[np.ndarray, np.ndarray]],
+                    max_truth_gap_s: float = 0.25) -> np.ndarray | None:
+    """(3, 3) homogeneous SE(2) map of truth-frame points into the estimate's gauge frame, or None.
+
+    The gauge is ``estimate.info["reference_robot"]``'s first estimated pose: the transform takes
+    that robot's true pose (the truth sample nearest in time, within ``max_truth_gap_s``) onto it.
+    None when the estimate names no reference robot or its truth is missing there.
+    """
+    ref = estimate.info.get("reference_robot") if isinstance(estimate.info, dict) else None
+    tr = estimate.trajectories.get(ref) if ref is not None else None
+    if tr is None or not len(tr.t) or ref not in gt:
+        return None
+    tt, tp = gt[ref]
+    j = int(np.argmin(np.abs(tt - tr.t[0])))
+    if abs(tt[j] - tr.t[0]) > max_truth_gap_s:
+        return None
+    return _se2_matrix(tr.poses[0]) @ np.linalg.inv(_se2_matrix(tp[j]))
 
 
 def _nees(err_xy: np.ndarray, cov_xy: np.ndarray) -> float:
@@ -285,6 +342,8 @@ def evaluate(
     abs_head = np.full((K, R), np.nan) if absolute else None
     abs_nees = np.full((K, R), np.nan) if absolute else None
     aligns = np.full((K, 3), np.nan)
+    T_gauge = gauge_transform(estimate, gt, max_truth_gap_s)
+    g_nees = np.full((K, R), np.nan) if T_gauge is not None else None
     for k, tk in enumerate(times):
         rows, est_p, true_p, covs = [], [], [], []
         for rid, (tt, tp) in gt.items():
@@ -317,6 +376,9 @@ def evaluate(
             head[k, j] = abs(wrap_angle(A[n, 2] - T[n, 2]))
             if covs[n] is not None:
                 nees[k, j] = _nees(e, rot @ covs[n][:2, :2] @ rot.T)
+                if g_nees is not None:
+                    eg = E[n, :2] - (T_gauge[:2, :2] @ T[n, :2] + T_gauge[:2, 2])
+                    g_nees[k, j] = _nees(eg, covs[n][:2, :2])
             if absolute:
                 ea = E[n, :2] - T[n, :2]
                 abs_pos[k, j] = math.hypot(ea[0], ea[1])
@@ -346,4 +408,5 @@ def evaluate(
         absolute_heading_error_rad=sel(abs_head),
         absolute_nees=sel(abs_nees),
         alignments=aligns[keep],
+        gauge_nees=sel(g_nees),
     )
