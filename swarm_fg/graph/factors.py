@@ -29,6 +29,7 @@ from .odometry import wrap as wrap_angle
 
 __all__ = [
     "pose_key",
+    "observer_and_target",
     "landmark_key",
     "detection_pose_key",
     "robust_model",
@@ -155,16 +156,21 @@ def offset_range_bearing_error(
     return err, h_a, h_b
 
 
-def _custom_error(d_a: np.ndarray, d_b: np.ndarray, range_m: float, bearing_rad: float, is_landmark: bool,
-                  this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
-    keys = this.keys()
+def observer_and_target(values: gtsam.Values, keys: list, is_landmark: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The observer pose (3,) at ``keys[0]`` and the target at ``keys[1]``: a pose (3,) or, for a
+    landmark, a point (2,); world frame, m and rad."""
     pa = values.atPose2(keys[0])
     x_a = np.array([pa.x(), pa.y(), pa.theta()])
     if is_landmark:
-        target = np.asarray(values.atPoint2(keys[1]), dtype=float)
-    else:
-        pb = values.atPose2(keys[1])
-        target = np.array([pb.x(), pb.y(), pb.theta()])
+        return x_a, np.asarray(values.atPoint2(keys[1]), dtype=float)
+    pb = values.atPose2(keys[1])
+    return x_a, np.array([pb.x(), pb.y(), pb.theta()])
+
+
+def _custom_error(d_a: np.ndarray, d_b: np.ndarray, range_m: float, bearing_rad: float, is_landmark: bool,
+                  this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
+    keys = this.keys()
+    x_a, target = observer_and_target(values, keys, is_landmark)
     err, h_a, h_b = offset_range_bearing_error(x_a, target, d_a, d_b, range_m, bearing_rad, jacobians is not None)
     if jacobians is not None:
         jacobians[0] = h_a

@@ -26,7 +26,7 @@ from functools import partial
 import gtsam
 import numpy as np
 
-from .factors import offset_range_bearing_error, robust_model
+from .factors import observer_and_target, offset_range_bearing_error, robust_model
 from .odometry import OdometryTrack, compose_delta
 
 __all__ = [
@@ -87,13 +87,7 @@ def scaled_range_bearing_error(x_a: np.ndarray, target: np.ndarray, scale: float
 def _scaled_rb(range_m: float, bearing_rad: float, is_landmark: bool,
                this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
     keys = this.keys()
-    pa = values.atPose2(keys[0])
-    x_a = np.array([pa.x(), pa.y(), pa.theta()])
-    if is_landmark:
-        target = np.asarray(values.atPoint2(keys[1]), dtype=float)
-    else:
-        pb = values.atPose2(keys[1])
-        target = np.array([pb.x(), pb.y(), pb.theta()])
+    x_a, target = observer_and_target(values, keys, is_landmark)
     scale = float(values.atVector(keys[2])[0])
     err, h_a, h_b, h_s = scaled_range_bearing_error(x_a, target, scale, range_m, bearing_rad, jacobians is not None)
     if jacobians is not None:
