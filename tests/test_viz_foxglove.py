@@ -217,7 +217,9 @@ def test_scene_and_status_are_recorded_in_the_mcap_log(tmp_path):
     for (t_ns, msg), u in zip(scenes, updates):
         assert t_ns == round(u.t * 1e9)
         poses = robot_poses(msg)
-        assert {r: p[1:3] for r, p in poses.items()} == pytest.approx({r: tuple(p[:2]) for r, p in u.poses.items()})
+        assert set(poses) == set(u.poses)
+        for r, p in poses.items():
+            assert p[1:3] == pytest.approx(tuple(u.poses[r][:2]))
     assert [s["update"] for s in statuses] == list(range(1, len(updates) + 1))
     assert [(s["crc_errors"], s["resyncs"]) for s in statuses] == [(3 * k, k) for k in range(len(updates))]
     assert [s["latency_ms"] for s in statuses] == pytest.approx([1e3 * u.status["latency_s"] for u in updates])
