@@ -90,6 +90,17 @@ MRCLAM_ESTIMATOR_DEFAULTS: dict[str, Any] = {
     "sigma_bearing_rad": 0.01,
     "robust": "huber",
     "huber_k": 1.345,
+    # MRCLAM odometry is the Creates' own v/omega estimate, biased (integrated distance 4-11 %
+    # longer than Vicon's), unlike the swarm's stepper odometry, which is exact but for slip and
+    # whose defaults were fitted to that. So MRCLAM keeps the generic random-walk odometry model
+    # the estimator started with (and its gauge and floors), which is what its validation used.
+    "odom_sigma_per_sqrt_m": 0.03,
+    "odom_sigma_rad_per_sqrt_rad": 0.05,
+    "odom_sigma_rad_per_sqrt_m": 0.05,
+    "odom_sigma_floor_m": 2e-3,
+    "odom_sigma_floor_rad": 2e-3,
+    "gauge_sigma_m": 1e-2,
+    "gauge_sigma_rad": 1e-2,
 }
 
 _ODOMETRY = "Robot{k}_Odometry.dat"
