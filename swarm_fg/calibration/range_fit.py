@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..convert import power_law_m_to_cm
 from ..errors import CalibrationError
 
 __all__ = ["PowerLawFit", "SaturationRegion", "detect_plateau", "fit_power_law", "fit_power_law_points"]
@@ -69,7 +70,7 @@ class PowerLawFit:
     @property
     def a_cm(self) -> float:
         """A of the same law with ``d`` in centimetres (the firmware's SensorCalib1)."""
-        return self.a * 100.0 ** (-self.b)
+        return power_law_m_to_cm(self.a, self.b)
 
     @property
     def firmware_constants(self) -> tuple[float, float]:

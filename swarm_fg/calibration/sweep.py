@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..tomlfile import read_text
 
 __all__ = ["Sweep", "read_sweep_csv", "parse_sweep_csv"]
 
@@ -131,10 +132,5 @@ def parse_sweep_csv(text: str, source: str = "<text>", distance_unit: str | None
 def read_sweep_csv(path: str | os.PathLike[str], distance_unit: str | None = None) -> Sweep:
     """Read a sweep CSV file (either layout); InputError for a missing or malformed file."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise InputError(f"no such sweep file: {p}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read sweep file {p}: {exc}") from None
+    text = read_text(p, "sweep file", encoding="utf-8-sig")
     return parse_sweep_csv(text, source=str(p), distance_unit=distance_unit)
