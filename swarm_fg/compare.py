@@ -362,7 +362,7 @@ def compare_run(
 
     settings_info: dict[str, Any] = {}
     if estimator_settings is not None:
-        settings_info["estimator"] = {k: getattr(estimator_settings, k) for k in ("robust", "sigma_range_m", "sigma_bearing_rad", "sigma_range_per_m", "use_landmarks", "initializer") if hasattr(estimator_settings, k)}
+        settings_info["estimator"] = {k: getattr(estimator_settings, k) for k in ("robust", "huber_k", "sigma_range_m", "sigma_bearing_rad", "sigma_range_per_m", "use_landmarks", "initializer", "detection_factor") if hasattr(estimator_settings, k)}
     if ukf_settings is not None:
         settings_info["ukf"] = {k: getattr(ukf_settings, k) for k in ("sigma_range_m", "sigma_bearing_rad", "sigma_range_per_m", "process_sigma_xy_m", "process_sigma_theta_rad", "use_landmarks")}
     return Comparison(

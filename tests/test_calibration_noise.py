@@ -119,3 +119,25 @@ def test_simulated_noise_test_recovers_simulator_sigmas(tmp_path):
         assert nc.sigma_bearing_rad == pytest.approx(expected_bearing, rel=0.10)
         # outliers: the standoff blind spots only occur looking at the rotating robot
     assert res.stats["outliers"] > 0
+
+
+def test_bearing_sigma_keeps_both_modes_of_an_alternating_sweep():
+    """Bearing errors with two modes (the sweep's two directions, +-0.9 deg) plus 2 % gross
+    outliers: the recommended sigma is the spread of both modes, not one mode's."""
+    import numpy as np
+
+    from swarm_fg.calibration.noise import characterise_noise, spread_sigma
+
+    rng = np.random.default_rng(3)
+    n = 600
+    modes = np.where(rng.random(n) < 0.5, -1.0, 1.0) * np.radians(0.9)
+    b_err = modes + rng.normal(0.0, np.radians(0.3), n)
+    gross = rng.random(n) < 0.02
+    b_err[gross] += np.radians(rng.uniform(20, 40, gross.sum()))
+    true_std = float(np.std(b_err[~gross], ddof=1))
+    sigma, dropped = spread_sigma(b_err)
+    assert abs(sigma - true_std) < 0.05 * true_std
+    assert dropped == gross.sum()
+    ref = rng.uniform(-3, 3, n)
+    nc = characterise_noise(0.61 + rng.normal(0, 0.07, n), 0.61, ref + b_err, ref)
+    assert abs(nc.recommended_sigma_bearing_rad - true_std) < 0.05 * true_std

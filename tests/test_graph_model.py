@@ -225,3 +225,55 @@ def test_placement_residual_jacobian_equals_numerical_derivative():
         xp = np.array(compose_delta(x, step))  # right perturbation (first order)
         num = (_residuals(xp, batch, False)[0] - r0) / 1e-7
         assert np.allclose(j[:, i], num, atol=1e-4)
+
+
+def test_keyframe_range_bearing_is_exact_in_the_mean_and_first_order_in_the_noise():
+    """A detection taken at P = X * d, re-expressed from X: the same target point, and the
+    covariance of the re-expressed (bearing, range) matches Monte Carlo of the measurement and
+    offset noise."""
+    from swarm_fg.graph.factors import keyframe_range_bearing
+
+    rng = np.random.default_rng(5)
+    d = np.array([0.04, -0.01, 0.12])
+    d_cov = np.diag([1e-5, 4e-6, 2.5e-5])
+    r, b, sr, sb = 0.62, -0.7, 0.03, 0.02
+    r2, b2, cov = keyframe_range_bearing(d, d_cov, r, b, sr, sb)
+    target_in_p = np.array([r * math.cos(b), r * math.sin(b)])
+    q = gtsam.Pose2(*d).transformFrom(target_in_p)
+    assert r2 == pytest.approx(np.hypot(*q), abs=1e-12)
+    assert b2 == pytest.approx(math.atan2(q[1], q[0]), abs=1e-12)
+    n = 40000
+    chol = np.linalg.cholesky(d_cov)
+    samples = np.empty((n, 2))
+    for i in range(n):
+        xi = chol @ rng.standard_normal(3)
+        dp = gtsam.Pose2(*d).compose(gtsam.Pose2.Expmap(xi))
+        ri, bi = r + sr * rng.standard_normal(), b + sb * rng.standard_normal()
+        qi = dp.transformFrom(np.array([ri * math.cos(bi), ri * math.sin(bi)]))
+        samples[i] = (math.atan2(qi[1], qi[0]), np.hypot(*qi))
+    mc = np.cov(samples.T)
+    assert np.allclose(cov, mc, rtol=0.05, atol=2e-6)
+    assert abs(cov[0, 1]) > 1e-6  # correlated: the frame change mixes range and bearing
+
+
+def test_keyframe_factor_error_is_zero_at_the_truth_and_matches_the_offset_factor():
+    from swarm_fg.graph.factors import keyframe_range_bearing_factor
+
+    x_a = gtsam.Pose2(0.3, -0.2, 0.8)
+    d = np.array([0.05, 0.01, -0.2])
+    target = gtsam.Pose2(0.9, 0.4, -1.0)
+    p_det = x_a.compose(gtsam.Pose2(*d))
+    local = p_det.transformTo(np.array([target.x(), target.y()]))
+    r, b = float(np.hypot(*local)), float(math.atan2(local[1], local[0]))
+    values = gtsam.Values()
+    values.insert(pose_key(1, 0), x_a)
+    values.insert(pose_key(2, 0), target)
+    f = keyframe_range_bearing_factor(pose_key(1, 0), pose_key(2, 0), d, None, r, b, 0.1, 0.1, "huber", 1.345)
+    assert f.error(values) < 1e-20
+    # a perturbed target: whitened error (first order) equals the offset factor's
+    values.update(pose_key(2, 0), gtsam.Pose2(0.92, 0.39, -1.0))
+    from swarm_fg.graph.factors import range_bearing_factor
+
+    g = range_bearing_factor(pose_key(1, 0), pose_key(2, 0), d, np.zeros(3), r, b, 0.1, 0.1, "none", 1.345)
+    f_plain = keyframe_range_bearing_factor(pose_key(1, 0), pose_key(2, 0), d, None, r, b, 0.1, 0.1, "none", 1.345)
+    assert f_plain.error(values) == pytest.approx(g.error(values), rel=0.02)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live
 from swarm_fg.solvers.live import IncrementalSmoother, world_covariance
 
 
-@pytest.mark.parametrize("factor", ["auxiliary", "custom"])
+@pytest.mark.parametrize("factor", ["auto", "keyframe", "compact", "auxiliary", "custom"])
 def test_noise_free_run_is_recovered_exactly_by_batch_and_live(factor):
     run, truth = make_run(4, 12.0, seed=1)
     s = EstimatorSettings(detection_factor=factor)
@@ -36,9 +37,13 @@ def test_snap_timing_is_exact_only_when_nothing_moves_during_the_sweep():
     assert per_det[0] < 1e-7 < 1e-3 < snap[0]
 
 
-def test_noisy_live_final_equals_batch_solution():
+@pytest.mark.parametrize("factor, tol", [("keyframe", 1e-4), ("auto", 1e-3)])
+def test_noisy_live_final_equals_batch_solution(factor, tol):
+    """Same factors: the full live smoother ends where batch LM does (0.1 mm). "auto" gives the
+    live tracker the compact detections (target motion rotated by the heading estimated when
+    added): within 1 mm of the batch's keyframe detections on 5 cm noise."""
     run, truth = make_run(4, 20.0, seed=3, sigma_range_m=0.05, sigma_bearing_rad=0.05)
-    s = EstimatorSettings()
+    s = EstimatorSettings(detection_factor=factor)
     batch = estimate_batch(run, s)
     tracker = LiveTracker(run.config, s)
     tracker.feed_all(run.sensor_events())
@@ -48,8 +53,8 @@ def test_noisy_live_final_equals_batch_solution():
     for rid, tr in batch.trajectories.items():
         sm = smooth.trajectories[rid]
         assert np.array_equal(sm.t, tr.t)
-        assert np.max(np.abs(sm.poses[:, :2] - tr.poses[:, :2])) < 1e-4
-        assert np.max(np.abs(np.remainder(sm.poses[:, 2] - tr.poses[:, 2] + math.pi, 2 * math.pi) - math.pi)) < 1e-4
+        assert np.max(np.abs(sm.poses[:, :2] - tr.poses[:, :2])) < tol
+        assert np.max(np.abs(np.remainder(sm.poses[:, 2] - tr.poses[:, 2] + math.pi, 2 * math.pi) - math.pi)) < tol
     assert aligned_errors(batch, truth)[0] < 0.15
 
 
@@ -153,8 +158,30 @@ def test_direct_initializer_starts_the_graph_and_the_solution_is_still_exact():
     assert set(batch.trajectories) == {1, 2, 3, 4}
     p, h, _ = aligned_errors(batch, truth)
     assert p < 1e-6 and h < 1e-6
-    tracker = LiveTracker(run.config, s)
-    tracker.feed_all(run.sensor_events())
-    tracker.finish()
-    p, h, _ = aligned_errors(tracker.smoothed_estimate(), truth)
-    assert p < 1e-5 and h < 1e-5
+    for factor, tol in (("keyframe", 1e-5), ("auto", 1e-4)):
+        # "auto" = compact live detections: the direct initializer's start is approximate, and the
+        # target motion is rotated by the heading estimated then (offset x heading error, ~5e-5 m)
+        tracker = LiveTracker(run.config, replace(s, detection_factor=factor))
+        tracker.feed_all(run.sensor_events())
+        tracker.finish()
+        p, h, _ = aligned_errors(tracker.smoothed_estimate(), truth)
+        assert p < tol and h < tol
+
+
+def test_keyframe_detections_need_fewer_variables_and_agree_with_auxiliary_poses():
+    """The default folds the observer's offset into the measurement: about one variable less per
+    detection, and (first-order equivalent noise) the same solution as the auxiliary poses."""
+    run, truth = make_run(4, 20.0, seed=3, sigma_range_m=0.05, sigma_bearing_rad=0.05)
+    kf = estimate_batch(run, EstimatorSettings(detection_factor="keyframe", batch_covariance=False))
+    aux = estimate_batch(run, EstimatorSettings(detection_factor="auxiliary", batch_covariance=False))
+    n_det = kf.info["counts"]["used_robot"]
+    assert n_det > 100
+    from swarm_fg.solvers.batch import build_graph
+
+    _, _, v_kf = build_graph(run, EstimatorSettings(detection_factor="keyframe"))
+    _, _, v_aux = build_graph(run, EstimatorSettings(detection_factor="auxiliary"))
+    assert v_aux.size() - v_kf.size() > 0.9 * n_det
+    diffs = [np.max(np.abs(kf.trajectories[r].poses[:, :2] - aux.trajectories[r].poses[:, :2])) for r in kf.trajectories]
+    assert max(diffs) < 5e-3  # 5 mm, against 5 cm measurement noise
+    e_kf, e_aux = aligned_errors(kf, truth)[0], aligned_errors(aux, truth)[0]
+    assert abs(e_kf - e_aux) < 0.1 * e_aux

@@ -59,6 +59,8 @@ __all__ = [
     "CalibrationFile",
     "load_calibration",
     "load_calibration_file",
+    "noise_estimator_overrides",
+    "NOISE_ESTIMATOR_KEYS",
     "save_calibration",
     "apply_calibration",
     "range_law_for",
@@ -127,6 +129,24 @@ def load_calibration_file(path: str | os.PathLike[str]) -> CalibrationFile:
             raise ConfigError(f"{p}: pairs entry {i} needs integer 'receiver' and 'transmitter'") from None
         _check_law(entry, f"{p} pair {key}")
         out.pairs[key] = {k: v for k, v in entry.items() if k not in ("receiver", "transmitter")}
+    return out
+
+
+#: [noise] keys that are estimator settings (swarm_fg.solvers.EstimatorSettings field names)
+NOISE_ESTIMATOR_KEYS = ("sigma_range_m", "sigma_bearing_rad", "huber_k")
+
+
+def noise_estimator_overrides(noise: Mapping[str, Any] | None) -> dict[str, float]:
+    """The estimator settings a ``[noise]`` table recommends (``sigma_range_m``, m, the core of
+    good readings beside the Huber kernel; ``huber_k``, sigmas; ``sigma_bearing_rad``, rad), as
+    ``EstimatorSettings.with_overrides`` keywords; ConfigError on a non-positive value."""
+    out: dict[str, float] = {}
+    for key in NOISE_ESTIMATOR_KEYS:
+        if noise and key in noise:
+            v = noise[key]
+            if not isinstance(v, (int, float)) or not (v > 0 and math.isfinite(v)):
+                raise ConfigError(f"[noise] {key} must be a positive number, got {v!r}")
+            out[key] = float(v)
     return out
 
 

@@ -45,9 +45,11 @@ __all__ = [
     "PairSamples",
     "NoiseCharacterisation",
     "robust_sigma",
+    "spread_sigma",
     "huber_minimax_k",
     "pair_samples",
     "characterise_noise",
+    "calibrate_noise_run",
 ]
 
 log = logging.getLogger(__name__)
@@ -103,6 +105,22 @@ def robust_sigma(x: np.ndarray, clip_sigmas: float = 3.0, max_iter: int = 50) ->
     mask = np.abs(x - center) <= clip_sigmas * sigma
     return RobustStats(float(np.mean(x[mask])), sigma, int(mask.sum()), int((~mask).sum()),
                        clip_sigmas * sigma, mask)
+
+
+def spread_sigma(x: np.ndarray, gross_sigmas: float = 5.0) -> tuple[float, int]:
+    """Standard deviation of ``x`` (N,) without gross outliers, for errors that need not be
+    Gaussian (e.g. two modes): samples farther than ``gross_sigmas`` interquartile sigmas
+    (IQR / 1.349) from the median are dropped, the rest keep their full spread. Returns
+    (sigma, number dropped), sigma in the unit of ``x``."""
+    x = np.asarray(x, dtype=float).ravel()
+    if x.size < 3:
+        raise CalibrationError(f"need at least 3 samples for a spread, got {x.size}")
+    q25, q50, q75 = np.percentile(x, [25, 50, 75])
+    s0 = (q75 - q25) / 1.349
+    keep = np.abs(x - q50) <= gross_sigmas * s0 if s0 > 0 else np.ones(x.size, dtype=bool)
+    if keep.sum() < 3:
+        keep = np.ones(x.size, dtype=bool)
+    return float(np.std(x[keep], ddof=1)), int(x.size - keep.sum())
 
 
 def huber_minimax_k(outlier_fraction: float) -> float:
@@ -311,8 +329,11 @@ def characterise_noise(
         if bearing_reference == "odometry":
             raw, correction = _remove_local_offset(raw, offset_window)
         b_err = raw
-        bstats = robust_sigma(b_err, clip_sigmas)
-        sig_b, sig_b_all, n_b_out = bstats.sigma * correction, float(np.std(b_err, ddof=1)) * correction, bstats.n_outliers
+        # not robust_sigma's iterative clipping: the bearing error is not a Gaussian core plus
+        # outliers but (the sweep alternating direction) often two modes ~1-2 deg apart, and the
+        # clipping then keeps one mode and calls the other outliers (0.2 deg instead of 1.2 deg)
+        sig_b, n_b_out = spread_sigma(b_err)
+        sig_b, sig_b_all = sig_b * correction, float(np.std(b_err, ddof=1)) * correction
     else:
         bearing_reference = "none"
     return NoiseCharacterisation(
@@ -339,3 +360,46 @@ def characterise_noise(
         range_inliers=stats.inlier_mask,
         bearing_errors_rad=b_err,
     )
+
+
+def calibrate_noise_run(
+    run: "RunLog",
+    observer: int | None = None,
+    target: int | None = None,
+    distance_m: float | None = None,
+    outlier_threshold_m: float | None = None,
+    source: str = "",
+):
+    """Noise characterisation of a two-robot calibration log (the paper's 61 cm test), as a
+    calibration file whose ``[noise]`` table the estimators take (``--settings``).
+
+    ``observer``/``target``: robot ids (default: the busiest pair); ``distance_m``: the true
+    separation, m (default: from the log's ground truth; CalibrationError without either).
+    Returns (PairSamples, NoiseCharacterisation, CalibrationFile).
+    """
+    from .files import CalibrationFile
+
+    ps = pair_samples(run, observer, target)
+    if distance_m is not None:
+        if not distance_m > 0:
+            raise CalibrationError("the true distance must be positive (metres)")
+        truth: float | np.ndarray = distance_m
+    elif ps.true_range_m is not None:
+        truth = ps.true_range_m
+    else:
+        raise CalibrationError("the log has no ground truth: give the true separation (--distance, m)")
+    nc = characterise_noise(ps.range_m, truth, ps.bearing_rad, ps.true_bearing_rad, ps.bearing_reference,
+                            outlier_threshold_m=outlier_threshold_m)
+    rec = {"sigma_range_m": nc.recommended_sigma_range_m, "sigma_range_gaussian_m": nc.recommended_sigma_range_gaussian_m,
+           "huber_k": nc.recommended_huber_k}
+    if nc.recommended_sigma_bearing_rad is not None:
+        rec["sigma_bearing_rad"] = nc.recommended_sigma_bearing_rad
+    cal = CalibrationFile(
+        meta={"method": "noise characterisation: two robots a known distance apart, one rotating; robust sigma "
+                        "by iterative 3-sigma clipping; Huber minimax k for the outlier share",
+              "source": source, "tool": "swarm-fg calibrate noise"},
+        noise={**rec, "observer": ps.observer, "target": ps.target, "n_samples": nc.n_samples,
+               "true_distance_m": nc.true_distance_m, "sigma_range_all_m": nc.sigma_range_all_m,
+               "outlier_fraction": nc.outlier_fraction, "range_bias_m": nc.range_bias_m,
+               "bearing_reference": nc.bearing_reference})
+    return ps, nc, cal

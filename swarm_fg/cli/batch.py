@@ -4,22 +4,25 @@ Levenberg-Marquardt over every odometry and range/bearing factor, with marginal 
 The output log holds the run's configuration and the estimate on ``/estimates/batch``;
 ``--csv DIR`` and ``--tum DIR`` also export it (TUM: one file per robot, readable by evo).
 Estimator settings: the paper's defaults, then the run's own ``estimator_defaults`` (an MRCLAM
-import stores its camera model there), then a TOML file (``--settings``, table ``[estimator]``
-or top level, field names of ``swarm_fg.solvers.EstimatorSettings``), then the flags below.
+import stores its camera model there), then a TOML file (``--settings``: table ``[estimator]``
+or top level, field names of ``swarm_fg.solvers.EstimatorSettings``; or a calibration file from
+``swarm-fg calibrate noise``, whose ``[noise]`` table sets sigma_range_m, huber_k and
+sigma_bearing_rad), then the flags below.
 """
 
 from __future__ import annotations
 
 import argparse
 
-__all__ = ["register", "run", "add_estimator_arguments", "estimator_settings"]
+__all__ = ["register", "run", "add_estimator_arguments", "estimator_settings", "settings_file_overrides"]
 
 
 def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
     """Add the estimator-settings flags shared by ``batch`` and ``track``."""
     g = p.add_argument_group("estimator settings (defaults from the paper)")
     g.add_argument("--settings", metavar="FILE.toml", default=None,
-                   help="estimator settings file (TOML; flags given here override it)")
+                   help="estimator settings file (TOML [estimator] table) or a noise calibration from "
+                        "`swarm-fg calibrate noise` ([noise] table); flags given here override it")
     g.add_argument("--sigma-range", type=float, default=None, metavar="M",
                    help="1-sigma range noise in metres (default: 0.15)")
     g.add_argument("--sigma-bearing", type=float, default=None, metavar="RAD",
@@ -46,13 +49,7 @@ def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = Non
     if run_defaults:
         base = base.with_overrides(**run_defaults)
     if getattr(args, "settings", None):
-        from ..tomlfile import read_toml
-
-        doc = read_toml(args.settings, "settings file")
-        table = doc.get("estimator", doc)
-        if not isinstance(table, dict):
-            raise ConfigError(f"{args.settings}: [estimator] must be a table")
-        base = base.with_overrides(**table)
+        base = base.with_overrides(**settings_file_overrides(args.settings))
     overrides = dict(
         sigma_range_m=args.sigma_range, sigma_bearing_rad=args.sigma_bearing, robust=args.robust,
         huber_k=args.huber_k, keyframe_interval_s=args.keyframe_interval, timing=args.timing,
@@ -60,6 +57,34 @@ def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = Non
     )
     overrides.update(extra)
     return base.with_overrides(**overrides)
+
+
+def settings_file_overrides(path: str) -> dict:
+    """EstimatorSettings overrides from a TOML file: a calibration file's ``[noise]`` table
+    (``swarm-fg calibrate noise``: sigma_range_m, huber_k, sigma_bearing_rad), then an
+    ``[estimator]`` table (or, without either, the top level) of settings field names."""
+    from ..calibration.files import noise_estimator_overrides
+    from ..errors import ConfigError
+    from ..solvers import EstimatorSettings
+    from ..tomlfile import read_toml
+
+    doc = read_toml(path, "settings file")
+    out: dict = {}
+    if "noise" in doc:
+        if not isinstance(doc["noise"], dict):
+            raise ConfigError(f"{path}: [noise] must be a table")
+        out.update(noise_estimator_overrides(doc["noise"]))
+    table = doc.get("estimator", {} if "noise" in doc else doc)
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: [estimator] must be a table")
+    out.update(table)
+    try:
+        EstimatorSettings().with_overrides(**out)  # unknown names or bad values
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    except TypeError as exc:
+        raise ConfigError(f"{path}: bad value type: {exc}") from None
+    return out
 
 
 def register(sub: argparse._SubParsersAction) -> None:

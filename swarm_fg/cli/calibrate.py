@@ -193,40 +193,24 @@ def _push(args: argparse.Namespace, fit) -> None:
 
 
 def run_noise(args: argparse.Namespace) -> int:
-    from ..calibration.files import CalibrationFile, save_calibration
-    from ..calibration.noise import characterise_noise, pair_samples
+    from ..calibration.files import save_calibration
+    from ..calibration.noise import calibrate_noise_run
     from ..errors import InputError
     from ..io.log import read_log
 
+    if args.distance is not None and not args.distance > 0:
+        raise InputError("--distance must be positive (metres)")
     run = read_log(args.log)
-    ps = pair_samples(run, args.observer, args.target)
-    if args.distance is not None:
-        if not args.distance > 0:
-            raise InputError("--distance must be positive (metres)")
-        truth = args.distance
-    elif ps.true_range_m is not None:
-        truth = ps.true_range_m
-    else:
-        raise InputError("the log has no ground truth: give the true separation with --distance (m)")
-    nc = characterise_noise(ps.range_m, truth, ps.bearing_rad, ps.true_bearing_rad, ps.bearing_reference,
-                            outlier_threshold_m=args.outlier_above)
+    ps, nc, cal = calibrate_noise_run(run, args.observer, args.target, args.distance, args.outlier_above,
+                                      source=str(args.log))
+    rec = {k: cal.noise[k] for k in ("sigma_range_m", "sigma_range_gaussian_m", "huber_k", "sigma_bearing_rad")
+           if k in cal.noise}
     if args.plot:
         from ..calibration.plots import plot_noise_histogram
 
         plot_noise_histogram(nc, ps.range_m, args.plot, title=f"Range, robot {ps.observer} seeing {ps.target}")
-    rec = {"sigma_range_m": nc.recommended_sigma_range_m, "sigma_range_gaussian_m": nc.recommended_sigma_range_gaussian_m,
-           "huber_k": nc.recommended_huber_k}
-    if nc.recommended_sigma_bearing_rad is not None:
-        rec["sigma_bearing_rad"] = nc.recommended_sigma_bearing_rad
     if args.out:
-        save_calibration(args.out, CalibrationFile(
-            meta={"method": "noise characterisation: two robots a known distance apart, one rotating; robust sigma "
-                            "by iterative 3-sigma clipping; Huber minimax k for the outlier share",
-                  "source": str(args.log), "tool": "swarm-fg calibrate noise"},
-            noise={**rec, "observer": ps.observer, "target": ps.target, "n_samples": nc.n_samples,
-                   "true_distance_m": nc.true_distance_m, "sigma_range_all_m": nc.sigma_range_all_m,
-                   "outlier_fraction": nc.outlier_fraction, "range_bias_m": nc.range_bias_m,
-                   "bearing_reference": nc.bearing_reference}))
+        save_calibration(args.out, cal)
     if args.json:
         print(json.dumps({"observer": ps.observer, "target": ps.target, **nc.summary(), "recommended": rec}, indent=2))
         return 0

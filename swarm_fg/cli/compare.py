@@ -25,6 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="ready-made estimate logs to score too (their /estimates/<method> channels)")
     p.add_argument("--report", default="report", metavar="DIR", help="report folder (default: ./report)")
     p.add_argument("--dt", type=float, default=1.0, help="evaluation interval, s (default: 1.0)")
+    p.add_argument("--settings", metavar="FILE.toml", default=None,
+                   help="estimator settings of the factor-graph methods: an [estimator] table, or a noise "
+                        "calibration from `swarm-fg calibrate noise` ([noise]: sigma_range_m, huber_k, "
+                        "sigma_bearing_rad); the UKF keeps the paper's settings")
     p.add_argument("--robust", choices=("huber", "cauchy", "none"), default=None,
                    help="robust kernel of the factor-graph methods (default: the estimator's own, huber)")
     p.add_argument("--fg-init", choices=("direct", "placement"), default="direct",
@@ -71,8 +75,13 @@ def run(args: argparse.Namespace) -> int:
     if any(m in methods for m in ("isam2", "batch")):
         from ..solvers import EstimatorSettings
 
+        from .batch import settings_file_overrides
+
         kw = {"initializer": args.fg_init, "robust": args.robust}  # None = keep
-        est_settings = EstimatorSettings().with_overrides(**(log.config.params.get("estimator_defaults") or {})).with_overrides(**kw)
+        est_settings = EstimatorSettings().with_overrides(**(log.config.params.get("estimator_defaults") or {}))
+        if args.settings:
+            est_settings = est_settings.with_overrides(**settings_file_overrides(args.settings))
+        est_settings = est_settings.with_overrides(**kw)
     show = not args.no_progress and sys.stderr.isatty()
 
     def on_method(name: str) -> None:

@@ -1,16 +1,53 @@
 """``swarm-fg demo``: simulate a 5-robot flock, run every estimator, compare them against truth.
 
-End to end in about a minute: the simulator (the paper's noise: IR range noise, standoff
-blind-spot outliers, 2-degree bearings, wheel slip) writes DIR/run.mcap; the paper's UKF, the
-live iSAM2 smoother, the batch smoother and per-round direct estimation run on it with the same
-initialisation; DIR/report/ gets summary.json, report.md and the figures. Prints the table.
+End to end in about a minute, the way a lab would work with real robots:
+
+1. noise calibration: a separate simulated run of the paper's noise test (two robots 0.61 m
+   apart, one rotating; another seed, never scored) goes through `swarm-fg calibrate noise`,
+   which writes DIR/noise_calibration.toml (sigma of the good ranges, the Huber threshold for
+   the outlier share, the bearing sigma);
+2. the scored run: the simulator (the paper's noise: IR range noise, standoff blind-spot
+   outliers, 2-degree bearings, wheel slip) writes DIR/run.mcap;
+3. the paper's UKF (its own settings), the live iSAM2 smoother and the batch smoother (with the
+   calibration of step 1) and per-round direct estimation run on it with the same
+   initialisation; DIR/report/ gets summary.json, report.md and the figures. Prints the table.
+
+``--no-calibration`` skips step 1: the factor graph then uses the paper's sigmas (15 cm, 0.15 rad).
 """
 
 from __future__ import annotations
 
 import argparse
 
-__all__ = ["register", "run"]
+__all__ = ["register", "run", "calibrate_on_noise_test", "CALIBRATION_SEED_OFFSET", "CALIBRATION_DURATION_S"]
+
+#: the calibration run's seed is the demo's plus this (a different run, never scored)
+CALIBRATION_SEED_OFFSET = 1000
+#: length of the simulated noise test, s (the paper's characterisation ran several minutes)
+CALIBRATION_DURATION_S = 300.0
+
+
+def calibrate_on_noise_test(out, seed: int):
+    """Simulate the paper's noise test (2 robots 0.61 m apart, one rotating) with ``seed``, write
+    it to ``out/noise_calibration_run.mcap``, characterise it and write
+    ``out/noise_calibration.toml``. Returns (calibration path, compare's default
+    EstimatorSettings with the calibrated sigma_range_m, huber_k and sigma_bearing_rad)."""
+    from pathlib import Path
+
+    from ..calibration.files import noise_estimator_overrides, save_calibration
+    from ..calibration.noise import calibrate_noise_run
+    from ..io.log import read_log, write_log
+    from ..sim import SimSettings, simulate
+    from ..solvers import EstimatorSettings
+
+    out = Path(out)
+    sim = simulate(SimSettings("noise_test", 2, CALIBRATION_DURATION_S, seed=seed))
+    run_path = out / "noise_calibration_run.mcap"
+    write_log(run_path, sim.config, sim.events)
+    _, _, cal = calibrate_noise_run(read_log(run_path), source=str(run_path))
+    path = save_calibration(out / "noise_calibration.toml", cal)
+    settings = EstimatorSettings(initializer="direct").with_overrides(**noise_estimator_overrides(cal.noise))
+    return path, settings
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,6 +59,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=120.0, help="simulated time, s (default: 120)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default: 1)")
     p.add_argument("--methods", default="ukf,isam2,batch,direct", help="methods to compare (default: all)")
+    p.add_argument("--no-calibration", action="store_true",
+                   help="skip the noise calibration run: the factor graph uses the paper's sigmas")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     p.set_defaults(func=run)
 
@@ -50,13 +89,20 @@ def run(args: argparse.Namespace) -> int:
         if show:
             print(f"demo [{time.perf_counter() - t0:5.1f} s] {msg}", file=sys.stderr, flush=True)
 
+    est_settings = None
+    cal_path = None
+    if not args.no_calibration:
+        cal_seed = args.seed + CALIBRATION_SEED_OFFSET
+        say(f"noise calibration: simulating the paper's noise test ({CALIBRATION_DURATION_S:g} s, seed {cal_seed}) ...")
+        cal_path, est_settings = calibrate_on_noise_test(out, cal_seed)
     say(f"simulating {args.robots} robots, scenario {args.scenario}, {args.duration:g} s, seed {args.seed} ...")
     settings = SimSettings(args.scenario, args.robots, args.duration, seed=args.seed)
     sim = simulate(settings)
     log_path = out / "run.mcap"
     write_log(log_path, sim.config, sim.events)
     run_log = read_log(log_path)
-    comparison = compare_run(run_log, methods, on_method=lambda name: say(f"running {name} ..."))
+    comparison = compare_run(run_log, methods, estimator_settings=est_settings,
+                             on_method=lambda name: say(f"running {name} ..."))
     report_dir = out / "report"
     paths = write_report(comparison, report_dir, title=f"Demo: {args.robots}-robot {args.scenario}, {args.duration:g} s, seed {args.seed}")
     print(f"swarm-fg demo: {args.robots} robots, scenario {args.scenario}, {args.duration:g} s simulated, seed {args.seed} "
@@ -67,6 +113,10 @@ def run(args: argparse.Namespace) -> int:
     for r in comparison.results.values():
         if r.status != "ok":
             print(f"{r.name} {r.status}: {r.message}")
+    if cal_path is not None:
+        o = est_settings
+        print(f"noise calibration: {cal_path} (factor graph: sigma_range {o.sigma_range_m:.3f} m, huber_k "
+              f"{o.huber_k:.2f}, sigma_bearing {o.sigma_bearing_rad:.4f} rad; the UKF keeps the paper's)")
     print(f"run log:  {log_path}")
     print(f"report:   {paths['report']}")
     print(f"figures:  " + ", ".join(str(report_dir / f) for f in FIGURES))

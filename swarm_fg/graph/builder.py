@@ -45,6 +45,7 @@ from .factors import (
     MAX_KEYFRAMES_PER_ROBOT,
     between_factor,
     detection_pose_key,
+    keyframe_range_bearing_factor,
     known_point_range_bearing_factor,
     landmark_key,
     landmark_prior,
@@ -61,6 +62,7 @@ __all__ = ["GraphBuilder", "GraphIncrement", "KeyframeRef"]
 log = logging.getLogger(__name__)
 
 _EPS_T = 1e-9
+_ZERO_DELTA = np.zeros(3)
 
 
 @dataclass(frozen=True)
@@ -136,6 +138,9 @@ class GraphBuilder:
         self.settings = s = settings or EstimatorSettings()
         #: anchors as constants (unary factors) rather than variables (see settings.landmark_model)
         self.landmark_constant = s.landmark_model == "constant" or (s.landmark_model == "auto" and live)
+        #: how detections enter the graph (settings.detection_factor; "auto": compact in the live
+        #: tracker, whose estimate is current, keyframe in batch, whose guesses are dead-reckoned)
+        self.detection_factor = s.detection_factor if s.detection_factor != "auto" else ("compact" if live else "keyframe")
         self._noise = OdometryNoiseParams(
             s.odom_sigma_per_sqrt_m, s.odom_sigma_rad_per_sqrt_rad, s.odom_sigma_rad_per_sqrt_m,
             s.odom_sigma_per_sqrt_s_m, s.odom_sigma_floor_m, s.odom_sigma_floor_rad)
@@ -584,12 +589,20 @@ class GraphBuilder:
                 inc.detections.append((p.observer, p.det))
                 continue
             tkey = self._ensure_landmark(p.target, t, inc) if p.is_landmark else None
-            if s.detection_factor == "custom":
+            if self.detection_factor == "custom":
                 d_a = np.array(ro.track.delta(ro.kf_t[ja], p.t))
                 d_b = None if rt is None else np.array(rt.track.delta(rt.kf_t[jb], p.t))
                 f = range_bearing_factor(pose_key(ro.rid, ja), tkey if rt is None else pose_key(rt.rid, jb), d_a, d_b,
                                          p.det.range_m, p.det.bearing_rad, sr, sb, s.robust, s.huber_k,
                                          is_landmark=rt is None)
+            elif self.detection_factor in ("keyframe", "compact") and not s.self_calibrate_range:
+                shift = None
+                if rt is not None:
+                    if self.detection_factor == "compact":
+                        tkey, shift = pose_key(rt.rid, jb), self._target_shift(ro, ja, rt, jb, p.t)
+                    else:
+                        tkey = self._pose_var_at(rt, jb, p.t, inc)
+                f = self._keyframe_detection_factor(ro, ja, p, tkey, sr, sb, inc, shift)
             else:
                 okey = self._pose_var_at(ro, ja, p.t, inc)
                 if rt is not None:
@@ -607,6 +620,51 @@ class GraphBuilder:
             inc.factors.push_back(f)
             inc.detections.append((p.observer, p.det))
         self._pending = keep
+
+    def _target_shift(self, ro: _Robot, ja: int, rt: _Robot, jb: int, t: float):
+        """The target's motion from its keyframe ``jb`` to ``t`` as a point shift in the
+        observer's keyframe frame (``detection_factor="compact"``): its odometry translation
+        rotated by the current estimate of the two keyframes' relative heading, with the
+        odometry covariance and ``compact_heading_sigma_rad`` on that heading. None when the
+        target did not move."""
+        t_kf = rt.kf_t[jb]
+        if abs(t - t_kf) <= _EPS_T:
+            return None
+        d, cov, _, _ = rt.track.delta_with_cov(t_kf, t)
+        if abs(d[0]) + abs(d[1]) < 1e-12:
+            return None
+        phi = self.estimates[pose_key(rt.rid, jb)][2] - self.estimates[pose_key(ro.rid, ja)][2]
+        c, sn = math.cos(phi), math.sin(phi)
+        sx, sy = c * d[0] - sn * d[1], sn * d[0] + c * d[1]
+        rot = np.array([[c, -sn], [sn, c]])
+        sh = self.settings.compact_heading_sigma_rad
+        perp = np.array([-sy, sx])
+        return (sx, sy), rot @ cov[:2, :2] @ rot.T + (sh * sh) * np.outer(perp, perp)
+
+    def _keyframe_detection_factor(self, ro: _Robot, ja: int, p: _Det, tkey: int, sr: float, sb: float,
+                                   inc: GraphIncrement, shift=None) -> gtsam.NonlinearFactor:
+        """The detection from the observer's keyframe ``ja`` (its offset folded into the
+        measurement, :func:`keyframe_range_bearing_factor`) to ``tkey``: the target's pose at the
+        detection time, a landmark, or (with ``shift``, see :meth:`_target_shift`) the target's
+        keyframe; an auxiliary observer pose only in the degenerate case of a target at the
+        keyframe's own position."""
+        s = self.settings
+        t_kf = ro.kf_t[ja]
+        if abs(p.t - t_kf) <= _EPS_T:
+            d, cov = _ZERO_DELTA, None
+        else:
+            d, cov, _, _ = ro.track.delta_with_cov(t_kf, p.t)
+        try:
+            return keyframe_range_bearing_factor(pose_key(ro.rid, ja), tkey, d, cov, p.det.range_m, p.det.bearing_rad,
+                                                 sr, sb, s.robust, s.huber_k, is_landmark=p.is_landmark,
+                                                 target_shift_xy=None if shift is None else shift[0],
+                                                 target_shift_cov=None if shift is None else shift[1])
+        except ValueError:
+            if shift is not None:
+                tkey = self._pose_var_at(self.robots[p.target], self._kf_before(self.robots[p.target], p.t), p.t, inc)
+            okey = self._pose_var_at(ro, ja, p.t, inc)
+            return range_bearing_factor(okey, tkey, np.zeros(3), np.zeros(3), p.det.range_m, p.det.bearing_rad,
+                                        sr, sb, s.robust, s.huber_k, is_landmark=p.is_landmark)
 
     def _pose_var_at(self, r: _Robot, j: int, t: float, inc: GraphIncrement) -> int:
         """Key of a pose variable of robot r at time t: its keyframe j when t is the keyframe time,

@@ -39,6 +39,8 @@ __all__ = [
     "range_bearing_factor",
     "offset_range_bearing_error",
     "known_point_range_bearing_factor",
+    "keyframe_range_bearing",
+    "keyframe_range_bearing_factor",
     "MAX_KEYFRAMES_PER_ROBOT",
 ]
 
@@ -207,6 +209,101 @@ def range_bearing_factor(
     model = robust_model(gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_range_m, sigma_bearing_rad])), kernel, k)
     func = partial(_custom_error, d_a, d_b, float(range_m), float(bearing_rad), is_landmark)
     return gtsam.CustomFactor(model, [observer_key, target_key], func)
+
+
+def keyframe_range_bearing(
+    d_a: np.ndarray,
+    d_a_cov: np.ndarray | None,
+    range_m: float,
+    bearing_rad: float,
+    sigma_range_m: float,
+    sigma_bearing_rad: float,
+    target_shift_xy: tuple[float, float] | None = None,
+    target_shift_cov: np.ndarray | None = None,
+) -> tuple[float, float, np.ndarray]:
+    """A detection re-expressed from the observer's keyframe frame.
+
+    The detection (``range_m``, ``bearing_rad``) was taken in the frame ``P = X_a * d_a`` of the
+    observer at the detection time; ``d_a`` (3,) is the odometry offset from the keyframe ``X_a``
+    (x_m, y_m, theta_rad, body frame of ``X_a``), ``d_a_cov`` (3, 3) its covariance (gtsam
+    right-perturbation tangent space; None = exact). The target point seen from ``X_a`` is
+    ``q = d_a * (r cos b, r sin b)``, so the same detection is the range/bearing ``(|q|, atan2 q)``
+    measured from ``X_a``: exact in the mean. Its covariance is the first-order image of the
+    measurement noise and of the offset's noise (what marginalising an auxiliary pose at the
+    detection time would give).
+
+    ``target_shift_xy`` (2,), in ``X_a``'s frame, m, with covariance ``target_shift_cov`` (2, 2):
+    subtracted from ``q`` (the target's own motion since its keyframe, rotated into the
+    observer's keyframe frame), so the result is the range/bearing to the target's keyframe.
+
+    Returns (range_m, bearing_rad, cov) with ``cov`` (2, 2) ordered (bearing, range) as gtsam's
+    ``BearingRange`` factors are.
+    """
+    # scalars throughout: this runs once per detection and numpy's small-matrix overhead dominated
+    x, y, th = float(d_a[0]), float(d_a[1]), float(d_a[2])
+    cb, sb = math.cos(bearing_rad), math.sin(bearing_rad)
+    mx, my = range_m * cb, range_m * sb
+    ct, st = math.cos(th), math.sin(th)
+    qx = x + ct * mx - st * my
+    qy = y + st * mx + ct * my
+    # covariance of q: the measurement through R(th) [[cb, -r sb], [sb, r cb]]
+    a00, a01 = ct * cb - st * sb, -range_m * (ct * sb + st * cb)
+    a10, a11 = st * cb + ct * sb, range_m * (ct * cb - st * sb)
+    vr, vb = sigma_range_m * sigma_range_m, sigma_bearing_rad * sigma_bearing_rad
+    q00 = a00 * a00 * vr + a01 * a01 * vb
+    q01 = a00 * a10 * vr + a01 * a11 * vb
+    q11 = a10 * a10 * vr + a11 * a11 * vb
+    if d_a_cov is not None:
+        # q = t + R m under the right perturbation (rho, omega) of d_a: dq = R rho + R [-m_y, m_x] omega
+        j_off = np.array([[ct, -st, -ct * my - st * mx], [st, ct, -st * my + ct * mx]])
+        off = j_off @ np.asarray(d_a_cov, dtype=float) @ j_off.T
+        q00, q01, q11 = q00 + off[0, 0], q01 + 0.5 * (off[0, 1] + off[1, 0]), q11 + off[1, 1]
+    if target_shift_xy is not None:
+        qx, qy = qx - float(target_shift_xy[0]), qy - float(target_shift_xy[1])
+        if target_shift_cov is not None:
+            c = np.asarray(target_shift_cov, dtype=float)
+            q00, q01, q11 = q00 + c[0, 0], q01 + 0.5 * (c[0, 1] + c[1, 0]), q11 + c[1, 1]
+    r2 = qx * qx + qy * qy
+    r = math.sqrt(r2)
+    if r < 1e-9:
+        raise ValueError("the detection re-expressed at its keyframe has zero range")
+    # polar Jacobian of q, rows (bearing, range)
+    p00, p01, p10, p11 = -qy / r2, qx / r2, qx / r, qy / r
+    c00 = p00 * p00 * q00 + 2.0 * p00 * p01 * q01 + p01 * p01 * q11
+    c01 = p00 * p10 * q00 + (p00 * p11 + p01 * p10) * q01 + p01 * p11 * q11
+    c11 = p10 * p10 * q00 + 2.0 * p10 * p11 * q01 + p11 * p11 * q11
+    return r, math.atan2(qy, qx), np.array([[c00, c01], [c01, c11]])
+
+
+def keyframe_range_bearing_factor(
+    observer_key: int,
+    target_key: int,
+    d_a: np.ndarray,
+    d_a_cov: np.ndarray | None,
+    range_m: float,
+    bearing_rad: float,
+    sigma_range_m: float,
+    sigma_bearing_rad: float,
+    kernel: str,
+    k: float,
+    is_landmark: bool = False,
+    target_shift_xy: tuple[float, float] | None = None,
+    target_shift_cov: np.ndarray | None = None,
+) -> gtsam.NonlinearFactor:
+    """A detection as a built-in ``BearingRangeFactor`` from the observer's keyframe pose (see
+    :func:`keyframe_range_bearing`) to the target's pose at the detection time (a Pose2 key) or a
+    landmark's Point2 key; no variable at the detection time is needed on the observer's side.
+
+    ``d_a`` (3,) and ``d_a_cov`` (3, 3): the observer's odometry offset from the keyframe to the
+    detection time and its covariance; sigmas in m and rad; ``kernel``/``k`` as :func:`robust_model`;
+    ``target_shift_xy``/``target_shift_cov`` as :func:`keyframe_range_bearing` (then ``target_key``
+    is the target's keyframe).
+    """
+    r, b, cov = keyframe_range_bearing(d_a, d_a_cov, range_m, bearing_rad, sigma_range_m, sigma_bearing_rad,
+                                       target_shift_xy, target_shift_cov)
+    model = robust_model(gtsam.noiseModel.Gaussian.Covariance(cov), kernel, k)
+    cls = gtsam.BearingRangeFactor2D if is_landmark else gtsam.BearingRangeFactorPose2
+    return cls(observer_key, target_key, gtsam.Rot2(b), r, model)
 
 
 def _known_point_error(d_a: np.ndarray, xy: np.ndarray, range_m: float, bearing_rad: float,

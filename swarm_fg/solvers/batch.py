@@ -50,11 +50,14 @@ def build_graph(run: RunLog, settings: EstimatorSettings, wrap_events: Callable[
     return builder, graph, values
 
 
-def solve_lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int = 100) -> tuple[gtsam.Values, dict[str, Any]]:
-    """Levenberg-Marquardt; returns the optimum and figures (iterations, initial/final error)."""
+def solve_lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int = 100,
+             relative_tolerance: float = 1e-7) -> tuple[gtsam.Values, dict[str, Any]]:
+    """Levenberg-Marquardt; returns the optimum and figures (iterations, initial/final error).
+    Stops after ``max_iterations`` or when an iteration lowers the error by less than
+    ``relative_tolerance`` (a fraction)."""
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(max_iterations)
-    params.setRelativeErrorTol(1e-7)
+    params.setRelativeErrorTol(relative_tolerance)
     params.setAbsoluteErrorTol(1e-9)
     try:
         opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
@@ -73,7 +76,10 @@ def estimate_batch(run: RunLog, settings: EstimatorSettings | None = None, *,
     s = settings or EstimatorSettings()
     t_start = time.perf_counter()
     if s.batch_init == "live":
-        live = IncrementalSmoother(run.config, replace(s, fixed_lag_s=None, live_covariance=False), keep_graph=True)
+        # the batch's own detection factors ("auto" means compact only for the live tracker)
+        factor = "keyframe" if s.detection_factor == "auto" else s.detection_factor
+        live = IncrementalSmoother(run.config, replace(s, fixed_lag_s=None, live_covariance=False, detection_factor=factor),
+                                   keep_graph=True)
         events = run.sensor_events()
         live.feed_all(wrap_events(events) if wrap_events else events)
         live.finish()
@@ -89,7 +95,7 @@ def estimate_batch(run: RunLog, settings: EstimatorSettings | None = None, *,
     if graph.size() == 0:
         log.warning("batch: no robot could be placed; empty estimate")
         return SwarmEstimate("batch", {}, time.perf_counter() - t_start, info)
-    result, lm_info = solve_lm(graph, initial, s.batch_max_iterations)
+    result, lm_info = solve_lm(graph, initial, s.batch_max_iterations, s.batch_relative_tolerance)
     info.update(lm_info)
     marginals = None
     if s.batch_covariance:

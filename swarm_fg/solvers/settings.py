@@ -19,7 +19,7 @@ __all__ = ["EstimatorSettings", "ROBUST_KERNELS", "TIMING_MODES", "BATCH_INITS",
 ROBUST_KERNELS = ("huber", "cauchy", "none")
 TIMING_MODES = ("per_detection", "snap")
 BATCH_INITS = ("dead_reckoning", "live")
-DETECTION_FACTORS = ("auxiliary", "custom")
+DETECTION_FACTORS = ("auto", "keyframe", "compact", "auxiliary", "custom")
 INITIALIZERS = ("placement", "direct")
 LANDMARK_MODELS = ("auto", "variable", "constant")
 
@@ -50,10 +50,22 @@ class EstimatorSettings:
     """Time between keyframes of a robot (one iSAM2 update per keyframe tick), s."""
     timing: str = "per_detection"
     """"per_detection": each detection at its own sample time; "snap": at the scan's arrival time."""
-    detection_factor: str = "auxiliary"
-    """How a detection's own time is honoured: "auxiliary" (a pose variable per robot and detection
-    time, tied to its keyframe by the odometry offset with its covariance; built-in gtsam factors,
-    fast) or "custom" (one gtsam.CustomFactor with the offsets folded in; exact, ~40x slower)."""
+    detection_factor: str = "auto"
+    """How a detection's own time is honoured: "auto" ("compact" in the live tracker, "keyframe" in
+    batch: the same accuracy in both on the simulated flock, 1.6x less live CPU), "keyframe" (the observer's odometry offset from its
+    keyframe folded into the measurement, exact in the mean, first-order in the noise; a pose
+    variable only for the target at the detection time; built-in gtsam factors, fastest),
+    "auxiliary" (a pose variable per robot and detection time, tied to its keyframe by the
+    odometry offset with its covariance) or "custom" (one gtsam.CustomFactor with both offsets
+    folded in; exact, ~40x slower). "compact" also folds in the target's motion since its
+    keyframe, rotated by the relative heading estimated when the detection is added (error
+    ~ offset x heading error, covered by ``compact_heading_sigma_rad``): no variable at all per
+    detection, the fastest for large swarms; exact when the estimate is (noise-free runs), and
+    meant for the live tracker, whose estimate is current (batch's dead-reckoned guesses are
+    not). Range self-calibration always uses "auxiliary"."""
+    compact_heading_sigma_rad: float = 0.05
+    """With ``detection_factor="compact"``: 1-sigma of the relative heading used to rotate the
+    target's motion, rad."""
     odom_sigma_per_sqrt_m: float = 0.0082
     """Translational odometry noise growth: sigma (m) after 1 m of travel (random walk), m/sqrt(m).
     The odometry defaults are the Gaussian equivalent of the stepper robots' wheel slip (exact
@@ -126,6 +138,10 @@ class EstimatorSettings:
     "live" (the causal iSAM2 result; avoids wrong minima on long real runs)."""
     batch_max_iterations: int = 100
     """Levenberg-Marquardt iteration limit."""
+    batch_relative_tolerance: float = 1e-5
+    """Levenberg-Marquardt stops when an iteration lowers the total error by less than this
+    fraction (1e-5: on MRCLAM dataset 6 the positions agree with 1e-7's to 0.1 mm, in about half
+    the iterations; ``benchmarks/bench_mrclam.py``)."""
     batch_covariance: bool = True
     """Compute marginal covariances of the batch keyframes."""
     self_calibrate_range: bool = False
@@ -168,6 +184,8 @@ class EstimatorSettings:
                      "landmark_sigma_floor_m", "max_extrapolation_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0 < self.batch_relative_tolerance < 1:
+            raise ConfigError(f"batch_relative_tolerance must be in (0, 1), got {self.batch_relative_tolerance!r}")
         if not self.live_covariance_interval_s >= 0:
             raise ConfigError(f"live_covariance_interval_s must be >= 0, got {self.live_covariance_interval_s!r}")
         if self.fixed_lag_s is not None and self.fixed_lag_s < 2.0 * self.keyframe_interval_s:
