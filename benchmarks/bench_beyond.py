@@ -3,7 +3,7 @@
 Every number is simulated and seeded (or MRCLAM dataset 6), each method side by side on the same
 run. Writes benchmarks/results/beyond.json and beyond.md. Sections can be run alone:
 
-    python benchmarks/bench_beyond.py [--only selfcal,reuse,timing,outliers,mrclam,cost] [--quick]
+    python benchmarks/bench_beyond.py [--only selfcal_range,selfcal,reuse,timing,outliers,mrclam,cost] [--quick]
 
 Correctness of association is judged with the simulator's truth (SimResult.truth) here only.
 """
@@ -39,32 +39,210 @@ def _err(est, run) -> float:
     return float(evaluate(est, run.ground_truth).mean_position_error_m)
 
 
-# ------------------------------------------------------------------ 1 self-calibration
-def bench_selfcal(quick: bool) -> dict[str, Any]:
+# ------------------------------------------------------------------ 1 range self-calibration
+#: settings the range self-calibration is measured with, applied alike with and without it.
+#: "paper": the paper's sigmas (15 cm, 0.15 rad); "measured": the simulated sensor's own noise
+#: (log-normal 11.3 % of ~0.75 m mean range = 0.085 m; bearing residual RMS 1.4 deg with
+#: per-detection timing, section 3). Cauchy in both: Huber lets the standoff outliers (range
+#: 1.5-3x, up to 18 % of one pair's readings) pull every scale ~2.5 % high.
+RANGE_CAL_SETTINGS = {
+    "paper": {"robust": "cauchy"},
+    "measured": {"robust": "cauchy", "sigma_range_m": 0.085, "sigma_bearing_rad": 0.03},
+}
+
+
+def _range_truth(sim) -> dict[str, Any]:
+    """What the simulator knows about its ranges: per receiver the host calibration error, per
+    (receiver, beacon) pair the effective scale ``s_i * tx_j**(1/b_i)`` (beacon brightness
+    spread), its good-reading count, outlier share; the odometry's length error from slip."""
+    from swarm_fg.events import GroundTruth, Odometry
+
+    hw, tr, ids = sim.truth["hardware"], sim.truth["detections"], list(sim.config.robot_ids)
+    good = ~tr["outlier"] & ~tr["saturated"] & ~tr["self"]
+    pairs: dict[str, dict[str, float]] = {}
+    for i, o in enumerate(ids):
+        for j, t in enumerate(ids):
+            sel = (tr["observer"] == o) & (tr["target"] == t) & ~tr["self"]
+            n = int(np.count_nonzero(sel & good))
+            if n == 0:
+                continue
+            pairs[f"{o}-{t}"] = {"effective_scale": float(hw.range_scale[i] * hw.tx_gain[j] ** (1.0 / hw.range_b[i])),
+                                 "good_readings": n, "outlier_share": float(np.mean(tr["outlier"][sel]))}
+    receivers = {}
+    for i, o in enumerate(ids):
+        mine = [(p["good_readings"], p["effective_scale"]) for k, p in pairs.items() if k.startswith(f"{o}-")]
+        n = sum(c for c, _ in mine)
+        eff = math.exp(sum(c * math.log(e) for c, e in mine) / n) if n else math.nan
+        receivers[o] = {"receiver_scale": float(hw.range_scale[i]), "effective_scale": eff, "good_readings": n}
+    slip = {}
+    for o in ids:
+        od = [e for e in sim.events if isinstance(e, Odometry) and e.robot == o]
+        gt = np.array([[e.x_m, e.y_m] for e in sim.events if isinstance(e, GroundTruth) and e.robot == o])
+        t = np.array([e.t for e in od])
+        odo_len = float(np.sum(np.abs([e.v_mps for e in od[:-1]]) * np.diff(t)))
+        gt_len = float(np.sum(np.hypot(*np.diff(gt, axis=0).T)))
+        slip[o] = odo_len / gt_len if gt_len > 0 else math.nan
+    return {"receivers": receivers, "pairs": pairs, "odometry_length_ratio": slip}
+
+
+def _scale_rows(est, truth: dict[str, Any]) -> dict[str, Any]:
+    rs = est.info.get("range_scale", {})
+    bs = est.info.get("beacon_scale", {})
+    per_robot, per_pair = {}, {}
+    for rid, (c, sig) in rs.items():
+        tr = truth["receivers"][rid]
+        per_robot[int(rid)] = {"value": c, "sigma": sig, "receiver_truth": tr["receiver_scale"],
+                               "effective_truth": tr["effective_scale"], "error_vs_receiver": c / tr["receiver_scale"] - 1.0,
+                               "error_vs_effective": c / tr["effective_scale"] - 1.0}
+        if rid in bs:
+            per_robot[int(rid)]["beacon"] = list(bs[rid])
+    for key, p in truth["pairs"].items():
+        o, t = map(int, key.split("-"))
+        if o in rs and p["good_readings"] >= 20:
+            product = rs[o][0] * (bs[t][0] if t in bs else 1.0)
+            per_pair[key] = product / p["effective_scale"] - 1.0
+    out = {"per_robot": per_robot, "per_pair_error": per_pair, "beacon_model": bool(bs)}
+    if per_robot:
+        out["max_error_vs_receiver"] = max(abs(v["error_vs_receiver"]) for v in per_robot.values())
+        out["max_error_vs_effective"] = max(abs(v["error_vs_effective"]) for v in per_robot.values())
+        out["max_sigma"] = max(v["sigma"] for v in per_robot.values())
+    if per_pair:
+        out["max_pair_error"] = max(abs(v) for v in per_pair.values())
+    return out
+
+
+def _err_halves(est, run) -> tuple[float, float]:
+    """Mean aligned position error over the whole run and over its second half, m."""
+    from swarm_fg.metrics import evaluate
+
+    m = evaluate(est, run.ground_truth)
+    late = m.times_s >= 0.5 * (m.times_s[0] + m.times_s[-1])
+    return float(m.mean_position_error_m), float(np.nanmean(m.position_error_m[late]))
+
+
+def _builder_hands_detections_to_selfcal() -> bool:
+    # the receiver x beacon model and the saturation test need the target id and the magnitude,
+    # which the graph builder passes only through selfcal.range_detection_factor
+    import inspect
+
+    from swarm_fg.graph.builder import GraphBuilder
+
+    return "range_detection_factor" in inspect.getsource(GraphBuilder)
+
+
+def bench_selfcal_range(quick: bool) -> dict[str, Any]:
+    """Range self-calibration with vs without, live and batch (see RANGE_CAL_SETTINGS)."""
     from swarm_fg.sim import SimSettings, simulate
     from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live
 
     dur = 60.0 if quick else 120.0
+    # (scenario, seed, settings, estimator, extra options, label)
+    plan = [
+        ("line", 1, "paper", "live", {}, "receiver"),
+        ("line", 1, "paper", "batch", {}, "receiver"),
+        ("accordion", 1, "paper", "live", {}, "receiver"),
+        ("accordion", 1, "paper", "batch", {}, "receiver"),
+        ("accordion", 1, "measured", "live", {}, "receiver"),
+        ("accordion", 1, "measured", "batch", {}, "receiver"),
+        ("accordion", 1, "measured", "live", {"fixed_lag_s": 20.0}, "receiver, fixed lag 20 s"),
+        ("accordion", 1, "measured", "batch", {"range_scale_log": False}, "receiver, linear residual"),
+        ("accordion", 1, "measured", "batch", {"range_scale_model": "receiver_beacon"}, "receiver x beacon"),
+        ("accordion", 1, "measured", "batch", {"robust": "huber"}, "receiver, Huber"),
+        ("accordion", 2, "measured", "batch", {}, "receiver"),
+        ("accordion", 3, "measured", "batch", {}, "receiver"),
+        ("waypoints", 1, "measured", "batch", {"saturation_magnitude": None}, "receiver, saturated ranges kept"),
+        ("waypoints", 1, "measured", "batch", {"saturation_magnitude": 2.8}, "receiver, saturated ranges bearing-only"),
+    ]
+    wired = _builder_hands_detections_to_selfcal()
+    sims: dict[tuple[str, int], Any] = {}
+    base_cache: dict[tuple, tuple[float, float, float]] = {}
     rows = []
-    for scen in ("line", "waypoints"):
-        sim = simulate(SimSettings(scen, 5, dur, seed=1, range_scale_error=0.05))
-        run = _run(sim)
-        truth = dict(zip(sim.config.robot_ids, map(float, sim.truth["hardware"].range_scale)))
-        for mode in ("live", "batch"):
-            fn = estimate_live if mode == "live" else estimate_batch
+    for scen, seed, sname, mode, extra, label in plan:
+        if (scen, seed) not in sims:
+            sim = simulate(SimSettings(scen, 5, dur, seed=seed, range_scale_error=0.05))
+            sims[(scen, seed)] = (sim, _run(sim), _range_truth(sim))
+        sim, run, truth = sims[(scen, seed)]
+        fn = estimate_live if mode == "live" else estimate_batch
+        common = dict(RANGE_CAL_SETTINGS[sname])
+        common.update({k: v for k, v in extra.items() if k in ("fixed_lag_s", "robust")})
+        cal_only = {k: v for k, v in extra.items() if k not in common}
+        bkey = (scen, seed, mode, tuple(sorted(common.items())))
+        if bkey not in base_cache:
             t0 = time.perf_counter()
-            base = fn(run, EstimatorSettings())
-            t_base = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            cal = fn(run, EstimatorSettings(self_calibrate_range=True))
-            t_cal = time.perf_counter() - t0
-            sc = cal.info.get("range_scale", {})
-            dev = [abs(sc[r][0] / truth[r] - 1.0) for r in sc]
-            rows.append({"scenario": scen, "robots": 5, "duration_s": dur, "estimator": mode,
-                         "error_without_m": _err(base, run), "error_with_m": _err(cal, run),
-                         "max_scale_error_rel": max(dev) if dev else None,
-                         "scales": {int(r): [sc[r][0], sc[r][1], truth[r]] for r in sc},
-                         "runtime_without_s": t_base, "runtime_with_s": t_cal})
+            base = fn(run, EstimatorSettings(**common))
+            base_cache[bkey] = (*_err_halves(base, run), time.perf_counter() - t0)
+        e_base, e_base_late, t_base = base_cache[bkey]
+        t0 = time.perf_counter()
+        cal = fn(run, EstimatorSettings(self_calibrate_range=True, **common, **cal_only))
+        t_cal = time.perf_counter() - t0
+        e_cal, e_cal_late = _err_halves(cal, run)
+        row = {"scenario": scen, "seed": seed, "settings": sname, "estimator": mode, "variant": label,
+               "options": {**common, **cal_only}, "robots": 5, "duration_s": dur,
+               "error_without_m": e_base, "error_with_m": e_cal,
+               "error_without_second_half_m": e_base_late, "error_with_second_half_m": e_cal_late,
+               "runtime_without_s": t_base, "runtime_with_s": t_cal, **_scale_rows(cal, truth)}
+        if not wired and ("range_scale_model" in cal_only or "saturation_magnitude" in cal_only):
+            row["note"] = "no effect yet: the graph builder does not pass target and magnitude to selfcal"
+        rows.append(row)
+    truth_out = {f"{scen} seed {seed}": {"receivers": {int(k): v for k, v in t["receivers"].items()}, "pairs": t["pairs"],
+                                         "odometry_length_ratio": {int(k): v for k, v in t["odometry_length_ratio"].items()}}
+                 for (scen, seed), (_, _, t) in sims.items()}
+    return {"rows": rows, "truth": truth_out, "sigma_range_rel_sim": 0.113, "builder_passes_detections": wired}
+
+
+def _md_selfcal_range(r: dict[str, Any]) -> list[str]:
+    lines = [f"## 1 Range self-calibration (5 robots, +-5 % per-robot range scale, {r['rows'][0]['duration_s']:.0f} s)", "",
+             "`accordion` is a line formation whose members move relative to each other (even robots drive forward "
+             "and back, odd ones back and forward, neighbours 0.5-0.8 m apart): in `line` all robots make the same "
+             "motion, so the formation's size, i.e. the common range scale, is not observable (sigma ~4.5 % = the "
+             "prior 0.1 / sqrt(5)). Settings, the same with and without: `paper` = robust Cauchy, sigmas 0.15 m / "
+             "0.15 rad; `measured` = Cauchy, 0.085 m / 0.03 rad (the simulated sensor's noise). Self-calibration "
+             "defaults unless the variant says otherwise: one scale per receiver, log range residual, saturated "
+             "readings (peak >= 2.8) bearing-only.", "",
+             "Truth: *receiver* = the host calibration error the simulator draws; *effective* = what the ranges carry, "
+             "receiver x beacon brightness (`tx_gain ** (1/b)`, +-2.6 % per target), geometric mean over the targets "
+             "the receiver saw, weighted by good readings; *pair* = receiver x beacon for each (receiver, target).", "",
+             *([] if r.get("builder_passes_detections", True) else [
+                 "**The graph builder of this tree still calls `selfcal.scaled_range_bearing_factor` itself** (not "
+                 "`selfcal.range_detection_factor`): every row has one scale per receiver, the linear residual and the "
+                 "saturated readings, whatever its variant says; the rows marked *no effect yet* and the "
+                 "`linear residual` row equal their base row.", ""]),
+             "| scenario | seed | settings | estimator | variant | error without / with (m) | ratio | ratio, 2nd half | max scale error vs receiver / effective | max pair error | max sigma | runtime without / with (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for row in r["rows"]:
+        pct = lambda k: "-" if row.get(k) is None else f"{100 * row[k]:.2f} %"
+        lines.append(f"| {row['scenario']} | {row['seed']} | {row['settings']} | {row['estimator']} | {row['variant']} | "
+                     f"{_fmt(row['error_without_m'])} / {_fmt(row['error_with_m'])} | {_fmt(row['error_with_m'] / row['error_without_m'], 2)} | "
+                     f"{_fmt(row['error_with_second_half_m'] / row['error_without_second_half_m'], 2)} | "
+                     f"{pct('max_error_vs_receiver')} / {pct('max_error_vs_effective')} | {pct('max_pair_error')} | {pct('max_sigma')} | "
+                     f"{_fmt(row['runtime_without_s'], 1)} / {_fmt(row['runtime_with_s'], 1)} |")
+    lines += ["", "Per robot: estimate +- sigma (error vs receiver truth, vs effective truth):", ""]
+    for row in r["rows"]:
+        sc = ", ".join(f"{rid}: {v['value']:.4f}+-{v['sigma']:.4f} ({100 * v['error_vs_receiver']:+.1f} %, {100 * v['error_vs_effective']:+.1f} %)"
+                       for rid, v in row["per_robot"].items())
+        note = f" *{row['note']}*" if row.get("note") else ""
+        lines.append(f"- {row['scenario']} seed {row['seed']} {row['settings']} {row['estimator']} {row['variant']}: {sc}{note}")
+    lines += ["", "What the simulated runs hold (per receiver: receiver scale, effective scale, good readings and the noise "
+              "floor 11.3 %/sqrt(n) of a scale from them; odometry length / true path length, > 1 from wheel slip):", ""]
+    for scen, t in r["truth"].items():
+        rec = ", ".join(f"{rid}: {v['receiver_scale']:.4f} / {v['effective_scale']:.4f} / {v['good_readings']} / "
+                        f"{100 * r['sigma_range_rel_sim'] / math.sqrt(max(1, v['good_readings'])):.2f} %"
+                        for rid, v in t["receivers"].items())
+        slip = ", ".join(f"{rid}: {v:.4f}" for rid, v in t["odometry_length_ratio"].items())
+        worst = max(t["pairs"].items(), key=lambda kv: kv[1]["outlier_share"])
+        lines += [f"- {scen}: receivers {rec}", f"  odometry length ratio {slip}; most outliers: pair {worst[0]} "
+                  f"{100 * worst[1]['outlier_share']:.0f} %"]
+    lines.append("")
+    return lines
+
+
+# ------------------------------------------------------------------ 1b odometry self-calibration
+def bench_selfcal(quick: bool) -> dict[str, Any]:
+    """Odometry self-calibration (the range part is section ``selfcal_range``)."""
+    from swarm_fg.sim import SimSettings, simulate
+    from swarm_fg.solvers import EstimatorSettings, estimate_live
+
+    dur = 60.0 if quick else 120.0
     # odometry scale: per-wheel scale errors in the simulator
     sim = simulate(SimSettings("waypoints", 5, dur, seed=2, wheel_scale_error=0.05))
     run = _run(sim)
@@ -75,7 +253,7 @@ def bench_selfcal(quick: bool) -> dict[str, Any]:
            "error_without_m": _err(base, run), "error_with_m": _err(cal, run),
            "scales": {int(r): list(v) for r, v in cal.info.get("odometry_scale", {}).items()},
            "true_wheel_scale_lr": {int(r): list(map(float, ws[i])) for i, r in enumerate(sim.config.robot_ids)}}
-    return {"range": rows, "odometry": odo}
+    return {"odometry": odo}
 
 
 # ------------------------------------------------------------------ 2 frequency reuse
@@ -285,21 +463,12 @@ def _fmt(x, nd=4) -> str:
 
 def markdown(res: dict[str, Any]) -> str:
     lines = ["# Beyond the paper (issue 9)", "", "Simulated, seeded; generated by `benchmarks/bench_beyond.py`.", ""]
+    if "selfcal_range" in res:
+        lines += _md_selfcal_range(res["selfcal_range"])
     if "selfcal" in res:
         r = res["selfcal"]
-        lines += ["## 1 Range self-calibration (5 robots, +-5 % per-robot range scale)", "",
-                  "| scenario | estimator | error without (m) | error with (m) | ratio | max scale error | runtime without / with (s) |",
-                  "|---|---|---|---|---|---|---|"]
-        for row in r["range"]:
-            lines.append(f"| {row['scenario']} | {row['estimator']} | {_fmt(row['error_without_m'])} | {_fmt(row['error_with_m'])} | "
-                         f"{_fmt(row['error_with_m'] / row['error_without_m'], 2)} | {_fmt(row['max_scale_error_rel'] and 100 * row['max_scale_error_rel'], 2)} % | "
-                         f"{_fmt(row['runtime_without_s'], 1)} / {_fmt(row['runtime_with_s'], 1)} |")
-        lines += ["", "Scale estimates (value, sigma, truth) per robot:", ""]
-        for row in r["range"]:
-            sc = ", ".join(f"{rid}: {v[0]:.4f}+-{v[1]:.4f} (true {v[2]:.4f})" for rid, v in row["scales"].items())
-            lines.append(f"- {row['scenario']} {row['estimator']}: {sc}")
         o = r["odometry"]
-        lines += ["", "### Odometry scale (waypoints, 5 robots, +-5 % per-wheel scale, live)", "",
+        lines += ["## 1b Odometry self-calibration (waypoints, 5 robots, +-5 % per-wheel scale, live)", "",
                   f"error without {_fmt(o['error_without_m'])} m, with {_fmt(o['error_with_m'])} m.", "",
                   "| robot | forward scale | angular scale | true wheel scale (left, right) |", "|---|---|---|---|"]
         for rid, v in o["scales"].items():
@@ -355,10 +524,12 @@ def markdown(res: dict[str, Any]) -> str:
         for k, x in r["us_per_linearization"].items():
             lines.append(f"| {k} | {x:.2f} | {r['ratio_to_builtin_bearing_range'][k]:.1f} |")
         lines.append("")
+    if res.get("notes_md"):  # hand-written notes on earlier variants, kept across regenerations
+        lines += [res["notes_md"]]
     return "\n".join(lines)
 
 
-SECTIONS = {"selfcal": bench_selfcal, "reuse": bench_reuse, "timing": bench_timing, "outliers": bench_outliers,
+SECTIONS = {"selfcal_range": bench_selfcal_range, "selfcal": bench_selfcal, "reuse": bench_reuse, "timing": bench_timing, "outliers": bench_outliers,
             "mrclam": bench_mrclam, "cost": bench_cost}
 
 
@@ -371,11 +542,15 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "beyond.json"
-    res: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
     for name in args.only.split(","):
         t0 = time.perf_counter()
-        res[name] = SECTIONS[name](args.quick)
-        res[name]["bench_runtime_s"] = time.perf_counter() - t0
+        section = SECTIONS[name](args.quick)
+        section["bench_runtime_s"] = time.perf_counter() - t0
+        # re-read before merging: another section may have been written meanwhile (parallel runs)
+        res: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
+        res[name] = section
+        if name == "selfcal_range":
+            res.get("selfcal", {}).pop("range", None)  # the range rows' old home (now this section)
         path.write_text(json.dumps(res, indent=1, default=float))  # merge: sections run separately
         (out / "beyond.md").write_text(markdown(res))
         print(f"{name}: done in {time.perf_counter() - t0:.0f} s")

@@ -10,7 +10,8 @@ the growth rate after the first two minutes is reported per simulated hour.
 
 Writes ``benchmarks/results/live.json`` and ``live.md``.
 
-    python benchmarks/bench_live.py [--sizes 5 20 100 200] [--duration 30] [--lag 5] [--long 0]
+    python benchmarks/bench_live.py [--sizes 5 20 100 200] [--duration 30] [--lags 3 5]
+        [--factors auto auxiliary] [--long 0] [--long-full]
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ def _rss_mb() -> float:
     return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def one_case(robots: int, duration_s: float, lag: float | None, seed: int) -> dict:
+def one_case(robots: int, duration_s: float, lag: float | None, seed: int, factor: str = "keyframe") -> dict:
     """Simulate and replay one case in this process; returns its figures."""
     import numpy as np
 
@@ -46,7 +47,7 @@ def one_case(robots: int, duration_s: float, lag: float | None, seed: int) -> di
     import swarm_fg.solvers.live  # noqa: F401 - gtsam's import is not the tracker's memory growth
 
     rss0 = _rss_mb()
-    settings = EstimatorSettings(fixed_lag_s=lag, live_covariance=False)
+    settings = EstimatorSettings(fixed_lag_s=lag, live_covariance=False, detection_factor=factor)
     tracker = LiveTracker(res.config, settings)
     c0, w0 = time.process_time(), time.perf_counter()
     t_start = events[0].t if events else 0.0
@@ -61,14 +62,18 @@ def one_case(robots: int, duration_s: float, lag: float | None, seed: int) -> di
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     lat = np.array(est.info["latency_s"]) * 1e3
     lat_cpu = np.array(est.info["latency_cpu_s"]) * 1e3
+    upd_cpu = np.array(est.info.get("update_cpu_s", [])) * 1e3
     return {
         "robots": robots, "duration_s": duration_s, "mode": "full" if lag is None else f"lag {lag:g} s",
+        "detection_factor": factor,
         "updates": int(len(lat)), "latency_median_ms": float(np.median(lat)) if len(lat) else None,
         "latency_p95_ms": float(np.percentile(lat, 95)) if len(lat) else None,
         "latency_max_ms": float(lat.max()) if len(lat) else None,
         "cpu_latency_median_ms": float(np.median(lat_cpu)) if len(lat) else None,
         "cpu_latency_p95_ms": float(np.percentile(lat_cpu, 95)) if len(lat) else None,
         "cpu_latency_max_ms": float(lat_cpu.max()) if len(lat) else None,
+        "cpu_update_median_ms": float(np.median(upd_cpu)) if len(upd_cpu) else None,
+        "cpu_update_p95_ms": float(np.percentile(upd_cpu, 95)) if len(upd_cpu) else None,
         "cpu_s": cpu, "wall_s": wall, "factors_added": tracker.factors_added, "factors_held": tracker.factor_count,
         "robots_estimated": len(est.trajectories), "rss_growth_mb": _rss_mb() - rss0,
         "rss_series_mb": rss_series,
@@ -84,26 +89,37 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[5, 20, 100, 200])
     ap.add_argument("--duration", type=float, default=30.0, help="simulated seconds per case")
-    ap.add_argument("--lag", type=float, default=5.0, help="fixed-lag window, s")
+    ap.add_argument("--lags", type=float, nargs="+", default=[3.0, 5.0], help="fixed-lag windows, s")
+    ap.add_argument("--factors", nargs="+", default=["keyframe", "compact", "auxiliary"],
+                    help="detection factors to compare (first = the default, also with the full smoother; the others "
+                         "with fixed lag only)")
     ap.add_argument("--long", type=float, default=0.0, help="also a long run this long (memory growth), s")
     ap.add_argument("--long-robots", type=int, default=20, help="swarm size of the long run")
+    ap.add_argument("--long-full", action="store_true", help="the long run also with the full smoother (slow)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
-    ap.add_argument("--one", nargs=3, metavar=("ROBOTS", "DURATION", "LAG"), help=argparse.SUPPRESS)
+    ap.add_argument("--one", nargs=4, metavar=("ROBOTS", "DURATION", "LAG", "FACTOR"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
         n, d, lag = int(args.one[0]), float(args.one[1]), None if args.one[2] == "none" else float(args.one[2])
-        print(json.dumps(one_case(n, d, lag, args.seed)))
+        print(json.dumps(one_case(n, d, lag, args.seed, args.one[3])))
         return
-    cases = [(n, args.duration, lag) for n in args.sizes for lag in (None, args.lag)]
+    main_factor, others = args.factors[0], args.factors[1:]
+    cases = []
+    for n in args.sizes:
+        cases += [(n, args.duration, lag, main_factor) for lag in (None, *args.lags)]
+        cases += [(n, args.duration, lag, f) for f in others for lag in args.lags]
     if args.long > 0:
-        cases += [(args.long_robots, args.long, None), (args.long_robots, args.long, args.lag)]
+        if args.long_full:
+            cases.append((args.long_robots, args.long, None, main_factor))
+        cases.append((args.long_robots, args.long, max(args.lags), main_factor))
     rows = []
-    for n, d, lag in cases:
-        cmd = [sys.executable, __file__, "--seed", str(args.seed), "--one", str(n), str(d), "none" if lag is None else str(lag)]
+    for n, d, lag, factor in cases:
+        cmd = [sys.executable, __file__, "--seed", str(args.seed), "--one", str(n), str(d), "none" if lag is None else str(lag), factor]
         out = subprocess.run(cmd, capture_output=True, text=True)
         if out.returncode != 0:
             rows.append({"robots": n, "duration_s": d, "mode": "full" if lag is None else f"lag {lag:g} s",
+                         "detection_factor": factor,
                          "error": out.stderr.strip().splitlines()[-1] if out.stderr.strip() else "failed"})
         else:
             rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
@@ -115,20 +131,29 @@ def write_results(rows: list[dict], out_dir: Path) -> None:
     """Write ``live.json`` and the markdown table ``live.md`` of these cases into ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "live.json").write_text(json.dumps({"cases": rows, "cpu_count": os.cpu_count()}, indent=2))
-    lines = ["Latency per keyframe update: wall clock, and CPU time of the process (on a shared machine the wall",
-             "clock includes waiting for a core).", "",
-             "| robots | sim s | mode | updates | median ms | p95 ms | max ms | CPU median/p95/max ms | CPU s | factors held/added | RSS growth MB | MB per h after 2 min |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["Latency per keyframe update, from the keyframe tick until the sinks can draw: building the tick's",
+             "factors (new since the 2026-12-14 afternoon runs; before, the building was left out), the iSAM2",
+             "update, reading the estimates and the outlier flags. Wall clock, and CPU time of the process (on a",
+             "shared machine the wall clock includes waiting for a core).", "",
+             "| robots | sim s | mode | detections | updates | median ms | p95 ms | max ms | CPU median/p95/max ms | iSAM2 update alone, CPU median/p95 ms | CPU s | real-time factor (CPU) | factors held/added | RSS growth MB | MB per h after 2 min |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | error: {r['error']} | | | | | | | | |")
+            lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | {r.get('detection_factor', '')} | error: {r['error']} | | | | | | | | | | |")
             continue
-        lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | {r['updates']} | {r['latency_median_ms']:.1f} | "
+        lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | {r.get('detection_factor', 'auxiliary')} | {r['updates']} | {r['latency_median_ms']:.1f} | "
                      f"{r['latency_p95_ms']:.1f} | {r['latency_max_ms']:.1f} | {r['cpu_latency_median_ms']:.1f}/"
-                     f"{r['cpu_latency_p95_ms']:.1f}/{r['cpu_latency_max_ms']:.1f} | {r['cpu_s']:.1f} | "
+                     f"{r['cpu_latency_p95_ms']:.1f}/{r['cpu_latency_max_ms']:.1f} | "
+                     f"{'-' if r.get('cpu_update_median_ms') is None else format(r['cpu_update_median_ms'], '.1f')}/"
+                     f"{'-' if r.get('cpu_update_p95_ms') is None else format(r['cpu_update_p95_ms'], '.1f')} | "
+                     f"{r['cpu_s']:.1f} | {r['duration_s'] / r['cpu_s']:.1f}x | "
                      f"{r['factors_held']}/{r['factors_added']} | {r['rss_growth_mb']:.1f} | "
                      f"{'' if r.get('rss_growth_mb_per_h_after_2min') is None else format(r['rss_growth_mb_per_h_after_2min'], '.1f')} |")
-    lines += ["", "RSS growth of a short run is mostly the tracker's peak working set (iSAM2's Bayes tree over the",
+    lines += ["", "Detections (`EstimatorSettings.detection_factor`), side by side on the same runs: `keyframe` (the",
+              "default: the observer's offset folded into the measurement, one auxiliary pose for the target),",
+              "`compact` (no variable per detection; opt-in, see its caveat in the settings) and `auxiliary` (the",
+              "previous formulation: two auxiliary poses per detection).", "",
+              "RSS growth of a short run is mostly the tracker's peak working set (iSAM2's Bayes tree over the",
               "whole swarm and the lag window), not retained state; retention shows in a long run (`--long S`) as",
               "the growth rate after the first two simulated minutes (RSS sampled every 60 simulated s), per",
               "simulated hour. The live covariances are off here (`live_covariance=False`); bench_realtime.py",

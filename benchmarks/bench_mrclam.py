@@ -15,7 +15,16 @@ with CPU time beside wall time (on a shared machine wall time can be several tim
 
 Writes ``benchmarks/results/mrclam.json`` and ``mrclam.md``.
 
-    python benchmarks/bench_mrclam.py [--data DIR] [--duration S] [--rounds 1] [--no-estimators]
+``--accuracy`` also scores the estimators against Vicon on the same run, side by side, with the
+run's MRCLAM defaults and with the online odometry-scale loop (``odometry_scale_online``,
+:mod:`swarm_fg.solvers.odomcal`) switched off: live iSAM2 and batch in relative mode
+(robot-to-robot only, aligned error) and landmark mode (anchors, absolute error), the whole run
+and its first 600 s (the causal estimate up to 600 s is that of a 600 s import; the batch
+figure for 600 s is the whole-run batch restricted to it), with the CPU time of each. The
+comparison's own settings are used (``swarm_fg.compare``: direct initialisation). Writes
+``mrclam_accuracy.json`` and ``mrclam_accuracy.md``.
+
+    python benchmarks/bench_mrclam.py [--data DIR] [--duration S] [--rounds 1] [--no-estimators] [--accuracy]
 """
 
 from __future__ import annotations
@@ -50,6 +59,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--no-estimators", action="store_true", help="skip the live and batch estimators")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"), help="results folder")
+    ap.add_argument("--accuracy", action="store_true", help="also score live/batch against Vicon, online odometry scale on/off")
     args = ap.parse_args()
 
     rows: dict[str, list[tuple[float, float]]] = {}
@@ -78,6 +88,8 @@ def main() -> None:
                 rows.setdefault("live", []).append((w, c))
                 _, w, c = _timed(lambda: estimate_batch(run, s))
                 rows.setdefault("batch", []).append((w, c))
+            if args.accuracy:
+                extra["accuracy"] = _accuracy(run)
     med = {k: (float(np.median([a for a, _ in v])), float(np.median([b for _, b in v]))) for k, v in rows.items()}
     pipeline = ["import", "write_blocks", "read_blocks"]
     for est in ("live", "batch"):
@@ -107,6 +119,43 @@ def main() -> None:
               f"read {result['ratios']['read_events/read_blocks']:.1f}x faster with blocks."]
     (out / "mrclam.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    if "accuracy" in extra:
+        acc = extra["accuracy"]
+        (out / "mrclam_accuracy.json").write_text(json.dumps({"data": args.data, "machine": result["machine"], "rows": acc}, indent=2))
+        md = ["| mode | method | odometry scale | whole run m | first 600 s m | CPU s | final (forward, angular) scales |",
+              "|---|---|---|---:|---:|---:|---|"]
+        for r in acc:
+            sc = ", ".join(f"{k}: ({a:.3f}, {b:.3f})" for k, (a, b) in (r["scales"] or {}).items())
+            md.append(f"| {r['mode']} | {r['method']} | {'online' if r['online'] else 'off'} | {r['error_m']:.4f} | "
+                      f"{r['error_600_m']:.4f} | {r['cpu_s']:.1f} | {sc} |")
+        md += ["", "Errors: mean over robots and 1 s steps; relative mode aligned, landmark mode absolute. "
+               "Targets (issue 7): relative live <= 0.10, batch <= 0.06; landmark live <= 0.10, batch <= 0.075 m."]
+        (out / "mrclam_accuracy.md").write_text("\n".join(md) + "\n")
+        print("\n".join(md))
+
+
+def _accuracy(run) -> list[dict]:
+    """Live and batch, relative and landmark mode, the online odometry-scale loop on and off."""
+    from dataclasses import replace
+
+    from swarm_fg.metrics import evaluate
+    from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live
+
+    base = EstimatorSettings().with_overrides(**run.config.params["estimator_defaults"])
+    base = replace(base, initializer="direct", live_covariance=False)  # as swarm_fg.compare; covariances cost time only
+    out = []
+    for mode in ("relative", "landmark"):
+        for method, fn in (("isam2", estimate_live), ("batch", estimate_batch)):
+            for online in (True, False):
+                s = replace(base, use_landmarks=(mode == "landmark"), odometry_scale_online=online)
+                est, _, cpu = _timed(lambda: fn(run, s))
+                m = evaluate(est, run.ground_truth, 1.0, absolute=(mode == "landmark"))
+                err = m.absolute_position_error_m if mode == "landmark" else m.position_error_m
+                scales = (est.info.get("odometry_scale_online") or {}).get("final")
+                out.append({"mode": mode, "method": method, "online": online, "cpu_s": cpu,
+                            "error_m": float(np.nanmean(err)), "error_600_m": float(np.nanmean(err[m.times_s < 600.0])),
+                            "scales": {int(k): list(v) for k, v in scales.items()} if scales else None})
+    return out
 
 
 if __name__ == "__main__":

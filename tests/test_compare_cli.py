@@ -66,7 +66,31 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--robots", "3", "--duration", "12", "--methods", "ukf,isam2,direct", "--no-progress"]) == 0
     text = capsys.readouterr().out
-    assert "| isam2 | ok |" in text and "figures:" in text
+    assert "| isam2 | ok |" in text and "figures:" in text and "noise calibration:" in text
     s = json.loads((out / "report" / "summary.json").read_text())
     assert s["scenario"] == "flock" and set(s["methods"]) == {"ukf", "isam2", "direct"}
     assert (out / "run.mcap").exists() and (out / "report" / "trajectories.png").exists()
+    # the factor graph ran with the calibration of the separate noise-test run, the UKF with the paper's
+    from swarm_fg.calibration.files import load_calibration_file
+
+    noise = load_calibration_file(out / "noise_calibration.toml").noise
+    assert 0.04 < noise["sigma_range_m"] < 0.11 and 0.01 < noise["sigma_bearing_rad"] < 0.03
+    assert s["settings"]["estimator"]["sigma_range_m"] == pytest.approx(noise["sigma_range_m"])
+    assert s["settings"]["estimator"]["huber_k"] == pytest.approx(noise["huber_k"])
+    assert s["settings"]["ukf"]["sigma_range_m"] == pytest.approx(0.15)
+
+
+def test_compare_takes_a_noise_calibration_as_settings(run_path, tmp_path):
+    cal = tmp_path / "noise.toml"
+    cal.write_text('format = "swarm_fg.calibration/1"\n[noise]\nsigma_range_m = 0.08\nhuber_k = 1.3\n'
+                   'sigma_bearing_rad = 0.02\nsigma_range_gaussian_m = 0.14\nn_samples = 100\n')
+    rep = tmp_path / "rep"
+    assert main(["compare", str(run_path), "--methods", "batch", "--settings", str(cal), "--report", str(rep),
+                 "--no-progress"]) == 0
+    est = json.loads((rep / "summary.json").read_text())["settings"]["estimator"]
+    assert (est["sigma_range_m"], est["huber_k"], est["sigma_bearing_rad"]) == (0.08, 1.3, 0.02)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[estimator]\nsigma_rnage_m = 0.1\n")
+    assert main(["compare", str(run_path), "--methods", "batch", "--settings", str(bad), "--report", str(rep)]) == 2
+    bad.write_text("[noise]\nsigma_range_m = -1\n")
+    assert main(["compare", str(run_path), "--methods", "batch", "--settings", str(bad), "--report", str(rep)]) == 2

@@ -60,3 +60,27 @@ def test_factor_graph_beats_the_scaled_targets_and_the_ukf(run, mode):
     assert ukf.status in ("ok", "diverged"), ukf.message
     u = ukf.metrics.mean_absolute_position_error_m if mode == "landmark" else ukf.metrics.mean_position_error_m
     assert err["isam2"] < u
+    if mode == "relative":
+        # the MRCLAM defaults switch on the online odometry-scale loop (swarm_fg.solvers.odomcal):
+        # every robot's scales are estimated and stay within bounds (120 s from a cold start is
+        # too short for them to settle: on the whole run they do, see docs/mrclam.md)
+        info = res["isam2"].estimate.info["odometry_scale_online"]
+        final = info["final"]
+        assert set(final) == {1, 2, 3, 4, 5}
+        assert all(0.8 <= a <= 1.2 and 0.8 <= b <= 1.2 for a, b in final.values())
+        assert {row[1] for row in info["history"]} == {1, 2, 3, 4, 5}
+
+
+def test_direct_initialisation_mid_run_places_only_robots_their_own_detections_determine(run):
+    """At 300 s the first scans pin robots 3 and 5 only through robot 2, whose heading they leave
+    free: the graph must not take 3 and 5 before robot 2's detections can join them (iSAM2 then
+    fails, indeterminate); every robot is placed later."""
+    from dataclasses import replace
+
+    from swarm_fg.solvers import estimate_live
+
+    s = replace(_settings(run), use_landmarks=False, initializer="direct", odometry_scale_online=False)
+    short = type(run)(config=run.config, odometry=[o for o in run.odometry if o.t < 40.0],
+                      scans=[sc for sc in run.scans if sc.t < 40.0])
+    est = estimate_live(short, s)
+    assert set(est.trajectories) == {1, 2, 3, 4, 5}

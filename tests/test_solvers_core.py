@@ -15,7 +15,7 @@ from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live
 from swarm_fg.solvers.live import IncrementalSmoother, world_covariance
 
 
-@pytest.mark.parametrize("factor", ["auto", "keyframe", "compact", "auxiliary", "custom"])
+@pytest.mark.parametrize("factor", ["keyframe", "compact", "auxiliary", "custom"])
 def test_noise_free_run_is_recovered_exactly_by_batch_and_live(factor):
     run, truth = make_run(4, 12.0, seed=1)
     s = EstimatorSettings(detection_factor=factor)
@@ -37,11 +37,11 @@ def test_snap_timing_is_exact_only_when_nothing_moves_during_the_sweep():
     assert per_det[0] < 1e-7 < 1e-3 < snap[0]
 
 
-@pytest.mark.parametrize("factor, tol", [("keyframe", 1e-4), ("auto", 1e-3)])
+@pytest.mark.parametrize("factor, tol", [("keyframe", 1e-4), ("compact", 1e-3)])
 def test_noisy_live_final_equals_batch_solution(factor, tol):
-    """Same factors: the full live smoother ends where batch LM does (0.1 mm). "auto" gives the
-    live tracker the compact detections (target motion rotated by the heading estimated when
-    added): within 1 mm of the batch's keyframe detections on 5 cm noise."""
+    """Same factors: the full live smoother ends where batch LM does (0.1 mm). With the compact
+    detections (target motion rotated by the heading estimated when
+    added): within 1 mm on 5 cm noise."""
     run, truth = make_run(4, 20.0, seed=3, sigma_range_m=0.05, sigma_bearing_rad=0.05)
     s = EstimatorSettings(detection_factor=factor)
     batch = estimate_batch(run, s)
@@ -158,8 +158,8 @@ def test_direct_initializer_starts_the_graph_and_the_solution_is_still_exact():
     assert set(batch.trajectories) == {1, 2, 3, 4}
     p, h, _ = aligned_errors(batch, truth)
     assert p < 1e-6 and h < 1e-6
-    for factor, tol in (("keyframe", 1e-5), ("auto", 1e-4)):
-        # "auto" = compact live detections: the direct initializer's start is approximate, and the
+    for factor, tol in (("keyframe", 1e-5), ("compact", 1e-4)):
+        # compact live detections: the direct initializer's start is approximate, and the
         # target motion is rotated by the heading estimated then (offset x heading error, ~5e-5 m)
         tracker = LiveTracker(run.config, replace(s, detection_factor=factor))
         tracker.feed_all(run.sensor_events())

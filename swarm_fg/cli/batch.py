@@ -35,6 +35,10 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
                    help="seconds between keyframes / live updates (default: 1.0)")
     g.add_argument("--timing", choices=("per_detection", "snap"), default=None,
                    help="evaluate each detection at its own sample time or at the scan's arrival (default: per_detection)")
+    g.add_argument("--detections", choices=("keyframe", "compact", "auxiliary", "custom"), default=None,
+                   help="how a detection at its own time enters the graph: from the observer's keyframe with a "
+                        "pose of the target at that time (default: keyframe); compact: no variable per detection "
+                        "(fastest live tracking of large swarms, see EstimatorSettings.detection_factor)")
     g.add_argument("--no-landmarks", action="store_true",
                    help="ignore the run's landmarks/anchors (relative mode)")
 
@@ -53,6 +57,7 @@ def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = Non
     overrides = dict(
         sigma_range_m=args.sigma_range, sigma_bearing_rad=args.sigma_bearing, robust=args.robust,
         huber_k=args.huber_k, keyframe_interval_s=args.keyframe_interval, timing=args.timing,
+        detection_factor=getattr(args, "detections", None),
         use_landmarks=False if args.no_landmarks else None,
     )
     overrides.update(extra)
@@ -151,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
 
         path = save_calibration(args.write_calibration, updated_calibration(log.config, info, source=str(args.log)))
         extra.append(f"calibration {path}")
-    for name in ("range_scale", "odometry_scale"):
+    for name in ("range_scale", "beacon_scale", "odometry_scale"):
         if info.get(name):
             print(f"  {name}: " + ", ".join(f"{rid}: " + "/".join(f"{x:.4f}" for x in v) for rid, v in sorted(info[name].items())))
     for line in extra:

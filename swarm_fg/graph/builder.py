@@ -138,9 +138,8 @@ class GraphBuilder:
         self.settings = s = settings or EstimatorSettings()
         #: anchors as constants (unary factors) rather than variables (see settings.landmark_model)
         self.landmark_constant = s.landmark_model == "constant" or (s.landmark_model == "auto" and live)
-        #: how detections enter the graph (settings.detection_factor; "auto": compact in the live
-        #: tracker, whose estimate is current, keyframe in batch, whose guesses are dead-reckoned)
-        self.detection_factor = s.detection_factor if s.detection_factor != "auto" else ("compact" if live else "keyframe")
+        #: how detections enter the graph (settings.detection_factor)
+        self.detection_factor = s.detection_factor
         self._noise = OdometryNoiseParams(
             s.odom_sigma_per_sqrt_m, s.odom_sigma_rad_per_sqrt_rad, s.odom_sigma_rad_per_sqrt_m,
             s.odom_sigma_per_sqrt_s_m, s.odom_sigma_floor_m, s.odom_sigma_floor_rad)
@@ -438,7 +437,8 @@ class GraphBuilder:
     def _direct_init(self, t: float, inc: GraphIncrement) -> bool:
         """Place the first robots all at once with the direct estimator (swarm_fg.init)."""
         from ..errors import SwarmFGError
-        from ..init import initialize_from_scans
+        from ..init import direct_estimate, initialize_from_scans
+        from ..init.scans import observations_from_scans
 
         if not self._init_scans:
             return False
@@ -447,14 +447,32 @@ class GraphBuilder:
         except SwarmFGError as exc:
             log.debug("direct initialisation not possible yet: %s", exc)
             return False
-        placed = {}
-        for rid, pose in res.poses.items():
-            r = self.robots.get(rid)
-            if rid in res.unconstrained or r is None or not r.kf_t or self._odom_valid(r, t_ref) is not None:
-                continue
-            placed[rid] = (r, np.asarray(pose, dtype=float))
-        if res.status == "failed" or len(placed) < 2:
+        if res.status == "failed":
             return False
+        # the robots the graph can take now are those the observations *among themselves*
+        # determine: a robot pinned through a neighbour known only by position (heading free)
+        # would enter the graph without those detections, which wait for that neighbour to join
+        window = [sc for sc in self._init_scans if sc.t <= t_ref + _EPS_T]
+        observations = observations_from_scans(self.config, window)
+        while True:
+            placed = {}
+            for rid, pose in res.poses.items():
+                r = self.robots.get(rid)
+                if rid in res.unconstrained or r is None or not r.kf_t or self._odom_valid(r, t_ref) is not None:
+                    continue
+                placed[rid] = (r, np.asarray(pose, dtype=float))
+            if len(placed) < 2:
+                return False
+            if res.status == "ok" and len(placed) == len(res.poses):
+                break
+            among = [o for o in observations if o.observer in placed and o.target in placed]
+            sub = direct_estimate(sorted(placed), among)
+            if sub.status == "failed":
+                return False
+            if set(sub.poses) - set(sub.unconstrained) == set(placed):
+                res = sub
+                break
+            res = sub
         ref = min(placed)
         self.reference_robot = ref
         self.gauge_fixed = True
@@ -608,10 +626,8 @@ class GraphBuilder:
                 if rt is not None:
                     tkey = self._pose_var_at(rt, jb, p.t, inc)
                 if s.self_calibrate_range:
-                    skey = _selfcal.ensure_scale_variable(self.scale_keys, _selfcal.range_scale_key(ro.rid), 1,
-                                                          s.range_scale_prior_sigma, t, inc, self.key_exists)
-                    f = _selfcal.scaled_range_bearing_factor(okey, tkey, skey, p.det.range_m, p.det.bearing_rad,
-                                                             sr, sb, s.robust, s.huber_k, is_landmark=rt is None)
+                    f = _selfcal.range_detection_factor(s, self.scale_keys, self.key_exists, inc, t, ro.rid,
+                                                        None if rt is None else rt.rid, okey, tkey, p.det, sr, sb)
                 else:
                     f = range_bearing_factor(okey, tkey, np.zeros(3), np.zeros(3), p.det.range_m, p.det.bearing_rad,
                                              sr, sb, s.robust, s.huber_k, is_landmark=rt is None)

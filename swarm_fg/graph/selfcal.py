@@ -4,7 +4,17 @@ variables of the factor graph.
 Range model: the observer's host calibration maps magnitudes to ranges with a per-robot scale
 error, ``measured range = s_obs * true range``. ``s_obs`` is a 1-vector variable (symbol 'c')
 with a prior from the calibration file (mean 1, sigma ``range_scale_prior_sigma``). Odometry
-gives metric scale, so ``s_obs`` is observable once robots move relative to each other.
+gives metric scale, so ``s_obs`` is observable once robots move relative to each other (not in
+a formation that keeps its shape: its size and the common scale trade off exactly). Options:
+
+* ``range_scale_model="receiver_beacon"``: ``measured = s_obs * g_target * true range`` with a
+  beacon factor ``g`` per target robot (symbol 'b', prior sigma ``beacon_scale_prior_sigma``):
+  the range comes from the beacon's brightness, which differs per transmitter (hardware
+  reference §7). Only the products ``s * g`` are observable; the split of a common factor
+  between receivers and beacons is set by the priors.
+* ``range_scale_log``: residual ``log(s * d / range)`` (the sensor's noise is relative).
+* ``saturation_magnitude``: a saturated peak reads the plateau range whatever the distance; it
+  gets a bearing-only factor, so it cannot drag the scale up.
 
 Odometry model: the true body twist is ``(a * v, b * omega)`` for the measured ``(v, omega)``,
 ``(a, b)`` a 2-vector variable per robot (symbol 'o'; wheel radius and wheel base errors).
@@ -26,15 +36,20 @@ from functools import partial
 import gtsam
 import numpy as np
 
-from .factors import observer_and_target, offset_range_bearing_error, robust_model
+from .factors import offset_range_bearing_error, robust_model
 from .odometry import OdometryTrack, compose_delta
+from .odometry import wrap as _wrap
 
 __all__ = [
     "range_scale_key",
+    "beacon_scale_key",
+    "range_detection_factor",
     "odometry_scale_key",
     "scale_prior",
     "scaled_range_bearing_factor",
     "scaled_range_bearing_error",
+    "is_saturated",
+    "LOG_RANGE_REFERENCE_M",
     "scaled_between_factor",
     "scaled_between_error",
     "odometry_scale_jacobian",
@@ -53,6 +68,12 @@ def range_scale_key(robot: int) -> int:
     return gtsam.symbol("c", robot)
 
 
+def beacon_scale_key(robot: int) -> int:
+    """gtsam key of robot ``robot``'s beacon range factor (a 1-vector, symbol 'b'): how much longer
+    every receiver reads the range to this robot's IR beacon (its brightness)."""
+    return gtsam.symbol("b", robot)
+
+
 def odometry_scale_key(robot: int) -> int:
     """gtsam key of robot ``robot``'s odometry scale (forward, angular) (a 2-vector, symbol 'o')."""
     return gtsam.symbol("o", robot)
@@ -66,45 +87,153 @@ def scale_prior(key: int, mean: np.ndarray, sigma: np.ndarray) -> gtsam.Nonlinea
 
 
 # ---------------------------------------------------------------------------- range scale
+#: Distance at which the paper characterised its range noise (sigma_dist = 15 cm at 61 cm); a
+#: log-range factor's sigma is ``sigma_range_m / LOG_RANGE_REFERENCE_M`` (the same weight there).
+LOG_RANGE_REFERENCE_M = 0.61
+
+
 def scaled_range_bearing_error(x_a: np.ndarray, target: np.ndarray, scale: float, range_m: float,
-                               bearing_rad: float, want_jacobians: bool = False):
-    """Error (2,) = (scale * |l| - range_m, wrap(bearing(l) - bearing_rad)) of observer pose
-    ``x_a`` (3,) seeing ``target`` (pose (3,) or point (2,)); ``l`` = target in the observer's
-    frame. With Jacobians: (err, H_a (2x3), H_b (2x3 or 2x2), H_s (2x1)), right perturbations."""
-    err0, h_a, h_b = offset_range_bearing_error(x_a, target, _ZERO3, _ZERO2, range_m, bearing_rad, want_jacobians)
-    dist = err0[0] + range_m
-    err = np.array([scale * dist - range_m, err0[1]])
+                               bearing_rad: float, want_jacobians: bool = False, log_range: bool = False,
+                               d_a: np.ndarray | None = None, d_b: np.ndarray | None = None):
+    """Error (2,) of observer pose ``x_a`` (3,) seeing ``target`` (pose (3,) or point (2,)) with its
+    ranges read ``scale`` times too long; ``l`` = target in the observer's frame, ``|l|`` in m:
+
+    * linear: ``(scale * |l| - range_m, wrap(bearing(l) - bearing_rad))`` (m, rad);
+    * ``log_range``: ``(log(scale * |l| / range_m), ...)`` (dimensionless, rad): the IR sensor's
+      noise is relative (log-normal), so this residual is unbiased where the linear one is biased
+      by ``exp(sigma^2 / 2)`` and a far reading does not weigh more than a near one.
+
+    ``d_a`` (3,) / ``d_b`` (2,) are optional body-frame offsets from the keyframes to the
+    detection time (as :func:`swarm_fg.graph.factors.offset_range_bearing_error`). With Jacobians:
+    ``(err, H_a (2x3), H_b (2x3 or 2x2), H_s (2x1))``, gtsam right perturbations.
+    """
+    if d_a is not None or d_b is not None:
+        d_a = _ZERO3 if d_a is None else np.asarray(d_a, dtype=float)
+        d_b = _ZERO2 if d_b is None else np.asarray(d_b, dtype=float)[:2]
+        err0, h_a, h_b = offset_range_bearing_error(x_a, target, d_a, d_b, range_m, bearing_rad, want_jacobians)
+        dist = err0[0] + range_m
+        bearing_err = err0[1]
+        j_a = None if h_a is None else (h_a[0], h_a[1])
+        j_b = None if h_b is None else (h_b[0], h_b[1])
+    else:
+        ca, sa = math.cos(x_a[2]), math.sin(x_a[2])
+        gx, gy = float(target[0]) - x_a[0], float(target[1]) - x_a[1]
+        lx, ly = ca * gx + sa * gy, -sa * gx + ca * gy
+        dist = math.hypot(lx, ly)
+        bearing_err = _wrap(math.atan2(ly, lx) - bearing_rad)
+        j_a = j_b = None
+        if want_jacobians:
+            r = max(dist, 1e-9)
+            r2 = r * r
+            # d l / d(right perturbation of X_a) = [[-1, 0, ly], [0, -1, -lx]]
+            j_a = ((-lx / r, -ly / r, 0.0), (ly / r2, -lx / r2, -1.0))
+            # d l = R_a^T R_b d rho_b (pose) or R_a^T d p (point)
+            if len(target) == 3:
+                c, s = math.cos(target[2] - x_a[2]), math.sin(target[2] - x_a[2])
+                j_b = ((lx / r * c + ly / r * s, -lx / r * s + ly / r * c, 0.0),
+                       (-ly / r2 * c + lx / r2 * s, ly / r2 * s + lx / r2 * c, 0.0))
+            else:
+                j_b = ((lx / r * ca - ly / r * sa, lx / r * sa + ly / r * ca),
+                       (-ly / r2 * ca - lx / r2 * sa, -ly / r2 * sa + lx / r2 * ca))
+    if log_range:
+        err = np.array([math.log(max(scale * dist, 1e-12) / range_m), bearing_err])
+        k_d, h_s = 1.0 / max(dist, 1e-9), 1.0 / scale
+    else:
+        err = np.array([scale * dist - range_m, bearing_err])
+        k_d, h_s = scale, dist
     if not want_jacobians:
         return err, None, None, None
-    h_a = h_a.copy()
-    h_b = h_b.copy()
-    h_a[0] *= scale
-    h_b[0] *= scale
-    h_s = np.array([[dist], [0.0]])
-    return err, h_a, h_b, h_s
+    h_a = np.array([[k_d * v for v in j_a[0]], list(j_a[1])])
+    h_b = np.array([[k_d * v for v in j_b[0]], list(j_b[1])])
+    return err, h_a, h_b, np.array([[h_s], [0.0]])
 
 
-def _scaled_rb(range_m: float, bearing_rad: float, is_landmark: bool,
+def _scaled_rb(range_m: float, bearing_rad: float, is_landmark: bool, log_range: bool, d_a, d_b,
                this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
+    # keys: observer pose, target pose (or point), receiver scale[, beacon scale]
     keys = this.keys()
-    x_a, target = observer_and_target(values, keys, is_landmark)
-    scale = float(values.atVector(keys[2])[0])
-    err, h_a, h_b, h_s = scaled_range_bearing_error(x_a, target, scale, range_m, bearing_rad, jacobians is not None)
+    pa = values.atPose2(keys[0])
+    x_a = (pa.x(), pa.y(), pa.theta())
+    if is_landmark:
+        target = np.asarray(values.atPoint2(keys[1]), dtype=float)
+    else:
+        pb = values.atPose2(keys[1])
+        target = (pb.x(), pb.y(), pb.theta())
+    c = float(values.atVector(keys[2])[0])
+    g = float(values.atVector(keys[3])[0]) if len(keys) > 3 else 1.0
+    err, h_a, h_b, h_s = scaled_range_bearing_error(x_a, target, c * g, range_m, bearing_rad, jacobians is not None,
+                                                    log_range, d_a, d_b)
     if jacobians is not None:
         jacobians[0] = h_a
         jacobians[1] = h_b
-        jacobians[2] = h_s
+        jacobians[2] = h_s * g
+        if len(keys) > 3:
+            jacobians[3] = h_s * c
     return err
+
+
+def is_saturated(magnitude: float | None, saturation_magnitude: float | None) -> bool:
+    """True when a peak of strength ``magnitude`` is at the receiver's saturation plateau (its
+    range is then only an upper bound on the distance); False when either is unknown."""
+    return magnitude is not None and saturation_magnitude is not None and magnitude >= saturation_magnitude
 
 
 def scaled_range_bearing_factor(observer_key: int, target_key: int, scale_key: int, range_m: float,
                                 bearing_rad: float, sigma_range_m: float, sigma_bearing_rad: float,
-                                kernel: str, k: float, is_landmark: bool = False) -> gtsam.NonlinearFactor:
-    """A detection whose range is read ``scale`` times too long: factor on the observer's pose
-    (at the detection time), the target's pose (or landmark point) and the observer's range scale."""
-    model = robust_model(gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_range_m, sigma_bearing_rad])), kernel, k)
-    func = partial(_scaled_rb, float(range_m), float(bearing_rad), bool(is_landmark))
-    return gtsam.CustomFactor(model, [observer_key, target_key, scale_key], func)
+                                kernel: str, k: float, is_landmark: bool = False, *, beacon_key: int | None = None,
+                                log_range: bool = False, d_a: np.ndarray | None = None,
+                                d_b: np.ndarray | None = None, magnitude: float | None = None,
+                                saturation_magnitude: float | None = None) -> gtsam.NonlinearFactor:
+    """A detection whose range is read ``c * g`` times too long: factor on the observer's pose,
+    the target's pose (or landmark point), the observer's receiver scale ``c`` (1-vector at
+    ``scale_key``) and optionally the target's beacon factor ``g`` (1-vector at ``beacon_key``; 1
+    without it).
+
+    ``sigma_range_m`` (m) and ``sigma_bearing_rad`` (rad) are 1-sigma; with ``log_range`` the
+    range row's sigma is ``sigma_range_m / LOG_RANGE_REFERENCE_M`` (relative). ``d_a`` (3,),
+    ``d_b`` (2,): optional offsets from the keyframe poses to the detection time. A saturated
+    reading (``magnitude >= saturation_magnitude``, both known) reads the plateau range, longer
+    than the distance whatever the scale: it gets a built-in bearing-only factor (no scale) when
+    there are no offsets, else its range sigma is inflated tenfold.
+    """
+    sat = is_saturated(magnitude, saturation_magnitude)
+    no_offsets = d_a is None and d_b is None
+    if sat and no_offsets:
+        model = robust_model(gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_bearing_rad)), kernel, k)
+        cls = gtsam.BearingFactor2D if is_landmark else gtsam.BearingFactorPose2
+        return cls(observer_key, target_key, gtsam.Rot2(float(bearing_rad)), model)
+    sr = float(sigma_range_m) / LOG_RANGE_REFERENCE_M if log_range else float(sigma_range_m)
+    if sat:
+        sr *= 10.0
+    model = robust_model(gtsam.noiseModel.Diagonal.Sigmas(np.array([sr, float(sigma_bearing_rad)])), kernel, k)
+    d_a = None if d_a is None else np.asarray(d_a, dtype=float).copy()
+    d_b = None if d_b is None else np.asarray(d_b, dtype=float)[:2].copy()
+    func = partial(_scaled_rb, float(range_m), float(bearing_rad), bool(is_landmark), bool(log_range), d_a, d_b)
+    keys = [observer_key, target_key, scale_key] + ([] if beacon_key is None else [beacon_key])
+    return gtsam.CustomFactor(model, keys, func)
+
+
+def range_detection_factor(settings, scale_keys: set[int], key_exists, inc, t: float, observer: int,
+                           target: int | None, observer_key: int, target_key: int, det,
+                           sigma_range_m: float, sigma_bearing_rad: float) -> gtsam.NonlinearFactor:
+    """The self-calibrating factor of one detection, as the graph builder adds it.
+
+    Hands out the observer's receiver scale (and, with ``settings.range_scale_model ==
+    "receiver_beacon"``, the target robot's beacon factor; ``target`` None = a landmark, whose
+    beacon has no factor) through :func:`ensure_scale_variable` into increment ``inc`` at time
+    ``t`` (s), then builds :func:`scaled_range_bearing_factor` for ``det`` (a Detection) between
+    ``observer_key`` and ``target_key`` with the builder's sigmas (m, rad) and the settings'
+    kernel, residual form (``range_scale_log``) and saturation level."""
+    s = settings
+    skey = ensure_scale_variable(scale_keys, range_scale_key(observer), 1, s.range_scale_prior_sigma, t, inc, key_exists)
+    bkey = None
+    if target is not None and s.range_scale_model == "receiver_beacon":
+        bkey = ensure_scale_variable(scale_keys, beacon_scale_key(target), 1, s.beacon_scale_prior_sigma, t, inc,
+                                     key_exists)
+    return scaled_range_bearing_factor(observer_key, target_key, skey, det.range_m, det.bearing_rad, sigma_range_m,
+                                       sigma_bearing_rad, s.robust, s.huber_k, is_landmark=target is None,
+                                       beacon_key=bkey, log_range=s.range_scale_log, magnitude=det.magnitude,
+                                       saturation_magnitude=s.saturation_magnitude)
 
 
 # ---------------------------------------------------------------------------- odometry scale
@@ -192,13 +321,17 @@ def scaled_between_factor(key0: int, key1: int, scale_key: int, d0: np.ndarray, 
 # ---------------------------------------------------------------------------- reporting
 def read_scales(robots, values_exists, value_of, covariance_of) -> dict[str, dict[int, tuple[float, ...]]]:
     """Scale estimates of ``robots`` (ids) as JSON-able dicts:
-    ``{"range_scale": {id: (value, sigma)}, "odometry_scale": {id: (forward, sigma, angular, sigma)}}``.
+    ``{"range_scale": {id: (value, sigma)}, "odometry_scale": {id: (forward, sigma, angular, sigma)}}``,
+    plus ``"beacon_scale": {id: (value, sigma)}`` when beacon factors were estimated.
 
     ``values_exists(key)``, ``value_of(key) -> (n,)`` and ``covariance_of(key) -> (n, n) | None``
     read the solver's current estimate (sigma NaN when no covariance)."""
     out: dict[str, dict[int, tuple[float, ...]]] = {"range_scale": {}, "odometry_scale": {}}
+    if any(values_exists(beacon_scale_key(rid)) for rid in robots):
+        out["beacon_scale"] = {}
     for rid in robots:
-        for name, key in (("range_scale", range_scale_key(rid)), ("odometry_scale", odometry_scale_key(rid))):
+        for name, key in (("range_scale", range_scale_key(rid)), ("odometry_scale", odometry_scale_key(rid)),
+                          ("beacon_scale", beacon_scale_key(rid))):
             if not values_exists(key):
                 continue
             v = np.atleast_1d(np.asarray(value_of(key), dtype=float))
@@ -236,7 +369,9 @@ def updated_calibration(config, scales: dict, source: str = "self-calibration"):
     ``SwarmEstimate.info``. Range: host range = s * true range and d = (m / A)^(1/B), so the
     corrected law has ``range_a = A * s**B`` (B unchanged). Odometry: true omega = b * omega and
     omega = (v_r - v_l) / L, so ``wheel_base_m = L / b``; the forward scale ``a`` (wheel radius)
-    has no RobotInfo field and is recorded as ``odometry_forward_scale``. Sigmas are kept."""
+    has no RobotInfo field and is recorded as ``odometry_forward_scale``. Sigmas are kept. With
+    ``"beacon_scale": {id: (g, sigma)}`` (receiver x beacon model) every (receiver, transmitter)
+    pair also gets its own law ``range_a = A * (s * g)**B`` (the file's ``[[pairs]]``)."""
     from ..calibration.files import CalibrationFile
 
     robots: dict[int, dict] = {}
@@ -260,6 +395,17 @@ def updated_calibration(config, scales: dict, source: str = "self-calibration"):
             entry["odometry_angular_scale_sigma"] = float(sb)
         if entry:
             robots[int(info.id)] = entry
+    # receiver x beacon model: one pair law per (receiver, transmitter) with scale c_rx * g_tx
+    bs = scales.get("beacon_scale", {}) or {}
+    pairs: dict[tuple[int, int], dict] = {}
+    for rx in config.robots:
+        if rx.id not in rs or not rx.range_a > 0:
+            continue
+        for tx, (g, g_sig) in ((k, v[:2]) for k, v in bs.items() if k != rx.id):
+            p = rs[rx.id][0] * g
+            pairs[(int(rx.id), int(tx))] = {"range_a": float(rx.range_a * p ** rx.range_b), "range_b": float(rx.range_b),
+                                            "range_scale_estimated": float(p), "beacon_scale_sigma": float(g_sig)}
     meta = {"method": "online self-calibration in the factor graph (swarm_fg.graph.selfcal): range scale per "
-                      "receiver, forward/angular odometry scale per robot", "source": source}
-    return CalibrationFile(meta=meta, robots=robots)
+                      "receiver" + (" times a beacon factor per transmitter (pair laws)" if pairs else "")
+                      + ", forward/angular odometry scale per robot", "source": source}
+    return CalibrationFile(meta=meta, robots=robots, pairs=pairs)

@@ -37,6 +37,9 @@ of dataset 6, robot-to-landmark measurements against Vicon truth and the surveye
 and are used unchanged for every run and every window (docs/mrclam.md has the procedure and the
 numbers). Keys are :class:`swarm_fg.solvers.EstimatorSettings` field names (range sigma =
 ``sigma_range_m + sigma_range_per_m * range``); ``swarm-fg batch``/``track`` apply them.
+They also switch on the live tracker's online odometry-scale loop (``odometry_scale_online``:
+the Creates' odometry runs 5-9 % long; estimated from the smoother's own trajectory, no truth)
+and start batch LM from the live result (``batch_init="live"``), which carries those scales.
 """
 
 from __future__ import annotations
@@ -101,6 +104,17 @@ MRCLAM_ESTIMATOR_DEFAULTS: dict[str, Any] = {
     "odom_sigma_floor_rad": 2e-3,
     "gauge_sigma_m": 1e-2,
     "gauge_sigma_rad": 1e-2,
+    # the odometry's scale bias, estimated online by the live tracker from its own smoothed
+    # trajectory (swarm_fg.solvers.odomcal; no truth): dataset 6 relative live 0.114 -> 0.106 m,
+    # landmark live 0.102 -> 0.094 m (docs/mrclam.md); batch LM is not affected
+    "odometry_scale_online": True,
+    # batch LM starts from the live smoother's result, whose odometry carries those scales:
+    # relative batch 0.0605 -> 0.056 m (dead-reckoned starts can also settle in wrong minima on
+    # long real runs, issue 7); landmark batch unchanged (0.065 m), at ~2.5x its CPU
+    "batch_init": "live",
+    # detections folded into the observer's keyframe: the live default ("compact") stopped with
+    # an indeterminate system at t = 15 s of dataset 6 in relative mode (reported to CORE)
+    "detection_factor": "keyframe",
 }
 
 _ODOMETRY = "Robot{k}_Odometry.dat"

@@ -82,6 +82,25 @@ class LineScenario(Scenario):
         return np.full((self.n, 2), s, dtype=int)
 
 
+class AccordionScenario(Scenario):
+    """A line formation whose members move relative to each other (issue 9's self-calibration run).
+
+    Robots start as in ``line`` (0.5 m apart along y, facing +x). Even-indexed robots drive
+    forward then back, odd-indexed ones back then forward, ``period_s / 2`` per leg at 3.15 cm/s,
+    so neighbours open from 0.5 m to ~0.8 m apart and close again every period. In ``line`` every
+    robot makes the same motion, so the formation keeps its shape and its size (the common range
+    scale) is not observable; here odometry sees the inter-robot distances change.
+    """
+
+    name = "accordion"
+    period_s = 20.0
+
+    def commands(self, t: float, poses: np.ndarray) -> np.ndarray:
+        s = FORWARD_UNITS if (t % self.period_s) < self.period_s / 2 else -FORWARD_UNITS
+        sign = np.where(np.arange(self.n) % 2 == 0, 1, -1)
+        return np.column_stack([sign * s, sign * s]).astype(int)
+
+
 class CircleScenario(Scenario):
     """Every robot drives a circle of ~0.26 m radius (3 cm/s, 6.8 deg/s), counter-clockwise."""
 
@@ -178,13 +197,13 @@ def make_scenario(name: str, n: int, duration_s: float, noise: bool, spacing_m: 
     if name == "noise_test":
         poses = np.array([[0.0, 0.0, 0.0], [0.61, 0.0, rng.uniform(-math.pi, math.pi)]])
         return NoiseTestScenario(poses, rng, duration_s)
-    if name == "line":
+    if name in ("line", "accordion"):
         y = (np.arange(n) - (n - 1) / 2) * 0.5
         poses = np.column_stack([np.zeros(n), y, np.zeros(n)])
         if noise:
             poses[:, :2] += rng.normal(0.0, 0.02, (n, 2))
             poses[:, 2] += rng.normal(0.0, math.radians(3.0), n)
-        return LineScenario(poses, rng, duration_s)
+        return LineScenario(poses, rng, duration_s) if name == "line" else AccordionScenario(poses, rng, duration_s)
     if name == "rotating":
         lo = spacing_m[0]
         poses = spawn_formation(n, (lo, max(lo, min(spacing_m[1], 0.6))), rng)

@@ -76,10 +76,7 @@ def estimate_batch(run: RunLog, settings: EstimatorSettings | None = None, *,
     s = settings or EstimatorSettings()
     t_start = time.perf_counter()
     if s.batch_init == "live":
-        # the batch's own detection factors ("auto" means compact only for the live tracker)
-        factor = "keyframe" if s.detection_factor == "auto" else s.detection_factor
-        live = IncrementalSmoother(run.config, replace(s, fixed_lag_s=None, live_covariance=False, detection_factor=factor),
-                                   keep_graph=True)
+        live = IncrementalSmoother(run.config, replace(s, fixed_lag_s=None, live_covariance=False), keep_graph=True)
         events = run.sensor_events()
         live.feed_all(wrap_events(events) if wrap_events else events)
         live.finish()

@@ -36,6 +36,8 @@ from ..events import Detection, Event, RunConfig
 from ..graph.builder import GraphBuilder, GraphIncrement
 from ..graph.factors import landmark_key
 from .settings import EstimatorSettings
+from . import odomcal as _odomcal
+from ..events import Odometry
 
 __all__ = ["IncrementalSmoother", "TickResult", "world_covariance", "robust_threshold"]
 
@@ -107,7 +109,10 @@ class IncrementalSmoother:
         self._threshold = robust_threshold(s.robust, s.huber_k)
         self._any_update = False
         self._cov_cache: dict[int, tuple[float, np.ndarray]] = {}  # robot -> (time, tangent cov) of its last marginal
+        self._pose_cache: dict[int, np.ndarray] = {}  # key -> estimate since the last update
         self.covariance_updates = 0
+        #: online odometry-scale outer loop (settings.odometry_scale_online), None when off
+        self.odometry_scale = _odomcal.from_settings(s)
 
     # -------------------------------------------------------------- feeding
     def feed(self, event: Event) -> list[TickResult]:
@@ -117,6 +122,11 @@ class IncrementalSmoother:
             r = self._run_tick(t)
             if r is not None:
                 out.append(r)
+        if self.odometry_scale is not None:
+            if out and self.odometry_scale.due(out[-1].t):
+                self.odometry_scale.update(out[-1].t, _odomcal.smoother_inputs(self))
+            if isinstance(event, Odometry):
+                event = self.odometry_scale.apply(event)
         self.builder.feed(event)
         return out
 
@@ -134,16 +144,22 @@ class IncrementalSmoother:
         if self._isam is not None and self._any_update:
             for _ in range(extra_iterations):
                 self._isam.update()
+            self._pose_cache = {}
         return res
 
     def _run_tick(self, t: float) -> TickResult | None:
-        return self._apply(self.builder.tick(t))
+        t0, c0 = time.perf_counter(), time.process_time()  # latency includes building the tick's factors
+        return self._apply(self.builder.tick(t), t0, c0)
 
     # -------------------------------------------------------------- updating
-    def _apply(self, inc: GraphIncrement) -> TickResult | None:
-        t0, c0 = time.perf_counter(), time.process_time()
+    def _apply(self, inc: GraphIncrement, t0: float | None = None, c0: float | None = None) -> TickResult | None:
+        if t0 is None or c0 is None:
+            t0, c0 = time.perf_counter(), time.process_time()
+        self._pose_cache = {}  # estimates change with every update
+        update_cpu = 0.0
         if not inc.empty:
             n_new = inc.factors.size()
+            cu = time.process_time()
             try:
                 if self.fixed_lag:
                     stamps = gtsam.FixedLagSmootherKeyTimestampMap()
@@ -154,6 +170,7 @@ class IncrementalSmoother:
                     self._isam.update(inc.factors, inc.values)
             except RuntimeError as exc:
                 raise EstimationError(f"iSAM2 update at t={inc.t:.3f} s failed: {exc}") from None
+            update_cpu = time.process_time() - cu
             self.factors_added += n_new
             self.updates += 1
             self._any_update = True
@@ -171,12 +188,13 @@ class IncrementalSmoother:
         cov_age = None
         if self.settings.live_covariance:
             covs, cov_age = self._live_covariances(inc.t, inc.keyframes, poses)
-        outliers = tuple(self._is_outlier(inc, i) for i in inc.detection_factor_index)
-        latency = time.perf_counter() - t0  # update, estimates, covariances: until the sinks can draw
+        outliers = self._outlier_flags(inc)
+        latency = time.perf_counter() - t0  # the tick's factors, update, estimates, covariances: until the sinks can draw
         latency_cpu = time.process_time() - c0
         status = {
             "latency_s": latency,
             "latency_cpu_s": latency_cpu,
+            "update_cpu_s": update_cpu,  # the iSAM2 / fixed-lag update alone (CPU), inside latency_cpu_s
             "robots_connected": len(self.builder.connected_robots()),
             "factors": self.factors_added,
             "pending_detections": self.builder.pending_count(),
@@ -191,9 +209,15 @@ class IncrementalSmoother:
         return res
 
     def _pose(self, key: int) -> np.ndarray:
+        """Current estimate (3,) of a pose key, cached until the next update (the outlier check of
+        every new detection asks for the same few keyframes again and again)."""
+        cached = self._pose_cache.get(key)
+        if cached is not None:
+            return cached
         src = self._smoother if self.fixed_lag else self._isam
         p = src.calculateEstimatePose2(key)
-        return np.array([p.x(), p.y(), p.theta()])
+        out = self._pose_cache[key] = np.array([p.x(), p.y(), p.theta()])
+        return out
 
     def _live_covariances(self, t: float, keyframes: list, poses: dict[int, np.ndarray]) -> tuple[dict[int, np.ndarray], float]:
         """World-frame covariances (3, 3) of the live keyframes and the oldest one's age (s).
@@ -234,20 +258,27 @@ class IncrementalSmoother:
         except RuntimeError:
             return np.full((3, 3), np.nan)
 
-    def _is_outlier(self, inc: GraphIncrement, index: int) -> bool:
-        f = inc.factors.at(index)
+    def _outlier_flags(self, inc: GraphIncrement) -> tuple[bool, ...]:
+        """For each new detection factor: is its error at the current estimate beyond the robust
+        kernel's threshold (for the live view)? One Values holds every key they touch."""
+        if not inc.detection_factor_index:
+            return ()
+        src = self._smoother if self.fixed_lag else self._isam
+        factors = [inc.factors.at(i) for i in inc.detection_factor_index]
         v = gtsam.Values()
-        for key in f.keys():
-            if gtsam.Symbol(key).chr() == ord("l"):
-                src = self._smoother if self.fixed_lag else self._isam
-                v.insert(key, np.asarray(src.calculateEstimatePoint2(key)))
-            elif gtsam.Symbol(key).chr() in (ord("c"), ord("o")):  # self-calibration scales (graph.selfcal)
-                src = self._smoother if self.fixed_lag else self._isam
-                v.insert(key, np.asarray(src.calculateEstimateVector(key)))
-            else:
-                p = self._pose(key)
-                v.insert(key, gtsam.Pose2(*p))
-        return bool(f.error(v) > self._threshold)
+        for f in factors:
+            for key in f.keys():
+                if v.exists(key):
+                    continue
+                kind = gtsam.Symbol(key).chr()
+                if kind == ord("l"):
+                    v.insert(key, np.asarray(src.calculateEstimatePoint2(key)))
+                elif kind in (ord("c"), ord("o")):  # self-calibration scales (graph.selfcal)
+                    v.insert(key, np.asarray(src.calculateEstimateVector(key)))
+                else:
+                    p = self._pose(key)
+                    v.insert(key, gtsam.Pose2(float(p[0]), float(p[1]), float(p[2])))
+        return tuple(bool(f.error(v) > self._threshold) for f in factors)
 
     # -------------------------------------------------------------- results
     @property
@@ -292,8 +323,14 @@ class IncrementalSmoother:
             info.update(read_scales(self.config.robot_ids, values.exists, values.atVector, _cov))
         if self.builder.associator is not None:
             info["association"] = self.builder.associator.summary()
+        if self.odometry_scale is not None:
+            info["odometry_scale_online"] = {
+                "final": {r: list(v) for r, v in self.odometry_scale.summary().items()},
+                "history": [list(row) for row in self.odometry_scale.history],
+            }
         info["latency_s"] = lat
         info["latency_cpu_s"] = [r.status["latency_cpu_s"] for r in self.results]
+        info["update_cpu_s"] = [r.status.get("update_cpu_s", 0.0) for r in self.results]
         info["update_times_s"] = [r.t for r in self.results]
         if self.settings.live_covariance:
             # age (s) of the oldest covariance of each update (0 with live_covariance_interval_s = 0)

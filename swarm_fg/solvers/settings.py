@@ -14,14 +14,15 @@ from typing import Any
 
 from ..errors import ConfigError
 
-__all__ = ["EstimatorSettings", "ROBUST_KERNELS", "TIMING_MODES", "BATCH_INITS", "DETECTION_FACTORS", "INITIALIZERS", "LANDMARK_MODELS"]
+__all__ = ["EstimatorSettings", "ROBUST_KERNELS", "TIMING_MODES", "BATCH_INITS", "DETECTION_FACTORS", "INITIALIZERS", "LANDMARK_MODELS", "RANGE_SCALE_MODELS"]
 
 ROBUST_KERNELS = ("huber", "cauchy", "none")
 TIMING_MODES = ("per_detection", "snap")
 BATCH_INITS = ("dead_reckoning", "live")
-DETECTION_FACTORS = ("auto", "keyframe", "compact", "auxiliary", "custom")
+DETECTION_FACTORS = ("keyframe", "compact", "auxiliary", "custom")
 INITIALIZERS = ("placement", "direct")
 LANDMARK_MODELS = ("auto", "variable", "constant")
+RANGE_SCALE_MODELS = ("receiver", "receiver_beacon")
 
 
 @dataclass(frozen=True)
@@ -50,19 +51,19 @@ class EstimatorSettings:
     """Time between keyframes of a robot (one iSAM2 update per keyframe tick), s."""
     timing: str = "per_detection"
     """"per_detection": each detection at its own sample time; "snap": at the scan's arrival time."""
-    detection_factor: str = "auto"
-    """How a detection's own time is honoured: "auto" ("compact" in the live tracker, "keyframe" in
-    batch: the same accuracy in both on the simulated flock, 1.6x less live CPU), "keyframe" (the observer's odometry offset from its
+    detection_factor: str = "keyframe"
+    """How a detection's own time is honoured: "keyframe" (the observer's odometry offset from its
     keyframe folded into the measurement, exact in the mean, first-order in the noise; a pose
-    variable only for the target at the detection time; built-in gtsam factors, fastest),
-    "auxiliary" (a pose variable per robot and detection time, tied to its keyframe by the
+    variable only for the target at the detection time; built-in gtsam factors, fastest exact
+    form), "auxiliary" (a pose variable per robot and detection time, tied to its keyframe by the
     odometry offset with its covariance) or "custom" (one gtsam.CustomFactor with both offsets
-    folded in; exact, ~40x slower). "compact" also folds in the target's motion since its
-    keyframe, rotated by the relative heading estimated when the detection is added (error
-    ~ offset x heading error, covered by ``compact_heading_sigma_rad``): no variable at all per
-    detection, the fastest for large swarms; exact when the estimate is (noise-free runs), and
-    meant for the live tracker, whose estimate is current (batch's dead-reckoned guesses are
-    not). Range self-calibration always uses "auxiliary"."""
+    folded in; exact, ~40x slower). "compact" (live tracker, large swarms) also folds in the
+    target's motion since its keyframe, rotated by the relative heading estimated when the
+    detection is added (error ~ offset x heading error, covered by ``compact_heading_sigma_rad``):
+    no variable at all per detection, ~1.5x less live CPU at 20-100 robots — but it drops what a
+    moving target's path says about its heading, so a robot joining on detections of one robot
+    alone can be left undetermined (seen on MRCLAM: iSAM2 then fails); exact when the estimate
+    is (noise-free runs). Range self-calibration always uses "auxiliary"."""
     compact_heading_sigma_rad: float = 0.05
     """With ``detection_factor="compact"``: 1-sigma of the relative heading used to rotate the
     target's motion, rad."""
@@ -149,10 +150,38 @@ class EstimatorSettings:
     (swarm_fg.graph.selfcal); needs detection_factor="auxiliary"."""
     range_scale_prior_sigma: float = 0.1
     """1-sigma of the range-scale prior around 1 (the calibration file's value), dimensionless."""
+    range_scale_model: str = "receiver"
+    """Range self-calibration model: "receiver" (one scale per observer's receiver) or
+    "receiver_beacon" (receiver scale times a per-target beacon factor: the hardware has no
+    per-transmitter term although LED brightness and the frequency bin's scalloping differ,
+    reference §7; the simulator's beacon brightness spread gives +-2.6 % per target)."""
+    beacon_scale_prior_sigma: float = 0.05
+    """1-sigma of a beacon factor's prior around 1, dimensionless (the simulator's 5 % log
+    brightness spread is 2.6 % of range; the 1.45 dB scalloping loss of one bin would be ~9 %)."""
+    range_scale_log: bool = True
+    """Self-calibrating range residual in log form, log(scale * d / range), sigma
+    sigma_range_m / 0.61 m (the paper's 15 cm at 61 cm): the IR range noise is relative
+    (log-normal), so the linear residual's scale estimate is biased by exp(sigma^2 / 2)
+    (+0.64 % at the simulator's 11.3 %). False = linear residual scale * d - range."""
+    saturation_magnitude: float | None = 2.8
+    """Peak strength (raw, 5-sample sum) at or above which a self-calibrating detection is
+    saturated: its range is an upper bound, so it gets a bearing-only factor (reference §1.7:
+    saturation at 2.85-2.92; 2.8 catches the plateau). None = never. Detections without a
+    magnitude (MRCLAM, legacy frames that carry centimetres) are never treated as saturated."""
     self_calibrate_odometry: bool = False
     """Estimate per-robot forward and angular odometry scale factors as graph variables."""
     odometry_scale_prior_sigma: float = 0.1
     """1-sigma of the odometry-scale priors around 1, dimensionless."""
+    odometry_scale_online: bool = False
+    """Live tracker only: estimate each robot's (forward, angular) odometry scale from the
+    smoother's own recent trajectory and scale the odometry fed to the graph from then on (an
+    outer loop, :mod:`swarm_fg.solvers.odomcal`; no graph variable, so iSAM2's cost is unchanged).
+    Batch LM is not affected."""
+    odometry_scale_online_gain: float = 0.1
+    """Damping of that loop: the fraction (exponent) of each measured ratio applied per update
+    (0.1 at one update per 10 s: a ~100 s time constant, several windows averaged)."""
+    odometry_scale_online_window_s: float = 120.0
+    """Smoothed keyframes of the last this many seconds are compared with the odometry, s."""
     association: str = "given"
     """Identity of detections whose beacon bin is shared (Detection.target None): "given" (drop
     them), "gated" (gate candidates on the predicted relative position, keep confident unique
@@ -175,6 +204,10 @@ class EstimatorSettings:
             raise ConfigError(f"initializer must be one of {INITIALIZERS}, got {self.initializer!r}")
         if self.landmark_model not in LANDMARK_MODELS:
             raise ConfigError(f"landmark_model must be one of {LANDMARK_MODELS}, got {self.landmark_model!r}")
+        if self.range_scale_model not in RANGE_SCALE_MODELS:
+            raise ConfigError(f"range_scale_model must be one of {RANGE_SCALE_MODELS}, got {self.range_scale_model!r}")
+        if not self.beacon_scale_prior_sigma > 0:
+            raise ConfigError(f"beacon_scale_prior_sigma must be > 0, got {self.beacon_scale_prior_sigma!r}")
         if self.association not in ("given", "gated", "max_mixture"):
             raise ConfigError(f"association must be one of ('given', 'gated', 'max_mixture'), got {self.association!r}")
         if self.batch_init not in BATCH_INITS:
@@ -186,6 +219,10 @@ class EstimatorSettings:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if not 0 < self.batch_relative_tolerance < 1:
             raise ConfigError(f"batch_relative_tolerance must be in (0, 1), got {self.batch_relative_tolerance!r}")
+        if not 0.0 <= self.odometry_scale_online_gain <= 1.0:
+            raise ConfigError(f"odometry_scale_online_gain must be in [0, 1], got {self.odometry_scale_online_gain!r}")
+        if not self.odometry_scale_online_window_s > 0:
+            raise ConfigError(f"odometry_scale_online_window_s must be > 0, got {self.odometry_scale_online_window_s!r}")
         if not self.live_covariance_interval_s >= 0:
             raise ConfigError(f"live_covariance_interval_s must be >= 0, got {self.live_covariance_interval_s!r}")
         if self.fixed_lag_s is not None and self.fixed_lag_s < 2.0 * self.keyframe_interval_s:
