@@ -24,19 +24,7 @@ from swarm_fg.graph.selfcal import (
 from swarm_fg.solvers import EstimatorSettings, estimate_batch
 
 
-def _right(x: np.ndarray, d: np.ndarray) -> np.ndarray:
-    p = gtsam.Pose2(*x).compose(gtsam.Pose2.Expmap(d))
-    return np.array([p.x(), p.y(), p.theta()])
-
-
-def _numerical(f, x: np.ndarray, manifold: bool, eps: float = 1e-6) -> np.ndarray:
-    cols = []
-    for i in range(len(x)):
-        d = np.zeros(len(x))
-        d[i] = eps
-        xp, xm = (_right(x, d), _right(x, -d)) if manifold else (x + d, x - d)
-        cols.append((f(xp) - f(xm)) / (2 * eps))
-    return np.column_stack(cols)
+from _jacobians import _numerical, _right  # noqa: E402,F401
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
