@@ -84,3 +84,29 @@ def test_direct_initialisation_mid_run_places_only_robots_their_own_detections_d
                       scans=[sc for sc in run.scans if sc.t < 40.0])
     est = estimate_live(short, s)
     assert set(est.trajectories) == {1, 2, 3, 4, 5}
+
+
+def test_compact_detections_wait_for_joined_robots_to_settle():
+    """Dataset 6's first seconds, relative mode: robot 3 joins on detections of robot 1 alone,
+    which the compact form (target heading frozen) cannot tie down; compact detections start a
+    few seconds (compact_settle_s) after both robots joined, so the live tracker runs through and agrees with
+    the exact keyframe form."""
+    from swarm_fg.events import Odometry, Scan
+    from swarm_fg.io.log import RunLog
+    from swarm_fg.metrics import evaluate
+    from swarm_fg.solvers import EstimatorSettings, estimate_live
+
+    config, events, _ = import_mrclam(SHARED_MRCLAM, 0.0, 40.0)
+    run = RunLog(config=config, odometry=[e for e in events if isinstance(e, Odometry)],
+                 scans=[e for e in events if isinstance(e, Scan)])
+    base = EstimatorSettings().with_overrides(**config.params["estimator_defaults"]).with_overrides(
+        use_landmarks=False, initializer="direct", odometry_scale_online=False)
+    from swarm_fg.events import GroundTruth
+
+    truth = [e for e in events if isinstance(e, GroundTruth)]
+    err = {}
+    for factor in ("compact", "keyframe"):
+        est = estimate_live(run, base.with_overrides(detection_factor=factor))
+        assert set(est.trajectories) == {1, 2, 3, 4, 5}
+        err[factor] = evaluate(est, truth).mean_position_error_m
+    assert abs(err["compact"] - err["keyframe"]) < 0.1 * err["keyframe"]

@@ -123,6 +123,7 @@ class _Robot:
     last_attempt: tuple = ()  # what the last failed placement saw (not retried on the same data)
     active: bool = False
     estimates_from: int = 0  # fixed lag: estimates of keyframes before this index are forgotten
+    joined_at: float = math.inf  # tick time (s) at which the robot (last) entered the graph
 
 
 class GraphBuilder:
@@ -495,6 +496,7 @@ class GraphBuilder:
     def _connect(self, r: _Robot, k_start: int, pose_start: np.ndarray, inc: GraphIncrement, t: float) -> None:
         """Insert robot r's keyframes from k_start on (pose_start at k_start), with their odometry."""
         r.connected = True
+        r.joined_at = t
         r.first_in_graph = k_start
         self._insert_pose(r, k_start, pose_start, inc)
         pose = pose_start
@@ -616,7 +618,7 @@ class GraphBuilder:
             elif self.detection_factor in ("keyframe", "compact") and not s.self_calibrate_range:
                 shift = None
                 if rt is not None:
-                    if self.detection_factor == "compact":
+                    if self.detection_factor == "compact" and self._settled(ro, rt, p.t):
                         tkey, shift = pose_key(rt.rid, jb), self._target_shift(ro, ja, rt, jb, p.t)
                     else:
                         tkey = self._pose_var_at(rt, jb, p.t, inc)
@@ -636,6 +638,12 @@ class GraphBuilder:
             inc.factors.push_back(f)
             inc.detections.append((p.observer, p.det))
         self._pending = keep
+
+    def _settled(self, ro: _Robot, rt: _Robot, t: float) -> bool:
+        """Compact detections only between robots in the graph for ``compact_settle_s`` before
+        ``t``: around a join a robot may be determined only by what a moving target's path says
+        about that target's heading, which the compact form drops (it then uses the exact one)."""
+        return t >= max(ro.joined_at, rt.joined_at) + self.settings.compact_settle_s
 
     def _target_shift(self, ro: _Robot, ja: int, rt: _Robot, jb: int, t: float):
         """The target's motion from its keyframe ``jb`` to ``t`` as a point shift in the

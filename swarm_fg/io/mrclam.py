@@ -112,9 +112,6 @@ MRCLAM_ESTIMATOR_DEFAULTS: dict[str, Any] = {
     # relative batch 0.0605 -> 0.056 m (dead-reckoned starts can also settle in wrong minima on
     # long real runs, issue 7); landmark batch unchanged (0.065 m), at ~2.5x its CPU
     "batch_init": "live",
-    # detections folded into the observer's keyframe: the live default ("compact") stopped with
-    # an indeterminate system at t = 15 s of dataset 6 in relative mode (reported to CORE)
-    "detection_factor": "keyframe",
 }
 
 _ODOMETRY = "Robot{k}_Odometry.dat"

@@ -60,10 +60,15 @@ class EstimatorSettings:
     folded in; exact, ~40x slower). "compact" (live tracker, large swarms) also folds in the
     target's motion since its keyframe, rotated by the relative heading estimated when the
     detection is added (error ~ offset x heading error, covered by ``compact_heading_sigma_rad``):
-    no variable at all per detection, ~1.5x less live CPU at 20-100 robots — but it drops what a
-    moving target's path says about its heading, so a robot joining on detections of one robot
-    alone can be left undetermined (seen on MRCLAM: iSAM2 then fails); exact when the estimate
-    is (noise-free runs). Range self-calibration always uses "auxiliary"."""
+    no variable at all per detection, ~2x less live CPU at 20-200 robots. It drops what a moving
+    target's path says about that target's heading, which may be all that determines a robot
+    joining on detections of one robot alone (MRCLAM dataset 6, t = 15 s: iSAM2 failed), so a
+    pair's detections use it only ``compact_settle_s`` after both robots joined (the exact
+    keyframe form before); exact when the estimate is (noise-free runs). Range self-calibration
+    always uses "auxiliary"."""
+    compact_settle_s: float = 3.0
+    """With ``detection_factor="compact"``: a pair's detections take the compact form only this
+    long after both robots joined the graph (before, the exact keyframe form), s."""
     compact_heading_sigma_rad: float = 0.05
     """With ``detection_factor="compact"``: 1-sigma of the relative heading used to rotate the
     target's motion, rad."""
@@ -217,6 +222,8 @@ class EstimatorSettings:
                      "landmark_sigma_floor_m", "max_extrapolation_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not self.compact_settle_s >= 0:
+            raise ConfigError(f"compact_settle_s must be >= 0, got {self.compact_settle_s!r}")
         if not 0 < self.batch_relative_tolerance < 1:
             raise ConfigError(f"batch_relative_tolerance must be in (0, 1), got {self.batch_relative_tolerance!r}")
         if not 0.0 <= self.odometry_scale_online_gain <= 1.0:
