@@ -54,11 +54,11 @@ def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = Non
         base = base.with_overrides(**run_defaults)
     if getattr(args, "settings", None):
         base = base.with_overrides(**settings_file_overrides(args.settings))
+    flag = lambda name: getattr(args, name, None)  # noqa: E731 - commands offer a subset (compare: --robust only)
     overrides = dict(
-        sigma_range_m=args.sigma_range, sigma_bearing_rad=args.sigma_bearing, robust=args.robust,
-        huber_k=args.huber_k, keyframe_interval_s=args.keyframe_interval, timing=args.timing,
-        detection_factor=getattr(args, "detections", None),
-        use_landmarks=False if args.no_landmarks else None,
+        sigma_range_m=flag("sigma_range"), sigma_bearing_rad=flag("sigma_bearing"), robust=flag("robust"),
+        huber_k=flag("huber_k"), keyframe_interval_s=flag("keyframe_interval"), timing=flag("timing"),
+        detection_factor=flag("detections"), use_landmarks=False if flag("no_landmarks") else None,
     )
     overrides.update(extra)
     return base.with_overrides(**overrides)

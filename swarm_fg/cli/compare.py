@@ -73,15 +73,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("nothing to compare: give --methods or --estimates")
     est_settings = None
     if any(m in methods for m in ("isam2", "batch")):
-        from ..solvers import EstimatorSettings
+        from .batch import estimator_settings
 
-        from .batch import settings_file_overrides
-
-        kw = {"initializer": args.fg_init, "robust": args.robust}  # None = keep
-        est_settings = EstimatorSettings().with_overrides(**(log.config.params.get("estimator_defaults") or {}))
-        if args.settings:
-            est_settings = est_settings.with_overrides(**settings_file_overrides(args.settings))
-        est_settings = est_settings.with_overrides(**kw)
+        est_settings = estimator_settings(args, log.config.params.get("estimator_defaults"), initializer=args.fg_init)
     show = not args.no_progress and sys.stderr.isatty()
 
     def on_method(name: str) -> None:

@@ -139,8 +139,6 @@ class GraphBuilder:
         self.settings = s = settings or EstimatorSettings()
         #: anchors as constants (unary factors) rather than variables (see settings.landmark_model)
         self.landmark_constant = s.landmark_model == "constant" or (s.landmark_model == "auto" and live)
-        #: how detections enter the graph (settings.detection_factor)
-        self.detection_factor = s.detection_factor
         self._noise = OdometryNoiseParams(
             s.odom_sigma_per_sqrt_m, s.odom_sigma_rad_per_sqrt_rad, s.odom_sigma_rad_per_sqrt_m,
             s.odom_sigma_per_sqrt_s_m, s.odom_sigma_floor_m, s.odom_sigma_floor_rad)
@@ -455,25 +453,20 @@ class GraphBuilder:
         # would enter the graph without those detections, which wait for that neighbour to join
         window = [sc for sc in self._init_scans if sc.t <= t_ref + _EPS_T]
         observations = observations_from_scans(self.config, window)
-        while True:
+        while True:  # each re-solve keeps a strict subset, or all of them and ends
             placed = {}
             for rid, pose in res.poses.items():
                 r = self.robots.get(rid)
-                if rid in res.unconstrained or r is None or not r.kf_t or self._odom_valid(r, t_ref) is not None:
+                if r is None or not r.kf_t or self._odom_valid(r, t_ref) is not None:
                     continue
                 placed[rid] = (r, np.asarray(pose, dtype=float))
             if len(placed) < 2:
                 return False
             if res.status == "ok" and len(placed) == len(res.poses):
                 break
-            among = [o for o in observations if o.observer in placed and o.target in placed]
-            sub = direct_estimate(sorted(placed), among)
-            if sub.status == "failed":
+            res = direct_estimate(sorted(placed), [o for o in observations if o.observer in placed and o.target in placed])
+            if res.status == "failed":
                 return False
-            if set(sub.poses) - set(sub.unconstrained) == set(placed):
-                res = sub
-                break
-            res = sub
         ref = min(placed)
         self.reference_robot = ref
         self.gauge_fixed = True
@@ -609,16 +602,16 @@ class GraphBuilder:
                 inc.detections.append((p.observer, p.det))
                 continue
             tkey = self._ensure_landmark(p.target, t, inc) if p.is_landmark else None
-            if self.detection_factor == "custom":
+            if s.detection_factor == "custom":
                 d_a = np.array(ro.track.delta(ro.kf_t[ja], p.t))
                 d_b = None if rt is None else np.array(rt.track.delta(rt.kf_t[jb], p.t))
                 f = range_bearing_factor(pose_key(ro.rid, ja), tkey if rt is None else pose_key(rt.rid, jb), d_a, d_b,
                                          p.det.range_m, p.det.bearing_rad, sr, sb, s.robust, s.huber_k,
                                          is_landmark=rt is None)
-            elif self.detection_factor in ("keyframe", "compact") and not s.self_calibrate_range:
+            elif s.detection_factor in ("keyframe", "compact") and not s.self_calibrate_range:
                 shift = None
                 if rt is not None:
-                    if self.detection_factor == "compact" and self._settled(ro, rt, p.t):
+                    if s.detection_factor == "compact" and self._settled(ro, rt, p.t):
                         tkey, shift = pose_key(rt.rid, jb), self._target_shift(ro, ja, rt, jb, p.t)
                     else:
                         tkey = self._pose_var_at(rt, jb, p.t, inc)

@@ -32,12 +32,11 @@ import numpy as np
 
 from ..errors import EstimationError
 from ..estimate import RobotTrajectory, SwarmEstimate
-from ..events import Detection, Event, RunConfig
+from ..events import Detection, Event, Odometry, RunConfig
 from ..graph.builder import GraphBuilder, GraphIncrement
 from ..graph.factors import landmark_key
 from .settings import EstimatorSettings
 from . import odomcal as _odomcal
-from ..events import Odometry
 
 __all__ = ["IncrementalSmoother", "TickResult", "world_covariance", "robust_threshold"]
 
