@@ -95,7 +95,7 @@ def settings_file_overrides(path: str) -> dict:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("batch", help="re-optimise a recorded run (batch Levenberg-Marquardt)", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("log", help="a swarm_fg run log (.mcap)")
+    p.add_argument("log", help="a swarm_fg run log (.mcap), or an MRCLAM run folder (imported in memory)")
     p.add_argument("--out", required=True, metavar="EST.mcap", help="output log with the config and /estimates/batch")
     p.add_argument("--csv", metavar="DIR", default=None, help="also write DIR/batch.csv (all robots)")
     p.add_argument("--tum", metavar="DIR", default=None, help="also write DIR/batch_robot<id>.tum per robot (for evo)")
@@ -117,11 +117,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..io.export import write_csv, write_tum
-    from ..io.log import LogWriter, read_log
-    from ..progress import progress
+    from ..io.log import LogWriter
+    from ..io.run import read_run
+    from ..progress import progress_bar
     from ..solvers import estimate_batch
 
-    log = read_log(args.log)
+    log = read_run(args.log, show_progress=not args.no_progress)
     settings = estimator_settings(args, log.config.params.get("estimator_defaults"), batch_init=args.init,
                                   initializer=args.initializer,
                                   batch_covariance=False if args.no_covariance else None,
@@ -136,8 +137,8 @@ def run(args: argparse.Namespace) -> int:
 
         raise InputError(f"{args.log} has no odometry: nothing to estimate")
     n_events = len(log.odometry) + len(log.scans)
-    est = estimate_batch(log, settings, wrap_events=lambda it: progress(
-        it, total=n_events, desc="batch", enabled=not args.no_progress, unit="ev"))
+    with progress_bar(total=n_events, desc="batch", enabled=not args.no_progress, unit="ev") as bar:
+        est = estimate_batch(log, settings, on_progress=bar.update)
     with LogWriter(args.out, log.config) as w:
         w.write_all(est.to_pose_events())
     extra = []

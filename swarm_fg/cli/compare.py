@@ -17,7 +17,7 @@ __all__ = ["register", "run", "load_estimates"]
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("compare", help="compare estimators (UKF, iSAM2, batch, direct) on a run against truth",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("log", help="a swarm_fg run log (.mcap) with ground truth")
+    p.add_argument("log", help="a swarm_fg run log (.mcap) with ground truth, or an MRCLAM run folder (imported in memory)")
     p.add_argument("--methods", default="ukf,isam2,batch,direct",
                    help="comma-separated methods to run (default: ukf,isam2,batch,direct; 'none' for only --estimates)")
     p.add_argument("--landmarks", action="store_true", help="landmark mode: use anchors, report absolute error too")
@@ -61,11 +61,11 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from ..compare import compare_run, parse_methods
-    from ..io.log import read_log
+    from ..io.run import read_run
     from ..viz.report import markdown_table, write_report
 
     methods = () if args.methods.strip() == "none" else parse_methods(args.methods)
-    log = read_log(args.log)
+    log = read_run(args.log, show_progress=not args.no_progress)
     estimates = load_estimates(args.estimates, set(methods))
     if not methods and not estimates:
         from ..errors import InputError

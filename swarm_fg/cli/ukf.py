@@ -14,7 +14,7 @@ __all__ = ["register", "run"]
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ukf", help="run the paper's UKF baseline on a recorded run", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("log", help="a swarm_fg run log (.mcap) with odometry and scans")
+    p.add_argument("log", help="a swarm_fg run log (.mcap) with odometry and scans, or an MRCLAM run folder")
     p.add_argument("--out", required=True, help="output log (.mcap) for the estimates (/estimates/ukf)")
     p.add_argument("--landmarks", action="store_true", help="use the run's landmarks (anchors) as known points")
     p.add_argument("--sigma-range", type=float, default=None,
@@ -30,9 +30,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..baseline.ukf import UKFSettings, estimate_ukf
-    from ..io.log import LogWriter, read_log
+    from ..io.log import LogWriter
+    from ..io.run import read_run
 
-    log = read_log(args.log)
+    log = read_run(args.log, show_progress=not args.no_progress)
     run_sensor = log.config.params.get("estimator_defaults") or {}
     sensor = {k: v for k, v in run_sensor.items() if k in ("sigma_range_m", "sigma_bearing_rad", "sigma_range_per_m")}
     for key, value in (("sigma_range_m", args.sigma_range), ("sigma_bearing_rad", args.sigma_bearing),

@@ -53,15 +53,18 @@ from .factors import (
     pose_prior,
     range_bearing_factor,
 )
+from .estimates import EstimateCache
 from .odometry import OdometryNoiseParams, OdometryTrack, compose_delta, invert_delta
 from .placement import PlacementObservation, place_robot
 from . import selfcal as _selfcal
 
-__all__ = ["GraphBuilder", "GraphIncrement", "KeyframeRef"]
+__all__ = ["GraphBuilder", "GraphIncrement", "KeyframeRef", "TIME_TOLERANCE_S"]
 
 log = logging.getLogger(__name__)
 
 _EPS_T = 1e-9
+#: times within this of each other (s) are the same instant (ticks, keyframes, detections)
+TIME_TOLERANCE_S = _EPS_T
 _ZERO_DELTA = np.zeros(3)
 
 
@@ -130,8 +133,8 @@ class GraphBuilder:
     """Turns a time-ordered event stream into per-tick factor-graph increments (see module doc).
 
     ``estimates`` maps gtsam keys of variables in the graph to their current estimates
-    ((3,) poses, (2,) landmark points); the solver refreshes it after each update with
-    :meth:`set_estimate`, the builder seeds it with initial values.
+    ((3,) poses, (2,) landmark points): the builder seeds it with initial values, a live solver
+    sets its ``fetch`` and invalidates it after each update (:class:`EstimateCache`).
     """
 
     def __init__(self, config: RunConfig, settings: EstimatorSettings | None = None, live: bool = False) -> None:
@@ -147,7 +150,7 @@ class GraphBuilder:
         self._landmark_ids_all = {lm.id for lm in config.landmarks}
         self._landmark_refresh: dict[int, float] = {}  # landmark id -> last timestamp given
         self._known_robot_ids = set(config.robot_ids)
-        self.estimates: dict[int, np.ndarray] = {}
+        self.estimates = EstimateCache()
         #: set by a fixed-lag solver: whether a key is still a variable (not marginalised)
         self.key_exists = None
         self._scans: list[Scan] = []
@@ -215,6 +218,29 @@ class GraphBuilder:
         else:
             return
         self.t_last_event = event.t if self.t_last_event is None else max(self.t_last_event, event.t)
+
+    def feed_odometry_block(self, robot: int, t: np.ndarray, v_mps: np.ndarray, omega_radps: np.ndarray) -> None:
+        """Take a robot's odometry samples (each (N,): times in s, increasing; m/s; rad/s) at once:
+        the same as feeding them one by one as :class:`Odometry` events when no tick is due
+        before the last of them (the caller splits blocks at ticks)."""
+        if len(t) == 0:
+            return
+        t = np.asarray(t, dtype=float)
+        self._start(float(t[0]))
+        r = self.robots.get(robot)
+        if r is None:
+            r = self.robots[robot] = _Robot(robot, OdometryTrack(robot, self._noise))
+            prev = t[:-1]
+            later = t[1:]
+        else:
+            prev = np.concatenate(([r.track.t_last], t[:-1]))
+            later = t
+        gaps = np.flatnonzero(later > prev + self.settings.max_extrapolation_s + _EPS_T)
+        if len(gaps):
+            r.resume_t = float(later[gaps[-1]])
+        r.track.add_many(t, v_mps, omega_radps)
+        t_end = float(t[-1])
+        self.t_last_event = t_end if self.t_last_event is None else max(self.t_last_event, t_end)
 
     def _start(self, t: float) -> None:
         if self.t_origin is None:
@@ -741,6 +767,8 @@ class GraphBuilder:
         (older than the lag and the placement window with a margin), so memory stays bounded."""
         s = self.settings
         horizon = min(floor, t - s.placement_window_s) - s.placement_window_s - 2.0 * s.keyframe_interval_s
+        if s.odometry_scale_online:  # the scale loop compares its window's keyframes with their odometry
+            horizon = min(horizon, t - s.odometry_scale_online_window_s - 2.0 * s.keyframe_interval_s)
         for r in self.robots.values():
             if not r.kf_t:
                 continue
@@ -919,19 +947,18 @@ class GraphBuilder:
                 self.counts["used_robot"] += 1
 
     # ------------------------------------------------------------------ solver side
-    def set_estimate(self, key: int, value: np.ndarray) -> None:
-        """Record the solver's current estimate of ``key`` ((3,) pose or (2,) point)."""
-        self.estimates[key] = value
-
-    def refresh_keys(self, t: float) -> list[int]:
-        """Keys whose estimates the builder will use next (recent keyframes of robots in the graph)."""
-        t_min = max(t - self.settings.placement_window_s - 2.0 * self.settings.keyframe_interval_s, self._lag_floor(t))
+    def keyframes_leaving(self, t: float) -> list[int]:
+        """Fixed lag: keys of the keyframes the next update (one keyframe interval after ``t``,
+        s) may marginalise, with a margin of two intervals; empty in full mode."""
+        floor = self._lag_floor(t + self.settings.keyframe_interval_s)
+        if floor == -math.inf:
+            return []
+        lo = floor - 3.0 * self.settings.keyframe_interval_s
         keys = []
         for r in self.robots.values():
-            if not r.connected:
-                continue
-            j = max(r.first_in_graph, bisect.bisect_left(r.kf_t, t_min - _EPS_T))
-            keys.extend(pose_key(r.rid, k) for k in range(j, len(r.kf_t)))
+            if r.connected:
+                j0 = max(r.first_in_graph, bisect.bisect_left(r.kf_t, lo))
+                keys.extend(pose_key(r.rid, k) for k in range(j0, bisect.bisect_right(r.kf_t, floor + _EPS_T)))
         return keys
 
     def pending_count(self) -> int:

@@ -255,9 +255,17 @@ def keyframe_range_bearing(
     q11 = a10 * a10 * vr + a11 * a11 * vb
     if d_a_cov is not None:
         # q = t + R m under the right perturbation (rho, omega) of d_a: dq = R rho + R [-m_y, m_x] omega
-        j_off = np.array([[ct, -st, -ct * my - st * mx], [st, ct, -st * my + ct * mx]])
-        off = j_off @ np.asarray(d_a_cov, dtype=float) @ j_off.T
-        q00, q01, q11 = q00 + off[0, 0], q01 + 0.5 * (off[0, 1] + off[1, 0]), q11 + off[1, 1]
+        # J C J^T with J = [[ct, -st, g0], [st, ct, g1]], in scalars (numpy's 3x3 overhead dominated)
+        g0, g1 = -ct * my - st * mx, -st * my + ct * mx
+        (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = np.asarray(d_a_cov, dtype=float).tolist()
+        c01 = 0.5 * (c01 + c10)
+        c02 = 0.5 * (c02 + c20)
+        c12 = 0.5 * (c12 + c21)
+        u0, u1, u2 = ct * c00 - st * c01 + g0 * c02, ct * c01 - st * c11 + g0 * c12, ct * c02 - st * c12 + g0 * c22
+        v0, v1, v2 = st * c00 + ct * c01 + g1 * c02, st * c01 + ct * c11 + g1 * c12, st * c02 + ct * c12 + g1 * c22
+        q00 += u0 * ct - u1 * st + u2 * g0
+        q01 += u0 * st + u1 * ct + u2 * g1
+        q11 += v0 * st + v1 * ct + v2 * g1
     if target_shift_xy is not None:
         qx, qy = qx - float(target_shift_xy[0]), qy - float(target_shift_xy[1])
         if target_shift_cov is not None:

@@ -162,6 +162,63 @@ class OdometryTrack:
         self._v.append(v_mps)
         self._w.append(omega_radps)
 
+    def add_many(self, t: np.ndarray, v_mps: np.ndarray, omega_radps: np.ndarray) -> None:
+        """Append twists (each (N,), times strictly increasing and after the last one): the same
+        track as :meth:`add` per sample (to rounding), integrated with numpy (a log's 67 Hz
+        odometry spends most of its per-sample cost in :meth:`add`)."""
+        t = np.asarray(t, dtype=float)
+        v = np.asarray(v_mps, dtype=float)
+        w = np.asarray(omega_radps, dtype=float)
+        if len(t) == 0:
+            return
+        if np.any(np.diff(t) <= 0.0) or (self._t and t[0] <= self._t[-1]):
+            # ties and replacements: the per-sample rules
+            for ti, vi, wi in zip(t.tolist(), v.tolist(), w.tolist()):
+                self.add(ti, vi, wi)
+            return
+        if not self._t:
+            self.add(float(t[0]), float(v[0]), float(w[0]))
+            t, v, w = t[1:], v[1:], w[1:]
+            if len(t) == 0:
+                return
+        # pieces: the twist held from each previous sample up to the next sample time
+        pt = np.concatenate(([self._t[-1]], t[:-1]))
+        pv = np.concatenate(([self._v[-1]], v[:-1]))
+        pw = np.concatenate(([self._w[-1]], w[:-1]))
+        dt = t - pt
+        dth = pw * dt
+        straight = np.abs(pw) < _SMALL
+        w_safe = np.where(straight, 1.0, pw)
+        rr = pv / w_safe
+        ax = np.where(straight, pv * dt, rr * np.sin(dth))
+        ay = np.where(straight, 0.5 * pv * dt * dth, rr * (1.0 - np.cos(dth)))
+        x0, y0, th0 = self._c[-1]
+        th_start = th0 + np.concatenate(([0.0], np.cumsum(dth)[:-1]))  # heading at each piece's start
+        cs, sn = np.cos(th_start), np.sin(th_start)
+        x = x0 + np.cumsum(cs * ax - sn * ay)
+        y = y0 + np.cumsum(sn * ax + cs * ay)
+        th = th_start + dth
+        p = self.noise
+        ds = np.abs(pv) * dt
+        a = p.sigma_per_sqrt_m**2 * ds + p.sigma_per_sqrt_s_m**2 * dt
+        b = p.sigma_rad_per_sqrt_rad**2 * np.abs(pw) * dt + p.sigma_rad_per_sqrt_m**2 * ds
+        # noise injected by each piece, Ad(C) diag(a, a, b) Ad(C)^T at the piece's end pose
+        inc = np.stack([a + b * y * y, -b * x * y, b * y, a + b * x * x, -b * x, b], axis=1)
+        for i in np.flatnonzero(dt > _MAX_STEP_S):  # long pieces: in sub-steps, as add() does
+            c0 = (x0, y0, th0) if i == 0 else (float(x[i - 1]), float(y[i - 1]), float(th[i - 1]))
+            inc[i] = self._piece_noise(c0, float(pv[i]), float(pw[i]), float(dt[i]))
+        s = np.asarray(self._s[-1]) + np.cumsum(inc, axis=0)
+        dist = self._dist[-1] + np.cumsum(ds)
+        turn = self._turn[-1] + np.cumsum(np.abs(pw) * dt)
+        # rows as lists (indexed like add()'s tuples; building tuples cost as much as the integration)
+        self._c.extend(np.stack([x, y, th], axis=1).tolist())
+        self._s.extend(s.tolist())
+        self._dist.extend(dist.tolist())
+        self._turn.extend(turn.tolist())
+        self._t.extend(t.tolist())
+        self._v.extend(v.tolist())
+        self._w.extend(w.tolist())
+
     def forget_before(self, t: float) -> int:
         """Drop the samples that queries at times >= ``t`` (s) no longer need (bounded memory in
         fixed-lag mode; the sample holding at ``t`` is kept). Queries before the first kept sample
@@ -222,18 +279,43 @@ class OdometryTrack:
         floors included), and the distance driven (m) and angle turned (rad). Needs t1 >= t0."""
         if t1 < t0:
             raise ValueError("delta_with_cov needs t1 >= t0")
+        # runs twice per detection: scalar code, and the noise of a partial piece no longer than a
+        # sub-step is taken at the piece's end pose (c1, or the next sample's) instead of being
+        # re-integrated; longer pieces go through _piece_noise's sub-steps
         i, c0 = self._cum(t0)
         j, c1 = self._cum(t1)
+        p = self.noise
+        ka, kt, kb, km = p.sigma_per_sqrt_m**2, p.sigma_per_sqrt_s_m**2, p.sigma_rad_per_sqrt_rad**2, p.sigma_rad_per_sqrt_m**2
+        v, w = self._v[i], self._w[i]
         if i == j:
-            acc = self._piece_noise(c0, self._v[i], self._w[i], t1 - t0)
-            dist = abs(self._v[i]) * (t1 - t0)
-            turn = abs(self._w[i]) * (t1 - t0)
+            dt = t1 - t0
+            dist = abs(v) * dt
+            turn = abs(w) * dt
+            if dt <= _MAX_STEP_S:
+                a, b = ka * dist + kt * dt, kb * turn + km * dist
+                acc = _ad_diag(c1[0], c1[1], a, b)
+            else:
+                acc = self._piece_noise(c0, v, w, dt)
         else:
-            acc = self._piece_noise(c0, self._v[i], self._w[i], self._t[i + 1] - t0)
+            dt0 = self._t[i + 1] - t0
+            d0, r0 = abs(v) * dt0, abs(w) * dt0
+            if dt0 <= _MAX_STEP_S:
+                e = self._c[i + 1]
+                a, b = ka * d0 + kt * dt0, kb * r0 + km * d0
+                acc = _ad_diag(e[0], e[1], a, b)
+            else:
+                acc = self._piece_noise(c0, v, w, dt0)
             acc = _add6(acc, _sub6(self._s[j], self._s[i + 1]))
-            acc = _add6(acc, self._piece_noise(self._c[j], self._v[j], self._w[j], t1 - self._t[j]))
-            dist = abs(self._v[i]) * (self._t[i + 1] - t0) + self._dist[j] - self._dist[i + 1] + abs(self._v[j]) * (t1 - self._t[j])
-            turn = abs(self._w[i]) * (self._t[i + 1] - t0) + self._turn[j] - self._turn[i + 1] + abs(self._w[j]) * (t1 - self._t[j])
+            vj, wj = self._v[j], self._w[j]
+            dt1 = t1 - self._t[j]
+            d1, r1 = abs(vj) * dt1, abs(wj) * dt1
+            if dt1 <= _MAX_STEP_S:
+                a, b = ka * d1 + kt * dt1, kb * r1 + km * d1
+                acc = _add6(acc, _ad_diag(c1[0], c1[1], a, b))
+            else:
+                acc = _add6(acc, self._piece_noise(self._c[j], vj, wj, dt1))
+            dist = d0 + self._dist[j] - self._dist[i + 1] + d1
+            turn = r0 + self._turn[j] - self._turn[i + 1] + r1
         xx, xy, xt, yy, yt, tt = acc
         # cov = A S A^T with A = adjoint_inverse(c1) = [[c, -s, y], [s, c, -x], [0, 0, 1]], written
         # out in scalars (this runs once per factor: numpy's 3x3 overhead dominated it)

@@ -393,6 +393,17 @@ class RunLog:
         """Odometry and scans merged in time order: what an estimator consumes."""
         return merge_events(self.odometry, self.scans)
 
+    def odometry_by_robot(self) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Each robot's odometry as columns (t s, v m/s, omega rad/s; each (N,), time order)."""
+        rows: dict[int, list[tuple[float, float, float]]] = {}
+        for e in self.odometry:
+            rows.setdefault(e.robot, []).append((e.t, e.v_mps, e.omega_radps))
+        out = {}
+        for rid, r in rows.items():
+            a = np.array(r, dtype=float).reshape(-1, 3)
+            out[rid] = (a[:, 0], a[:, 1], a[:, 2])
+        return out
+
     def all_events(self) -> Iterator[Event]:
         """Every stream (not estimates) merged in time order."""
         return merge_events(self.odometry, self.scans, self.ground_truth, self.commands, self.raw_serial)

@@ -112,6 +112,10 @@ MRCLAM_ESTIMATOR_DEFAULTS: dict[str, Any] = {
     # relative batch 0.0605 -> 0.056 m (dead-reckoned starts can also settle in wrong minima on
     # long real runs, issue 7); landmark batch unchanged (0.065 m), at ~2.5x its CPU
     "batch_init": "live",
+    # ... run with a fixed lag of 20 s (each variable starts LM where it left the window): the
+    # full smoother's update cost grows with the run; dataset 6 batch CPU about halved, relative
+    # 0.0560 -> 0.0565 m, landmark 0.0651 -> 0.0655 m (benchmarks/results/mrclam_accuracy.md)
+    "batch_init_lag_s": 20.0,
 }
 
 _ODOMETRY = "Robot{k}_Odometry.dat"

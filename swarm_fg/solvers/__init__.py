@@ -33,8 +33,10 @@ def estimate_live(run: "RunLog", settings: EstimatorSettings | None = None, sink
     from ..events import merge_events
 
     tracker = LiveTracker(run.config, settings, sinks)
+    if not sinks:  # nothing to show between updates: the whole log at once (same updates, numpy odometry)
+        tracker.smoother.feed_log(run.odometry_by_robot(), run.scans)
+        return tracker.finish()
     # ground truth goes to the sinks for display only (the tracker never estimates with it)
-    events = merge_events(run.odometry, run.scans, run.ground_truth) if sinks else run.sensor_events()
-    for e in events:
+    for e in merge_events(run.odometry, run.scans, run.ground_truth):
         tracker.feed(e)
     return tracker.finish()

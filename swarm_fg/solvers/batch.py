@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import replace
-from typing import Any, Callable, Iterable
+from typing import Any, Callable
 
 import gtsam
 import numpy as np
@@ -28,10 +28,10 @@ __all__ = ["estimate_batch", "build_graph", "solve_lm"]
 log = logging.getLogger(__name__)
 
 
-def build_graph(run: RunLog, settings: EstimatorSettings, wrap_events: Callable[[Iterable], Iterable] | None = None,
+def build_graph(run: RunLog, settings: EstimatorSettings, on_progress: Callable[[int], None] | None = None,
                 ) -> tuple[GraphBuilder, gtsam.NonlinearFactorGraph, gtsam.Values]:
     """Run the causal builder over a log without solving; returns it, all factors and initial values.
-    ``wrap_events`` may wrap the event iterator (e.g. a progress bar)."""
+    ``on_progress(n)`` is told how many events were consumed since its last call (a progress bar)."""
     builder = GraphBuilder(run.config, settings)
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
@@ -41,12 +41,18 @@ def build_graph(run: RunLog, settings: EstimatorSettings, wrap_events: Callable[
             graph.push_back(inc.factors)
             values.insert(inc.values)
 
-    events = run.sensor_events()
-    for e in (wrap_events(events) if wrap_events else events):
+    n = 0
+    for e in run.sensor_events():
         for t in builder.due_ticks(e.t):
             take(builder.tick(t))
+            if on_progress is not None:
+                on_progress(n)
+                n = 0
         builder.feed(e)
+        n += 1
     take(builder.finish_tick())
+    if on_progress is not None and n:
+        on_progress(n)
     return builder, graph, values
 
 
@@ -69,22 +75,25 @@ def solve_lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_itera
 
 
 def estimate_batch(run: RunLog, settings: EstimatorSettings | None = None, *,
-                   wrap_events: Callable[[Iterable], Iterable] | None = None) -> SwarmEstimate:
+                   on_progress: Callable[[int], None] | None = None) -> SwarmEstimate:
     """Batch estimate of a whole run (method "batch"): keyframe poses of every placed robot with
     world-frame marginal covariances. ``info`` holds counts, LM figures and robots not placed.
-    ``wrap_events`` may wrap the event iterator (e.g. a progress bar)."""
+    ``on_progress(n)`` is told how many events were consumed since its last call (a progress bar)."""
     s = settings or EstimatorSettings()
     t_start = time.perf_counter()
     if s.batch_init == "live":
-        live = IncrementalSmoother(run.config, replace(s, fixed_lag_s=None, live_covariance=False), keep_graph=True)
-        events = run.sensor_events()
-        live.feed_all(wrap_events(events) if wrap_events else events)
+        live = IncrementalSmoother(run.config, replace(s, fixed_lag_s=s.batch_init_lag_s, live_covariance=False),
+                                   keep_graph=True)
+        live.feed_log(run.odometry_by_robot(), run.scans, on_progress)
         live.finish()
         builder, graph = live.builder, live.all_factors
         initial = live.current_values() if live.updates else gtsam.Values()
         info: dict[str, Any] = live.info()
+        if s.batch_init_lag_s is not None and info["counts"].get("dropped_outside_lag"):
+            log.warning("batch: %d detections arrived more than batch_init_lag_s (%.1f s) late and are left out; "
+                        "raise batch_init_lag_s to keep them", info["counts"]["dropped_outside_lag"], s.batch_init_lag_s)
     else:
-        builder, graph, initial = build_graph(run, replace(s, fixed_lag_s=None), wrap_events)
+        builder, graph, initial = build_graph(run, replace(s, fixed_lag_s=None), on_progress)
         joined = builder.connected_robots()
         info = {"counts": dict(builder.counts), "factors_added": int(graph.size()), "robots_estimated": joined,
                 "robots_not_placed": sorted(set(run.config.robot_ids) - set(joined)),

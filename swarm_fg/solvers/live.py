@@ -25,18 +25,20 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import gtsam
 import numpy as np
 
 from ..errors import EstimationError
 from ..estimate import RobotTrajectory, SwarmEstimate
-from ..events import Detection, Event, Odometry, RunConfig
-from ..graph.builder import GraphBuilder, GraphIncrement
+from ..events import Detection, Event, Odometry, RunConfig, Scan
+from ..graph.builder import TIME_TOLERANCE_S, GraphBuilder, GraphIncrement
 from ..graph.factors import landmark_key
 from .settings import EstimatorSettings
 from . import odomcal as _odomcal
+
+_LANDMARK_CHR = ord("l")
 
 __all__ = ["IncrementalSmoother", "TickResult", "world_covariance", "robust_threshold"]
 
@@ -101,6 +103,7 @@ class IncrementalSmoother:
         self.keep_graph = keep_graph
         self.all_factors = gtsam.NonlinearFactorGraph()
         self.all_values = gtsam.Values()
+        self._last_values = gtsam.Values()  # keep_graph with fixed lag: see current_values
         #: every update's time, poses, covariances and status (detections/outliers only in what feed returns)
         self.results: list[TickResult] = []
         self.factors_added = 0
@@ -112,20 +115,14 @@ class IncrementalSmoother:
         self.covariance_updates = 0
         #: online odometry-scale outer loop (settings.odometry_scale_online), None when off
         self.odometry_scale = _odomcal.from_settings(s)
+        self.builder.estimates.fetch = self._estimate_of
 
     # -------------------------------------------------------------- feeding
     def feed(self, event: Event) -> list[TickResult]:
         """Take one event (time-ordered); returns the live updates of the ticks it completed."""
-        out = []
-        for t in self.builder.due_ticks(event.t):
-            r = self._run_tick(t)
-            if r is not None:
-                out.append(r)
-        if self.odometry_scale is not None:
-            if out and self.odometry_scale.due(out[-1].t):
-                self.odometry_scale.update(out[-1].t, _odomcal.smoother_inputs(self))
-            if isinstance(event, Odometry):
-                event = self.odometry_scale.apply(event)
+        out = self._advance(event.t)
+        if self.odometry_scale is not None and isinstance(event, Odometry):
+            event = self.odometry_scale.apply(event)
         self.builder.feed(event)
         return out
 
@@ -133,6 +130,64 @@ class IncrementalSmoother:
         """Feed many events."""
         for e in events:
             self.feed(e)
+
+    def feed_log(self, odometry: Mapping[int, tuple[np.ndarray, np.ndarray, np.ndarray]], scans: Sequence[Scan],
+                 on_progress: Callable[[int], None] | None = None) -> None:
+        """Feed a whole log at once: the same updates as :meth:`feed_all` of its time-ordered
+        events, with each robot's odometry between two ticks integrated as one numpy block.
+
+        ``odometry`` maps a robot id to (t (N,) s, v (N,) m/s, omega (N,) rad/s), times
+        increasing; ``scans`` time-ordered. ``on_progress(n)`` is told how many events were
+        consumed since its last call.
+        """
+        eps = TIME_TOLERANCE_S
+        streams = {rid: (np.asarray(t, dtype=float), np.asarray(v, dtype=float), np.asarray(w, dtype=float))
+                   for rid, (t, v, w) in odometry.items()}
+        shifted = {rid: st[0] + eps for rid, st in streams.items()}
+        pos = {rid: 0 for rid in streams}
+        n_scans, js = len(scans), 0
+        while True:
+            heads = [st[0][pos[rid]] for rid, st in streams.items() if pos[rid] < len(st[0])]
+            if js < n_scans:
+                heads.append(scans[js].t)
+            if not heads:
+                return
+            t_e = float(min(heads))
+            self._advance(t_e)
+            t_tick = self.builder.next_tick_time
+            if t_tick is None:
+                t_tick = t_e + 2.0 * eps  # the very first event: just the events at its time
+            done = 0
+            for rid, (t, v, w) in streams.items():
+                i = pos[rid]
+                # the samples that do not make the next tick due (it is due once t + eps >= its time)
+                k = int(np.searchsorted(shifted[rid], t_tick, side="left"))
+                if k <= i:
+                    continue
+                vb, wb = v[i:k], w[i:k]
+                if self.odometry_scale is not None:
+                    vb, wb = self.odometry_scale.apply_arrays(rid, vb, wb)
+                self.builder.feed_odometry_block(rid, t[i:k], vb, wb)
+                done += k - i
+                pos[rid] = k
+            while js < n_scans and scans[js].t + eps < t_tick:
+                self.builder.feed(scans[js])
+                js += 1
+                done += 1
+            if on_progress is not None and done:
+                on_progress(done)
+
+    def _advance(self, t: float) -> list[TickResult]:
+        """Run the ticks due before an event at time ``t`` (s) and, after them, the online
+        odometry-scale update when due; returns the ticks' live updates."""
+        out = []
+        for t_tick in self.builder.due_ticks(t):
+            r = self._run_tick(t_tick)
+            if r is not None:
+                out.append(r)
+        if self.odometry_scale is not None and out and self.odometry_scale.due(out[-1].t):
+            self.odometry_scale.update(out[-1].t, _odomcal.smoother_inputs(self))
+        return out
 
     def finish(self, extra_iterations: int = 3) -> TickResult | None:
         """Run the last (partial) tick and let the smoother converge (full mode)."""
@@ -174,10 +229,13 @@ class IncrementalSmoother:
             self.updates += 1
             self._any_update = True
             if self.keep_graph:
-                self.all_factors.push_back(inc.factors)
-                self.all_values.insert(inc.values)
-            for key in self.builder.refresh_keys(inc.t):
-                self.builder.set_estimate(key, self._pose(key))
+                self._keep_increment(inc)
+            self.builder.estimates.invalidate()
+            if self.fixed_lag and self.odometry_scale is not None:
+                # keep the estimates of keyframes about to leave the window: the scale loop
+                # compares a longer stretch of smoothed trajectory than the lag holds
+                for key in self.builder.keyframes_leaving(inc.t):
+                    self.builder.estimates.get(key)
         if not inc.keyframes:
             return None
         poses: dict[int, np.ndarray] = {}
@@ -207,6 +265,31 @@ class IncrementalSmoother:
         self.results.append(replace(res, detections=(), outliers=()))
         return res
 
+    def _keep_increment(self, inc: GraphIncrement) -> None:
+        """keep_graph: add the increment to the whole graph. With a fixed lag, an anchor
+        marginalised out and seen again comes back as a new variable with its prior: the whole
+        graph keeps the first (one variable, one prior). Every variable's estimate as it was last
+        in the window is kept for :meth:`current_values`."""
+        again = [k for k in inc.values.keys() if self.all_values.exists(k)]
+        if not again:
+            self.all_factors.push_back(inc.factors)
+            self.all_values.insert(inc.values)
+            fresh = inc.values
+        else:
+            skip = set(again)
+            for i in range(inc.factors.size()):
+                f = inc.factors.at(i)
+                keys = f.keys()
+                if not (len(keys) == 1 and keys[0] in skip):
+                    self.all_factors.push_back(f)
+            fresh = gtsam.Values(inc.values)
+            for k in again:
+                fresh.erase(k)
+            self.all_values.insert(fresh)
+        if self.fixed_lag:
+            self._last_values.insert(fresh)
+            self._last_values.update(self._smoother.calculateEstimate())
+
     def _pose(self, key: int) -> np.ndarray:
         """Current estimate (3,) of a pose key, cached until the next update (the outlier check of
         every new detection asks for the same few keyframes again and again)."""
@@ -217,6 +300,16 @@ class IncrementalSmoother:
         p = src.calculateEstimatePose2(key)
         out = self._pose_cache[key] = np.array([p.x(), p.y(), p.theta()])
         return out
+
+    def _estimate_of(self, key: int) -> np.ndarray | None:
+        """The smoother's current estimate of a pose ((3,)) or landmark ((2,)) key, None when it
+        does not hold the key (not yet added, or marginalised out); what the builder reads."""
+        src = self._smoother.getISAM2() if self.fixed_lag else self._isam
+        if not src.valueExists(key):
+            return None
+        if gtsam.Symbol(key).chr() == _LANDMARK_CHR:
+            return np.asarray(src.calculateEstimatePoint2(key))
+        return self._pose(key)
 
     def _live_covariances(self, t: float, keyframes: list, poses: dict[int, np.ndarray]) -> tuple[dict[int, np.ndarray], float]:
         """World-frame covariances (3, 3) of the live keyframes and the oldest one's age (s).
@@ -354,8 +447,12 @@ class IncrementalSmoother:
         return SwarmEstimate(method, trajs, float("nan"), self.info())
 
     def current_values(self) -> gtsam.Values:
-        """All current variable estimates (full mode)."""
+        """All current variable estimates. Fixed lag: those in the window, or with
+        ``keep_graph`` every variable ever added, at its estimate when it was last in the window
+        (how a causal smoother left it: a starting point for batch LM)."""
         if self.fixed_lag:
+            if self.keep_graph:
+                return gtsam.Values(self._last_values)
             return self._smoother.calculateEstimate()
         return self._isam.calculateEstimate()
 

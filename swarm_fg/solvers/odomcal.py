@@ -28,7 +28,7 @@ from __future__ import annotations
 import bisect
 import logging
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -95,7 +95,17 @@ class OnlineOdometryScale:
         c = self.omega_bias.get(event.robot, 0.0)
         if a == 1.0 and b == 1.0 and c == 0.0:
             return event
-        return replace(event, v_mps=event.v_mps * a, omega_radps=event.omega_radps * b + c)
+        # the constructor, not dataclasses.replace (this runs per odometry sample: ~5x cheaper)
+        return Odometry(event.t, event.robot, event.v_mps * a, event.omega_radps * b + c,
+                        event.v_left_mps, event.v_right_mps)
+
+    def apply_arrays(self, robot: int, v_mps: np.ndarray, omega_radps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A block of ``robot``'s twists ((N,) m/s and rad/s) scaled like :meth:`apply`."""
+        a, b = self.scale_of(robot)
+        c = self.omega_bias.get(robot, 0.0)
+        if a == 1.0 and b == 1.0 and c == 0.0:
+            return v_mps, omega_radps
+        return v_mps * a, omega_radps * b + c
 
     def due(self, t: float) -> bool:
         """True when an update is due at time ``t`` (s)."""
@@ -201,15 +211,12 @@ def smoother_inputs(smoother) -> dict[int, tuple[list[float], Callable[[int], np
                                                 Callable[[float, float], tuple[float, float, float]]]]:
     """What :meth:`OnlineOdometryScale.update` needs from a live
     :class:`swarm_fg.solvers.live.IncrementalSmoother`: per robot in the graph its keyframe
-    times, its smoothed keyframe poses (None for keyframes not, or no longer, in the graph) and
-    the odometry motion the graph was given (the builder's track)."""
+    times, its smoothed keyframe poses (None for keyframes not in the graph; with a fixed lag,
+    keyframes that left the window keep their last estimate) and the odometry motion the graph
+    was given (the builder's track)."""
     from ..graph.factors import pose_key
 
     b = smoother.builder
-    exists = None
-    if smoother.fixed_lag:
-        exists = smoother._smoother.getISAM2().valueExists  # noqa: SLF001 - same package
-
     out = {}
     for rid in b.connected_robots():
         r = b.robots[rid]
@@ -217,10 +224,8 @@ def smoother_inputs(smoother) -> dict[int, tuple[list[float], Callable[[int], np
         def pose(k: int, r=r, rid=rid) -> np.ndarray | None:
             if k < r.first_in_graph or k >= len(r.kf_t):
                 return None
-            key = pose_key(rid, k)
-            if exists is not None and not exists(key):
-                return None
-            return smoother._pose(key)  # noqa: SLF001 - same package
+            # the smoother's estimate, or (fixed lag) the last one before the keyframe left the window
+            return b.estimates.get(pose_key(rid, k))
 
         out[rid] = (r.kf_t, pose, r.track.delta)
     return out

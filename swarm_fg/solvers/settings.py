@@ -142,6 +142,10 @@ class EstimatorSettings:
     batch_init: str = "dead_reckoning"
     """Initial values of batch LM: "dead_reckoning" (the builder's odometry-composed guesses) or
     "live" (the causal iSAM2 result; avoids wrong minima on long real runs)."""
+    batch_init_lag_s: float | None = None
+    """With ``batch_init="live"``: run that causal smoother with this fixed lag (s), each
+    variable starting LM where it left the window, instead of the full iSAM2 smoother (None),
+    whose update cost grows with the run."""
     batch_max_iterations: int = 100
     """Levenberg-Marquardt iteration limit."""
     batch_relative_tolerance: float = 1e-5
@@ -232,6 +236,9 @@ class EstimatorSettings:
             raise ConfigError(f"odometry_scale_online_window_s must be > 0, got {self.odometry_scale_online_window_s!r}")
         if not self.live_covariance_interval_s >= 0:
             raise ConfigError(f"live_covariance_interval_s must be >= 0, got {self.live_covariance_interval_s!r}")
+        if self.batch_init_lag_s is not None and self.batch_init_lag_s < 2.0 * self.keyframe_interval_s:
+            raise ConfigError(f"batch_init_lag_s must be at least two keyframe intervals "
+                              f"({2 * self.keyframe_interval_s} s), got {self.batch_init_lag_s}")
         if self.fixed_lag_s is not None and self.fixed_lag_s < 2.0 * self.keyframe_interval_s:
             raise ConfigError(f"fixed_lag_s must be at least two keyframe intervals "
                               f"({2 * self.keyframe_interval_s} s), got {self.fixed_lag_s}")

@@ -1,0 +1,36 @@
+"""Open a run for the estimators: a swarm_fg log (.mcap) or, directly, an MRCLAM run folder.
+
+Reading an MRCLAM folder in memory skips writing and re-reading an .mcap (``swarm-fg import
+mrclam``), about a third of the time of a batch re-optimisation of dataset 6.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from ..events import GroundTruth, Odometry, Scan
+from .log import RunLog, read_log
+
+__all__ = ["read_run"]
+
+
+def read_run(path: str | os.PathLike[str], show_progress: bool = False) -> RunLog:
+    """A run log (.mcap file) or an MRCLAM run folder (imported whole, in memory, with the
+    importer's defaults) as a :class:`RunLog`. Raises InputError / LogFormatError as
+    :func:`read_log` and :func:`swarm_fg.io.mrclam.import_mrclam` do."""
+    p = Path(path)
+    if not p.is_dir():
+        return read_log(p)
+    from ..progress import progress
+    from .mrclam import import_mrclam, required_files
+
+    n_files = len(required_files())
+    steps = iter(progress(range(n_files), total=n_files, desc="reading MRCLAM", enabled=show_progress, unit="file"))
+    config, events, _ = import_mrclam(p, progress=lambda _s: next(steps, None))
+    for _ in steps:  # close the bar
+        pass
+    return RunLog(config=config,
+                  odometry=[e for e in events if isinstance(e, Odometry)],
+                  scans=[e for e in events if isinstance(e, Scan)],
+                  ground_truth=[e for e in events if isinstance(e, GroundTruth)])

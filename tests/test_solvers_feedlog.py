@@ -1,0 +1,165 @@
+"""Whole-log feeding (numpy odometry blocks), the builder's estimate cache and batch LM started
+from a fixed-lag causal smoother: each must give what the per-event path gives."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from _core_synth import make_run
+from _mrclam_synth import write_run
+from swarm_fg.cli.main import main
+from swarm_fg.events import Odometry
+from swarm_fg.graph.estimates import EstimateCache
+from swarm_fg.graph.odometry import OdometryTrack
+from swarm_fg.io.log import RunLog, read_log
+from swarm_fg.io.run import read_run
+from swarm_fg.metrics import evaluate
+from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live
+from swarm_fg.solvers.live import IncrementalSmoother
+from swarm_fg.solvers.odomcal import smoother_inputs
+
+
+def test_add_many_integrates_like_add() -> None:
+    rng = np.random.default_rng(4)
+    t = np.cumsum(rng.uniform(0.005, 0.05, 3000))
+    t[1200:] += 0.9  # one piece longer than a covariance sub-step
+    v, w = rng.uniform(-0.2, 0.4, 3000), rng.uniform(-1.0, 1.0, 3000)
+    w[100:300] = 0.0  # straight pieces
+    one, many = OdometryTrack(1), OdometryTrack(1)
+    for ti, vi, wi in zip(t, v, w):
+        one.add(float(ti), float(vi), float(wi))
+    many.add_many(t[:1], v[:1], w[:1])
+    many.add_many(t[1:2000], v[1:2000], w[1:2000])
+    many.add_many(t[2000:], v[2000:], w[2000:])
+    assert len(one) == len(many)
+    np.testing.assert_allclose(np.array(many._c), np.array(one._c), atol=1e-11)
+    np.testing.assert_allclose(np.array(many._s), np.array(one._s), rtol=1e-10, atol=1e-15)
+    for t0, t1 in ((0.5, 30.0), (t[1199] - 0.01, t[1200] + 0.3), (3.0, 3.01), (10.0, float(t[-1]))):
+        a, b = one.delta_with_cov(t0, t1), many.delta_with_cov(t0, t1)
+        np.testing.assert_allclose(b[0], a[0], atol=1e-10)
+        np.testing.assert_allclose(b[1], a[1], rtol=1e-9, atol=1e-15)
+        assert b[2] == pytest.approx(a[2]) and b[3] == pytest.approx(a[3])
+
+
+def test_add_many_keeps_the_replacement_rule() -> None:
+    a, b = OdometryTrack(1), OdometryTrack(1)
+    for ti, vi in ((0.0, 0.1), (1.0, 0.2), (1.0, 0.3), (2.0, 0.1)):
+        a.add(ti, vi, 0.0)
+    b.add_many(np.array([0.0, 1.0, 1.0, 2.0]), np.array([0.1, 0.2, 0.3, 0.1]), np.zeros(4))
+    assert a.twist_at(1.5) == b.twist_at(1.5) == (0.3, 0.0)
+    with pytest.raises(ValueError, match="older"):
+        b.add_many(np.array([1.5]), np.array([0.0]), np.array([0.0]))
+
+
+def test_estimate_cache_fetches_once_per_update() -> None:
+    solver = {7: np.array([1.0, 2.0, 0.0])}
+    calls = []
+
+    def fetch(key):
+        calls.append(key)
+        return solver.get(key)
+
+    c = EstimateCache(fetch)
+    c[7] = np.zeros(3)  # the builder's guess: used until the solver's next update
+    c[8] = np.ones(3)
+    np.testing.assert_array_equal(c[7], np.zeros(3))
+    assert calls == []
+    c.invalidate()
+    np.testing.assert_array_equal(c[7], solver[7])
+    np.testing.assert_array_equal(c[7], solver[7])
+    np.testing.assert_array_equal(c[8], np.ones(3))  # not in the solver (marginalised): the last value
+    assert calls == [7, 8]
+    assert c.get(9) is None and 9 not in c and len(c) == 2
+    c.pop(7)
+    assert 7 not in c
+
+
+def _with_gap(run: RunLog, robot: int, t0: float, t1: float) -> RunLog:
+    """The run with ``robot``'s odometry silent in (t0, t1): it leaves the graph and comes back."""
+    odo = [e for e in run.odometry if not (e.robot == robot and t0 < e.t < t1)]
+    return replace(run, odometry=odo)
+
+
+@pytest.mark.parametrize("lag", [None, 4.0])
+def test_feed_log_gives_the_updates_of_feed_all(lag) -> None:
+    run, _ = make_run(n_robots=4, duration_s=40.0, seed=3, sigma_range_m=0.05, sigma_bearing_rad=0.03)
+    run = _with_gap(run, 3, 18.0, 22.0)
+    s = EstimatorSettings(live_covariance=False, use_landmarks=False, odometry_scale_online=True,
+                          odometry_scale_online_window_s=20.0, fixed_lag_s=lag)
+    a, b = IncrementalSmoother(run.config, s), IncrementalSmoother(run.config, s)
+    a.feed_all(run.sensor_events())
+    a.finish()
+    seen = []
+    b.feed_log(run.odometry_by_robot(), run.scans, seen.append)
+    b.finish()
+    assert sum(seen) == len(run.odometry) + len(run.scans)
+    assert [r.t for r in a.results] == [r.t for r in b.results] and len(a.results) > 30
+    assert a.builder.counts == b.builder.counts and a.builder.counts["odometry_gaps"] >= 0
+    assert a.factors_added == b.factors_added
+    worst = max(float(np.max(np.abs(ra.poses[k] - rb.poses[k]))) for ra, rb in zip(a.results, b.results) for k in ra.poses)
+    assert worst < 1e-6
+    assert a.odometry_scale.history
+    sa, sb = a.odometry_scale.summary(), b.odometry_scale.summary()
+    assert sa.keys() == sb.keys()
+    for rid in sa:
+        assert sb[rid] == pytest.approx(sa[rid], abs=1e-9)
+
+
+def test_fixed_lag_scale_loop_sees_keyframes_that_left_the_window() -> None:
+    run, _ = make_run(n_robots=3, duration_s=40.0, seed=1, sigma_range_m=0.05, sigma_bearing_rad=0.03)
+    s = EstimatorSettings(live_covariance=False, use_landmarks=False, fixed_lag_s=4.0, odometry_scale_online=True,
+                          odometry_scale_online_window_s=20.0)
+    sm = IncrementalSmoother(run.config, s)
+    sm.feed_all(run.sensor_events())
+    inputs = smoother_inputs(sm)
+    isam = sm._smoother.getISAM2()
+    from swarm_fg.graph.factors import pose_key
+
+    for rid, (kf_t, pose, _) in inputs.items():
+        old = [k for k, tk in enumerate(kf_t) if sm.builder.t_last_tick - 20.0 < tk < sm.builder.t_last_tick - 8.0]
+        assert old and all(not isam.valueExists(pose_key(rid, k)) for k in old)  # marginalised ...
+        assert all(pose(k) is not None for k in old)  # ... but the loop still has their estimates
+
+
+def test_batch_from_a_fixed_lag_start_with_anchors_seen_again() -> None:
+    lms = ((101, 3.0, 0.0), (102, -3.0, 1.0))
+    run, truth = make_run(n_robots=3, duration_s=40.0, seed=2, sigma_range_m=0.05, sigma_bearing_rad=0.03,
+                          landmarks=lms)
+    base = EstimatorSettings(use_landmarks=True, batch_init="live", batch_covariance=False, live_covariance=False)
+    full = estimate_batch(run, base)
+    lagged = estimate_batch(run, replace(base, batch_init_lag_s=4.0))  # anchors leave the 4 s window and return
+    # the same detections (none arrived later than the lag), each anchor once with one prior ...
+    assert lagged.info["counts"] == full.info["counts"] and lagged.info["counts"]["dropped_outside_lag"] == 0
+    # ... optimised from another start: the same optimum
+    err_full = evaluate(full, run.ground_truth, absolute=True).mean_absolute_position_error_m
+    err_lag = evaluate(lagged, run.ground_truth, absolute=True).mean_absolute_position_error_m
+    assert err_lag == pytest.approx(err_full, abs=1e-3)
+    for rid, tr in full.trajectories.items():
+        np.testing.assert_allclose(lagged.trajectories[rid].poses[:, :2], tr.poses[:, :2], atol=2e-3)
+
+
+def test_estimate_live_without_sinks_feeds_the_whole_log() -> None:
+    run, _ = make_run(n_robots=3, duration_s=20.0, seed=5, sigma_range_m=0.05, sigma_bearing_rad=0.03)
+    s = EstimatorSettings(live_covariance=False, use_landmarks=False)
+    est = estimate_live(run, s)
+    sm = IncrementalSmoother(run.config, s)
+    sm.feed_all(run.sensor_events())
+    sm.finish()
+    ref = sm.causal_estimate()
+    for rid, tr in ref.trajectories.items():
+        np.testing.assert_allclose(est.trajectories[rid].poses, tr.poses, atol=1e-6)
+
+
+def test_batch_reads_an_mrclam_folder_directly(tmp_path, capsys) -> None:
+    folder = write_run(tmp_path / "run", duration_s=20.0, meas_noise=(0.02, 0.01, 0.0), seed=1)
+    run = read_run(folder)
+    assert run.config.landmarks and run.odometry and run.scans and run.ground_truth
+    assert isinstance(run.odometry[0], Odometry)
+    out = tmp_path / "est.mcap"
+    assert main(["batch", str(folder), "--out", str(out), "--no-progress"]) == 0
+    assert capsys.readouterr().out.startswith("batch: 4 robots")  # robot 2 of the synthetic run is never placed
+    assert read_log(out).estimates["batch"]
+    assert main(["batch", str(tmp_path / "missing"), "--out", str(out), "--no-progress"]) != 0
