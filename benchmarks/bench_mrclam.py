@@ -11,7 +11,9 @@ with CPU time beside wall time (on a shared machine wall time can be several tim
 * ``live`` / ``batch`` (unless ``--no-estimators``): :func:`estimate_live` /
   :func:`estimate_batch` with the run's MRCLAM estimator defaults, landmark mode, on the
   block log; ``import+track`` = import + write_blocks + read_blocks + live, likewise
-  ``import+batch``.
+  ``import+batch``; ``... (folder in memory)`` = ``read_folder`` (:func:`swarm_fg.io.run.read_run`
+  of the folder) + live or batch, what ``swarm-fg batch FOLDER`` does; ``cli: swarm-fg batch
+  FOLDER`` times that command in a fresh interpreter (start-up, imports and output included).
 
 Writes ``benchmarks/results/mrclam.json`` and ``mrclam.md``.
 
@@ -44,6 +46,21 @@ from swarm_fg.io.mrclam import import_mrclam
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = ROOT.parent / "shared" / "data" / "mrclam" / "MRCLAM_Dataset6"
+
+
+def _timed_cli(argv: list[str]) -> tuple[None, float, float]:
+    """Run ``swarm-fg ARGV`` in a fresh interpreter; wall and CPU time (s) of that process,
+    start-up and imports included (what a user waits for)."""
+    import resource
+    import subprocess
+    import sys
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    w0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "swarm_fg.cli.main", *argv], check=True, stdout=subprocess.DEVNULL)
+    wall = time.perf_counter() - w0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return None, wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def _timed(fn):
@@ -81,6 +98,7 @@ def main() -> None:
             extra.update(events=len(events), file_bytes_events=p_ev.stat().st_size, file_bytes_blocks=p_bl.stat().st_size,
                          duration_s=config.duration_s)
             if not args.no_estimators:
+                from swarm_fg.io.run import read_run
                 from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live
 
                 s = EstimatorSettings().with_overrides(**config.params["estimator_defaults"], use_landmarks=True)
@@ -88,6 +106,11 @@ def main() -> None:
                 rows.setdefault("live", []).append((w, c))
                 _, w, c = _timed(lambda: estimate_batch(run, s))
                 rows.setdefault("batch", []).append((w, c))
+                _, w, c = _timed(lambda: read_run(args.data))
+                rows.setdefault("read_folder", []).append((w, c))
+                if args.duration is None:
+                    _, w, c = _timed_cli(["batch", str(args.data), "--out", str(Path(tmp) / "est.mcap"), "--no-progress"])
+                    rows.setdefault("cli: swarm-fg batch FOLDER", []).append((w, c))
             if args.accuracy:
                 extra["accuracy"] = _accuracy(run)
     med = {k: (float(np.median([a for a, _ in v])), float(np.median([b for _, b in v]))) for k, v in rows.items()}
@@ -96,6 +119,8 @@ def main() -> None:
         if est in med:
             name = "import+track" if est == "live" else "import+batch"
             med[name] = tuple(sum(med[k][i] for k in pipeline + [est]) for i in (0, 1))  # type: ignore[assignment]
+            # the same without the .mcap round trip: the folder read in memory (swarm-fg batch FOLDER)
+            med[name + " (folder in memory)"] = tuple(med["read_folder"][i] + med[est][i] for i in (0, 1))  # type: ignore[assignment]
     result = {
         "data": args.data,
         "rounds": args.rounds,

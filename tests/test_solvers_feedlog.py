@@ -163,3 +163,23 @@ def test_batch_reads_an_mrclam_folder_directly(tmp_path, capsys) -> None:
     assert capsys.readouterr().out.startswith("batch: 4 robots")  # robot 2 of the synthetic run is never placed
     assert read_log(out).estimates["batch"]
     assert main(["batch", str(tmp_path / "missing"), "--out", str(out), "--no-progress"]) != 0
+
+
+def test_mrclam_run_import_equals_the_event_import(tmp_path) -> None:
+    from swarm_fg.events import GroundTruth, Scan
+    from swarm_fg.io.mrclam import import_mrclam, import_mrclam_run
+
+    folder = write_run(tmp_path / "run", duration_s=15.0, meas_noise=(0.02, 0.01, 0.0), seed=2)
+    for start, duration in ((None, None), (2.5, 6.0)):
+        config, events, _ = import_mrclam(folder, start, duration)
+        run, _ = import_mrclam_run(folder, start, duration)
+        assert run.config == config
+        assert run.odometry == [e for e in events if isinstance(e, Odometry)]
+        assert run.scans == [e for e in events if isinstance(e, Scan)]
+        assert run.ground_truth == [e for e in events if isinstance(e, GroundTruth)]
+        given = run.odometry_by_robot()
+        fresh = replace(run).odometry_by_robot()  # a copy recomputes the columns from the events
+        assert given.keys() == fresh.keys()
+        for rid in given:
+            for a, b in zip(given[rid], fresh[rid]):
+                np.testing.assert_array_equal(a, b)

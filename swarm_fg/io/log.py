@@ -388,13 +388,23 @@ class RunLog:
     estimates: dict[str, list[PoseEstimate]] = field(default_factory=dict)
     recovery: Recovery | None = None
     skipped_channels: dict[str, int] = field(default_factory=dict)  #: topic -> messages skipped
+    # odometry_by_robot() of a reader that had the columns anyway (not an init field: a copy made
+    # with dataclasses.replace, whose odometry may differ, recomputes them)
+    _odometry_columns: dict | None = field(default=None, init=False, repr=False, compare=False)
 
     def sensor_events(self) -> Iterator[Event]:
         """Odometry and scans merged in time order: what an estimator consumes."""
         return merge_events(self.odometry, self.scans)
 
+    def set_odometry_columns(self, columns: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]) -> None:
+        """Give :meth:`odometry_by_robot`'s result ready-made (a reader that has it); the columns
+        must hold exactly :attr:`odometry`."""
+        self._odometry_columns = columns
+
     def odometry_by_robot(self) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Each robot's odometry as columns (t s, v m/s, omega rad/s; each (N,), time order)."""
+        if self._odometry_columns is not None:
+            return self._odometry_columns
         rows: dict[int, list[tuple[float, float, float]]] = {}
         for e in self.odometry:
             rows.setdefault(e.robot, []).append((e.t, e.v_mps, e.omega_radps))

@@ -59,6 +59,7 @@ from ..events import Detection, Event, GroundTruth, Landmark, Odometry, RobotInf
 
 __all__ = [
     "import_mrclam",
+    "import_mrclam_run",
     "ImportStats",
     "SensorFit",
     "fit_sensor_model",
@@ -297,6 +298,32 @@ def import_mrclam(folder: str | os.PathLike[str], start_s: float | None = None, 
     time; on equal times odometry before scans before ground truth. Raises InputError for a
     missing folder or file, a folder that is not an MRCLAM run, or an empty window.
     """
+    config, (odo, scans, truth, _), stats = _import_streams(folder, start_s, duration_s, progress)
+    all_events: list[Event] = [*odo, *scans, *truth]
+    t_all = np.array([e.t for e in all_events], dtype=float)
+    kind = np.concatenate([np.zeros(len(odo)), np.ones(len(scans)), np.full(len(truth), 2)])
+    order = np.lexsort((kind, t_all))
+    return config, [all_events[i] for i in order.tolist()], stats
+
+
+def import_mrclam_run(folder: str | os.PathLike[str], start_s: float | None = None, duration_s: float | None = None,
+                      progress: Callable[[str], None] | None = None) -> tuple["RunLog", ImportStats]:
+    """The same import as :func:`import_mrclam` as a :class:`swarm_fg.io.log.RunLog` (streams
+    kept apart, each time-ordered; the odometry's per-robot columns kept for
+    :meth:`RunLog.odometry_by_robot`): what the estimators read, without merging and splitting
+    ~600k events."""
+    from .log import RunLog
+
+    config, (odo, scans, truth, columns), stats = _import_streams(folder, start_s, duration_s, progress)
+    run = RunLog(config=config, odometry=odo, scans=scans, ground_truth=truth)
+    run.set_odometry_columns(columns)
+    return run, stats
+
+
+def _import_streams(folder: str | os.PathLike[str], start_s: float | None, duration_s: float | None,
+                    progress: Callable[[str], None] | None):
+    """:func:`import_mrclam`'s work: config, (odometry, scans, ground truth: each time-ordered;
+    odometry columns per robot), stats."""
     root = Path(folder)
     _check_folder(root)
     start = float(start_s or 0.0)
@@ -444,23 +471,23 @@ def import_mrclam(folder: str | os.PathLike[str], start_s: float | None = None, 
             stats.truth_gaps_s[k] = [(float(t[i]), float(t[i + 1])) for i in gap]
         truth_cols.append((t, np.full(len(t), k), a[:, 1], a[:, 2], _wrap(a[:, 3])))
 
-    # ---- events, time-ordered (odometry < scans < truth on ties)
-    odo_events: list[Event] = []
-    for t, r, v, om in odo_cols:
-        odo_events.extend(map(Odometry, t.tolist(), r.tolist(), v.tolist(), om.tolist()))
-    truth_events: list[Event] = []
-    for t, r, x, y, th in truth_cols:
-        truth_events.extend(map(GroundTruth, t.tolist(), r.tolist(), x.tolist(), y.tolist(), th.tolist()))
-    all_events: list[Event] = odo_events + scans + truth_events
-    t_all = np.array([e.t for e in all_events], dtype=float)
-    kind = np.concatenate([np.zeros(len(odo_events)), np.ones(len(scans)), np.full(len(truth_events), 2)])
-    order = np.lexsort((kind, t_all))
-    events = [all_events[i] for i in order.tolist()]
-    if not events:
+    # ---- streams, each time-ordered (robots interleaved; a stable sort keeps a robot's order)
+    def by_time(cols: list[tuple[np.ndarray, ...]], make) -> list[Event]:
+        if not cols:
+            return []
+        merged = [np.concatenate(c) for c in zip(*cols)]
+        order = np.argsort(merged[0], kind="stable")
+        return list(map(make, *(c[order].tolist() for c in merged)))
+
+    odo_events = by_time(odo_cols, Odometry)
+    truth_events = by_time(truth_cols, GroundTruth)
+    scans.sort(key=lambda e: e.t)
+    if not (odo_events or scans or truth_events):
         raise InputError(f"MRCLAM run {root}: the window [{start}, {end}) s holds no data")
     stats.odometry, stats.scans, stats.ground_truth = len(odo_events), len(scans), len(truth_events)
 
-    window_end = float(t_all.max()) if math.isinf(end) else end - start
+    t_max = max(s_[-1].t for s_ in (odo_events, scans, truth_events) if s_)
+    window_end = float(t_max) if math.isinf(end) else end - start
     config = RunConfig(
         robots=tuple(RobotInfo(k, None, None, 0.0, -2.0, MRCLAM_WHEEL_BASE_M) for k in MRCLAM_ROBOT_SUBJECTS),
         landmarks=landmarks,
@@ -484,7 +511,8 @@ def import_mrclam(folder: str | os.PathLike[str], start_s: float | None = None, 
         },
     )
     log.info("%s", stats.describe())
-    return config, events, stats
+    odo_by_robot = {int(r[0]): (t, v, om) for t, r, v, om in odo_cols if len(t)}
+    return config, (odo_events, scans, truth_events, odo_by_robot), stats
 
 
 # --------------------------------------------------------------------------- sensor model

@@ -9,7 +9,6 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from ..events import GroundTruth, Odometry, Scan
 from .log import RunLog, read_log
 
 __all__ = ["read_run"]
@@ -23,14 +22,11 @@ def read_run(path: str | os.PathLike[str], show_progress: bool = False) -> RunLo
     if not p.is_dir():
         return read_log(p)
     from ..progress import progress
-    from .mrclam import import_mrclam, required_files
+    from .mrclam import import_mrclam_run, required_files
 
     n_files = len(required_files())
     steps = iter(progress(range(n_files), total=n_files, desc="reading MRCLAM", enabled=show_progress, unit="file"))
-    config, events, _ = import_mrclam(p, progress=lambda _s: next(steps, None))
+    run, _ = import_mrclam_run(p, progress=lambda _s: next(steps, None))
     for _ in steps:  # close the bar
         pass
-    return RunLog(config=config,
-                  odometry=[e for e in events if isinstance(e, Odometry)],
-                  scans=[e for e in events if isinstance(e, Scan)],
-                  ground_truth=[e for e in events if isinstance(e, GroundTruth)])
+    return run
