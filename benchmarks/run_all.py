@@ -81,7 +81,7 @@ def _live_rows(d: dict[str, Any]) -> list[Row]:
             if c["robots"] == n and (c["mode"] != "full" or n == 200) and c.get("cpu_s"):
                 rtf_cpu, rtf_wall = c["duration_s"] / c["cpu_s"], c["duration_s"] / c["wall_s"]
                 rows.append({"target": f"{label} ({c['mode']}, {c.get('detection_factor', 'auxiliary')} detections)",
-                             "measured": f"{rtf_cpu:.1f}x on CPU time, {rtf_wall:.1f}x on wall time ({c['duration_s']:g} s simulated)",
+                             "measured": f"{rtf_cpu:.2f}x on CPU time, {rtf_wall:.2f}x on wall time ({c['duration_s']:g} s simulated)",
                              "met": rtf_cpu >= need, "source": "live"})
     long = [c for c in cases if c["mode"] != "full" and c["duration_s"] >= 600]
     hour20 = [c for c in long if c["robots"] >= 20 and c["duration_s"] >= 3600]
@@ -229,6 +229,11 @@ def write_results_md(scripts: list[Path], runs: dict[str, dict[str, Any]]) -> Pa
             rows.extend(EXTRACTORS[name](d))
         except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
             problems.append(f"results/{name}.json could not be read for the table ({type(exc).__name__}: {exc})")
+    rerun = _load("live_rerun")  # bench_live.py --out ... on a subset of cases, after changes to the tracker
+    if rerun is not None:
+        when = dt.datetime.fromtimestamp((RESULTS / "live_rerun.json").stat().st_mtime, dt.UTC).isoformat(timespec="minutes")
+        for r in _live_rows(rerun):
+            rows.append({**r, "target": r["target"] + f" — re-run {when}", "source": "live (live_rerun.md)"})
     for prefix, source in REQUIRED:
         if not any(r["target"].startswith(prefix) for r in rows):
             rows.append({"target": prefix + " ...", "measured": f"not measured (no result in results/{source}.json)",

@@ -3,6 +3,7 @@ from a fixed-lag causal smoother: each must give what the per-event path gives."
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -183,3 +184,45 @@ def test_mrclam_run_import_equals_the_event_import(tmp_path) -> None:
         for rid in given:
             for a, b in zip(given[rid], fresh[rid]):
                 np.testing.assert_array_equal(a, b)
+
+
+def test_vectorised_offsets_and_polar_forms_equal_the_scalar_ones() -> None:
+    from swarm_fg.graph.factors import keyframe_range_bearing, keyframe_range_bearings
+    from swarm_fg.graph.odometry import OdometryNoiseParams, deltas_with_cov
+
+    rng = np.random.default_rng(1)
+    tracks = []
+    for rid, noise in ((1, None), (2, OdometryNoiseParams(0.01, 0.02, 0.03, 0.001, 1e-3, 1e-3))):
+        tr = OdometryTrack(rid, noise)
+        t = np.cumsum(rng.uniform(0.01, 0.1, 400))
+        t[250:] += 0.8  # a piece longer than a sub-step: the scalar path
+        tr.add_many(t, rng.uniform(-0.2, 0.4, 400), rng.uniform(-1.0, 1.0, 400))
+        tracks.append((tr, t))
+    queries = []
+    for _ in range(150):
+        tr, t = tracks[int(rng.integers(2))]
+        t0 = float(rng.uniform(t[0], t[-1] - 1.0))
+        queries.append((tr, t0, t0 + float(rng.choice([0.0, rng.uniform(0.0, 1.2)]))))
+    d, c = deltas_with_cov(queries)
+    for k, (tr, t0, t1) in enumerate(queries):
+        dd, cc, _, _ = tr.delta_with_cov(t0, t1)
+        np.testing.assert_allclose(d[k], dd, atol=1e-12)
+        np.testing.assert_allclose(c[k], cc, atol=1e-14 * np.max(np.abs(cc)))
+    n = 60
+    d_a = rng.normal(0.0, 0.3, (n, 3))
+    cov_a = np.array([np.diag(rng.uniform(1e-5, 1e-3, 3)) for _ in range(n)])
+    cov_a[0] = 0.0
+    r, b = rng.uniform(0.5, 3.0, n), rng.uniform(-3.0, 3.0, n)
+    sr, sb = rng.uniform(0.05, 0.2, n), rng.uniform(0.01, 0.1, n)
+    sh = rng.normal(0.0, 0.1, (n, 2))
+    sh_cov = np.array([np.diag(rng.uniform(1e-5, 1e-3, 2)) for _ in range(n)])
+    rr, bb, cc, zero = keyframe_range_bearings(d_a, cov_a, r, b, sr, sb, sh, sh_cov)
+    assert not zero.any()
+    for k in range(n):
+        r1, b1, c1 = keyframe_range_bearing(d_a[k], cov_a[k] if k else None, r[k], b[k], sr[k], sb[k], tuple(sh[k]), sh_cov[k])
+        assert rr[k] == pytest.approx(r1, abs=1e-12) and bb[k] == pytest.approx(b1, abs=1e-12)
+        np.testing.assert_allclose(cc[k], c1, atol=1e-15)
+    # a target at the keyframe's own position is flagged (the scalar form raises)
+    _, _, _, z = keyframe_range_bearings(np.array([[1.0, 0.0, 0.0]]), np.zeros((1, 3, 3)), np.array([1.0]),
+                                         np.array([math.pi]), np.ones(1), np.ones(1), np.zeros((1, 2)), np.zeros((1, 2, 2)))
+    assert z[0]

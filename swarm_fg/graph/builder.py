@@ -43,9 +43,11 @@ from ..events import Detection, Event, Odometry, RunConfig, Scan
 from ..solvers.settings import EstimatorSettings
 from .factors import (
     MAX_KEYFRAMES_PER_ROBOT,
+    bearing_range_factor,
     between_factor,
     detection_pose_key,
     keyframe_range_bearing_factor,
+    keyframe_range_bearings,
     known_point_range_bearing_factor,
     landmark_key,
     landmark_prior,
@@ -54,7 +56,7 @@ from .factors import (
     range_bearing_factor,
 )
 from .estimates import EstimateCache
-from .odometry import OdometryNoiseParams, OdometryTrack, compose_delta, invert_delta
+from .odometry import OdometryNoiseParams, OdometryTrack, compose_delta, deltas_with_cov, invert_delta
 from .placement import PlacementObservation, place_robot
 from . import selfcal as _selfcal
 
@@ -127,6 +129,36 @@ class _Robot:
     active: bool = False
     estimates_from: int = 0  # fixed lag: estimates of keyframes before this index are forgotten
     joined_at: float = math.inf  # tick time (s) at which the robot (last) entered the graph
+
+
+@dataclass
+class _Ready:
+    """A detection ready for the graph this tick: observer (robot, keyframe index), target robot
+    and keyframe index (None for a landmark), range/bearing sigmas, the landmark's key."""
+
+    p: _Det
+    ro: _Robot
+    ja: int
+    rt: _Robot | None
+    jb: int | None
+    sr: float
+    sb: float
+    tkey: int | None
+
+
+def _fill_offsets(queries, d_out: np.ndarray, cov_out: np.ndarray) -> None:
+    """Rows of ``d_out`` (N, 3) and ``cov_out`` (N, 3, 3): each query (row, robot, t0, t1) gets
+    the robot's odometry offset from t0 to t1 (s) and its covariance, all in one numpy pass;
+    rows with t1 at t0 are left as they are (zero)."""
+    rows, asks = [], []
+    for row, r, t0, t1 in queries:
+        if abs(t1 - t0) > _EPS_T:
+            rows.append(row)
+            asks.append((r.track, t0, t1))
+    if rows:
+        d, c = deltas_with_cov(asks)
+        d_out[rows] = d
+        cov_out[rows] = c
 
 
 class GraphBuilder:
@@ -598,6 +630,8 @@ class GraphBuilder:
         s = self.settings
         floor = self._lag_floor(t)
         keep: list[_Det] = []
+        batched = s.detection_factor in ("keyframe", "compact") and not s.self_calibrate_range
+        ready: list[_Ready] = []
         for p in self._pending:
             ro = self.robots[p.observer]
             if not ro.connected or (not p.is_landmark and not self.robots[p.target].connected):
@@ -628,20 +662,15 @@ class GraphBuilder:
                 inc.detections.append((p.observer, p.det))
                 continue
             tkey = self._ensure_landmark(p.target, t, inc) if p.is_landmark else None
+            if batched:
+                ready.append(_Ready(p, ro, ja, rt, jb, sr, sb, tkey))
+                continue
             if s.detection_factor == "custom":
                 d_a = np.array(ro.track.delta(ro.kf_t[ja], p.t))
                 d_b = None if rt is None else np.array(rt.track.delta(rt.kf_t[jb], p.t))
                 f = range_bearing_factor(pose_key(ro.rid, ja), tkey if rt is None else pose_key(rt.rid, jb), d_a, d_b,
                                          p.det.range_m, p.det.bearing_rad, sr, sb, s.robust, s.huber_k,
                                          is_landmark=rt is None)
-            elif s.detection_factor in ("keyframe", "compact") and not s.self_calibrate_range:
-                shift = None
-                if rt is not None:
-                    if s.detection_factor == "compact" and self._settled(ro, rt, p.t):
-                        tkey, shift = pose_key(rt.rid, jb), self._target_shift(ro, ja, rt, jb, p.t)
-                    else:
-                        tkey = self._pose_var_at(rt, jb, p.t, inc)
-                f = self._keyframe_detection_factor(ro, ja, p, tkey, sr, sb, inc, shift)
             else:
                 okey = self._pose_var_at(ro, ja, p.t, inc)
                 if rt is not None:
@@ -652,11 +681,85 @@ class GraphBuilder:
                 else:
                     f = range_bearing_factor(okey, tkey, np.zeros(3), np.zeros(3), p.det.range_m, p.det.bearing_rad,
                                              sr, sb, s.robust, s.huber_k, is_landmark=rt is None)
-            self.counts["used_landmark" if rt is None else "used_robot"] += 1
-            inc.detection_factor_index.append(inc.factors.size())
-            inc.factors.push_back(f)
-            inc.detections.append((p.observer, p.det))
+            self._push_detection(p, rt is None, f, inc)
         self._pending = keep
+        if ready:
+            self._add_keyframe_detections(ready, inc)
+
+    def _push_detection(self, p: _Det, to_landmark: bool, f: gtsam.NonlinearFactor, inc: GraphIncrement) -> None:
+        self.counts["used_landmark" if to_landmark else "used_robot"] += 1
+        inc.detection_factor_index.append(inc.factors.size())
+        inc.factors.push_back(f)
+        inc.detections.append((p.observer, p.det))
+
+    def _add_keyframe_detections(self, ready: list[_Ready], inc: GraphIncrement) -> None:
+        """The tick's detections in the keyframe (or compact) form, their odometry offsets and
+        polar re-expressions computed for all at once in numpy (per detection, only the gtsam
+        objects are built in Python): the same factors as :meth:`_keyframe_detection_factor`."""
+        s = self.settings
+        n = len(ready)
+        compact = s.detection_factor == "compact"
+        # the observer's offset from its keyframe to each detection time (zero at the keyframe)
+        d_a, cov_a = np.zeros((n, 3)), np.zeros((n, 3, 3))
+        _fill_offsets(((i, d.ro, d.ro.kf_t[d.ja], d.p.t) for i, d in enumerate(ready)), d_a, cov_a)
+        # the target's side: its pose at the detection time (an auxiliary pose tied to its
+        # keyframe by the odometry offset), or with compact detections its keyframe and the shift
+        tkeys = [d.tkey for d in ready]
+        shift_xy, shift_cov = np.zeros((n, 2)), np.zeros((n, 2, 2))
+        need: list[tuple[int, _Robot, float, float]] = []
+        settled = [False] * n
+        for i, d in enumerate(ready):
+            if d.rt is None:
+                continue
+            t_kf = d.rt.kf_t[d.jb]
+            if abs(d.p.t - t_kf) <= _EPS_T:
+                tkeys[i] = pose_key(d.rt.rid, d.jb)
+                continue
+            if compact and self._settled(d.ro, d.rt, d.p.t):
+                settled[i] = True
+                tkeys[i] = pose_key(d.rt.rid, d.jb)
+            else:
+                cached = self._aux_cache.get((d.rt.rid, d.jb, round(float(d.p.t), 9)))
+                if cached is not None:
+                    tkeys[i] = cached
+                    continue
+            need.append((i, d.rt, t_kf, d.p.t))
+        d_b, cov_b = np.zeros((n, 3)), np.zeros((n, 3, 3))
+        _fill_offsets(iter(need), d_b, cov_b)
+        for i, rt, _, t_det in need:
+            d = ready[i]
+            if settled[i]:
+                self._shift_from(d.ro, d.ja, rt, d.jb, d_b[i], cov_b[i], shift_xy, shift_cov, i)
+            else:
+                tkeys[i] = self._pose_var_at(rt, d.jb, t_det, inc, (d_b[i], cov_b[i]))
+        r, b, cov, zero = keyframe_range_bearings(
+            d_a, cov_a, np.array([d.p.det.range_m for d in ready]), np.array([d.p.det.bearing_rad for d in ready]),
+            np.array([d.sr for d in ready]), np.array([d.sb for d in ready]), shift_xy, shift_cov)
+        r_l, b_l = r.tolist(), b.tolist()
+        for i, d in enumerate(ready):
+            if zero[i]:  # the target at the keyframe's own position: the exact form's fallback
+                shift = (tuple(shift_xy[i]), shift_cov[i]) if settled[i] else None
+                f = self._keyframe_detection_factor(d.ro, d.ja, d.p, tkeys[i], d.sr, d.sb, inc, shift)
+            else:
+                f = bearing_range_factor(pose_key(d.ro.rid, d.ja), tkeys[i], b_l[i], r_l[i], cov[i], s.robust, s.huber_k,
+                                         is_landmark=d.p.is_landmark)
+            self._push_detection(d.p, d.rt is None, f, inc)
+
+    def _shift_from(self, ro: _Robot, ja: int, rt: _Robot, jb: int, d: np.ndarray, cov: np.ndarray,
+                    shift_xy: np.ndarray, shift_cov: np.ndarray, i: int) -> None:
+        """Row ``i`` of the compact form's target shift (see :meth:`_target_shift`) from the
+        target's odometry offset ``d`` (3,) with covariance ``cov`` (3, 3); stays zero when the
+        target did not move."""
+        if abs(d[0]) + abs(d[1]) < 1e-12:
+            return
+        phi = self.estimates[pose_key(rt.rid, jb)][2] - self.estimates[pose_key(ro.rid, ja)][2]
+        c, sn = math.cos(phi), math.sin(phi)
+        sx, sy = c * d[0] - sn * d[1], sn * d[0] + c * d[1]
+        rot = np.array([[c, -sn], [sn, c]])
+        sh = self.settings.compact_heading_sigma_rad
+        perp = np.array([-sy, sx])
+        shift_xy[i] = (sx, sy)
+        shift_cov[i] = rot @ cov[:2, :2] @ rot.T + (sh * sh) * np.outer(perp, perp)
 
     def _settled(self, ro: _Robot, rt: _Robot, t: float) -> bool:
         """Compact detections only between robots in the graph for ``compact_settle_s`` before
@@ -709,9 +812,11 @@ class GraphBuilder:
             return range_bearing_factor(okey, tkey, np.zeros(3), np.zeros(3), p.det.range_m, p.det.bearing_rad,
                                         sr, sb, s.robust, s.huber_k, is_landmark=p.is_landmark)
 
-    def _pose_var_at(self, r: _Robot, j: int, t: float, inc: GraphIncrement) -> int:
+    def _pose_var_at(self, r: _Robot, j: int, t: float, inc: GraphIncrement,
+                     offset: tuple[np.ndarray, np.ndarray] | None = None) -> int:
         """Key of a pose variable of robot r at time t: its keyframe j when t is the keyframe time,
-        else an auxiliary pose tied to keyframe j by the odometry offset (shared per robot and time)."""
+        else an auxiliary pose tied to keyframe j by the odometry offset (shared per robot and time).
+        ``offset``: that offset (3,) and its covariance (3, 3) when already computed."""
         t_kf = r.kf_t[j]
         if abs(t - t_kf) <= _EPS_T:
             return pose_key(r.rid, j)
@@ -721,7 +826,7 @@ class GraphBuilder:
             return key
         key = detection_pose_key(self._aux_count)
         self._aux_count += 1
-        delta, cov, _, _ = r.track.delta_with_cov(t_kf, t)
+        delta, cov = offset if offset is not None else r.track.delta_with_cov(t_kf, t)[:2]
         kf_key = pose_key(r.rid, j)
         inc.factors.push_back(between_factor(kf_key, key, delta, cov))
         p = compose_delta(self.estimates[kf_key], delta)

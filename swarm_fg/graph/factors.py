@@ -31,6 +31,8 @@ __all__ = [
     "pose_key",
     "observer_and_target",
     "landmark_key",
+    "bearing_range_factor",
+    "keyframe_range_bearings",
     "detection_pose_key",
     "robust_model",
     "between_factor",
@@ -283,6 +285,53 @@ def keyframe_range_bearing(
     return r, math.atan2(qy, qx), np.array([[c00, c01], [c01, c11]])
 
 
+def keyframe_range_bearings(
+    d_a: np.ndarray,
+    d_a_cov: np.ndarray,
+    range_m: np.ndarray,
+    bearing_rad: np.ndarray,
+    sigma_range_m: np.ndarray,
+    sigma_bearing_rad: np.ndarray,
+    target_shift_xy: np.ndarray,
+    target_shift_cov: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`keyframe_range_bearing` for N detections at once (numpy; the same arithmetic).
+
+    ``d_a`` (N, 3), ``d_a_cov`` (N, 3, 3) (zeros for an exact offset), ``range_m``,
+    ``bearing_rad``, ``sigma_range_m``, ``sigma_bearing_rad`` (N,), ``target_shift_xy`` (N, 2)
+    and ``target_shift_cov`` (N, 2, 2) (zeros for none). Returns range (N,), bearing (N,),
+    covariance (N, 2, 2) ordered (bearing, range), and a mask (N,) of the detections whose
+    re-expressed range is zero (their results are meaningless; the scalar function raises).
+    """
+    x, y, th = d_a[:, 0], d_a[:, 1], d_a[:, 2]
+    cb, sb = np.cos(bearing_rad), np.sin(bearing_rad)
+    mx, my = range_m * cb, range_m * sb
+    ct, st = np.cos(th), np.sin(th)
+    qx = x + ct * mx - st * my - target_shift_xy[:, 0]
+    qy = y + st * mx + ct * my - target_shift_xy[:, 1]
+    a = np.empty((len(x), 2, 2))
+    a[:, 0, 0], a[:, 0, 1] = ct * cb - st * sb, -range_m * (ct * sb + st * cb)
+    a[:, 1, 0], a[:, 1, 1] = st * cb + ct * sb, range_m * (ct * cb - st * sb)
+    meas = np.zeros((len(x), 2, 2))
+    meas[:, 0, 0], meas[:, 1, 1] = sigma_range_m**2, sigma_bearing_rad**2
+    j_off = np.empty((len(x), 2, 3))
+    j_off[:, 0, 0], j_off[:, 0, 1], j_off[:, 0, 2] = ct, -st, -ct * my - st * mx
+    j_off[:, 1, 0], j_off[:, 1, 1], j_off[:, 1, 2] = st, ct, -st * my + ct * mx
+    sym = 0.5 * (d_a_cov + d_a_cov.transpose(0, 2, 1))
+    q = a @ meas @ a.transpose(0, 2, 1) + j_off @ sym @ j_off.transpose(0, 2, 1)
+    q += 0.5 * (target_shift_cov + target_shift_cov.transpose(0, 2, 1))
+    r2 = qx * qx + qy * qy
+    zero = r2 < 1e-18
+    r2 = np.where(zero, 1.0, r2)
+    r = np.sqrt(r2)
+    pol = np.empty((len(x), 2, 2))  # polar Jacobian of q, rows (bearing, range)
+    pol[:, 0, 0], pol[:, 0, 1] = -qy / r2, qx / r2
+    pol[:, 1, 0], pol[:, 1, 1] = qx / r, qy / r
+    cov = pol @ q @ pol.transpose(0, 2, 1)
+    cov = 0.5 * (cov + cov.transpose(0, 2, 1))
+    return r, np.arctan2(qy, qx), cov, zero
+
+
 def keyframe_range_bearing_factor(
     observer_key: int,
     target_key: int,
@@ -309,9 +358,16 @@ def keyframe_range_bearing_factor(
     """
     r, b, cov = keyframe_range_bearing(d_a, d_a_cov, range_m, bearing_rad, sigma_range_m, sigma_bearing_rad,
                                        target_shift_xy, target_shift_cov)
+    return bearing_range_factor(observer_key, target_key, b, r, cov, kernel, k, is_landmark)
+
+
+def bearing_range_factor(observer_key: int, target_key: int, bearing_rad: float, range_m: float, cov: np.ndarray,
+                         kernel: str, k: float, is_landmark: bool = False) -> gtsam.NonlinearFactor:
+    """Built-in ``BearingRangeFactor`` from a Pose2 key to a Pose2 (or, ``is_landmark``, Point2)
+    key with a full (2, 2) covariance ordered (bearing, range) and the robust kernel."""
     model = robust_model(gtsam.noiseModel.Gaussian.Covariance(cov), kernel, k)
     cls = gtsam.BearingRangeFactor2D if is_landmark else gtsam.BearingRangeFactorPose2
-    return cls(observer_key, target_key, gtsam.Rot2(b), r, model)
+    return cls(observer_key, target_key, gtsam.Rot2(float(bearing_rad)), float(range_m), model)
 
 
 def _known_point_error(d_a: np.ndarray, xy: np.ndarray, range_m: float, bearing_rad: float,

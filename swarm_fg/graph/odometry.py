@@ -333,6 +333,89 @@ class OdometryTrack:
         return np.array([d[0], d[1], wrap(d[2])]), cov, dist, turn
 
 
+def deltas_with_cov(queries: list[tuple[OdometryTrack, float, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`OdometryTrack.delta_with_cov` for many (track, t0, t1) queries at once (any mix of
+    tracks; ``t1 >= t0``, s).
+
+    Returns the deltas (N, 3) (x_m, y_m, theta_rad, theta wrapped) and their covariances
+    (N, 3, 3), equal to the scalar method's to rounding. Per query only two bisections and a
+    few list reads run in Python; the arithmetic is one numpy pass over all N. Queries whose
+    partial pieces are longer than a covariance sub-step (rare: odometry gaps) go through the
+    scalar method.
+    """
+    n = len(queries)
+    out_d, out_c = np.empty((n, 3)), np.empty((n, 3, 3))
+    if n == 0:
+        return out_d, out_c
+    rows = []
+    for tr, q0, q1 in queries:
+        if q1 < q0:
+            raise ValueError("deltas_with_cov needs t1 >= t0")
+        i, j = tr._index(q0), tr._index(q1)  # noqa: SLF001 - the track's own storage, read-only here
+        k = min(i + 1, len(tr._t) - 1)  # noqa: SLF001
+        p = tr.noise
+        rows.append((q0, q1, tr._t[i], tr._v[i], tr._w[i], tr._t[j], tr._v[j], tr._w[j], tr._t[k], float(i == j),  # noqa: SLF001
+                     *tr._c[i], *tr._c[j], *tr._c[k], *tr._s[j], *tr._s[k],  # noqa: SLF001
+                     p.sigma_per_sqrt_m**2, p.sigma_per_sqrt_s_m**2, p.sigma_rad_per_sqrt_rad**2,
+                     p.sigma_rad_per_sqrt_m**2, p.floor_m**2, p.floor_rad**2))
+    m = np.array(rows)
+    t0, t1, ti, vi, wi, tj, vj, wj, tn = (m[:, c] for c in range(9))
+    same = m[:, 9] > 0.5
+    ci, cj, cn, sj, sn_ = m[:, 10:13], m[:, 13:16], m[:, 16:19], m[:, 19:25], m[:, 25:31]
+    ka, kt, kb, km, fm, fr = (m[:, c] for c in range(31, 37))
+
+    def cum(c: np.ndarray, v: np.ndarray, w: np.ndarray, dt: np.ndarray) -> np.ndarray:
+        dth = w * dt
+        straight = np.abs(w) < _SMALL
+        r = v / np.where(straight, 1.0, w)
+        ax = np.where(straight, v * dt, r * np.sin(dth))
+        ay = np.where(straight, 0.5 * v * dt * dth, r * (1.0 - np.cos(dth)))
+        cs, sn = np.cos(c[:, 2]), np.sin(c[:, 2])
+        return np.stack([c[:, 0] + cs * ax - sn * ay, c[:, 1] + sn * ax + cs * ay, c[:, 2] + dth], axis=1)
+
+    c0 = cum(ci, vi, wi, np.maximum(t0 - ti, 0.0))
+    c1 = cum(cj, vj, wj, np.maximum(t1 - tj, 0.0))
+
+    def ad_diag(c: np.ndarray, v: np.ndarray, w: np.ndarray, dt: np.ndarray) -> np.ndarray:
+        ds = np.abs(v) * dt
+        a = ka * ds + kt * dt
+        b = kb * np.abs(w) * dt + km * ds
+        x, y = c[:, 0], c[:, 1]
+        return np.stack([a + b * y * y, -b * x * y, b * y, a + b * x * x, -b * x, b], axis=1)
+
+    dt_first = np.where(same, t1 - t0, tn - t0)  # the first partial piece (the only one when same)
+    dt_last = np.where(same, 0.0, t1 - tj)
+    acc = ad_diag(np.where(same[:, None], c1, cn), vi, wi, dt_first)
+    acc += np.where(same[:, None], 0.0, sj - sn_ + ad_diag(c1, vj, wj, dt_last))
+    # cov = A S A^T + floors, A = Ad(c1^-1) = [[c, -s, y], [s, c, -x], [0, 0, 1]] (x, y, th) = c1^-1
+    th = -c1[:, 2]
+    c, s = np.cos(th), np.sin(th)
+    x = -c * c1[:, 0] + s * c1[:, 1]
+    y = -s * c1[:, 0] - c * c1[:, 1]
+    sm = acc[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(n, 3, 3)
+    a_m = np.zeros((n, 3, 3))
+    a_m[:, 0, 0], a_m[:, 0, 1], a_m[:, 0, 2] = c, -s, y
+    a_m[:, 1, 0], a_m[:, 1, 1], a_m[:, 1, 2] = s, c, -x
+    a_m[:, 2, 2] = 1.0
+    out_c[:] = a_m @ sm @ a_m.transpose(0, 2, 1)
+    out_c[:, 0, 0] += fm
+    out_c[:, 1, 1] += fm
+    out_c[:, 2, 2] += fr
+    # delta = c0^-1 * c1
+    cs0, sn0 = np.cos(c0[:, 2]), np.sin(c0[:, 2])
+    dx, dy = c1[:, 0] - c0[:, 0], c1[:, 1] - c0[:, 1]
+    out_d[:, 0] = cs0 * dx + sn0 * dy
+    out_d[:, 1] = -sn0 * dx + cs0 * dy
+    out_d[:, 2] = np.remainder(c1[:, 2] - c0[:, 2] + math.pi, _TWO_PI) - math.pi
+    out_d[:, 2] = np.where(out_d[:, 2] <= -math.pi, out_d[:, 2] + _TWO_PI, out_d[:, 2])
+    long_piece = (dt_first > _MAX_STEP_S) | (dt_last > _MAX_STEP_S)
+    for k in np.flatnonzero(long_piece):
+        tr, q0, q1 = queries[k]
+        d_k, c_k, _, _ = tr.delta_with_cov(q0, q1)
+        out_d[k], out_c[k] = d_k, c_k
+    return out_d, out_c
+
+
 def _add6(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
     return (a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3], a[4] + b[4], a[5] + b[5])
 
