@@ -11,7 +11,7 @@ the growth rate after the first two minutes is reported per simulated hour.
 Writes ``benchmarks/results/live.json`` and ``live.md``.
 
     python benchmarks/bench_live.py [--sizes 5 20 100 200] [--duration 30] [--lags 3 5]
-        [--factors auto auxiliary] [--long 0] [--long-full]
+        [--factors auto auxiliary] [--long 0] [--long-full] [--no-full]
 """
 
 from __future__ import annotations
@@ -96,6 +96,7 @@ def main() -> None:
     ap.add_argument("--long", type=float, default=0.0, help="also a long run this long (memory growth), s")
     ap.add_argument("--long-robots", type=int, default=20, help="swarm size of the long run")
     ap.add_argument("--long-full", action="store_true", help="the long run also with the full smoother (slow)")
+    ap.add_argument("--no-full", action="store_true", help="skip the full-smoother cases (200 robots: tens of CPU minutes)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--one", nargs=4, metavar=("ROBOTS", "DURATION", "LAG", "FACTOR"), help=argparse.SUPPRESS)
@@ -107,7 +108,7 @@ def main() -> None:
     main_factor, others = args.factors[0], args.factors[1:]
     cases = []
     for n in args.sizes:
-        cases += [(n, args.duration, lag, main_factor) for lag in (None, *args.lags)]
+        cases += [(n, args.duration, lag, main_factor) for lag in ((() if args.no_full else (None,)) + tuple(args.lags))]
         cases += [(n, args.duration, lag, f) for f in others for lag in args.lags]
     if args.long > 0:
         if args.long_full:

@@ -747,9 +747,12 @@ class GraphBuilder:
 
     def _shift_from(self, ro: _Robot, ja: int, rt: _Robot, jb: int, d: np.ndarray, cov: np.ndarray,
                     shift_xy: np.ndarray, shift_cov: np.ndarray, i: int) -> None:
-        """Row ``i`` of the compact form's target shift (see :meth:`_target_shift`) from the
-        target's odometry offset ``d`` (3,) with covariance ``cov`` (3, 3); stays zero when the
-        target did not move."""
+        """Row ``i`` of the compact form's target shift (``detection_factor="compact"``): the
+        target's motion from its keyframe ``jb`` to the detection time, its odometry offset ``d``
+        (3,) with covariance ``cov`` (3, 3), as a point shift in the observer's keyframe frame:
+        the translation rotated by the current estimate of the two keyframes' relative heading,
+        with the odometry covariance and ``compact_heading_sigma_rad`` on that heading. Stays
+        zero when the target did not move."""
         if abs(d[0]) + abs(d[1]) < 1e-12:
             return
         phi = self.estimates[pose_key(rt.rid, jb)][2] - self.estimates[pose_key(ro.rid, ja)][2]
@@ -767,31 +770,11 @@ class GraphBuilder:
         about that target's heading, which the compact form drops (it then uses the exact one)."""
         return t >= max(ro.joined_at, rt.joined_at) + self.settings.compact_settle_s
 
-    def _target_shift(self, ro: _Robot, ja: int, rt: _Robot, jb: int, t: float):
-        """The target's motion from its keyframe ``jb`` to ``t`` as a point shift in the
-        observer's keyframe frame (``detection_factor="compact"``): its odometry translation
-        rotated by the current estimate of the two keyframes' relative heading, with the
-        odometry covariance and ``compact_heading_sigma_rad`` on that heading. None when the
-        target did not move."""
-        t_kf = rt.kf_t[jb]
-        if abs(t - t_kf) <= _EPS_T:
-            return None
-        d, cov, _, _ = rt.track.delta_with_cov(t_kf, t)
-        if abs(d[0]) + abs(d[1]) < 1e-12:
-            return None
-        phi = self.estimates[pose_key(rt.rid, jb)][2] - self.estimates[pose_key(ro.rid, ja)][2]
-        c, sn = math.cos(phi), math.sin(phi)
-        sx, sy = c * d[0] - sn * d[1], sn * d[0] + c * d[1]
-        rot = np.array([[c, -sn], [sn, c]])
-        sh = self.settings.compact_heading_sigma_rad
-        perp = np.array([-sy, sx])
-        return (sx, sy), rot @ cov[:2, :2] @ rot.T + (sh * sh) * np.outer(perp, perp)
-
     def _keyframe_detection_factor(self, ro: _Robot, ja: int, p: _Det, tkey: int, sr: float, sb: float,
                                    inc: GraphIncrement, shift=None) -> gtsam.NonlinearFactor:
         """The detection from the observer's keyframe ``ja`` (its offset folded into the
         measurement, :func:`keyframe_range_bearing_factor`) to ``tkey``: the target's pose at the
-        detection time, a landmark, or (with ``shift``, see :meth:`_target_shift`) the target's
+        detection time, a landmark, or (with ``shift``, see :meth:`_shift_from`) the target's
         keyframe; an auxiliary observer pose only in the degenerate case of a target at the
         keyframe's own position."""
         s = self.settings
