@@ -40,14 +40,11 @@ def run_mrclam(args: argparse.Namespace) -> int:
 
     from ..io.log import write_log
     from ..io.mrclam import import_mrclam, required_files
-    from ..progress import progress
+    from ..progress import progress, progress_bar
 
     t0 = time.perf_counter()
-    steps = iter(progress(range(len(required_files())), total=len(required_files()), desc="reading MRCLAM",
-                          enabled=not args.no_progress, unit="file"))
-    config, events, stats = import_mrclam(args.folder, args.start, args.duration, progress=lambda _s: next(steps, None))
-    for _ in steps:  # close the bar
-        pass
+    with progress_bar(total=len(required_files()), desc="reading MRCLAM", enabled=not args.no_progress, unit="file") as bar:
+        config, events, stats = import_mrclam(args.folder, args.start, args.duration, progress=lambda _s: bar.update(1))
     t_read = time.perf_counter() - t0
     n_messages = write_log(args.out, config, progress(events, total=len(events), desc="writing log",
                                                       enabled=not args.no_progress, unit="ev"), blocks=True)

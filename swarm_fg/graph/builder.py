@@ -46,7 +46,6 @@ from .factors import (
     bearing_range_factor,
     between_factor,
     detection_pose_key,
-    keyframe_range_bearing_factor,
     keyframe_range_bearings,
     known_point_range_bearing_factor,
     landmark_key,
@@ -67,7 +66,6 @@ log = logging.getLogger(__name__)
 _EPS_T = 1e-9
 #: times within this of each other (s) are the same instant (ticks, keyframes, detections)
 TIME_TOLERANCE_S = _EPS_T
-_ZERO_DELTA = np.zeros(3)
 
 
 @dataclass(frozen=True)
@@ -695,7 +693,8 @@ class GraphBuilder:
     def _add_keyframe_detections(self, ready: list[_Ready], inc: GraphIncrement) -> None:
         """The tick's detections in the keyframe (or compact) form, their odometry offsets and
         polar re-expressions computed for all at once in numpy (per detection, only the gtsam
-        objects are built in Python): the same factors as :meth:`_keyframe_detection_factor`."""
+        objects are built in Python): :func:`keyframe_range_bearings`, then built-in
+        bearing-range factors from the observer's keyframe."""
         s = self.settings
         n = len(ready)
         compact = s.detection_factor == "compact"
@@ -737,9 +736,8 @@ class GraphBuilder:
             np.array([d.sr for d in ready]), np.array([d.sb for d in ready]), shift_xy, shift_cov)
         r_l, b_l = r.tolist(), b.tolist()
         for i, d in enumerate(ready):
-            if zero[i]:  # the target at the keyframe's own position: the exact form's fallback
-                shift = (tuple(shift_xy[i]), shift_cov[i]) if settled[i] else None
-                f = self._keyframe_detection_factor(d.ro, d.ja, d.p, tkeys[i], d.sr, d.sb, inc, shift)
+            if zero[i]:
+                f = self._degenerate_detection_factor(d, tkeys[i], settled[i], inc)
             else:
                 f = bearing_range_factor(pose_key(d.ro.rid, d.ja), tkeys[i], b_l[i], r_l[i], cov[i], s.robust, s.huber_k,
                                          is_landmark=d.p.is_landmark)
@@ -770,30 +768,17 @@ class GraphBuilder:
         about that target's heading, which the compact form drops (it then uses the exact one)."""
         return t >= max(ro.joined_at, rt.joined_at) + self.settings.compact_settle_s
 
-    def _keyframe_detection_factor(self, ro: _Robot, ja: int, p: _Det, tkey: int, sr: float, sb: float,
-                                   inc: GraphIncrement, shift=None) -> gtsam.NonlinearFactor:
-        """The detection from the observer's keyframe ``ja`` (its offset folded into the
-        measurement, :func:`keyframe_range_bearing_factor`) to ``tkey``: the target's pose at the
-        detection time, a landmark, or (with ``shift``, see :meth:`_shift_from`) the target's
-        keyframe; an auxiliary observer pose only in the degenerate case of a target at the
-        keyframe's own position."""
+    def _degenerate_detection_factor(self, d: _Ready, tkey: int, settled: bool, inc: GraphIncrement) -> gtsam.NonlinearFactor:
+        """A detection whose target, re-expressed from the observer's keyframe, lies at that
+        keyframe's own position (no bearing there): the exact form with auxiliary poses at the
+        detection time on both sides (``tkey``: the target's key; a compact detection's keyframe
+        key, ``settled``, is replaced by the target's pose at the detection time)."""
         s = self.settings
-        t_kf = ro.kf_t[ja]
-        if abs(p.t - t_kf) <= _EPS_T:
-            d, cov = _ZERO_DELTA, None
-        else:
-            d, cov, _, _ = ro.track.delta_with_cov(t_kf, p.t)
-        try:
-            return keyframe_range_bearing_factor(pose_key(ro.rid, ja), tkey, d, cov, p.det.range_m, p.det.bearing_rad,
-                                                 sr, sb, s.robust, s.huber_k, is_landmark=p.is_landmark,
-                                                 target_shift_xy=None if shift is None else shift[0],
-                                                 target_shift_cov=None if shift is None else shift[1])
-        except ValueError:
-            if shift is not None:
-                tkey = self._pose_var_at(self.robots[p.target], self._kf_before(self.robots[p.target], p.t), p.t, inc)
-            okey = self._pose_var_at(ro, ja, p.t, inc)
-            return range_bearing_factor(okey, tkey, np.zeros(3), np.zeros(3), p.det.range_m, p.det.bearing_rad,
-                                        sr, sb, s.robust, s.huber_k, is_landmark=p.is_landmark)
+        if settled:
+            tkey = self._pose_var_at(d.rt, d.jb, d.p.t, inc)
+        okey = self._pose_var_at(d.ro, d.ja, d.p.t, inc)
+        return range_bearing_factor(okey, tkey, np.zeros(3), np.zeros(3), d.p.det.range_m, d.p.det.bearing_rad,
+                                    d.sr, d.sb, s.robust, s.huber_k, is_landmark=d.p.is_landmark)
 
     def _pose_var_at(self, r: _Robot, j: int, t: float, inc: GraphIncrement,
                      offset: tuple[np.ndarray, np.ndarray] | None = None) -> int:

@@ -241,48 +241,17 @@ def keyframe_range_bearing(
     Returns (range_m, bearing_rad, cov) with ``cov`` (2, 2) ordered (bearing, range) as gtsam's
     ``BearingRange`` factors are.
     """
-    # scalars throughout: this runs once per detection and numpy's small-matrix overhead dominated
-    x, y, th = float(d_a[0]), float(d_a[1]), float(d_a[2])
-    cb, sb = math.cos(bearing_rad), math.sin(bearing_rad)
-    mx, my = range_m * cb, range_m * sb
-    ct, st = math.cos(th), math.sin(th)
-    qx = x + ct * mx - st * my
-    qy = y + st * mx + ct * my
-    # covariance of q: the measurement through R(th) [[cb, -r sb], [sb, r cb]]
-    a00, a01 = ct * cb - st * sb, -range_m * (ct * sb + st * cb)
-    a10, a11 = st * cb + ct * sb, range_m * (ct * cb - st * sb)
-    vr, vb = sigma_range_m * sigma_range_m, sigma_bearing_rad * sigma_bearing_rad
-    q00 = a00 * a00 * vr + a01 * a01 * vb
-    q01 = a00 * a10 * vr + a01 * a11 * vb
-    q11 = a10 * a10 * vr + a11 * a11 * vb
-    if d_a_cov is not None:
-        # q = t + R m under the right perturbation (rho, omega) of d_a: dq = R rho + R [-m_y, m_x] omega
-        # J C J^T with J = [[ct, -st, g0], [st, ct, g1]], in scalars (numpy's 3x3 overhead dominated)
-        g0, g1 = -ct * my - st * mx, -st * my + ct * mx
-        (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = np.asarray(d_a_cov, dtype=float).tolist()
-        c01 = 0.5 * (c01 + c10)
-        c02 = 0.5 * (c02 + c20)
-        c12 = 0.5 * (c12 + c21)
-        u0, u1, u2 = ct * c00 - st * c01 + g0 * c02, ct * c01 - st * c11 + g0 * c12, ct * c02 - st * c12 + g0 * c22
-        v0, v1, v2 = st * c00 + ct * c01 + g1 * c02, st * c01 + ct * c11 + g1 * c12, st * c02 + ct * c12 + g1 * c22
-        q00 += u0 * ct - u1 * st + u2 * g0
-        q01 += u0 * st + u1 * ct + u2 * g1
-        q11 += v0 * st + v1 * ct + v2 * g1
-    if target_shift_xy is not None:
-        qx, qy = qx - float(target_shift_xy[0]), qy - float(target_shift_xy[1])
-        if target_shift_cov is not None:
-            c = np.asarray(target_shift_cov, dtype=float)
-            q00, q01, q11 = q00 + c[0, 0], q01 + 0.5 * (c[0, 1] + c[1, 0]), q11 + c[1, 1]
-    r2 = qx * qx + qy * qy
-    r = math.sqrt(r2)
-    if r < 1e-9:
+    r, b, cov, zero = keyframe_range_bearings(
+        np.asarray(d_a, dtype=float).reshape(1, 3),
+        np.zeros((1, 3, 3)) if d_a_cov is None else np.asarray(d_a_cov, dtype=float).reshape(1, 3, 3),
+        np.array([float(range_m)]), np.array([float(bearing_rad)]),
+        np.array([float(sigma_range_m)]), np.array([float(sigma_bearing_rad)]),
+        np.zeros((1, 2)) if target_shift_xy is None else np.asarray(target_shift_xy, dtype=float).reshape(1, 2),
+        np.zeros((1, 2, 2)) if target_shift_cov is None or target_shift_xy is None
+        else np.asarray(target_shift_cov, dtype=float).reshape(1, 2, 2))
+    if zero[0]:
         raise ValueError("the detection re-expressed at its keyframe has zero range")
-    # polar Jacobian of q, rows (bearing, range)
-    p00, p01, p10, p11 = -qy / r2, qx / r2, qx / r, qy / r
-    c00 = p00 * p00 * q00 + 2.0 * p00 * p01 * q01 + p01 * p01 * q11
-    c01 = p00 * p10 * q00 + (p00 * p11 + p01 * p10) * q01 + p01 * p11 * q11
-    c11 = p10 * p10 * q00 + 2.0 * p10 * p11 * q01 + p11 * p11 * q11
-    return r, math.atan2(qy, qx), np.array([[c00, c01], [c01, c11]])
+    return float(r[0]), float(b[0]), cov[0]
 
 
 def keyframe_range_bearings(
@@ -295,7 +264,8 @@ def keyframe_range_bearings(
     target_shift_xy: np.ndarray,
     target_shift_cov: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`keyframe_range_bearing` for N detections at once (numpy; the same arithmetic).
+    """:func:`keyframe_range_bearing` for N detections at once (numpy; the scalar function is
+    this with N = 1).
 
     ``d_a`` (N, 3), ``d_a_cov`` (N, 3, 3) (zeros for an exact offset), ``range_m``,
     ``bearing_rad``, ``sigma_range_m``, ``sigma_bearing_rad`` (N,), ``target_shift_xy`` (N, 2)

@@ -21,12 +21,9 @@ def read_run(path: str | os.PathLike[str], show_progress: bool = False) -> RunLo
     p = Path(path)
     if not p.is_dir():
         return read_log(p)
-    from ..progress import progress
+    from ..progress import progress_bar
     from .mrclam import import_mrclam_run, required_files
 
-    n_files = len(required_files())
-    steps = iter(progress(range(n_files), total=n_files, desc="reading MRCLAM", enabled=show_progress, unit="file"))
-    run, _ = import_mrclam_run(p, progress=lambda _s: next(steps, None))
-    for _ in steps:  # close the bar
-        pass
+    with progress_bar(total=len(required_files()), desc="reading MRCLAM", enabled=show_progress, unit="file") as bar:
+        run, _ = import_mrclam_run(p, progress=lambda _step: bar.update(1))
     return run

@@ -91,21 +91,27 @@ class OnlineOdometryScale:
 
     def apply(self, event: Odometry) -> Odometry:
         """``event`` with its twist scaled by the robot's current scale (m/s, rad/s)."""
-        a, b = self.scale_of(event.robot)
-        c = self.omega_bias.get(event.robot, 0.0)
-        if a == 1.0 and b == 1.0 and c == 0.0:
+        corr = self._correction(event.robot)
+        if corr is None:
             return event
+        a, b, c = corr
         # the constructor, not dataclasses.replace (this runs per odometry sample: ~5x cheaper)
         return Odometry(event.t, event.robot, event.v_mps * a, event.omega_radps * b + c,
                         event.v_left_mps, event.v_right_mps)
 
     def apply_arrays(self, robot: int, v_mps: np.ndarray, omega_radps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A block of ``robot``'s twists ((N,) m/s and rad/s) scaled like :meth:`apply`."""
+        corr = self._correction(robot)
+        if corr is None:
+            return v_mps, omega_radps
+        a, b, c = corr
+        return v_mps * a, omega_radps * b + c
+
+    def _correction(self, robot: int) -> tuple[float, float, float] | None:
+        """(forward scale, angular scale, angular-rate offset rad/s) of ``robot``, None when identity."""
         a, b = self.scale_of(robot)
         c = self.omega_bias.get(robot, 0.0)
-        if a == 1.0 and b == 1.0 and c == 0.0:
-            return v_mps, omega_radps
-        return v_mps * a, omega_radps * b + c
+        return None if (a == 1.0 and b == 1.0 and c == 0.0) else (a, b, c)
 
     def due(self, t: float) -> bool:
         """True when an update is due at time ``t`` (s)."""
