@@ -142,6 +142,47 @@ def test_batch_from_a_fixed_lag_start_with_anchors_seen_again() -> None:
         np.testing.assert_allclose(lagged.trajectories[rid].poses[:, :2], tr.poses[:, :2], atol=2e-3)
 
 
+@pytest.mark.parametrize("lag", [None, 8.0])
+def test_batch_initialisation_with_fewer_larger_updates(lag) -> None:
+    run, _ = make_run(n_robots=4, duration_s=40.0, seed=6, sigma_range_m=0.05, sigma_bearing_rad=0.03)
+    s = EstimatorSettings(live_covariance=False, use_landmarks=False, fixed_lag_s=lag)
+    every, grouped = IncrementalSmoother(run.config, s), IncrementalSmoother(run.config, s, update_interval_s=3.0)
+    for sm in (every, grouped):
+        sm.feed_log(run.odometry_by_robot(), run.scans)
+        sm.finish()
+    # the same factors reach the smoother, in a third of the updates (the last one at finish)
+    assert grouped.factors_added == every.factors_added and grouped.builder.counts == every.builder.counts
+    assert every.updates > 30 and abs(grouped.updates - every.updates / 3) <= 2
+    assert [r.t for r in grouped.results] == sorted(r.t for r in grouped.results)
+    assert all(b.t - a.t >= 3.0 - 1e-6 for a, b in zip(grouped.results, grouped.results[1:-1]))
+    # batch LM from either start reaches the same optimum
+    base = EstimatorSettings(use_landmarks=False, batch_init="live", batch_covariance=False, live_covariance=False,
+                             batch_init_lag_s=lag)
+    a = estimate_batch(run, replace(base, batch_init_update_interval_s=0.0))
+    b = estimate_batch(run, replace(base, batch_init_update_interval_s=3.0))
+    assert a.info["counts"] == b.info["counts"]
+    for rid, tr in a.trajectories.items():
+        np.testing.assert_allclose(b.trajectories[rid].poses[:, :2], tr.poses[:, :2], atol=1e-3)
+
+
+def test_lazy_events_are_built_once_on_first_use() -> None:
+    from swarm_fg.io.log import LazyEvents
+
+    built = []
+
+    def build():
+        built.append(1)
+        return [Odometry(float(i), 1, 0.1, 0.0) for i in range(3)]
+
+    lazy = LazyEvents(3, build)
+    assert len(lazy) == 3 and lazy and not built  # length and truth without building
+    assert lazy[1].t == 1.0 and [e.t for e in lazy] == [0.0, 1.0, 2.0] and lazy[-1].t == 2.0
+    assert lazy == build()[:] and built == [1, 1]  # one build for the lazy list (the other is the comparison's)
+    assert not LazyEvents(0, list)
+    with pytest.raises(AssertionError, match="announced 5"):
+        list(LazyEvents(5, build))
+
+
 def test_estimate_live_without_sinks_feeds_the_whole_log() -> None:
     run, _ = make_run(n_robots=3, duration_s=20.0, seed=5, sigma_range_m=0.05, sigma_bearing_rad=0.03)
     s = EstimatorSettings(live_covariance=False, use_landmarks=False)
@@ -174,6 +215,9 @@ def test_mrclam_run_import_equals_the_event_import(tmp_path) -> None:
     for start, duration in ((None, None), (2.5, 6.0)):
         config, events, _ = import_mrclam(folder, start, duration)
         run, _ = import_mrclam_run(folder, start, duration)
+        # odometry and truth wait as columns until something reads them as events
+        assert "not built yet" in repr(run.odometry) and "not built yet" in repr(run.ground_truth)
+        assert len(run.odometry) == sum(isinstance(e, Odometry) for e in events)
         assert run.config == config
         assert run.odometry == [e for e in events if isinstance(e, Odometry)]
         assert run.scans == [e for e in events if isinstance(e, Scan)]
@@ -204,6 +248,9 @@ def test_vectorised_offsets_and_polar_forms_equal_the_scalar_ones() -> None:
         t0 = float(rng.uniform(t[0], t[-1] - 1.0))
         queries.append((tr, t0, t0 + float(rng.choice([0.0, rng.uniform(0.0, 1.2)]))))
     d, c = deltas_with_cov(queries)
+    d_few, c_few = deltas_with_cov(queries[:5])  # few queries: the scalar loop, the same layout
+    np.testing.assert_allclose(d_few, d[:5], atol=1e-12)
+    np.testing.assert_allclose(c_few, c[:5], atol=1e-14 * np.max(np.abs(c[:5])))
     for k, (tr, t0, t1) in enumerate(queries):
         dd, cc, _, _ = tr.delta_with_cov(t0, t1)
         np.testing.assert_allclose(d[k], dd, atol=1e-12)

@@ -333,6 +333,9 @@ class OdometryTrack:
         return np.array([d[0], d[1], wrap(d[2])]), cov, dist, turn
 
 
+_VECTOR_MIN_QUERIES = 32  #: deltas_with_cov's numpy pass from this many queries (measured crossover ~30)
+
+
 def deltas_with_cov(queries: list[tuple[OdometryTrack, float, float]]) -> tuple[np.ndarray, np.ndarray]:
     """:meth:`OdometryTrack.delta_with_cov` for many (track, t0, t1) queries at once (any mix of
     tracks; ``t1 >= t0``, s).
@@ -345,7 +348,11 @@ def deltas_with_cov(queries: list[tuple[OdometryTrack, float, float]]) -> tuple[
     """
     n = len(queries)
     out_d, out_c = np.empty((n, 3)), np.empty((n, 3, 3))
-    if n == 0:
+    if n < _VECTOR_MIN_QUERIES:
+        # a numpy pass has a fixed cost of ~0.26 ms, the scalar method ~15 us per query: below
+        # ~30 queries (a 5-robot tick has ~15) the scalar loop is quicker
+        for k, (tr, q0, q1) in enumerate(queries):
+            out_d[k], out_c[k] = tr.delta_with_cov(q0, q1)[:2]
         return out_d, out_c
     rows = []
     for tr, q0, q1 in queries:

@@ -40,7 +40,8 @@ import sys
 from dataclasses import dataclass, field
 from itertools import repeat
 from pathlib import Path
-from typing import Any, Iterator
+from collections.abc import Sequence
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -187,10 +188,10 @@ def _encode(event: Event) -> dict[str, Any]:
     if isinstance(event, Scan):
         return {"t": event.t, "robot": event.robot, "t_start": event.t_start,
                 "detections": [_detection_dict(d) for d in event.detections]}
-    d = dataclasses.asdict(event)
-    if isinstance(event, PoseEstimate):
-        d["cov"] = list(event.cov)
-    return d
+    if isinstance(event, PoseEstimate):  # (a batch writes thousands: asdict's deep copy was most of the write)
+        return {"t": event.t, "robot": event.robot, "x_m": event.x_m, "y_m": event.y_m, "theta_rad": event.theta_rad,
+                "method": event.method, "cov": list(event.cov)}
+    return dataclasses.asdict(event)
 
 
 def _decode(schema: str, d: dict[str, Any]) -> Event:
@@ -373,6 +374,47 @@ class Recovery:
             return f"{self.messages} messages"
         return (f"truncated log: recovered {self.messages} messages from the first {self.bytes_read} of "
                 f"{self.bytes_total} bytes ({self.reason})")
+
+
+class LazyEvents(Sequence):
+    """A time-ordered event list of known length whose events are created on first use.
+
+    A reader that has a stream as columns already (an MRCLAM folder: ~600k odometry and truth
+    rows) hands the estimators :meth:`RunLog.odometry_by_robot` directly; creating the event
+    objects too would cost more than the batch's own odometry integration, so they wait until
+    something iterates or indexes the stream. ``len()`` and truth tests never build them.
+    """
+
+    def __init__(self, length: int, build: Callable[[], list[Event]]) -> None:
+        self._length = int(length)
+        self._build: Callable[[], list[Event]] | None = build
+        self._events: list[Event] | None = None
+
+    def _materialised(self) -> list[Event]:
+        if self._events is None:
+            assert self._build is not None
+            self._events, self._build = self._build(), None
+            if len(self._events) != self._length:
+                raise AssertionError(f"LazyEvents built {len(self._events)} events, announced {self._length}")
+        return self._events
+
+    def __len__(self) -> int:
+        return self._length
+
+    def __getitem__(self, index):
+        return self._materialised()[index]
+
+    def __iter__(self) -> Iterator[Event]:
+        return iter(self._materialised())
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, (list, tuple, LazyEvents)):
+            return len(other) == self._length and list(self) == list(other)
+        return NotImplemented
+
+    def __repr__(self) -> str:
+        state = "built" if self._events is not None else "not built yet"
+        return f"LazyEvents({self._length} events, {state})"
 
 
 @dataclass

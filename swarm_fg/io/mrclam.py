@@ -56,6 +56,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..events import Detection, Event, GroundTruth, Landmark, Odometry, RobotInfo, RunConfig, Scan
+from .log import LazyEvents
 
 __all__ = [
     "import_mrclam",
@@ -472,12 +473,14 @@ def _import_streams(folder: str | os.PathLike[str], start_s: float | None, durat
         truth_cols.append((t, np.full(len(t), k), a[:, 1], a[:, 2], _wrap(a[:, 3])))
 
     # ---- streams, each time-ordered (robots interleaved; a stable sort keeps a robot's order)
-    def by_time(cols: list[tuple[np.ndarray, ...]], make) -> list[Event]:
+    # (the event objects are created only when something reads them: the estimators take the
+    # odometry columns, and ~600k objects cost more than a batch's odometry integration)
+    def by_time(cols: list[tuple[np.ndarray, ...]], make) -> LazyEvents:
         if not cols:
-            return []
+            return LazyEvents(0, list)
         merged = [np.concatenate(c) for c in zip(*cols)]
         order = np.argsort(merged[0], kind="stable")
-        return list(map(make, *(c[order].tolist() for c in merged)))
+        return LazyEvents(len(order), lambda: list(map(make, *(c[order].tolist() for c in merged))))
 
     odo_events = by_time(odo_cols, Odometry)
     truth_events = by_time(truth_cols, GroundTruth)
@@ -486,7 +489,7 @@ def _import_streams(folder: str | os.PathLike[str], start_s: float | None, durat
         raise InputError(f"MRCLAM run {root}: the window [{start}, {end}) s holds no data")
     stats.odometry, stats.scans, stats.ground_truth = len(odo_events), len(scans), len(truth_events)
 
-    t_max = max(s_[-1].t for s_ in (odo_events, scans, truth_events) if s_)
+    t_max = max([float(c[0][-1]) for c in (*odo_cols, *truth_cols) if len(c[0])] + [s_.t for s_ in scans[-1:]])
     window_end = float(t_max) if math.isinf(end) else end - start
     config = RunConfig(
         robots=tuple(RobotInfo(k, None, None, 0.0, -2.0, MRCLAM_WHEEL_BASE_M) for k in MRCLAM_ROBOT_SUBJECTS),

@@ -82,8 +82,11 @@ def estimate_batch(run: RunLog, settings: EstimatorSettings | None = None, *,
     s = settings or EstimatorSettings()
     t_start = time.perf_counter()
     if s.batch_init == "live":
+        interval = s.batch_init_update_interval_s
+        if s.batch_init_lag_s is not None:
+            interval = min(interval, 0.5 * s.batch_init_lag_s)
         live = IncrementalSmoother(run.config, replace(s, fixed_lag_s=s.batch_init_lag_s, live_covariance=False),
-                                   keep_graph=True)
+                                   keep_graph=True, update_interval_s=interval)
         live.feed_log(run.odometry_by_robot(), run.scans, on_progress)
         live.finish()
         builder, graph = live.builder, live.all_factors

@@ -80,11 +80,19 @@ class IncrementalSmoother:
     """Causal iSAM2 (or fixed-lag) estimator over a time-ordered event stream.
 
     ``keep_graph=True`` also accumulates every factor and initial value handed to iSAM2 (for
-    starting batch LM from this result, and for checks).
+    starting batch LM from this result, and for checks). ``update_interval_s > 0`` gathers the
+    keyframe ticks' increments and updates once that much time (s) has passed since the last
+    update (and at :meth:`finish`): fewer, larger updates for a batch initialisation; results
+    then come per update, not per tick.
     """
 
-    def __init__(self, config: RunConfig, settings: EstimatorSettings | None = None, keep_graph: bool = False) -> None:
+    def __init__(self, config: RunConfig, settings: EstimatorSettings | None = None, keep_graph: bool = False,
+                 update_interval_s: float = 0.0) -> None:
         self.config = config
+        self.update_interval_s = float(update_interval_s)
+        self._pending: GraphIncrement | None = None
+        self._flag_outliers = True  # off while feed_log runs: nobody sees its updates' flags
+        self._last_update_t: float | None = None
         self.settings = s = settings or EstimatorSettings()
         self.builder = GraphBuilder(config, s, live=True)
         params = gtsam.ISAM2Params()
@@ -96,7 +104,8 @@ class IncrementalSmoother:
             params.findUnusedFactorSlots = True
             self._smoother = gtsam.IncrementalFixedLagSmoother(float(s.fixed_lag_s), params)
             self._isam = None
-            self.builder.key_exists = lambda key: self._smoother.getISAM2().valueExists(key)
+            self.builder.key_exists = lambda key: (self._smoother.getISAM2().valueExists(key)
+                                                   or (self._pending is not None and self._pending.values.exists(key)))
         else:
             self._smoother = None
             self._isam = gtsam.ISAM2(params)
@@ -138,8 +147,17 @@ class IncrementalSmoother:
 
         ``odometry`` maps a robot id to (t (N,) s, v (N,) m/s, omega (N,) rad/s), times
         increasing; ``scans`` time-ordered. ``on_progress(n)`` is told how many events were
-        consumed since its last call.
+        consumed since its last call. The updates' outlier flags (for sinks, which a whole-log
+        feed has none of) are not computed.
         """
+        self._flag_outliers = False
+        try:
+            self._feed_log(odometry, scans, on_progress)
+        finally:
+            self._flag_outliers = True
+
+    def _feed_log(self, odometry: Mapping[int, tuple[np.ndarray, np.ndarray, np.ndarray]], scans: Sequence[Scan],
+                  on_progress: Callable[[int], None] | None) -> None:
         eps = TIME_TOLERANCE_S
         streams = {rid: (np.asarray(t, dtype=float), np.asarray(v, dtype=float), np.asarray(w, dtype=float))
                    for rid, (t, v, w) in odometry.items()}
@@ -193,6 +211,9 @@ class IncrementalSmoother:
         """Run the last (partial) tick and let the smoother converge (full mode)."""
         res = None
         inc = self.builder.finish_tick()
+        if self._pending is not None:
+            inc = self._pending if inc is None else _merged(self._pending, inc)
+            self._pending = None
         if inc is not None:
             res = self._apply(inc)
         if self._isam is not None and self._any_update:
@@ -203,7 +224,16 @@ class IncrementalSmoother:
 
     def _run_tick(self, t: float) -> TickResult | None:
         t0, c0 = time.perf_counter(), time.process_time()  # latency includes building the tick's factors
-        return self._apply(self.builder.tick(t), t0, c0)
+        inc = self.builder.tick(t)
+        if self.update_interval_s > 0.0:
+            # several ticks' increments in one update (batch initialisation: the fixed-lag update
+            # re-eliminates the whole window, so its cost is per update, not per factor)
+            self._pending = inc if self._pending is None else _merged(self._pending, inc)
+            if self._last_update_t is not None and t < self._last_update_t + self.update_interval_s - TIME_TOLERANCE_S:
+                return None
+            inc, self._pending = self._pending, None
+            self._last_update_t = t
+        return self._apply(inc, t0, c0)
 
     # -------------------------------------------------------------- updating
     def _apply(self, inc: GraphIncrement, t0: float | None = None, c0: float | None = None) -> TickResult | None:
@@ -245,7 +275,7 @@ class IncrementalSmoother:
         cov_age = None
         if self.settings.live_covariance:
             covs, cov_age = self._live_covariances(inc.t, inc.keyframes, poses)
-        outliers = self._outlier_flags(inc)
+        outliers = self._outlier_flags(inc) if self._flag_outliers else ()
         latency = time.perf_counter() - t0  # the tick's factors, update, estimates, covariances: until the sinks can draw
         latency_cpu = time.process_time() - c0
         status = {
@@ -482,3 +512,17 @@ class IncrementalSmoother:
             "live_covariance_interval_s": self.settings.live_covariance_interval_s,
             "covariance_updates": self.covariance_updates,
         }
+
+
+def _merged(first: GraphIncrement, later: GraphIncrement) -> GraphIncrement:
+    """One increment holding ``first`` then ``later`` (consecutive ticks; disjoint new values)."""
+    offset = first.factors.size()
+    first.factors.push_back(later.factors)
+    first.values.insert(later.values)
+    first.key_times.update(later.key_times)
+    first.keyframes.extend(later.keyframes)
+    first.detections.extend(later.detections)
+    first.detection_factor_index.extend(i + offset for i in later.detection_factor_index)
+    first.joined.extend(later.joined)
+    first.t = later.t
+    return first

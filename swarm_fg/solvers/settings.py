@@ -146,6 +146,12 @@ class EstimatorSettings:
     """With ``batch_init="live"``: run that causal smoother with this fixed lag (s), each
     variable starting LM where it left the window, instead of the full iSAM2 smoother (None),
     whose update cost grows with the run."""
+    batch_init_update_interval_s: float = 3.0
+    """With ``batch_init="live"``: that causal smoother runs one update per this many seconds,
+    each with the factors of the keyframe ticks since (0 = one update per tick; at most half
+    of ``batch_init_lag_s``, so variables reach the window well before they leave). A fixed-lag
+    update re-eliminates its whole window, so its cost is per update: on MRCLAM dataset 6 the
+    updates' CPU fell 2.7x at 3 s with the batch result unchanged to 0.3 mm (docs/mrclam.md)."""
     batch_max_iterations: int = 100
     """Levenberg-Marquardt iteration limit."""
     batch_relative_tolerance: float = 1e-5
@@ -239,6 +245,8 @@ class EstimatorSettings:
         if self.batch_init_lag_s is not None and self.batch_init_lag_s < 2.0 * self.keyframe_interval_s:
             raise ConfigError(f"batch_init_lag_s must be at least two keyframe intervals "
                               f"({2 * self.keyframe_interval_s} s), got {self.batch_init_lag_s}")
+        if not self.batch_init_update_interval_s >= 0:
+            raise ConfigError(f"batch_init_update_interval_s must be >= 0, got {self.batch_init_update_interval_s!r}")
         if self.fixed_lag_s is not None and self.fixed_lag_s < 2.0 * self.keyframe_interval_s:
             raise ConfigError(f"fixed_lag_s must be at least two keyframe intervals "
                               f"({2 * self.keyframe_interval_s} s), got {self.fixed_lag_s}")
