@@ -33,11 +33,21 @@ def _rss_mb() -> float:
     return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
+def factor_settings(factor: str) -> dict:
+    """EstimatorSettings fields of a detection-form name: a ``detection_factor`` value, or
+    ``keyframe-grid<S>`` for the keyframe form with ``target_pose_grid_s=S``."""
+    if "-grid" in factor:
+        name, spacing = factor.split("-grid", 1)
+        return {"detection_factor": name, "target_pose_grid_s": float(spacing)}
+    return {"detection_factor": factor}
+
+
 def one_case(robots: int, duration_s: float, lag: float | None, seed: int, factor: str = "keyframe") -> dict:
     """Simulate and replay one case in this process; returns its figures."""
     import numpy as np
 
-    from swarm_fg.events import Odometry, Scan
+    from swarm_fg.events import GroundTruth, Odometry, Scan
+    from swarm_fg.metrics import evaluate
     from swarm_fg.pipeline import LiveTracker
     from swarm_fg.sim import SimSettings, simulate
     from swarm_fg.solvers import EstimatorSettings
@@ -47,7 +57,7 @@ def one_case(robots: int, duration_s: float, lag: float | None, seed: int, facto
     import swarm_fg.solvers.live  # noqa: F401 - gtsam's import is not the tracker's memory growth
 
     rss0 = _rss_mb()
-    settings = EstimatorSettings(fixed_lag_s=lag, live_covariance=False, detection_factor=factor)
+    settings = EstimatorSettings(fixed_lag_s=lag, live_covariance=False, **factor_settings(factor))
     tracker = LiveTracker(res.config, settings)
     c0, w0 = time.process_time(), time.perf_counter()
     t_start = events[0].t if events else 0.0
@@ -76,6 +86,8 @@ def one_case(robots: int, duration_s: float, lag: float | None, seed: int, facto
         "cpu_update_p95_ms": float(np.percentile(upd_cpu, 95)) if len(upd_cpu) else None,
         "cpu_s": cpu, "wall_s": wall, "factors_added": tracker.factors_added, "factors_held": tracker.factor_count,
         "robots_estimated": len(est.trajectories), "rss_growth_mb": _rss_mb() - rss0,
+        # the live (causal) estimate's mean aligned position error: what a faster form costs
+        "live_error_m": float(evaluate(est, [e for e in res.events if isinstance(e, GroundTruth)]).mean_position_error_m),
         "rss_series_mb": rss_series,
         # steady-state growth rate after the first 2 simulated minutes (warm-up: allocator pools,
         # the first lag window), per simulated hour; measured, not extrapolated beyond the rate
@@ -136,11 +148,11 @@ def write_results(rows: list[dict], out_dir: Path) -> None:
              "factors (new since the 2026-12-14 afternoon runs; before, the building was left out), the iSAM2",
              "update, reading the estimates and the outlier flags. Wall clock, and CPU time of the process (on a",
              "shared machine the wall clock includes waiting for a core).", "",
-             "| robots | sim s | mode | detections | updates | median ms | p95 ms | max ms | CPU median/p95/max ms | iSAM2 update alone, CPU median/p95 ms | CPU s | real-time factor (CPU) | factors held/added | RSS growth MB | MB per h after 2 min |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| robots | sim s | mode | detections | updates | median ms | p95 ms | max ms | CPU median/p95/max ms | iSAM2 update alone, CPU median/p95 ms | CPU s | real-time factor (CPU) | live error m | factors held/added | RSS growth MB | MB per h after 2 min |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | {r.get('detection_factor', '')} | error: {r['error']} | | | | | | | | | | |")
+            lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | {r.get('detection_factor', '')} | error: {r['error']} | | | | | | | | | | | |")
             continue
         lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | {r.get('detection_factor', 'auxiliary')} | {r['updates']} | {r['latency_median_ms']:.1f} | "
                      f"{r['latency_p95_ms']:.1f} | {r['latency_max_ms']:.1f} | {r['cpu_latency_median_ms']:.1f}/"
@@ -148,12 +160,15 @@ def write_results(rows: list[dict], out_dir: Path) -> None:
                      f"{'-' if r.get('cpu_update_median_ms') is None else format(r['cpu_update_median_ms'], '.1f')}/"
                      f"{'-' if r.get('cpu_update_p95_ms') is None else format(r['cpu_update_p95_ms'], '.1f')} | "
                      f"{r['cpu_s']:.1f} | {r['duration_s'] / r['cpu_s']:.1f}x | "
+                     f"{'' if r.get('live_error_m') is None else format(r['live_error_m'], '.4f')} | "
                      f"{r['factors_held']}/{r['factors_added']} | {r['rss_growth_mb']:.1f} | "
                      f"{'' if r.get('rss_growth_mb_per_h_after_2min') is None else format(r['rss_growth_mb_per_h_after_2min'], '.1f')} |")
     lines += ["", "Detections (`EstimatorSettings.detection_factor`), side by side on the same runs: `keyframe` (the",
               "default: the observer's offset folded into the measurement, one auxiliary pose for the target),",
-              "`compact` (no variable per detection; opt-in, see its caveat in the settings) and `auxiliary` (the",
-              "previous formulation: two auxiliary poses per detection).", "",
+              "`compact` (no variable per detection; opt-in, see its caveat in the settings), `keyframe-grid<S>`",
+              "(the keyframe form with the target's poses on an S-second grid, `target_pose_grid_s`, shared by the",
+              "detections in each slot) and `auxiliary` (the previous formulation: two auxiliary poses per",
+              "detection). Live error: the causal estimate's mean aligned position error against the truth.", "",
               "RSS growth of a short run is mostly the tracker's peak working set (iSAM2's Bayes tree over the",
               "whole swarm and the lag window), not retained state; retention shows in a long run (`--long S`) as",
               "the growth rate after the first two simulated minutes (RSS sampled every 60 simulated s), per",

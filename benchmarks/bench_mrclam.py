@@ -63,6 +63,16 @@ def _timed_cli(argv: list[str]) -> tuple[None, float, float]:
     return None, wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
+def _reference_workload() -> float:
+    """CPU s of a fixed pure-Python loop: this shared machine's speed drifts by up to 2x within an
+    hour, so each round records it beside its timings (compare rounds by it, not by the clock)."""
+    c0 = time.process_time()
+    acc = 0.0
+    for i in range(3_000_000):
+        acc += i * 0.5
+    return time.process_time() - c0
+
+
 def _timed(fn):
     w0, c0 = time.perf_counter(), time.process_time()
     out = fn()
@@ -84,6 +94,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         p_ev, p_bl = Path(tmp) / "events.mcap", Path(tmp) / "blocks.mcap"
         for _ in range(args.rounds):
+            ref = _reference_workload()
+            rows.setdefault("machine reference (fixed Python loop)", []).append((ref, ref))
             (config, events, stats), w, c = _timed(lambda: import_mrclam(args.data, None, args.duration))
             rows.setdefault("import", []).append((w, c))
             _, w, c = _timed(lambda: write_log(p_ev, config, events))
@@ -128,6 +140,7 @@ def main() -> None:
         **extra,
         "wall_s": {k: v[0] for k, v in med.items()},
         "cpu_s": {k: v[1] for k, v in med.items()},
+        "cpu_s_per_round": {k: [c for _, c in v] for k, v in rows.items()},
         "ratios": {
             "write_events/write_blocks": med["write_events"][0] / med["write_blocks"][0],
             "read_events/read_blocks": med["read_events"][0] / med["read_blocks"][0],
@@ -139,6 +152,10 @@ def main() -> None:
     (out / "mrclam.json").write_text(json.dumps(result, indent=2))
     lines = ["| step | wall s | CPU s |", "|---|---:|---:|"]
     lines += [f"| {k} | {v[0]:.2f} | {v[1]:.2f} |" for k, v in med.items()]
+    if args.rounds > 1:
+        lines += ["", f"Medians of {args.rounds} rounds; CPU s per round: " + "; ".join(
+            f"{k} {', '.join(f'{c:.2f}' for _, c in rows[k])}" for k in rows
+            if k in ("machine reference (fixed Python loop)", "batch", "cli: swarm-fg batch FOLDER"))]
     lines += ["", f"{extra['events']} events; log {extra['file_bytes_events'] / 1e6:.1f} MB per-event, "
               f"{extra['file_bytes_blocks'] / 1e6:.1f} MB blocks; write {result['ratios']['write_events/write_blocks']:.1f}x, "
               f"read {result['ratios']['read_events/read_blocks']:.1f}x faster with blocks."]

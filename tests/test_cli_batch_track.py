@@ -80,3 +80,17 @@ def test_bad_settings_file_is_a_config_error(run_file, tmp_path, capsys):
     cfg.write_text("[estimator]\nrobust = \"tukey\"\n")
     assert main(["batch", str(path), "--out", str(tmp_path / "e.mcap"), "--settings", str(cfg)]) == 2
     assert "robust" in capsys.readouterr().err
+
+
+def test_target_grid_flag(run_file, tmp_path, capsys):
+    import argparse
+
+    from swarm_fg.cli.batch import estimator_settings
+
+    assert estimator_settings(argparse.Namespace(target_grid=0.5)).target_pose_grid_s == 0.5
+    assert estimator_settings(argparse.Namespace()).target_pose_grid_s == 0.0
+    path, _ = run_file
+    assert main(["track", "--replay", str(path), "--fixed-lag", "3", "--target-grid", "0.5", "--no-progress"]) == 0
+    assert "3 robots" in capsys.readouterr().out
+    assert main(["batch", str(path), "--out", str(tmp_path / "e.mcap"), "--target-grid", "-1"]) == 2
+    assert "target_pose_grid_s" in capsys.readouterr().err

@@ -15,15 +15,41 @@ from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live
 from swarm_fg.solvers.live import IncrementalSmoother, world_covariance
 
 
-@pytest.mark.parametrize("factor", ["keyframe", "compact", "auxiliary", "custom"])
+@pytest.mark.parametrize("factor", ["keyframe", "compact", "auxiliary", "custom", "keyframe-grid"])
 def test_noise_free_run_is_recovered_exactly_by_batch_and_live(factor):
     run, truth = make_run(4, 12.0, seed=1)
-    s = EstimatorSettings(detection_factor=factor)
+    if factor == "keyframe-grid":  # the default; "keyframe" alone is the exact form here
+        s = EstimatorSettings(detection_factor="keyframe", target_pose_grid_s=0.5)
+    elif factor == "keyframe":
+        s = EstimatorSettings(detection_factor="keyframe", target_pose_grid_s=0.0)
+    else:
+        s = EstimatorSettings(detection_factor=factor)
     for est in (estimate_batch(run, s), estimate_live(run, s)):
         p, h, n = aligned_errors(est, truth)
         assert n >= 9
         assert p < 1e-3 and h < 1e-3  # the brief's bound: 1 mm, 1 mrad
         assert p < 1e-7 and h < 1e-7  # and in fact exact
+
+
+def test_target_pose_grid_shares_poses_and_keeps_the_accuracy():
+    run, truth = make_run(5, 30.0, seed=4, sigma_range_m=0.05, sigma_bearing_rad=0.05)
+    exact = EstimatorSettings(live_covariance=False, target_pose_grid_s=0.0)
+    grid = replace(exact, target_pose_grid_s=0.5)
+    counts = {}
+    for name, s in (("exact", exact), ("grid", grid)):
+        sm = IncrementalSmoother(run.config, s)
+        sm.feed_all(run.sensor_events())
+        sm.finish()
+        counts[name] = (sm.factors_added, sm.builder.counts["used_robot"], sm._isam.getLinearizationPoint().size())
+        errors = aligned_errors(sm.causal_estimate(), truth)
+        counts[name] += (errors[0],)
+    # the same detections, fewer target poses (one per robot and 0.5 s instead of one per detection)
+    assert counts["grid"][1] == counts["exact"][1] > 200
+    assert counts["grid"][2] < 0.7 * counts["exact"][2]
+    # ... and the live error within 10 % of the exact form's
+    assert counts["grid"][3] < 1.1 * counts["exact"][3] + 1e-3
+    with pytest.raises(ConfigError, match="target_pose_grid_s"):
+        EstimatorSettings(target_pose_grid_s=-1.0)
 
 
 def test_snap_timing_is_exact_only_when_nothing_moves_during_the_sweep():

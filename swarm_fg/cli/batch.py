@@ -39,6 +39,11 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
                    help="how a detection at its own time enters the graph: from the observer's keyframe with a "
                         "pose of the target at that time (default: keyframe); compact: no variable per detection "
                         "(fastest live tracking of large swarms, see EstimatorSettings.detection_factor)")
+    g.add_argument("--target-grid", type=float, default=None, metavar="S",
+                   help="keyframe detections: the target's pose variables on an S-second grid, each shared by "
+                        "the detections up to the next grid time (about 1.5x faster live tracking of 100 robots "
+                        "at S = 0.5, the heading coupling kept; see EstimatorSettings.target_pose_grid_s) "
+                        "(default: 0, a pose at each detection's own time)")
     g.add_argument("--no-landmarks", action="store_true",
                    help="ignore the run's landmarks/anchors (relative mode)")
 
@@ -58,7 +63,8 @@ def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = Non
     overrides = dict(
         sigma_range_m=flag("sigma_range"), sigma_bearing_rad=flag("sigma_bearing"), robust=flag("robust"),
         huber_k=flag("huber_k"), keyframe_interval_s=flag("keyframe_interval"), timing=flag("timing"),
-        detection_factor=flag("detections"), use_landmarks=False if flag("no_landmarks") else None,
+        detection_factor=flag("detections"), target_pose_grid_s=flag("target_grid"),
+        use_landmarks=False if flag("no_landmarks") else None,
     )
     overrides.update(extra)
     return base.with_overrides(**overrides)

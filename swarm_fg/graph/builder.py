@@ -185,6 +185,7 @@ class GraphBuilder:
         self.key_exists = None
         self._scans: list[Scan] = []
         self._aux_cache: dict[tuple[int, int, float], int] = {}
+        self._aux_heading: dict[int, float] = {}  # auxiliary pose key -> its initial heading, rad
         self._aux_count = 0
         self._aux_cache_limit = 4096
         self._pending: list[_Det] = []
@@ -706,7 +707,10 @@ class GraphBuilder:
         tkeys = [d.tkey for d in ready]
         shift_xy, shift_cov = np.zeros((n, 2)), np.zeros((n, 2, 2))
         need: list[tuple[int, _Robot, float, float]] = []
+        # settled: the target key is not the target's pose at the detection time (its keyframe,
+        # compact; or a pose on the target grid) and the shift carries the rest of its motion
         settled = [False] * n
+        grid = 0.0 if compact else s.target_pose_grid_s
         for i, d in enumerate(ready):
             if d.rt is None:
                 continue
@@ -717,6 +721,13 @@ class GraphBuilder:
             if compact and self._settled(d.ro, d.rt, d.p.t):
                 settled[i] = True
                 tkeys[i] = pose_key(d.rt.rid, d.jb)
+            elif grid > 0.0:
+                t_grid = t_kf + math.floor((d.p.t - t_kf) / grid + 1e-9) * grid
+                if d.p.t - t_grid > _EPS_T:  # between grid times: the pose at the one before, and a shift
+                    settled[i] = True
+                    tkeys[i] = self._pose_var_at(d.rt, d.jb, t_grid, inc)
+                    need.append((i, d.rt, t_grid, d.p.t))
+                    continue
             else:
                 cached = self._aux_cache.get((d.rt.rid, d.jb, round(float(d.p.t), 9)))
                 if cached is not None:
@@ -728,7 +739,7 @@ class GraphBuilder:
         for i, rt, _, t_det in need:
             d = ready[i]
             if settled[i]:
-                self._shift_from(d.ro, d.ja, rt, d.jb, d_b[i], cov_b[i], shift_xy, shift_cov, i)
+                self._shift_from(d.ro, d.ja, tkeys[i], d_b[i], cov_b[i], shift_xy, shift_cov, i)
             else:
                 tkeys[i] = self._pose_var_at(rt, d.jb, t_det, inc, (d_b[i], cov_b[i]))
         r, b, cov, zero = keyframe_range_bearings(
@@ -743,17 +754,21 @@ class GraphBuilder:
                                          is_landmark=d.p.is_landmark)
             self._push_detection(d.p, d.rt is None, f, inc)
 
-    def _shift_from(self, ro: _Robot, ja: int, rt: _Robot, jb: int, d: np.ndarray, cov: np.ndarray,
+    def _shift_from(self, ro: _Robot, ja: int, target_key: int, d: np.ndarray, cov: np.ndarray,
                     shift_xy: np.ndarray, shift_cov: np.ndarray, i: int) -> None:
-        """Row ``i`` of the compact form's target shift (``detection_factor="compact"``): the
-        target's motion from its keyframe ``jb`` to the detection time, its odometry offset ``d``
-        (3,) with covariance ``cov`` (3, 3), as a point shift in the observer's keyframe frame:
-        the translation rotated by the current estimate of the two keyframes' relative heading,
-        with the odometry covariance and ``compact_heading_sigma_rad`` on that heading. Stays
-        zero when the target did not move."""
+        """Row ``i`` of the target shift of a compact or grid detection: the target's motion from
+        the pose ``target_key`` (its keyframe, compact; its pose on the grid,
+        ``target_pose_grid_s``) to the detection time, its odometry offset ``d`` (3,) with
+        covariance ``cov`` (3, 3), as a point shift in the observer's keyframe frame: the
+        translation rotated by the current estimate of the two poses' relative heading, with the
+        odometry covariance and ``compact_heading_sigma_rad`` on that heading. Stays zero when
+        the target did not move."""
         if abs(d[0]) + abs(d[1]) < 1e-12:
             return
-        phi = self.estimates[pose_key(rt.rid, jb)][2] - self.estimates[pose_key(ro.rid, ja)][2]
+        heading = self._aux_heading.get(target_key)
+        if heading is None:
+            heading = self.estimates[target_key][2]
+        phi = heading - self.estimates[pose_key(ro.rid, ja)][2]
         c, sn = math.cos(phi), math.sin(phi)
         sx, sy = c * d[0] - sn * d[1], sn * d[0] + c * d[1]
         rot = np.array([[c, -sn], [sn, c]])
@@ -802,6 +817,7 @@ class GraphBuilder:
         inc.values.insert(key, gtsam.Pose2(float(pose[0]), float(pose[1]), float(pose[2])))
         inc.key_times[key] = t_kf
         self._aux_cache[ck] = key
+        self._aux_heading[key] = float(pose[2])
         return key
 
     def _ensure_landmark(self, lid: int, t: float, inc: GraphIncrement) -> int:
@@ -827,6 +843,7 @@ class GraphBuilder:
             # arrive within a sweep or two; older entries are only dropped from this lookup
             horizon = max(floor, t - 2.0 * self.settings.placement_window_s)
             self._aux_cache = {k: v for k, v in self._aux_cache.items() if self.robots[k[0]].kf_t[k[1]] >= horizon}
+            self._aux_heading = {v: self._aux_heading[v] for v in self._aux_cache.values() if v in self._aux_heading}
             self._aux_cache_limit = max(4096, 2 * len(self._aux_cache))
         if self.settings.fixed_lag_s is None:
             return
