@@ -145,16 +145,18 @@ def _direct_rows(d: dict[str, Any]) -> list[Row]:
 
 def _mrclam_rows(d: dict[str, Any]) -> list[Row]:
     w, c = d.get("wall_s", {}), d.get("cpu_s", {})
+    ref = c.get("machine reference (fixed Python loop)")
+    speed = "" if ref is None else f"; machine reference loop {ref:.2f} s (0.17 s at its quickest)"
     rows = []
     if "import+batch" in w:
         rows.append({"target": "MRCLAM dataset 6 batch (5 robots, ~900 s), import included: under 10 s",
-                     "measured": f"{w['import+batch']:.2f} s wall ({_f(c.get('import+batch'))} s CPU)",
+                     "measured": f"{w['import+batch']:.2f} s wall ({_f(c.get('import+batch'))} s CPU{speed})",
                      "met": w["import+batch"] < 10.0, "source": "mrclam"})
     for key, label in (("import+batch (folder in memory)", "the folder read in memory, no .mcap round trip"),
                        ("cli: swarm-fg batch FOLDER", "`swarm-fg batch FOLDER` in a fresh interpreter, start-up and output included")):
         if key in w:
             rows.append({"target": f"MRCLAM dataset 6 batch, import included: under 10 s ({label})",
-                         "measured": f"{w[key]:.2f} s wall ({_f(c.get(key))} s CPU)",
+                         "measured": f"{w[key]:.2f} s wall ({_f(c.get(key))} s CPU{speed})",
                          "met": w[key] < 10.0, "source": "mrclam"})
     if "import+track" in w:
         rows.append({"target": f"(MRCLAM dataset 6 import + live tracking; the run lasts {_f(d.get('duration_s'), '.0f')} s)",
