@@ -760,9 +760,10 @@ class GraphBuilder:
         the pose ``target_key`` (its keyframe, compact; its pose on the grid,
         ``target_pose_grid_s``) to the detection time, its odometry offset ``d`` (3,) with
         covariance ``cov`` (3, 3), as a point shift in the observer's keyframe frame: the
-        translation rotated by the current estimate of the two poses' relative heading, with the
-        odometry covariance and ``compact_heading_sigma_rad`` on that heading. Stays zero when
-        the target did not move."""
+        translation rotated by the current estimate of the two poses' relative heading (for a
+        grid pose, its heading when it was created, a tick or two before; the solver's estimates
+        of auxiliary poses are not cached), with the odometry covariance and
+        ``compact_heading_sigma_rad`` on that heading. Stays zero when the target did not move."""
         if abs(d[0]) + abs(d[1]) < 1e-12:
             return
         heading = self._aux_heading.get(target_key)
