@@ -34,8 +34,9 @@ def _rss_mb() -> float:
 
 
 def factor_settings(factor: str) -> dict:
-    """EstimatorSettings fields of a detection-form name: a ``detection_factor`` value, or
-    ``keyframe-grid<S>`` for the keyframe form with ``target_pose_grid_s=S``."""
+    """EstimatorSettings fields of a detection-form name: a ``detection_factor`` value (with the
+    default target-pose grid), or ``keyframe-grid<S>`` for the keyframe form with
+    ``target_pose_grid_s=S`` (``keyframe-grid0``: the exact form)."""
     if "-grid" in factor:
         name, spacing = factor.split("-grid", 1)
         return {"detection_factor": name, "target_pose_grid_s": float(spacing)}
@@ -164,11 +165,13 @@ def write_results(rows: list[dict], out_dir: Path) -> None:
                      f"{r['factors_held']}/{r['factors_added']} | {r['rss_growth_mb']:.1f} | "
                      f"{'' if r.get('rss_growth_mb_per_h_after_2min') is None else format(r['rss_growth_mb_per_h_after_2min'], '.1f')} |")
     lines += ["", "Detections (`EstimatorSettings.detection_factor`), side by side on the same runs: `keyframe` (the",
-              "default: the observer's offset folded into the measurement, one auxiliary pose for the target),",
-              "`compact` (no variable per detection; opt-in, see its caveat in the settings), `keyframe-grid<S>`",
-              "(the keyframe form with the target's poses on an S-second grid, `target_pose_grid_s`, shared by the",
-              "detections in each slot) and `auxiliary` (the previous formulation: two auxiliary poses per",
-              "detection). Live error: the causal estimate's mean aligned position error against the truth.", "",
+              "default: the observer's offset folded into the measurement; the target's poses on the live",
+              "tracker's default 0.5 s grid, `target_pose_grid_s`, each shared by the detections of its slot),",
+              "`keyframe-grid<S>` (the same with an S-second grid; `keyframe-grid0`: a target pose at each",
+              "detection's own time, the exact form and the default before 2026-12-14 17:00 UTC), `compact` (no",
+              "variable per detection; opt-in, see its caveat in the settings) and `auxiliary` (the previous",
+              "formulation: two auxiliary poses per detection). Live error: the causal estimate's mean aligned",
+              "position error against the truth.", "",
               "RSS growth of a short run is mostly the tracker's peak working set (iSAM2's Bayes tree over the",
               "whole swarm and the lag window), not retained state; retention shows in a long run (`--long S`) as",
               "the growth rate after the first two simulated minutes (RSS sampled every 60 simulated s), per",

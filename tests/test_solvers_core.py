@@ -63,13 +63,16 @@ def test_snap_timing_is_exact_only_when_nothing_moves_during_the_sweep():
     assert per_det[0] < 1e-7 < 1e-3 < snap[0]
 
 
-@pytest.mark.parametrize("factor, tol", [("keyframe", 1e-4), ("compact", 1e-3)])
+@pytest.mark.parametrize("factor, tol", [("keyframe", 1e-4), ("compact", 1e-3), ("keyframe-grid", 1e-3)])
 def test_noisy_live_final_equals_batch_solution(factor, tol):
     """Same factors: the full live smoother ends where batch LM does (0.1 mm). With the compact
-    detections (target motion rotated by the heading estimated when
-    added): within 1 mm on 5 cm noise."""
+    detections or the live tracker's default target-pose grid (target motion rotated by the
+    heading estimated when added): within 1 mm on 5 cm noise."""
     run, truth = make_run(4, 20.0, seed=3, sigma_range_m=0.05, sigma_bearing_rad=0.05)
-    s = EstimatorSettings(detection_factor=factor)
+    if factor == "keyframe-grid":  # the defaults: the grid live, exact poses in batch
+        s = EstimatorSettings()
+    else:
+        s = EstimatorSettings(detection_factor=factor, target_pose_grid_s=0.0)
     batch = estimate_batch(run, s)
     tracker = LiveTracker(run.config, s)
     tracker.feed_all(run.sensor_events())
@@ -95,10 +98,15 @@ def test_isam2_factor_count_equals_factors_added():
 
 def test_batch_started_from_live_result_gives_the_same_optimum():
     run, _ = make_run(3, 12.0, seed=5, sigma_range_m=0.05, sigma_bearing_rad=0.05)
-    a = estimate_batch(run, EstimatorSettings())
-    b = estimate_batch(run, EstimatorSettings(batch_init="live"))
+    exact = EstimatorSettings(target_pose_grid_s=0.0)  # the same factors whichever the start
+    a = estimate_batch(run, exact)
+    b = estimate_batch(run, replace(exact, batch_init="live"))
     for rid in a.trajectories:
         assert np.allclose(a.trajectories[rid].poses, b.trajectories[rid].poses, atol=1e-5)
+    # by default the live tracker (and batch started from it) uses the target-pose grid: nearly so
+    c = estimate_batch(run, EstimatorSettings(batch_init="live"))
+    for rid in a.trajectories:
+        assert np.allclose(a.trajectories[rid].poses, c.trajectories[rid].poses, atol=2e-3)
 
 
 def test_batch_covariances_are_world_frame_and_positive():
@@ -184,10 +192,11 @@ def test_direct_initializer_starts_the_graph_and_the_solution_is_still_exact():
     assert set(batch.trajectories) == {1, 2, 3, 4}
     p, h, _ = aligned_errors(batch, truth)
     assert p < 1e-6 and h < 1e-6
-    for factor, tol in (("keyframe", 1e-5), ("compact", 1e-4)):
-        # compact live detections: the direct initializer's start is approximate, and the
-        # target motion is rotated by the heading estimated then (offset x heading error, ~5e-5 m)
-        tracker = LiveTracker(run.config, replace(s, detection_factor=factor))
+    for factor, grid, tol in (("keyframe", 0.0, 1e-5), ("keyframe", None, 1e-4), ("compact", None, 1e-4)):
+        # compact live detections and the live tracker's default target-pose grid: the direct
+        # initializer's start is approximate, and the target motion is rotated by the heading
+        # estimated then (offset x heading error, ~5e-5 m)
+        tracker = LiveTracker(run.config, replace(s, detection_factor=factor, target_pose_grid_s=grid))
         tracker.feed_all(run.sensor_events())
         tracker.finish()
         p, h, _ = aligned_errors(tracker.smoothed_estimate(), truth)

@@ -42,8 +42,9 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--target-grid", type=float, default=None, metavar="S",
                    help="keyframe detections: the target's pose variables on an S-second grid, each shared by "
                         "the detections up to the next grid time (about 1.5x faster live tracking of 100 robots "
-                        "at S = 0.5, the heading coupling kept; see EstimatorSettings.target_pose_grid_s) "
-                        "(default: 0, a pose at each detection's own time)")
+                        "at S = 0.5, the heading coupling kept; see EstimatorSettings.target_pose_grid_s); "
+                        "0 = a pose at each detection's own time (default: 0.5 in live tracking and in batch "
+                        "started from it, 0 in batch from dead reckoning)")
     g.add_argument("--no-landmarks", action="store_true",
                    help="ignore the run's landmarks/anchors (relative mode)")
 

@@ -144,6 +144,10 @@ class _Ready:
     tkey: int | None
 
 
+#: the live tracker's default target-pose grid (settings.target_pose_grid_s), s
+LIVE_TARGET_GRID_S = 0.5
+
+
 def _fill_offsets(queries, d_out: np.ndarray, cov_out: np.ndarray) -> None:
     """Rows of ``d_out`` (N, 3) and ``cov_out`` (N, 3, 3): each query (row, robot, t0, t1) gets
     the robot's odometry offset from t0 to t1 (s) and its covariance, all in one numpy pass;
@@ -172,6 +176,9 @@ class GraphBuilder:
         self.settings = s = settings or EstimatorSettings()
         #: anchors as constants (unary factors) rather than variables (see settings.landmark_model)
         self.landmark_constant = s.landmark_model == "constant" or (s.landmark_model == "auto" and live)
+        #: keyframe detections' target-pose grid, s (settings.target_pose_grid_s; None: 0.5 s live, 0 in batch)
+        self.target_grid_s = (s.target_pose_grid_s if s.target_pose_grid_s is not None
+                              else (LIVE_TARGET_GRID_S if live else 0.0))
         self._noise = OdometryNoiseParams(
             s.odom_sigma_per_sqrt_m, s.odom_sigma_rad_per_sqrt_rad, s.odom_sigma_rad_per_sqrt_m,
             s.odom_sigma_per_sqrt_s_m, s.odom_sigma_floor_m, s.odom_sigma_floor_rad)
@@ -710,7 +717,7 @@ class GraphBuilder:
         # settled: the target key is not the target's pose at the detection time (its keyframe,
         # compact; or a pose on the target grid) and the shift carries the rest of its motion
         settled = [False] * n
-        grid = 0.0 if compact else s.target_pose_grid_s
+        grid = 0.0 if compact else self.target_grid_s
         for i, d in enumerate(ready):
             if d.rt is None:
                 continue

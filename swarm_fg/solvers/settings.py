@@ -66,19 +66,20 @@ class EstimatorSettings:
     pair's detections use it only ``compact_settle_s`` after both robots joined (the exact
     keyframe form before); exact when the estimate is (noise-free runs). Range self-calibration
     always uses "auxiliary"."""
-    target_pose_grid_s: float = 0.0
+    target_pose_grid_s: float | None = None
     """With ``detection_factor="keyframe"``: the target's pose variables sit on a grid of this
     spacing after its keyframe, s, one per robot and grid time, shared by the detections up to
     the next grid time; the target's motion from the grid time to the detection time is folded
     into the measurement as in the compact form (rotated by the estimated relative heading, with
     ``compact_heading_sigma_rad``), over at most this long. It keeps the heading coupling the
     compact form drops (the grid pose is tied to the keyframe by the odometry) with fewer
-    variables than one per detection: at 0.5 s, live tracking of 100 robots (3 s lag) ran 1.5x
-    faster with the same error (benchmarks/results/live_rerun.md). Like the compact form, the
-    shift uses the heading estimated when the detection is added: exact when that estimate is
-    (noise-free runs), but batch LM from dead reckoning would rotate it by a dead-reckoned
-    heading, so it is meant for the live tracker. 0 = a pose at each detection's own time (the
-    exact keyframe form, the default)."""
+    variables than one per detection: at 0.5 s, live tracking of 100 robots (3 s lag) ran 1.6x
+    faster with the same error, and dataset 6's errors were unchanged to 0.1 mm
+    (benchmarks/results/live_rerun.md, docs/mrclam.md). Like the compact form, the shift uses
+    the heading estimated when the detection is added: exact when that estimate is (noise-free
+    runs), but batch LM from dead reckoning would rotate it by a dead-reckoned heading. So the
+    default (None) is 0.5 s in the live tracker (and batch started from it) and 0 in a batch
+    graph built from dead reckoning; 0 = a pose at each detection's own time (exact)."""
     compact_settle_s: float = 3.0
     """With ``detection_factor="compact"``: a pair's detections take the compact form only this
     long after both robots joined the graph (before, the exact keyframe form), s."""
@@ -245,7 +246,7 @@ class EstimatorSettings:
                      "landmark_sigma_floor_m", "max_extrapolation_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        if not self.target_pose_grid_s >= 0:
+        if self.target_pose_grid_s is not None and not self.target_pose_grid_s >= 0:
             raise ConfigError(f"target_pose_grid_s must be >= 0, got {self.target_pose_grid_s!r}")
         if not self.compact_settle_s >= 0:
             raise ConfigError(f"compact_settle_s must be >= 0, got {self.compact_settle_s!r}")
