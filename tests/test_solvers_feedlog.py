@@ -179,6 +179,9 @@ def test_lazy_events_are_built_once_on_first_use() -> None:
     assert lazy[1].t == 1.0 and [e.t for e in lazy] == [0.0, 1.0, 2.0] and lazy[-1].t == 2.0
     assert lazy == build()[:] and built == [1, 1]  # one build for the lazy list (the other is the comparison's)
     assert not LazyEvents(0, list)
+    import pickle
+
+    assert pickle.loads(pickle.dumps(LazyEvents(3, build))) == build()  # as a plain list
     with pytest.raises(AssertionError, match="announced 5"):
         list(LazyEvents(5, build))
 

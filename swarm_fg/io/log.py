@@ -412,6 +412,10 @@ class LazyEvents(Sequence):
             return len(other) == self._length and list(self) == list(other)
         return NotImplemented
 
+    def __reduce__(self):
+        # pickled (e.g. sent to a worker process) as the plain list: the builder may be a closure
+        return (list, (self._materialised(),))
+
     def __repr__(self) -> str:
         state = "built" if self._events is not None else "not built yet"
         return f"LazyEvents({self._length} events, {state})"
