@@ -37,10 +37,10 @@ import logging
 import os
 import struct
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from itertools import repeat
 from pathlib import Path
-from collections.abc import Sequence
 from typing import Any, Callable, Iterator
 
 import numpy as np
