@@ -44,6 +44,15 @@ def test_blocks_read_back_exactly_what_per_event_logs_give(tmp_path):
     assert [e.robot for e in block.odometry[:6]] == [3, 2, 1, 3, 2, 1]
     assert block.odometry == sorted((e for e in events if isinstance(e, Odometry)), key=lambda e: e.t)
     assert block.recovery.complete
+    # the estimators' odometry columns come straight from the blocks; the events wait until read
+    fresh = read_log(tmp_path / "block.mcap")
+    assert "not built yet" in repr(fresh.odometry) and "not built yet" in repr(fresh.ground_truth)
+    cols, ref = fresh.odometry_by_robot(), plain.odometry_by_robot()
+    assert cols.keys() == ref.keys() == {1, 2, 3}
+    for rid in ref:
+        for a, b in zip(cols[rid], ref[rid]):
+            np.testing.assert_array_equal(a, b)
+    assert "not built yet" in repr(fresh.odometry)
 
 
 def test_block_channels_are_json_schema_documented(tmp_path):

@@ -473,13 +473,34 @@ class _Stream:
         self.seqs: list[int] = []
         self.blocks: list[tuple[int, list[np.ndarray | None], np.ndarray]] = []  # robot, columns, seq
 
-    def finish(self, build: Any) -> list[Any]:
-        """All events sorted by (t, seq); ``build(robot, columns)`` turns a block into events."""
+    def finish(self, build: Any) -> list[Any] | LazyEvents:
+        """All events sorted by (t, seq); ``build(robot, columns)`` turns a block into events.
+        With blocks, the events are created on first use (:class:`LazyEvents`)."""
         if not self.blocks:
             if any(self.seqs):
                 order = sorted(range(len(self.events)), key=lambda i: (self.events[i].t, self.seqs[i]))
                 return [self.events[i] for i in order]
             return sorted(self.events, key=lambda e: e.t)
+        n = sum(len(b[2]) for b in self.blocks) + len(self.events)
+        return LazyEvents(n, lambda: self._from_blocks(build))
+
+    def odometry_columns(self) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None:
+        """An odometry stream held in blocks only as :meth:`RunLog.odometry_by_robot`'s columns
+        (per robot (t, v, omega), sorted by (t, seq) like the events); None with per-event
+        messages too."""
+        if self.events or not self.blocks:
+            return None
+        parts: dict[int, list[tuple[np.ndarray, ...]]] = {}
+        for robot, cols, seq in self.blocks:
+            parts.setdefault(robot, []).append((cols[0], cols[1], cols[2], seq))
+        out = {}
+        for robot, ps in parts.items():
+            t, v, w, seq = (np.concatenate(c) for c in zip(*ps))
+            order = np.lexsort((seq, t))
+            out[robot] = (t[order], v[order], w[order])
+        return out
+
+    def _from_blocks(self, build: Any) -> list[Any]:
         by_shape: dict[tuple[bool, ...], list[tuple[int, list[np.ndarray | None], np.ndarray]]] = {}
         for blk in self.blocks:
             by_shape.setdefault(tuple(c is None for c in blk[1]), []).append(blk)
@@ -603,6 +624,9 @@ def read_log(path: str | os.PathLike[str]) -> RunLog:
         raise LogFormatError(f"{p}: no readable /config message; not a swarm_fg log or damaged at its start")
     out.config = config
     out.odometry = streams["odometry"].finish(_build_odometry)
+    columns = streams["odometry"].odometry_columns()
+    if columns is not None:  # the estimators read these; the events wait until something asks
+        out.set_odometry_columns(columns)
     out.ground_truth = streams["ground_truth"].finish(_build_truth)
     out.scans = streams["scans"].finish(None)
     out.commands = streams["commands"].finish(None)
