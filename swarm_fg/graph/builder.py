@@ -102,6 +102,19 @@ class GraphIncrement:
         """True when nothing was added."""
         return self.factors.size() == 0 and self.values.size() == 0
 
+    def absorb(self, later: "GraphIncrement") -> "GraphIncrement":
+        """Append the next tick's increment (disjoint new values) to this one; returns self."""
+        offset = self.factors.size()
+        self.factors.push_back(later.factors)
+        self.values.insert(later.values)
+        self.key_times.update(later.key_times)
+        self.keyframes.extend(later.keyframes)
+        self.detections.extend(later.detections)
+        self.detection_factor_index.extend(i + offset for i in later.detection_factor_index)
+        self.joined.extend(later.joined)
+        self.t = later.t
+        return self
+
 
 @dataclass
 class _Det:

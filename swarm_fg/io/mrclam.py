@@ -119,7 +119,7 @@ MRCLAM_ESTIMATOR_DEFAULTS: dict[str, Any] = {
     # 0.0560 -> 0.0565 m, landmark 0.0651 -> 0.0655 m (benchmarks/results/mrclam_accuracy.md)
     "batch_init_lag_s": 20.0,
     # (that smoother also updates once per 3 s, batch_init_update_interval_s's generic default:
-    # the import + batch of dataset 6 in 7.4 s CPU, docs/mrclam.md)
+    # the import + batch of dataset 6 in under 8 s CPU, docs/mrclam.md)
 }
 
 _ODOMETRY = "Robot{k}_Odometry.dat"

@@ -212,7 +212,7 @@ class IncrementalSmoother:
         res = None
         inc = self.builder.finish_tick()
         if self._pending is not None:
-            inc = self._pending if inc is None else _merged(self._pending, inc)
+            inc = self._pending if inc is None else self._pending.absorb(inc)
             self._pending = None
         if inc is not None:
             res = self._apply(inc)
@@ -228,7 +228,7 @@ class IncrementalSmoother:
         if self.update_interval_s > 0.0:
             # several ticks' increments in one update (batch initialisation: the fixed-lag update
             # re-eliminates the whole window, so its cost is per update, not per factor)
-            self._pending = inc if self._pending is None else _merged(self._pending, inc)
+            self._pending = inc if self._pending is None else self._pending.absorb(inc)
             if self._last_update_t is not None and t < self._last_update_t + self.update_interval_s - TIME_TOLERANCE_S:
                 return None
             inc, self._pending = self._pending, None
@@ -512,17 +512,3 @@ class IncrementalSmoother:
             "live_covariance_interval_s": self.settings.live_covariance_interval_s,
             "covariance_updates": self.covariance_updates,
         }
-
-
-def _merged(first: GraphIncrement, later: GraphIncrement) -> GraphIncrement:
-    """One increment holding ``first`` then ``later`` (consecutive ticks; disjoint new values)."""
-    offset = first.factors.size()
-    first.factors.push_back(later.factors)
-    first.values.insert(later.values)
-    first.key_times.update(later.key_times)
-    first.keyframes.extend(later.keyframes)
-    first.detections.extend(later.detections)
-    first.detection_factor_index.extend(i + offset for i in later.detection_factor_index)
-    first.joined.extend(later.joined)
-    first.t = later.t
-    return first
