@@ -5,15 +5,20 @@ run's duration; import plus batch under 10 s. Measured side by side in one proce
 through the cases each round so machine noise hits all alike; the median over rounds is kept,
 with CPU time beside wall time (on a shared machine wall time can be several times the CPU).
 
-* ``import``: :func:`import_mrclam` (parse the 17 files, build the events);
-* ``write_events`` / ``write_blocks``: :func:`write_log` per-event vs ``blocks=True``;
+* ``import``: :func:`import_mrclam_run` (parse the 17 files; what ``swarm-fg import mrclam``
+  does: odometry and truth stay columns, their events are made on first use);
+* ``write_events`` / ``write_blocks``: :func:`write_log` of the events per-event vs
+  :func:`write_run` (blocks straight from the import's columns, what ``swarm-fg import``
+  writes; the events for ``write_events`` are built before its clock starts);
 * ``read_events`` / ``read_blocks``: :func:`read_log` of those two files;
 * ``live`` / ``batch`` (unless ``--no-estimators``): :func:`estimate_live` /
   :func:`estimate_batch` with the run's MRCLAM estimator defaults, landmark mode, on the
   block log; ``import+track`` = import + write_blocks + read_blocks + live, likewise
   ``import+batch``; ``... (folder in memory)`` = ``read_folder`` (:func:`swarm_fg.io.run.read_run`
   of the folder) + live or batch, what ``swarm-fg batch FOLDER`` does; ``cli: swarm-fg batch
-  FOLDER`` times that command in a fresh interpreter (start-up, imports and output included).
+  FOLDER`` times that command in a fresh interpreter (start-up, imports and output included);
+  ``cli: swarm-fg import + swarm-fg batch RUN.mcap`` the two commands of the .mcap path, each in
+  its own interpreter, summed.
 
 Writes ``benchmarks/results/mrclam.json`` and ``mrclam.md``.
 
@@ -41,8 +46,8 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm_fg.io.log import read_log, write_log
-from swarm_fg.io.mrclam import import_mrclam
+from swarm_fg.io.log import read_log, write_log, write_run
+from swarm_fg.io.mrclam import import_mrclam_run
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = ROOT.parent / "shared" / "data" / "mrclam" / "MRCLAM_Dataset6"
@@ -96,12 +101,14 @@ def main() -> None:
         for _ in range(args.rounds):
             ref = _reference_workload()
             rows.setdefault("machine reference (fixed Python loop)", []).append((ref, ref))
-            (config, events, stats), w, c = _timed(lambda: import_mrclam(args.data, None, args.duration))
+            (imported, stats), w, c = _timed(lambda: import_mrclam_run(args.data, None, args.duration))
             rows.setdefault("import", []).append((w, c))
+            config = imported.config
+            _, w, c = _timed(lambda: write_run(p_bl, imported))
+            rows.setdefault("write_blocks", []).append((w, c))
+            events = list(imported.all_events())
             _, w, c = _timed(lambda: write_log(p_ev, config, events))
             rows.setdefault("write_events", []).append((w, c))
-            _, w, c = _timed(lambda: write_log(p_bl, config, events, blocks=True))
-            rows.setdefault("write_blocks", []).append((w, c))
             run_ev, w, c = _timed(lambda: read_log(p_ev))
             rows.setdefault("read_events", []).append((w, c))
             run, w, c = _timed(lambda: read_log(p_bl))
@@ -123,6 +130,10 @@ def main() -> None:
                 if args.duration is None:
                     _, w, c = _timed_cli(["batch", str(args.data), "--out", str(Path(tmp) / "est.mcap"), "--no-progress"])
                     rows.setdefault("cli: swarm-fg batch FOLDER", []).append((w, c))
+                    p_cli = Path(tmp) / "cli.mcap"
+                    _, w1, c1 = _timed_cli(["import", "mrclam", str(args.data), "--out", str(p_cli), "--no-progress"])
+                    _, w2, c2 = _timed_cli(["batch", str(p_cli), "--out", str(Path(tmp) / "est2.mcap"), "--no-progress"])
+                    rows.setdefault("cli: swarm-fg import + swarm-fg batch RUN.mcap", []).append((w1 + w2, c1 + c2))
             if args.accuracy:
                 extra["accuracy"] = _accuracy(run)
     med = {k: (float(np.median([a for a, _ in v])), float(np.median([b for _, b in v]))) for k, v in rows.items()}
@@ -155,7 +166,8 @@ def main() -> None:
     if args.rounds > 1:
         lines += ["", f"Medians of {args.rounds} rounds; CPU s per round: " + "; ".join(
             f"{k} {', '.join(f'{c:.2f}' for _, c in rows[k])}" for k in rows
-            if k in ("machine reference (fixed Python loop)", "batch", "cli: swarm-fg batch FOLDER"))]
+            if k in ("machine reference (fixed Python loop)", "batch", "cli: swarm-fg batch FOLDER",
+                     "cli: swarm-fg import + swarm-fg batch RUN.mcap"))]
     lines += ["", f"{extra['events']} events; log {extra['file_bytes_events'] / 1e6:.1f} MB per-event, "
               f"{extra['file_bytes_blocks'] / 1e6:.1f} MB blocks; write {result['ratios']['write_events/write_blocks']:.1f}x, "
               f"read {result['ratios']['read_events/read_blocks']:.1f}x faster with blocks."]

@@ -153,7 +153,9 @@ def _mrclam_rows(d: dict[str, Any]) -> list[Row]:
                      "measured": f"{w['import+batch']:.2f} s wall ({_f(c.get('import+batch'))} s CPU{speed})",
                      "met": w["import+batch"] < 10.0, "source": "mrclam"})
     for key, label in (("import+batch (folder in memory)", "the folder read in memory, no .mcap round trip"),
-                       ("cli: swarm-fg batch FOLDER", "`swarm-fg batch FOLDER` in a fresh interpreter, start-up and output included")):
+                       ("cli: swarm-fg batch FOLDER", "`swarm-fg batch FOLDER` in a fresh interpreter, start-up and output included"),
+                       ("cli: swarm-fg import + swarm-fg batch RUN.mcap",
+                        "`swarm-fg import mrclam` then `swarm-fg batch RUN.mcap`, each in a fresh interpreter")):
         if key in w:
             rows.append({"target": f"MRCLAM dataset 6 batch, import included: under 10 s ({label})",
                          "measured": f"{w[key]:.2f} s wall ({_f(c.get(key))} s CPU{speed})",

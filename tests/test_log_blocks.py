@@ -97,3 +97,45 @@ def test_cut_block_log_recovers_a_prefix(tmp_path):
         assert log.odometry == events[: len(log.odometry)]
         counts.append(len(log.odometry))
     assert counts == sorted(counts) and counts[-1] > 0
+
+
+def _uniform_events(n: int = 3000, seed: int = 6) -> list:
+    """Odometry without wheel speeds (one block shape), truth and scans sharing time stamps."""
+    return [Odometry(e.t, e.robot, e.v_mps, e.omega_radps) if isinstance(e, Odometry) else e
+            for e in _events(n, seed) if not isinstance(e, PoseEstimate)]
+
+
+def test_write_run_from_columns_equals_the_event_writer(tmp_path):
+    from swarm_fg.io.log import write_run
+
+    events = _uniform_events()
+    for span in (1.0, 0.05):
+        ref_path, path = tmp_path / f"ref{span}.mcap", tmp_path / f"cols{span}.mcap"
+        with LogWriter(ref_path, _config(), blocks=True, block_span_s=span, block_max=7) as w:
+            w.write_all(events)
+        n_ref = w.messages_written
+        src = read_log(ref_path)
+        assert src.odometry.columns is not None and src.ground_truth.columns is not None
+        carried = []
+        n = write_run(path, src, progress=carried.append, block_span_s=span, block_max=7)
+        assert "not built yet" in repr(src.odometry) and "not built yet" in repr(src.ground_truth)
+        assert n == n_ref and sum(carried) == len(events)  # the same blocks, every event counted
+        back, ref = read_log(path), read_log(ref_path)
+        assert back.config == ref.config
+        assert list(back.all_events()) == list(ref.all_events())
+        assert back.odometry == sorted((e for e in events if isinstance(e, Odometry)), key=lambda e: e.t)
+        assert [e.robot for e in back.odometry[:6]] == [3, 2, 1, 3, 2, 1]  # ties in write order
+
+
+def test_write_run_without_columns_writes_the_events(tmp_path):
+    from swarm_fg.io.log import write_run
+
+    events = _events()  # odometry with and without wheel speeds: two block shapes, no columns
+    write_log(tmp_path / "src.mcap", _config(), events, blocks=True)
+    src = read_log(tmp_path / "src.mcap")
+    assert src.odometry.columns is None
+    n = write_run(tmp_path / "out.mcap", src)
+    back = read_log(tmp_path / "out.mcap")
+    assert n == write_log(tmp_path / "ref.mcap", _config(), [e for e in events if not isinstance(e, PoseEstimate)],
+                          blocks=True)
+    assert list(back.all_events()) == list(src.all_events()) and back.estimates == {}

@@ -38,24 +38,26 @@ def run_mrclam(args: argparse.Namespace) -> int:
     """Import, write the log, print a summary."""
     import time
 
-    from ..io.log import write_log
-    from ..io.mrclam import import_mrclam, required_files
-    from ..progress import progress, progress_bar
+    from ..io.log import write_run
+    from ..io.mrclam import import_mrclam_run, required_files
+    from ..progress import progress_bar
 
     t0 = time.perf_counter()
     with progress_bar(total=len(required_files()), desc="reading MRCLAM", enabled=not args.no_progress, unit="file") as bar:
-        config, events, stats = import_mrclam(args.folder, args.start, args.duration, progress=lambda _s: bar.update(1))
+        run, stats = import_mrclam_run(args.folder, args.start, args.duration, progress=lambda _s: bar.update(1))
+    config = run.config
     t_read = time.perf_counter() - t0
-    n_messages = write_log(args.out, config, progress(events, total=len(events), desc="writing log",
-                                                      enabled=not args.no_progress, unit="ev"), blocks=True)
+    n_events = len(run.odometry) + len(run.scans) + len(run.ground_truth)
+    with progress_bar(total=n_events, desc="writing log", enabled=not args.no_progress, unit="ev") as bar:
+        n_messages = write_run(args.out, run, progress=bar.update)
     t_total = time.perf_counter() - t0
     if args.json:
         d = stats.to_dict()
-        d.update(out=args.out, messages=n_messages, events=len(events), read_s=t_read, total_s=t_total)
+        d.update(out=args.out, messages=n_messages, events=n_events, read_s=t_read, total_s=t_total)
         print(json.dumps(d, indent=2))
         return 0
     print(stats.describe())
-    print(f"wrote {args.out}: {len(events)} events in {n_messages} messages, "
+    print(f"wrote {args.out}: {n_events} events in {n_messages} messages, "
           f"{config.duration_s:.1f} s of data, {len(config.landmarks)} landmarks ({t_total:.1f} s)")
     if stats.bad_lines:
         print("unparsable lines (skipped): " + "; ".join(stats.bad_lines[:5]), file=sys.stderr)

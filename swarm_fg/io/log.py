@@ -59,7 +59,7 @@ from ..events import (
     merge_events,
 )
 
-__all__ = ["LogWriter", "RunLog", "Recovery", "read_log", "write_log", "MCAP_MAGIC"]
+__all__ = ["LogWriter", "LazyEvents", "RunLog", "Recovery", "read_log", "write_log", "write_run", "MCAP_MAGIC"]
 
 log = logging.getLogger(__name__)
 
@@ -301,19 +301,20 @@ class LogWriter:
         rows = self._open.pop(key, None)
         if not rows:
             return
-        kind, robot, wheels = key
+        kind, robot, _ = key
         cols = list(zip(*rows))
-        if kind == "odometry":
-            names = ["t", "v_mps", "omega_radps"] + (["v_left_mps", "v_right_mps"] if wheels else [])
-            topic, schema = "/odometry_blocks", "swarm_fg.OdometryBlock"
-        else:
-            names = ["t", "x_m", "y_m", "theta_rad"]
-            topic, schema = "/ground_truth_blocks", "swarm_fg.GroundTruthBlock"
-        payload: dict[str, Any] = {"robot": robot, "n": len(rows)}
-        for name, col in zip(names, cols):
+        self._write_block(kind, robot, cols[:-1], cols[-1])
+
+    def _write_block(self, kind: str, robot: int, columns: Sequence, seq: Sequence[int]) -> None:
+        """One block message of ``kind`` ("odometry" / "ground_truth"): ``columns`` in
+        ``_BLOCK_FIELDS[kind]`` order (the optional wheel speeds may be left off), each (n,);
+        ``seq`` (n,) the events' running numbers (the message takes the first)."""
+        topic, schema = _BLOCK_TOPIC[kind]
+        payload: dict[str, Any] = {"robot": int(robot), "n": len(seq)}
+        for name, col in zip(_BLOCK_FIELDS[kind], columns):
             payload[name] = _b64_array(col, "<f8")
-        payload["seq"] = _b64_array(cols[-1], "<i8")
-        self._write_json(topic, schema, payload, min(cols[0]), seq=cols[-1][0])
+        payload["seq"] = _b64_array(seq, "<i8")
+        self._write_json(topic, schema, payload, float(np.min(columns[0])), seq=int(seq[0]))
 
     def flush_blocks(self) -> None:
         """Write every open block now (in the order their first events arrived)."""
@@ -385,10 +386,15 @@ class LazyEvents(Sequence):
     something iterates or indexes the stream. ``len()`` and truth tests never build them.
     """
 
-    def __init__(self, length: int, build: Callable[[], list[Event]]) -> None:
+    def __init__(self, length: int, build: Callable[[], list[Event]],
+                 columns: dict[str, np.ndarray] | None = None) -> None:
         self._length = int(length)
         self._build: Callable[[], list[Event]] | None = build
         self._events: list[Event] | None = None
+        #: the same events as columns in stream order, when the reader had them (odometry: ``t``,
+        #: ``robot``, ``v_mps``, ``omega_radps``; ground truth: ``t``, ``robot``, ``x_m``, ``y_m``,
+        #: ``theta_rad``; each (N,)): :func:`write_run` writes blocks from them without the events
+        self.columns = columns
 
     def _materialised(self) -> list[Event]:
         if self._events is None:
@@ -473,16 +479,30 @@ class _Stream:
         self.seqs: list[int] = []
         self.blocks: list[tuple[int, list[np.ndarray | None], np.ndarray]] = []  # robot, columns, seq
 
-    def finish(self, build: Any) -> list[Any] | LazyEvents:
+    def finish(self, build: Any, names: tuple[str, ...] = ()) -> list[Any] | LazyEvents:
         """All events sorted by (t, seq); ``build(robot, columns)`` turns a block into events.
-        With blocks, the events are created on first use (:class:`LazyEvents`)."""
+        With blocks, the events are created on first use (:class:`LazyEvents`); a stream held in
+        blocks of one shape only also keeps its columns (``names``: the block's fields, ``t``
+        first) as :attr:`LazyEvents.columns`."""
         if not self.blocks:
             if any(self.seqs):
                 order = sorted(range(len(self.events)), key=lambda i: (self.events[i].t, self.seqs[i]))
                 return [self.events[i] for i in order]
             return sorted(self.events, key=lambda e: e.t)
         n = sum(len(b[2]) for b in self.blocks) + len(self.events)
-        return LazyEvents(n, lambda: self._from_blocks(build))
+        return LazyEvents(n, lambda: self._from_blocks(build), columns=self._columns(names))
+
+    def _columns(self, names: tuple[str, ...]) -> dict[str, np.ndarray] | None:
+        shapes = {tuple(c is None for c in blk[1]) for blk in self.blocks}
+        if self.events or len(shapes) != 1 or not names:
+            return None
+        present = [j for j, missing in enumerate(next(iter(shapes))) if not missing]
+        t = np.concatenate([b[1][0] for b in self.blocks])
+        order = np.lexsort((np.concatenate([b[2] for b in self.blocks]), t))
+        out = {"t": t[order], "robot": np.concatenate([np.full(len(b[2]), b[0], dtype=np.int64) for b in self.blocks])[order]}
+        for j in present[1:]:
+            out[names[j]] = np.concatenate([b[1][j] for b in self.blocks])[order]
+        return out
 
     def odometry_columns(self) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None:
         """An odometry stream held in blocks only as :meth:`RunLog.odometry_by_robot`'s columns
@@ -536,14 +556,20 @@ def _build_truth(robots: list[int], cols: list[list[float] | None]) -> list[Grou
     return list(map(GroundTruth, t, robots, x, y, th))
 
 
+#: a block message's columns per stream, in message order (the wheel speeds are optional)
+_BLOCK_FIELDS = {"odometry": ("t", "v_mps", "omega_radps", "v_left_mps", "v_right_mps"),
+                 "ground_truth": ("t", "x_m", "y_m", "theta_rad")}
+_BLOCK_TOPIC = {"odometry": ("/odometry_blocks", "swarm_fg.OdometryBlock"),
+                "ground_truth": ("/ground_truth_blocks", "swarm_fg.GroundTruthBlock")}
+
+
 def _block_columns(schema: str, d: dict[str, Any]) -> tuple[str, int, list[np.ndarray | None], np.ndarray]:
     n = int(d["n"])
     if schema == "swarm_fg.OdometryBlock":
-        names, optional = ("t", "v_mps", "omega_radps", "v_left_mps", "v_right_mps"), ("v_left_mps", "v_right_mps")
-        kind = "odometry"
+        kind, optional = "odometry", ("v_left_mps", "v_right_mps")
     else:
-        names, optional = ("t", "x_m", "y_m", "theta_rad"), ()
-        kind = "ground_truth"
+        kind, optional = "ground_truth", ()
+    names = _BLOCK_FIELDS[kind]
     cols = [None if (name in optional and name not in d) else _array_b64(d[name], "<f8", n) for name in names]
     return kind, int(d["robot"]), cols, _array_b64(d["seq"], "<i8", n)
 
@@ -623,11 +649,11 @@ def read_log(path: str | os.PathLike[str]) -> RunLog:
     if config is None:
         raise LogFormatError(f"{p}: no readable /config message; not a swarm_fg log or damaged at its start")
     out.config = config
-    out.odometry = streams["odometry"].finish(_build_odometry)
+    out.odometry = streams["odometry"].finish(_build_odometry, _BLOCK_FIELDS["odometry"])
     columns = streams["odometry"].odometry_columns()
     if columns is not None:  # the estimators read these; the events wait until something asks
         out.set_odometry_columns(columns)
-    out.ground_truth = streams["ground_truth"].finish(_build_truth)
+    out.ground_truth = streams["ground_truth"].finish(_build_truth, _BLOCK_FIELDS["ground_truth"])
     out.scans = streams["scans"].finish(None)
     out.commands = streams["commands"].finish(None)
     out.raw_serial = streams["raw_serial"].finish(None)
@@ -636,6 +662,102 @@ def read_log(path: str | os.PathLike[str]) -> RunLog:
     if not complete:
         log.warning("%s: %s", p, out.recovery.describe())
     return out
+
+
+def write_run(path: str | os.PathLike[str], run: RunLog, progress: Callable[[int], None] | None = None,
+              block_span_s: float = 1.0, block_max: int = 4096) -> int:
+    """Write a run's streams (not its estimates) as a block log; returns the MCAP messages written.
+
+    Read back, the log equals ``write_log(path, run.config, run.all_events(), blocks=True)``'s:
+    the same events in the same order, the same blocks and sequence numbers. Odometry and ground
+    truth held as columns (:attr:`LazyEvents.columns`: an MRCLAM import, a block log read by
+    :func:`read_log`) go into their blocks straight from the columns, without creating their
+    events (dataset 6: ~590k); otherwise every event is written through :class:`LogWriter`.
+    Messages are written in time order. ``progress(n)`` is told the events each message carried.
+    """
+    tick = progress or (lambda _n: None)
+    odo_cols = _columns_of(run.odometry)
+    truth_cols = _columns_of(run.ground_truth)
+    if odo_cols is None or truth_cols is None:
+        with LogWriter(path, run.config, blocks=True, block_span_s=block_span_s, block_max=block_max) as w:
+            for e in run.all_events():
+                w.write(e)
+                tick(1)
+        return w.messages_written
+
+    # each event's running number, as the per-event writer would give it: the merged order of
+    # all_events (time, then stream), after the /config message's 0
+    per_event = [run.scans, run.commands, run.raw_serial]
+    times = [odo_cols["t"], np.array([e.t for e in run.scans], dtype=float), truth_cols["t"],
+             np.array([e.t for e in run.commands], dtype=float), np.array([e.t for e in run.raw_serial], dtype=float)]
+    which = np.concatenate([np.full(len(t), i) for i, t in enumerate(times)])
+    order = np.lexsort((which, np.concatenate(times)))  # stable: a stream's own order is kept
+    seq_all = np.empty(len(order), dtype=np.int64)
+    seq_all[order] = np.arange(1, len(order) + 1)
+    bounds = np.cumsum([0] + [len(t) for t in times])
+    seqs = [seq_all[bounds[i]:bounds[i + 1]] for i in range(len(times))]
+
+    messages: list[tuple[float, int, Any]] = []  # (log time, seq, what)
+    for kind, cols, seq in (("odometry", odo_cols, seqs[0]), ("ground_truth", truth_cols, seqs[2])):
+        fields = [cols[name] for name in _BLOCK_FIELDS[kind] if name in cols]
+        for robot, rows in _robot_rows(cols["robot"]):
+            t = cols["t"][rows]
+            for a, b in _block_spans(t, block_span_s, block_max):
+                part = rows[a:b]
+                messages.append((float(t[a]), int(seq[part[0]]), (kind, robot, [f[part] for f in fields], seq[part])))
+    for events, seq in zip(per_event, (seqs[1], seqs[3], seqs[4])):
+        messages.extend((e.t, int(s_), e) for e, s_ in zip(events, seq.tolist()))
+    messages.sort(key=lambda m: (m[0], m[1]))
+
+    with LogWriter(path, run.config, blocks=True, block_span_s=block_span_s, block_max=block_max) as w:
+        for _, s_, what in messages:
+            if isinstance(what, tuple):
+                kind, robot, fields, seq = what
+                w._write_block(kind, robot, fields, seq)
+                w.events_written += len(seq)
+                tick(len(seq))
+            else:
+                topic, schema = _TOPIC_OF_TYPE[type(what)]
+                w._write_json(topic, schema, _encode(what), what.t, seq=s_)
+                w.events_written += 1
+                tick(1)
+        w._seq = len(order) + 1
+    return w.messages_written
+
+
+def _columns_of(events: Sequence[Event]) -> dict[str, np.ndarray] | None:
+    """A stream's columns (:attr:`LazyEvents.columns`; an empty stream has empty ones), or None."""
+    if isinstance(events, LazyEvents) and events.columns is not None:
+        return events.columns
+    if len(events) == 0:
+        return {"t": np.empty(0), "robot": np.empty(0, dtype=np.int64)}
+    return None
+
+
+def _robot_rows(robot: np.ndarray) -> Iterator[tuple[int, np.ndarray]]:
+    """(robot, its row indices in stream order) for each robot of a ``robot`` column."""
+    order = np.argsort(robot, kind="stable")
+    ids, starts = np.unique(robot[order], return_index=True)
+    ends = list(starts[1:]) + [len(order)]
+    for rid, a, b in zip(ids.tolist(), starts.tolist(), ends):
+        yield int(rid), order[a:b]
+
+
+def _block_spans(t: np.ndarray, span_s: float, max_rows: int) -> Iterator[tuple[int, int]]:
+    """[a, b) row ranges of one robot's blocks, closed as :class:`LogWriter` closes them: by the
+    first row at least ``span_s`` after the block's first (included) or at ``max_rows`` rows."""
+    n = len(t)
+    a = 0
+    while a < n:
+        k = int(np.searchsorted(t, t[a] + span_s, side="left"))
+        # the writer tests t[k] - t[a] >= span; t[k] >= t[a] + span can differ in the last bit
+        while k > a + 1 and t[k - 1] - t[a] >= span_s:
+            k -= 1
+        while k < n and t[k] - t[a] < span_s:
+            k += 1
+        b = min(max(k, a + 1) + 1, a + max(max_rows, 2), n)  # the writer checks from a block's 2nd row
+        yield a, b
+        a = b
 
 
 def write_log(path: str | os.PathLike[str], config: RunConfig, events: list[Event] | Iterator[Event],

@@ -477,15 +477,17 @@ def _import_streams(folder: str | os.PathLike[str], start_s: float | None, durat
     # ---- streams, each time-ordered (robots interleaved; a stable sort keeps a robot's order)
     # (the event objects are created only when something reads them: the estimators take the
     # odometry columns, and ~600k objects cost more than a batch's odometry integration)
-    def by_time(cols: list[tuple[np.ndarray, ...]], make) -> LazyEvents:
+    def by_time(cols: list[tuple[np.ndarray, ...]], names: tuple[str, ...], make) -> LazyEvents:
         if not cols:
             return LazyEvents(0, list)
         merged = [np.concatenate(c) for c in zip(*cols)]
         order = np.argsort(merged[0], kind="stable")
-        return LazyEvents(len(order), lambda: list(map(make, *(c[order].tolist() for c in merged))))
+        ordered = [c[order] for c in merged]
+        return LazyEvents(len(order), lambda: list(map(make, *(c.tolist() for c in ordered))),
+                          columns=dict(zip(names, ordered)))
 
-    odo_events = by_time(odo_cols, Odometry)
-    truth_events = by_time(truth_cols, GroundTruth)
+    odo_events = by_time(odo_cols, ("t", "robot", "v_mps", "omega_radps"), Odometry)
+    truth_events = by_time(truth_cols, ("t", "robot", "x_m", "y_m", "theta_rad"), GroundTruth)
     scans.sort(key=lambda e: e.t)
     if not (odo_events or scans or truth_events):
         raise InputError(f"MRCLAM run {root}: the window [{start}, {end}) s holds no data")
