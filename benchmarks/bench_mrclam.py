@@ -31,7 +31,13 @@ figure for 600 s is the whole-run batch restricted to it), with the CPU time of 
 comparison's own settings are used (``swarm_fg.compare``: direct initialisation). Writes
 ``mrclam_accuracy.json`` and ``mrclam_accuracy.md``.
 
+``--windows W`` (instead of the rest) imports windows of W seconds (starting every W/2 s) as separate runs, each
+estimated from a cold start (direct initialisation, no state carried over) in both modes: a
+stand-in for other runs of the dataset, which the defaults must not be tuned to. Writes
+``mrclam_windows.json`` and ``mrclam_windows.md``.
+
     python benchmarks/bench_mrclam.py [--data DIR] [--duration S] [--rounds 1] [--no-estimators] [--accuracy]
+        [--windows W]
 """
 
 from __future__ import annotations
@@ -92,7 +98,12 @@ def main() -> None:
     ap.add_argument("--no-estimators", action="store_true", help="skip the live and batch estimators")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"), help="results folder")
     ap.add_argument("--accuracy", action="store_true", help="also score live/batch against Vicon, online odometry scale on/off")
+    ap.add_argument("--windows", type=float, default=None, metavar="W",
+                    help="only score cold-started windows of W s (every W/2 s) in both modes")
     args = ap.parse_args()
+    if args.windows is not None:
+        _windows(args)
+        return
 
     rows: dict[str, list[tuple[float, float]]] = {}
     extra: dict[str, object] = {}
@@ -210,6 +221,46 @@ def _accuracy(run) -> list[dict]:
                             "error_m": float(np.nanmean(err)), "error_600_m": float(np.nanmean(err[m.times_s < 600.0])),
                             "scales": {int(k): list(v) for k, v in scales.items()} if scales else None})
     return out
+
+
+def _windows(args) -> None:
+    """Cold-started windows of the run, each imported on its own: live and batch, both modes."""
+    from dataclasses import replace
+
+    from swarm_fg.metrics import evaluate
+    from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live
+
+    width = float(args.windows)
+    whole, _ = import_mrclam_run(args.data)
+    starts = np.arange(0.0, whole.config.duration_s - width + 1e-9, width / 2.0)
+    rows = []
+    for start in starts.tolist():
+        run, _ = import_mrclam_run(args.data, start, width)
+        base = EstimatorSettings().with_overrides(**run.config.params["estimator_defaults"])
+        base = replace(base, initializer="direct", live_covariance=False)  # as swarm_fg.compare
+        row: dict = {"start_s": start, "duration_s": width}
+        for mode in ("relative", "landmark"):
+            for method, fn in (("isam2", estimate_live), ("batch", estimate_batch)):
+                est, _, cpu = _timed(lambda: fn(run, replace(base, use_landmarks=(mode == "landmark"))))
+                m = evaluate(est, run.ground_truth, 1.0, absolute=(mode == "landmark"))
+                err = m.absolute_position_error_m if mode == "landmark" else m.position_error_m
+                row[f"{mode} {method}"] = float(np.nanmean(err))
+                row[f"{mode} {method} cpu_s"] = cpu
+        rows.append(row)
+        print(row, flush=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "mrclam_windows.json").write_text(json.dumps({"data": args.data, "rows": rows}, indent=2))
+    cols = ["relative isam2", "relative batch", "landmark isam2", "landmark batch"]
+    md = ["| window s | " + " | ".join(f"{c} m" for c in cols) + " |", "|---|" + "---:|" * len(cols)]
+    md += [f"| {r['start_s']:.0f}-{r['start_s'] + r['duration_s']:.0f} | " + " | ".join(f"{r[c]:.3f}" for c in cols) + " |"
+           for r in rows]
+    md += ["", f"Each window imported alone and estimated from a cold start with the MRCLAM defaults "
+           f"(relative: aligned error; landmark: absolute). Mean over the windows: "
+           + ", ".join(f"{c} {np.mean([r[c] for r in rows]):.3f}" for c in cols) + " m; worst: "
+           + ", ".join(f"{c} {max(r[c] for r in rows):.3f}" for c in cols) + " m."]
+    (out / "mrclam_windows.md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
 
 
 if __name__ == "__main__":
