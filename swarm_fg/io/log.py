@@ -316,6 +316,21 @@ class LogWriter:
         payload["seq"] = _b64_array(seq, "<i8")
         self._write_json(topic, schema, payload, float(np.min(columns[0])), seq=int(seq[0]))
 
+    def _write_numbered(self, item: Event | tuple, seq: int | np.ndarray) -> None:
+        """For :func:`write_run`: one event with its given running number ``seq``, or a block
+        ``(kind, robot, columns)`` with its events' numbers ``seq`` (n,); keeps the counters."""
+        if isinstance(item, tuple):
+            kind, robot, columns = item
+            self._write_block(kind, robot, columns, seq)
+            self.events_written += len(seq)
+            last = int(seq[-1])
+        else:
+            topic, schema = _TOPIC_OF_TYPE[type(item)]
+            self._write_json(topic, schema, _encode(item), item.t, seq=int(seq))
+            self.events_written += 1
+            last = int(seq)
+        self._seq = max(self._seq, last + 1)
+
     def flush_blocks(self) -> None:
         """Write every open block now (in the order their first events arrived)."""
         for key in sorted(self._open, key=lambda k: self._open[k][0][-1]):
@@ -697,31 +712,22 @@ def write_run(path: str | os.PathLike[str], run: RunLog, progress: Callable[[int
     bounds = np.cumsum([0] + [len(t) for t in times])
     seqs = [seq_all[bounds[i]:bounds[i + 1]] for i in range(len(times))]
 
-    messages: list[tuple[float, int, Any]] = []  # (log time, seq, what)
+    messages: list[tuple[float, int, Any, Any]] = []  # (log time, first seq, event or block, its seq(s))
     for kind, cols, seq in (("odometry", odo_cols, seqs[0]), ("ground_truth", truth_cols, seqs[2])):
         fields = [cols[name] for name in _BLOCK_FIELDS[kind] if name in cols]
         for robot, rows in _robot_rows(cols["robot"]):
             t = cols["t"][rows]
             for a, b in _block_spans(t, block_span_s, block_max):
                 part = rows[a:b]
-                messages.append((float(t[a]), int(seq[part[0]]), (kind, robot, [f[part] for f in fields], seq[part])))
+                messages.append((float(t[a]), int(seq[part[0]]), (kind, robot, [f[part] for f in fields]), seq[part]))
     for events, seq in zip(per_event, (seqs[1], seqs[3], seqs[4])):
-        messages.extend((e.t, int(s_), e) for e, s_ in zip(events, seq.tolist()))
+        messages.extend((e.t, s_, e, s_) for e, s_ in zip(events, seq.tolist()))
     messages.sort(key=lambda m: (m[0], m[1]))
 
     with LogWriter(path, run.config, blocks=True, block_span_s=block_span_s, block_max=block_max) as w:
-        for _, s_, what in messages:
-            if isinstance(what, tuple):
-                kind, robot, fields, seq = what
-                w._write_block(kind, robot, fields, seq)
-                w.events_written += len(seq)
-                tick(len(seq))
-            else:
-                topic, schema = _TOPIC_OF_TYPE[type(what)]
-                w._write_json(topic, schema, _encode(what), what.t, seq=s_)
-                w.events_written += 1
-                tick(1)
-        w._seq = len(order) + 1
+        for _, _, item, seq in messages:
+            w._write_numbered(item, seq)
+            tick(1 if isinstance(seq, int) else len(seq))
     return w.messages_written
 
 
