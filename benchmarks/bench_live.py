@@ -36,11 +36,17 @@ def _rss_mb() -> float:
 def factor_settings(factor: str) -> dict:
     """EstimatorSettings fields of a detection-form name: a ``detection_factor`` value (with the
     default target-pose grid), or ``keyframe-grid<S>`` for the keyframe form with
-    ``target_pose_grid_s=S`` (``keyframe-grid0``: the exact form)."""
+    ``target_pose_grid_s=S`` (``keyframe-grid0``: the exact form); a trailing ``@tick`` builds
+    every detection's factor at the tick (``build_on_arrival=False``, the behaviour before
+    2026-12-14 19:30 UTC) instead of as its scan arrives."""
+    out = {}
+    if factor.endswith("@tick"):
+        factor = factor[: -len("@tick")]
+        out["build_on_arrival"] = False
     if "-grid" in factor:
         name, spacing = factor.split("-grid", 1)
-        return {"detection_factor": name, "target_pose_grid_s": float(spacing)}
-    return {"detection_factor": factor}
+        return {**out, "detection_factor": name, "target_pose_grid_s": float(spacing)}
+    return {**out, "detection_factor": factor}
 
 
 def one_case(robots: int, duration_s: float, lag: float | None, seed: int, factor: str = "keyframe") -> dict:
@@ -86,6 +92,8 @@ def one_case(robots: int, duration_s: float, lag: float | None, seed: int, facto
         "cpu_update_median_ms": float(np.median(upd_cpu)) if len(upd_cpu) else None,
         "cpu_update_p95_ms": float(np.percentile(upd_cpu, 95)) if len(upd_cpu) else None,
         "cpu_s": cpu, "wall_s": wall, "factors_added": tracker.factors_added, "factors_held": tracker.factor_count,
+        # building scans' factors as they arrive, between ticks (in cpu_s, not in the latencies)
+        "arrival_build_cpu_s": tracker.smoother.arrival_build_cpu_s,
         "robots_estimated": len(est.trajectories), "rss_growth_mb": _rss_mb() - rss0,
         # the live (causal) estimate's mean aligned position error: what a faster form costs
         "live_error_m": float(evaluate(est, [e for e in res.events if isinstance(e, GroundTruth)]).mean_position_error_m),
@@ -145,22 +153,26 @@ def write_results(rows: list[dict], out_dir: Path) -> None:
     """Write ``live.json`` and the markdown table ``live.md`` of these cases into ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "live.json").write_text(json.dumps({"cases": rows, "cpu_count": os.cpu_count()}, indent=2))
-    lines = ["Latency per keyframe update, from the keyframe tick until the sinks can draw: building the tick's",
-             "factors (new since the 2026-12-14 afternoon runs; before, the building was left out), the iSAM2",
-             "update, reading the estimates and the outlier flags. Wall clock, and CPU time of the process (on a",
-             "shared machine the wall clock includes waiting for a core).", "",
-             "| robots | sim s | mode | detections | updates | median ms | p95 ms | max ms | CPU median/p95/max ms | iSAM2 update alone, CPU median/p95 ms | CPU s | real-time factor (CPU) | live error m | factors held/added | RSS growth MB | MB per h after 2 min |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["Latency per keyframe update, from the keyframe tick until the sinks can draw: building the factors",
+             "the tick still has to build (since 2026-12-14 19:30 UTC the live tracker builds a scan's factors as",
+             "the scan arrives wherever the tick cannot change them, `build_on_arrival`; `@tick` rows build",
+             "everything at the tick, as before), the iSAM2 update and reading the estimates (the outlier flags",
+             "only with a view attached; none here). Wall clock, and CPU time of the process (on a shared",
+             "machine the wall clock includes waiting for a core). CPU s is the whole run, arrival building",
+             "included (its share in the next column).", "",
+             "| robots | sim s | mode | detections | updates | median ms | p95 ms | max ms | CPU median/p95/max ms | iSAM2 update alone, CPU median/p95 ms | CPU s | of which built on arrival, s | real-time factor (CPU) | live error m | factors held/added | RSS growth MB | MB per h after 2 min |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | {r.get('detection_factor', '')} | error: {r['error']} | | | | | | | | | | | |")
+            lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | {r.get('detection_factor', '')} | error: {r['error']} | | | | | | | | | | | | |")
             continue
         lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | {r.get('detection_factor', 'auxiliary')} | {r['updates']} | {r['latency_median_ms']:.1f} | "
                      f"{r['latency_p95_ms']:.1f} | {r['latency_max_ms']:.1f} | {r['cpu_latency_median_ms']:.1f}/"
                      f"{r['cpu_latency_p95_ms']:.1f}/{r['cpu_latency_max_ms']:.1f} | "
                      f"{'-' if r.get('cpu_update_median_ms') is None else format(r['cpu_update_median_ms'], '.1f')}/"
                      f"{'-' if r.get('cpu_update_p95_ms') is None else format(r['cpu_update_p95_ms'], '.1f')} | "
-                     f"{r['cpu_s']:.1f} | {r['duration_s'] / r['cpu_s']:.1f}x | "
+                     f"{r['cpu_s']:.1f} | {'-' if r.get('arrival_build_cpu_s') is None else format(r['arrival_build_cpu_s'], '.2f')} | "
+                     f"{r['duration_s'] / r['cpu_s']:.1f}x | "
                      f"{'' if r.get('live_error_m') is None else format(r['live_error_m'], '.4f')} | "
                      f"{r['factors_held']}/{r['factors_added']} | {r['rss_growth_mb']:.1f} | "
                      f"{'' if r.get('rss_growth_mb_per_h_after_2min') is None else format(r['rss_growth_mb_per_h_after_2min'], '.1f')} |")
@@ -170,7 +182,8 @@ def write_results(rows: list[dict], out_dir: Path) -> None:
               "`keyframe-grid<S>` (the same with an S-second grid; `keyframe-grid0`: a target pose at each",
               "detection's own time, the exact form and the default before 2026-12-14 17:00 UTC), `compact` (no",
               "variable per detection; opt-in, see its caveat in the settings) and `auxiliary` (the previous",
-              "formulation: two auxiliary poses per detection). Live error: the causal estimate's mean aligned",
+              "formulation: two auxiliary poses per detection); `<form>@tick`: that form with every factor built",
+              "at the tick (`build_on_arrival=False`). Live error: the causal estimate's mean aligned",
               "position error against the truth.", "",
               "RSS growth of a short run is mostly the tracker's peak working set (iSAM2's Bayes tree over the",
               "whole swarm and the lag window), not retained state; retention shows in a long run (`--long S`) as",

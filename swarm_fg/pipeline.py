@@ -70,6 +70,7 @@ class LiveTracker:
             return
         if not isinstance(event, (Odometry, Scan)):
             return
+        self.smoother.flag_outliers = bool(self.sinks)  # only views show them
         for res in self.smoother.feed(event):
             self._publish(res)
 

@@ -59,7 +59,7 @@ from .odometry import OdometryNoiseParams, OdometryTrack, compose_delta, deltas_
 from .placement import PlacementObservation, place_robot
 from . import selfcal as _selfcal
 
-__all__ = ["GraphBuilder", "GraphIncrement", "KeyframeRef", "TIME_TOLERANCE_S"]
+__all__ = ["ARRIVAL_BATCH_DETECTIONS", "GraphBuilder", "GraphIncrement", "KeyframeRef", "TIME_TOLERANCE_S"]
 
 log = logging.getLogger(__name__)
 
@@ -160,6 +160,13 @@ class _Ready:
 #: the live tracker's default target-pose grid (settings.target_pose_grid_s), s
 LIVE_TARGET_GRID_S = 0.5
 
+#: the live tracker builds arrived scans' factors ahead of the tick (GraphBuilder.build_arrived)
+#: once they hold this many detections: the numpy passes over a batch have a fixed cost, and
+#: below ~30 odometry queries the scalar path is used (odometry._VECTOR_MIN_QUERIES). Measured on
+#: a 20-robot flock: building every scan as it arrives cost ~1.6x the CPU of building per tick;
+#: batches of 32 cost about the same as per tick.
+ARRIVAL_BATCH_DETECTIONS = 32
+
 
 def _fill_offsets(queries, d_out: np.ndarray, cov_out: np.ndarray) -> None:
     """Rows of ``d_out`` (N, 3) and ``cov_out`` (N, 3, 3): each query (row, robot, t0, t1) gets
@@ -209,6 +216,12 @@ class GraphBuilder:
         self._aux_count = 0
         self._aux_cache_limit = 4096
         self._pending: list[_Det] = []
+        #: the next tick's increment, begun by :meth:`build_arrived` before the tick
+        self._ahead: GraphIncrement | None = None
+        self._ready_scans: set[int] = set()  # id() of the scans among those found ready
+        self._ready_detections = 0  # their detections
+        #: scans whose factors :meth:`build_arrived` built ahead of their tick
+        self.scans_built_on_arrival = 0
         self._init_scans: list[Scan] = []
         self.t_origin: float | None = None
         self._tick_index = 0
@@ -330,8 +343,10 @@ class GraphBuilder:
 
     # ------------------------------------------------------------------ tick
     def tick(self, t: float) -> GraphIncrement:
-        """Create keyframes at ``t``, turn waiting scans into factors, place joining robots."""
-        inc = GraphIncrement(t=t)
+        """Create keyframes at ``t``, turn waiting scans into factors, place joining robots.
+        The increment includes what :meth:`build_arrived` built for this tick beforehand."""
+        inc, self._ahead = (self._ahead or GraphIncrement(t=t)), None
+        inc.t = t
         self.t_last_tick = t
         if self.t_origin is not None and t > self.t_origin:
             self._tick_index = max(self._tick_index, int(math.floor((t - self.t_origin) / self.settings.keyframe_interval_s + 1e-9)))
@@ -360,12 +375,79 @@ class GraphBuilder:
         self.factors_added += inc.factors.size()
         return inc
 
+    def build_arrived(self, min_detections: int = 1) -> int:
+        """Turn the waiting scans whose factors the next tick cannot change into factors now,
+        into that tick's increment (returned by :meth:`tick`), once they hold at least
+        ``min_detections`` detections; returns how many scans were built.
+
+        A live tracker calls this as scans arrive, so that building their factors is not part
+        of the tick's latency. Between two ticks nothing the factors depend on changes (the
+        estimates change only at an update, the keyframes and who is in the graph only at a
+        tick), so they are the factors the tick would build, as long as every detection of the
+        scan is either dropped whatever happens or between robots (or a robot and a landmark)
+        already in the graph, at a time before the next tick that both robots' odometry covers
+        (no extrapolation, no gap awaiting a keyframe) and whose keyframes are inside the lag.
+        A scan found ready stays ready until the tick. Anything else (before the gauge is
+        fixed, frequency reuse, robots still joining) waits for the tick as before.
+        """
+        if not self._scans or not self.gauge_fixed or self.associator is not None:
+            return 0
+        t_next = self.next_tick_time
+        for scan in self._scans:
+            # a scan not ready yet may become so when more odometry arrives
+            if id(scan) not in self._ready_scans and self._scan_ready(scan, t_next):
+                self._ready_scans.add(id(scan))
+                self._ready_detections += len(scan.detections)
+        if not self._ready_scans or self._ready_detections < min_detections:
+            return 0
+        ready = [scan for scan in self._scans if id(scan) in self._ready_scans]
+        self._scans = [scan for scan in self._scans if id(scan) not in self._ready_scans]
+        self._ready_scans.clear()
+        self._ready_detections = 0
+        if self._ahead is None:
+            self._ahead = GraphIncrement(t=t_next)
+        waiting, self._pending = self._pending, []
+        for scan in ready:
+            for d in scan.detections:
+                self._classify(scan, d)
+        self._add_ready_detections(t_next, self._ahead)
+        self._pending = waiting + self._pending  # empty unless a check above missed a case
+        self.scans_built_on_arrival += len(ready)
+        return len(ready)
+
+    def _scan_ready(self, scan: Scan, t_next: float) -> bool:
+        """Whether :meth:`build_arrived` may build ``scan``'s factors before the tick at ``t_next`` (s)."""
+        floor = self._lag_floor(t_next)
+        per_detection = self.settings.timing == "per_detection"
+        for d in scan.detections:
+            if d.target is None or d.target == scan.robot:
+                continue  # dropped at any time
+            is_lm = d.target in self._landmark_ids_all
+            if is_lm and d.target not in self.landmarks:
+                continue
+            t_eval = d.t if per_detection else scan.t
+            if t_eval >= t_next - _EPS_T:
+                return False
+            for rid in (scan.robot,) if is_lm else (scan.robot, d.target):
+                r = self.robots.get(rid)
+                if (r is None or not r.connected or not r.kf_t or t_eval > r.track.t_last
+                        or t_eval < r.track.t_first - _EPS_T
+                        or (r.resume_t is not None and r.resume_t > r.kf_t[-1] + _EPS_T)):
+                    return False
+                j = self._kf_before(r, t_eval)
+                if j < r.first_in_graph or r.kf_t[j] < floor - _EPS_T:
+                    return False
+        return True
+
     def finish_tick(self) -> GraphIncrement | None:
-        """A last tick at the latest event time when it is past the last tick (end of the run)."""
+        """A last tick at the latest event time when it is past the last tick (end of the run);
+        at the last tick's time again when scans arrived at that very time after it."""
         if self.t_last_event is None:
             return None
         if self.t_last_tick is not None and self.t_last_event <= self.t_last_tick + _EPS_T:
-            return None
+            if not self._scans and self._ahead is None:
+                return None
+            return self.tick(self.t_last_tick)
         return self.tick(self.t_last_event)
 
     def _make_keyframes(self, t: float, inc: GraphIncrement) -> None:
@@ -444,6 +526,8 @@ class GraphBuilder:
             for d in scan.detections:
                 self._classify(scan, d)
         self._scans = keep
+        self._ready_scans.clear()
+        self._ready_detections = 0
 
     def _classify(self, scan: Scan, d: Detection) -> None:
         c = self.counts
@@ -756,12 +840,16 @@ class GraphBuilder:
             need.append((i, d.rt, t_kf, d.p.t))
         d_b, cov_b = np.zeros((n, 3)), np.zeros((n, 3, 3))
         _fill_offsets(iter(need), d_b, cov_b)
+        shifted = []
         for i, rt, _, t_det in need:
             d = ready[i]
             if settled[i]:
-                self._shift_from(d.ro, d.ja, tkeys[i], d_b[i], cov_b[i], shift_xy, shift_cov, i)
+                shifted.append(i)
             else:
                 tkeys[i] = self._pose_var_at(rt, d.jb, t_det, inc, (d_b[i], cov_b[i]))
+        if shifted:
+            self._shifts_from([ready[i] for i in shifted], [tkeys[i] for i in shifted], np.array(shifted),
+                              d_b, cov_b, shift_xy, shift_cov)
         r, b, cov, zero = keyframe_range_bearings(
             d_a, cov_a, np.array([d.p.det.range_m for d in ready]), np.array([d.p.det.bearing_rad for d in ready]),
             np.array([d.sr for d in ready]), np.array([d.sb for d in ready]), shift_xy, shift_cov)
@@ -774,29 +862,35 @@ class GraphBuilder:
                                          is_landmark=d.p.is_landmark)
             self._push_detection(d.p, d.rt is None, f, inc)
 
-    def _shift_from(self, ro: _Robot, ja: int, target_key: int, d: np.ndarray, cov: np.ndarray,
-                    shift_xy: np.ndarray, shift_cov: np.ndarray, i: int) -> None:
-        """Row ``i`` of the target shift of a compact or grid detection: the target's motion from
-        the pose ``target_key`` (its keyframe, compact; its pose on the grid,
-        ``target_pose_grid_s``) to the detection time, its odometry offset ``d`` (3,) with
-        covariance ``cov`` (3, 3), as a point shift in the observer's keyframe frame: the
-        translation rotated by the current estimate of the two poses' relative heading (for a
-        grid pose, its heading when it was created, a tick or two before; the solver's estimates
-        of auxiliary poses are not cached), with the odometry covariance and
-        ``compact_heading_sigma_rad`` on that heading. Stays zero when the target did not move."""
-        if abs(d[0]) + abs(d[1]) < 1e-12:
-            return
-        heading = self._aux_heading.get(target_key)
-        if heading is None:
-            heading = self.estimates[target_key][2]
-        phi = heading - self.estimates[pose_key(ro.rid, ja)][2]
-        c, sn = math.cos(phi), math.sin(phi)
-        sx, sy = c * d[0] - sn * d[1], sn * d[0] + c * d[1]
-        rot = np.array([[c, -sn], [sn, c]])
+    def _shifts_from(self, ready: list[_Ready], target_keys: list[int], rows: np.ndarray, d: np.ndarray,
+                     cov: np.ndarray, shift_xy: np.ndarray, shift_cov: np.ndarray) -> None:
+        """Rows ``rows`` (M,) of the target shifts (N, 2) and their covariances (N, 2, 2) of compact
+        or grid detections ``ready`` (M): each target's motion from the pose ``target_keys[m]``
+        (its keyframe, compact; its pose on the grid, ``target_pose_grid_s``), whose odometry
+        offset is ``d[rows[m]]`` (3,) with covariance ``cov[rows[m]]`` (3, 3), as a point shift
+        in the observer's keyframe frame: the translation rotated by the current estimate of the
+        two poses' relative heading (for a grid pose, its heading when it was created, a tick or
+        two before; the solver's estimates of auxiliary poses are not cached), with the odometry
+        covariance and ``compact_heading_sigma_rad`` on that heading. Rows whose target did not
+        move stay zero."""
+        phi = np.empty(len(rows))
+        for m, (r, key) in enumerate(zip(ready, target_keys)):
+            heading = self._aux_heading.get(key)
+            if heading is None:
+                heading = self.estimates[key][2]
+            phi[m] = heading - self.estimates[pose_key(r.ro.rid, r.ja)][2]
+        dx, dy = d[rows, 0], d[rows, 1]
+        moved = np.abs(dx) + np.abs(dy) >= 1e-12
+        c, sn = np.cos(phi), np.sin(phi)
+        sx, sy = c * dx - sn * dy, sn * dx + c * dy
+        rot = np.empty((len(rows), 2, 2))
+        rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = c, -sn, sn, c
+        perp = np.stack([-sy, sx], axis=1)
         sh = self.settings.compact_heading_sigma_rad
-        perp = np.array([-sy, sx])
-        shift_xy[i] = (sx, sy)
-        shift_cov[i] = rot @ cov[:2, :2] @ rot.T + (sh * sh) * np.outer(perp, perp)
+        cov_xy = rot @ cov[rows, :2, :2] @ rot.transpose(0, 2, 1) + (sh * sh) * (perp[:, :, None] * perp[:, None, :])
+        keep = rows[moved]
+        shift_xy[keep, 0], shift_xy[keep, 1] = sx[moved], sy[moved]
+        shift_cov[keep] = cov_xy[moved]
 
     def _settled(self, ro: _Robot, rt: _Robot, t: float) -> bool:
         """Compact detections only between robots in the graph for ``compact_settle_s`` before

@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import EstimationError
 from ..estimate import RobotTrajectory, SwarmEstimate
 from ..events import Detection, Event, Odometry, RunConfig, Scan
-from ..graph.builder import TIME_TOLERANCE_S, GraphBuilder, GraphIncrement
+from ..graph.builder import ARRIVAL_BATCH_DETECTIONS, TIME_TOLERANCE_S, GraphBuilder, GraphIncrement
 from ..graph.factors import landmark_key
 from .settings import EstimatorSettings
 from . import odomcal as _odomcal
@@ -91,7 +91,13 @@ class IncrementalSmoother:
         self.config = config
         self.update_interval_s = float(update_interval_s)
         self._pending: GraphIncrement | None = None
-        self._flag_outliers = True  # off while feed_log runs: nobody sees its updates' flags
+        #: compute each update's outlier flags (for views; a LiveTracker without sinks turns
+        #: them off, and feed_log does while it runs: nobody sees those updates' flags)
+        self.flag_outliers = True
+        #: build a scan's factors as it arrives, not at the tick (settings.build_on_arrival; feed only)
+        self.build_on_arrival = (settings or EstimatorSettings()).build_on_arrival
+        #: CPU time (s) spent building factors on arrival: outside the ticks' latencies
+        self.arrival_build_cpu_s = 0.0
         self._last_update_t: float | None = None
         self.settings = s = settings or EstimatorSettings()
         self.builder = GraphBuilder(config, s, live=True)
@@ -133,6 +139,10 @@ class IncrementalSmoother:
         if self.odometry_scale is not None and isinstance(event, Odometry):
             event = self.odometry_scale.apply(event)
         self.builder.feed(event)
+        if self.build_on_arrival and isinstance(event, Scan):
+            c0 = time.process_time()
+            self.builder.build_arrived(ARRIVAL_BATCH_DETECTIONS)
+            self.arrival_build_cpu_s += time.process_time() - c0
         return out
 
     def feed_all(self, events: Iterable[Event]) -> None:
@@ -150,11 +160,11 @@ class IncrementalSmoother:
         consumed since its last call. The updates' outlier flags (for sinks, which a whole-log
         feed has none of) are not computed.
         """
-        self._flag_outliers = False
+        flag, self.flag_outliers = self.flag_outliers, False
         try:
             self._feed_log(odometry, scans, on_progress)
         finally:
-            self._flag_outliers = True
+            self.flag_outliers = flag
 
     def _feed_log(self, odometry: Mapping[int, tuple[np.ndarray, np.ndarray, np.ndarray]], scans: Sequence[Scan],
                   on_progress: Callable[[int], None] | None) -> None:
@@ -275,7 +285,7 @@ class IncrementalSmoother:
         cov_age = None
         if self.settings.live_covariance:
             covs, cov_age = self._live_covariances(inc.t, inc.keyframes, poses)
-        outliers = self._outlier_flags(inc) if self._flag_outliers else ()
+        outliers = self._outlier_flags(inc) if self.flag_outliers else ()
         latency = time.perf_counter() - t0  # the tick's factors, update, estimates, covariances: until the sinks can draw
         latency_cpu = time.process_time() - c0
         status = {
@@ -511,4 +521,5 @@ class IncrementalSmoother:
             "live_covariance": self.settings.live_covariance,
             "live_covariance_interval_s": self.settings.live_covariance_interval_s,
             "covariance_updates": self.covariance_updates,
+            "arrival_build_cpu_s": self.arrival_build_cpu_s,
         }
