@@ -9,6 +9,14 @@ world-frame covariance, and the update's wall-clock latency. The sequence of the
 is the causal estimate; :meth:`IncrementalSmoother.smoothed_estimate` gives the smoother's
 final keyframe trajectories (equal to the batch solution in full-smoother mode).
 
+A tick's latency covers what the tick must do: its keyframes and their odometry factors, the
+detections that could not be built before it, the update and reading the estimates. The
+factors of a scan's detections are built as the scan arrives (``settings.build_on_arrival``,
+:meth:`swarm_fg.graph.builder.GraphBuilder.build_arrived`, in batches of
+``ARRIVAL_BATCH_DETECTIONS``) wherever the tick cannot change them: the same factors, with
+that work (``arrival_build_cpu_s``) done between ticks. Outlier flags are computed for views
+only (a :class:`swarm_fg.pipeline.LiveTracker` without sinks skips them).
+
 Cost notes (measured, benchmarks/bench_live.py and bench_realtime.py): the live covariances of
 one update come from a single joint marginal query on the Bayes tree (the per-key queries each
 rebuilt the shortcuts iSAM2's update had invalidated: ~5x dearer at 100 robots), optionally
