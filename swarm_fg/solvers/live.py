@@ -102,13 +102,13 @@ class IncrementalSmoother:
         #: compute each update's outlier flags (for views; a LiveTracker without sinks turns
         #: them off, and feed_log does while it runs: nobody sees those updates' flags)
         self.flag_outliers = True
-        #: build a scan's factors as it arrives, not at the tick (settings.build_on_arrival; feed only)
-        self.build_on_arrival = (settings or EstimatorSettings()).build_on_arrival
-        #: CPU time (s) spent building factors on arrival: outside the ticks' latencies
-        self.arrival_build_cpu_s = 0.0
         self._last_update_t: float | None = None
         self.settings = s = settings or EstimatorSettings()
         self.builder = GraphBuilder(config, s, live=True)
+        #: build a scan's factors as it arrives, not at the tick (settings.build_on_arrival; feed only)
+        self.build_on_arrival = s.build_on_arrival
+        #: CPU time (s) spent building factors on arrival: outside the ticks' latencies
+        self.arrival_build_cpu_s = 0.0
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(s.relinearize_threshold)
         params.relinearizeSkip = s.relinearize_skip
