@@ -227,6 +227,30 @@ def test_placement_residual_jacobian_equals_numerical_derivative():
         assert np.allclose(j[:, i], num, atol=1e-4)
 
 
+def test_placement_refines_its_starts_together_as_it_would_one_by_one():
+    """The batched residuals, Jacobians and Gauss-Newton (all starting guesses in one numpy pass)
+    give each start what it gets alone, including starts that stop at different iterations."""
+    from swarm_fg.graph.placement import _Batch, _gauss_newton, _residuals
+
+    rng = np.random.default_rng(8)
+    truth = np.array([-0.4, 1.1, 2.5])
+    obs = [_obs("seen_by" if i % 3 else "sees", rng.uniform(-2, 2, 3 if i % 3 else 2), rng.uniform(-0.3, 0.3, 3), truth)
+           for i in range(7)]
+    obs[2] = PlacementObservation(obs[2].kind, obs[2].known, obs[2].offset, obs[2].range_m + 1.5, obs[2].bearing_rad,
+                                  obs[2].sigma_range_m, obs[2].sigma_bearing_rad)  # an outlier: Huber weights < 1
+    batch = _Batch(obs)
+    starts = np.array([truth + [0.3, -0.2, 0.4], truth + [0.0, 0.0, 3.0], truth, truth + [1.0, 1.0, -1.0]])
+    res, jac = _residuals(starts, batch, True)
+    for m, x in enumerate(starts):
+        r1, j1 = _residuals(x, batch, True)
+        assert np.allclose(res[m], r1, rtol=0, atol=1e-12) and np.allclose(jac[m], j1, rtol=0, atol=1e-12)
+    xs, costs = _gauss_newton(starts, batch, 1.345)
+    for m, x in enumerate(starts):
+        x1, c1 = _gauss_newton(x[None], batch, 1.345)
+        assert np.allclose(xs[m], x1[0], atol=1e-12) and costs[m] == pytest.approx(c1[0], abs=1e-12)
+    assert np.allclose(xs[2], truth, atol=0.05) and costs[2] == pytest.approx(min(costs), abs=1e-9)
+
+
 def test_keyframe_range_bearing_is_exact_in_the_mean_and_first_order_in_the_noise():
     """A detection taken at P = X * d, re-expressed from X: the same target point, and the
     covariance of the re-expressed (bearing, range) matches Monte Carlo of the measurement and

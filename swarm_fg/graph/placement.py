@@ -8,7 +8,7 @@ degrees of freedom. The unknown is B's pose ``X`` at a reference time; each dete
 * *seen by*: a known observer pose ``P`` (3,) saw B: range/bearing from ``P`` to ``(X * D).t``;
 * *sees*: B at ``X * D`` saw a known point ``q`` (2,).
 
-Robust (Huber) Gauss-Newton from several starting headings; the answer is accepted only if it is
+Robust (Huber) Gauss-Newton from several starting headings, all in one numpy pass; the answer is accepted only if it is
 well determined (position and heading sigmas from the information matrix below limits) and no
 distinct solution explains the data about as well (ambiguity). Pure numpy.
 """
@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..convert import wrap_angle as wrap_angles
 from .odometry import wrap as wrap_angle
 from .odometry import compose_delta, invert_delta
 
@@ -73,13 +74,20 @@ class _Batch:
 
 
 def _residuals(x: np.ndarray, b: _Batch, jac: bool):
-    """Whitened residuals (2K,) and Jacobian (2K, 3) w.r.t. the right perturbation of x."""
-    c, s = math.cos(x[2]), math.sin(x[2])
-    dx, dy, dth = b.off[:, 0], b.off[:, 1], b.off[:, 2]
-    # placed robot at the detection time: X * D
-    px = x[0] + c * dx - s * dy
-    py = x[1] + s * dx + c * dy
-    pth = x[2] + dth
+    """Whitened residuals and their Jacobian w.r.t. the right perturbation of the placed pose.
+
+    ``x``: one pose (3,) -> residuals (2K,), Jacobian (2K, 3); or S poses (S, 3) -> (S, 2K) and
+    (S, 2K, 3), all in one numpy pass (the starting guesses of :func:`place_robot` together).
+    Rows alternate range (m / sigma) and bearing (rad / sigma) per observation."""
+    x = np.asarray(x, dtype=float)
+    single = x.ndim == 1
+    xs = x.reshape(-1, 3)
+    c, s = np.cos(xs[:, 2:3]), np.sin(xs[:, 2:3])  # (S, 1)
+    dx, dy, dth = b.off[:, 0], b.off[:, 1], b.off[:, 2]  # (K,)
+    # placed robot at the detection time: X * D, (S, K)
+    px = xs[:, 0:1] + c * dx - s * dy
+    py = xs[:, 1:2] + s * dx + c * dy
+    pth = xs[:, 2:3] + dth
     seen = b.seen
     # observer pose and target point per row
     ox = np.where(seen, b.known[:, 0], px)
@@ -94,70 +102,79 @@ def _residuals(x: np.ndarray, b: _Batch, jac: bool):
     r = np.sqrt(r2)
     e_r = r - b.meas[:, 0]
     e_b = np.remainder(np.arctan2(ly, lx) - b.meas[:, 1] + math.pi, 2 * math.pi) - math.pi
-    res = np.empty(2 * b.n)
-    res[0::2] = e_r / b.sig[:, 0]
-    res[1::2] = e_b / b.sig[:, 1]
+    n_x = len(xs)
+    res = np.empty((n_x, 2 * b.n))
+    res[:, 0::2] = e_r / b.sig[:, 0]
+    res[:, 1::2] = e_b / b.sig[:, 1]
     if not jac:
-        return res, None
+        return (res[0] if single else res), None
     # d(range, bearing)/dl
     a00, a01 = lx / r, ly / r
     a10, a11 = -ly / r2, lx / r2
-    # seen_by: dq/dxi = [R, R [-dy, dx]]; dl/dq = R_o^T
+    # dl/dxi, row by row (m_ik: component i of l, component k of xi)
+    # seen_by: dq/dxi = [R, R [-dy, dx]]; dl/dq = R_o^T, and R_o^T R = rotation by (theta - oth)
     t0 = -dy * c - dx * s  # R [-dy, dx]: x component
     t1 = -dy * s + dx * c
-    m = np.empty((b.n, 2, 3))  # dl/dxi
-    # R_o^T R = rotation by (theta - oth)
-    cr, sr = np.cos(x[2] - oth), np.sin(x[2] - oth)
-    m_seen = np.stack([np.stack([cr, -sr, co * t0 + so * t1], -1), np.stack([sr, cr, -so * t0 + co * t1], -1)], 1)
-    # sees: dl/dzeta = [[-1, 0, ly], [0, -1, -lx]] Ad(D^-1)
+    cr, sr = np.cos(xs[:, 2:3] - oth), np.sin(xs[:, 2:3] - oth)
+    # sees: dl/dzeta = [[-1, 0, ly], [0, -1, -lx]] Ad(D^-1), Ad(D^-1) = [[ci, -si, iy], [si, ci, -ix], [0, 0, 1]]
     ci, si = np.cos(-dth), np.sin(-dth)
     ix = -ci * dx + si * dy
     iy = -si * dx - ci * dy
-    ad = np.zeros((b.n, 3, 3))
-    ad[:, 0, 0], ad[:, 0, 1], ad[:, 0, 2] = ci, -si, iy
-    ad[:, 1, 0], ad[:, 1, 1], ad[:, 1, 2] = si, ci, -ix
-    ad[:, 2, 2] = 1.0
-    dz = np.zeros((b.n, 2, 3))
-    dz[:, 0, 0] = -1.0
-    dz[:, 0, 2] = ly
-    dz[:, 1, 1] = -1.0
-    dz[:, 1, 2] = -lx
-    m_sees = np.einsum("kij,kjl->kil", dz, ad)
-    m[:] = np.where(seen[:, None, None], m_seen, m_sees)
-    j = np.empty((2 * b.n, 3))
-    j[0::2] = (a00[:, None] * m[:, 0] + a01[:, None] * m[:, 1]) / b.sig[:, 0:1]
-    j[1::2] = (a10[:, None] * m[:, 0] + a11[:, None] * m[:, 1]) / b.sig[:, 1:2]
-    return res, j
+    m0 = (np.where(seen, cr, -ci), np.where(seen, -sr, si), np.where(seen, co * t0 + so * t1, ly - iy))
+    m1 = (np.where(seen, sr, -si), np.where(seen, cr, -ci), np.where(seen, -so * t0 + co * t1, ix - lx))
+    j = np.empty((n_x, 2 * b.n, 3))
+    for k in range(3):
+        j[:, 0::2, k] = (a00 * m0[k] + a01 * m1[k]) / b.sig[:, 0]
+        j[:, 1::2, k] = (a10 * m0[k] + a11 * m1[k]) / b.sig[:, 1]
+    return (res[0], j[0]) if single else (res, j)
 
 
 def _huber_weights(r: np.ndarray, k: float) -> np.ndarray:
-    # per measurement (range and bearing rows share one weight from their joint norm)
-    norms = np.hypot(r[0::2], r[1::2])
+    # per measurement (range and bearing rows share one weight from their joint norm); r (..., 2K)
+    norms = np.hypot(r[..., 0::2], r[..., 1::2])
     w = np.where(norms <= k, 1.0, k / np.maximum(norms, 1e-12))
-    return np.repeat(w, 2)
+    return np.repeat(w, 2, axis=-1)
 
 
-def _robust_cost(r: np.ndarray, k: float) -> float:
-    norms = np.hypot(r[0::2], r[1::2])
-    return float(np.sum(np.where(norms <= k, 0.5 * norms**2, k * norms - 0.5 * k * k)))
+def _robust_cost(r: np.ndarray, k: float):
+    """Huber cost of whitened residuals (2K,) -> float, or (S, 2K) -> (S,)."""
+    norms = np.hypot(r[..., 0::2], r[..., 1::2])
+    cost = np.sum(np.where(norms <= k, 0.5 * norms**2, k * norms - 0.5 * k * k), axis=-1)
+    return float(cost) if np.ndim(cost) == 0 else cost
 
 
-def _gauss_newton(x0: np.ndarray, obs: _Batch, k: float, iters: int = 15) -> tuple[np.ndarray, float]:
-    x = x0.copy()
+def _gauss_newton(x0: np.ndarray, obs: _Batch, k: float, iters: int = 15) -> tuple[np.ndarray, np.ndarray]:
+    """Robust Gauss-Newton from each of the S starts ``x0`` (S, 3) at once, each stopping on its
+    own (step below 1e-8 or a singular system); returns the poses (S, 3) and their costs (S,)."""
+    x = np.array(x0, dtype=float).reshape(-1, 3)
+    active = np.ones(len(x), dtype=bool)
+    eye = 1e-9 * np.eye(3)
     for _ in range(iters):
-        r, j = _residuals(x, obs, True)
-        w = _huber_weights(r, k)
-        a = j.T @ (w[:, None] * j)
-        g = j.T @ (w * r)
+        idx = np.flatnonzero(active)
+        if not len(idx):
+            break
+        r, j = _residuals(x[idx], obs, True)
+        jw = j * _huber_weights(r, k)[:, :, None]
+        a = jw.transpose(0, 2, 1) @ j + eye
+        g = (jw.transpose(0, 2, 1) @ r[:, :, None])[:, :, 0]
         try:
-            step = -np.linalg.solve(a + 1e-9 * np.eye(3), g)
-        except np.linalg.LinAlgError:
-            break
+            step = -np.linalg.solve(a, g[:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:  # one of them singular: solve each, stop the singular ones
+            step = np.zeros_like(g)
+            for m in range(len(idx)):
+                try:
+                    step[m] = -np.linalg.solve(a[m], g[m])
+                except np.linalg.LinAlgError:
+                    active[idx[m]] = False
+            keep = active[idx]
+            idx, step = idx[keep], step[keep]
         # right perturbation: x * Exp(step) ~ first-order compose
-        c, s = math.cos(x[2]), math.sin(x[2])
-        x = np.array([x[0] + c * step[0] - s * step[1], x[1] + s * step[0] + c * step[1], wrap_angle(x[2] + step[2])])
-        if np.max(np.abs(step)) < 1e-8:
-            break
+        xi = x[idx]
+        c, s = np.cos(xi[:, 2]), np.sin(xi[:, 2])
+        x[idx, 0] = xi[:, 0] + c * step[:, 0] - s * step[:, 1]
+        x[idx, 1] = xi[:, 1] + s * step[:, 0] + c * step[:, 1]
+        x[idx, 2] = wrap_angles(xi[:, 2] + step[:, 2])
+        active[idx[np.max(np.abs(step), axis=1) < 1e-8]] = False
     r, _ = _residuals(x, obs, False)
     return x, _robust_cost(r, k)
 
@@ -189,15 +206,12 @@ def place_robot(
     nan = np.full(3, np.nan)
     if len(observations) < max(1, min_observations):
         return PlacementResult(False, nan, np.full((3, 3), np.nan), f"{len(observations)} detections, need {min_observations}")
-    sols: list[tuple[float, np.ndarray]] = []
     batch = _Batch(observations)
-    starts = _starts(observations)
-    # rank the starts by their cost and refine only the most promising few
-    start_cost = [_robust_cost(_residuals(x0, batch, False)[0], huber_k) for x0 in starts]
-    for i in np.argsort(start_cost)[:_N_REFINED]:
-        x, cost = _gauss_newton(starts[i], batch, huber_k)
-        sols.append((cost, x))
-    sols.sort(key=lambda s: s[0])
+    starts = np.array(_starts(observations))
+    # rank the starts by their cost and refine only the most promising few (all at once)
+    start_cost = _robust_cost(_residuals(starts, batch, False)[0], huber_k)
+    xs, costs = _gauss_newton(starts[np.argsort(start_cost)[:_N_REFINED]], batch, huber_k)
+    sols = sorted(zip(costs.tolist(), xs), key=lambda s: s[0])
     best_cost, best = sols[0]
     r, j = _residuals(best, batch, True)
     w = _huber_weights(r, huber_k)
