@@ -59,7 +59,7 @@ from .odometry import OdometryNoiseParams, OdometryTrack, compose_delta, deltas_
 from .placement import PlacementObservation, place_robot
 from . import selfcal as _selfcal
 
-__all__ = ["ARRIVAL_BATCH_DETECTIONS", "GraphBuilder", "GraphIncrement", "KeyframeRef", "TIME_TOLERANCE_S"]
+__all__ = ["ARRIVAL_BATCH_DETECTIONS", "ARRIVAL_FLUSH_S", "GraphBuilder", "GraphIncrement", "KeyframeRef", "TIME_TOLERANCE_S"]
 
 log = logging.getLogger(__name__)
 
@@ -166,6 +166,10 @@ LIVE_TARGET_GRID_S = 0.5
 #: a 20-robot flock: building every scan as it arrives cost ~1.6x the CPU of building per tick;
 #: batches of 32 cost about the same as per tick.
 ARRIVAL_BATCH_DETECTIONS = 32
+#: ... and in the last this many seconds before the tick, every ready scan as it arrives (so
+#: that little is left for the tick; 20-robot flock: the tick's work besides the update went
+#: from median 1.9-2.7 / p95 4.1-5.0 ms to 1.1-1.6 / 2.3-3.5 ms at about the same CPU in all)
+ARRIVAL_FLUSH_S = 0.25
 
 
 def _fill_offsets(queries, d_out: np.ndarray, cov_out: np.ndarray) -> None:
@@ -375,10 +379,11 @@ class GraphBuilder:
         self.factors_added += inc.factors.size()
         return inc
 
-    def build_arrived(self, min_detections: int = 1) -> int:
+    def build_arrived(self, t_now: float, min_detections: int = 1, flush_s: float = 0.0) -> int:
         """Turn the waiting scans whose factors the next tick cannot change into factors now,
         into that tick's increment (returned by :meth:`tick`), once they hold at least
-        ``min_detections`` detections; returns how many scans were built.
+        ``min_detections`` detections, or at any count from ``flush_s`` before that tick on
+        (``t_now``: the stream's time, s); returns how many scans were built.
 
         A live tracker calls this as scans arrive, so that building their factors is not part
         of the tick's latency. Between two ticks nothing the factors depend on changes (the
@@ -398,7 +403,7 @@ class GraphBuilder:
             if id(scan) not in self._ready_scans and self._scan_ready(scan, t_next):
                 self._ready_scans.add(id(scan))
                 self._ready_detections += len(scan.detections)
-        if not self._ready_scans or self._ready_detections < min_detections:
+        if not self._ready_scans or (self._ready_detections < min_detections and t_now < t_next - flush_s):
             return 0
         ready = [scan for scan in self._scans if id(scan) in self._ready_scans]
         self._scans = [scan for scan in self._scans if id(scan) not in self._ready_scans]

@@ -13,7 +13,8 @@ A tick's latency covers what the tick must do: its keyframes and their odometry 
 detections that could not be built before it, the update and reading the estimates. The
 factors of a scan's detections are built as the scan arrives (``settings.build_on_arrival``,
 :meth:`swarm_fg.graph.builder.GraphBuilder.build_arrived`, in batches of
-``ARRIVAL_BATCH_DETECTIONS``) wherever the tick cannot change them: the same factors, with
+``ARRIVAL_BATCH_DETECTIONS``, each as it comes in the last ``ARRIVAL_FLUSH_S`` before the
+tick) wherever the tick cannot change them: the same factors, with
 that work (``arrival_build_cpu_s``) done between ticks. Outlier flags are computed for views
 only (a :class:`swarm_fg.pipeline.LiveTracker` without sinks skips them).
 
@@ -41,7 +42,7 @@ import numpy as np
 from ..errors import EstimationError
 from ..estimate import RobotTrajectory, SwarmEstimate
 from ..events import Detection, Event, Odometry, RunConfig, Scan
-from ..graph.builder import ARRIVAL_BATCH_DETECTIONS, TIME_TOLERANCE_S, GraphBuilder, GraphIncrement
+from ..graph.builder import ARRIVAL_BATCH_DETECTIONS, ARRIVAL_FLUSH_S, TIME_TOLERANCE_S, GraphBuilder, GraphIncrement
 from ..graph.factors import landmark_key
 from .settings import EstimatorSettings
 from . import odomcal as _odomcal
@@ -149,7 +150,7 @@ class IncrementalSmoother:
         self.builder.feed(event)
         if self.build_on_arrival and isinstance(event, Scan):
             c0 = time.process_time()
-            self.builder.build_arrived(ARRIVAL_BATCH_DETECTIONS)
+            self.builder.build_arrived(event.t, ARRIVAL_BATCH_DETECTIONS, ARRIVAL_FLUSH_S)
             self.arrival_build_cpu_s += time.process_time() - c0
         return out
 
