@@ -223,6 +223,7 @@ class GraphBuilder:
         #: the next tick's increment, begun by :meth:`build_arrived` before the tick
         self._ahead: GraphIncrement | None = None
         self._ready_scans: set[int] = set()  # id() of the scans among those found ready
+        self._tick_scans: set[int] = set()  # id() of those that must wait for the tick
         self._ready_detections = 0  # their detections
         #: scans whose factors :meth:`build_arrived` built ahead of their tick
         self.scans_built_on_arrival = 0
@@ -399,15 +400,21 @@ class GraphBuilder:
             return 0
         t_next = self.next_tick_time
         for scan in self._scans:
-            # a scan not ready yet may become so when more odometry arrives
-            if id(scan) not in self._ready_scans and self._scan_ready(scan, t_next):
-                self._ready_scans.add(id(scan))
+            key = id(scan)
+            if key in self._ready_scans or key in self._tick_scans:
+                continue
+            # a scan waiting only for more odometry is checked again at the next arrival
+            why = self._scan_wait(scan, t_next)
+            if why is None:
+                self._ready_scans.add(key)
                 self._ready_detections += len(scan.detections)
+            elif why == "tick":
+                self._tick_scans.add(key)
         if not self._ready_scans or (self._ready_detections < min_detections and t_now < t_next - flush_s):
             return 0
         ready = [scan for scan in self._scans if id(scan) in self._ready_scans]
         self._scans = [scan for scan in self._scans if id(scan) not in self._ready_scans]
-        self._ready_scans.clear()
+        self._ready_scans.clear()  # (the scans waiting for the tick stay marked)
         self._ready_detections = 0
         if self._ahead is None:
             self._ahead = GraphIncrement(t=t_next)
@@ -420,10 +427,13 @@ class GraphBuilder:
         self.scans_built_on_arrival += len(ready)
         return len(ready)
 
-    def _scan_ready(self, scan: Scan, t_next: float) -> bool:
-        """Whether :meth:`build_arrived` may build ``scan``'s factors before the tick at ``t_next`` (s)."""
+    def _scan_wait(self, scan: Scan, t_next: float) -> str | None:
+        """None when :meth:`build_arrived` may build ``scan``'s factors before the tick at
+        ``t_next`` (s); else what it waits for: "odometry" (a robot's samples do not reach a
+        detection yet) or "tick" (only the tick can change what stops it)."""
         floor = self._lag_floor(t_next)
         per_detection = self.settings.timing == "per_detection"
+        wait = None
         for d in scan.detections:
             if d.target is None or d.target == scan.robot:
                 continue  # dropped at any time
@@ -432,17 +442,19 @@ class GraphBuilder:
                 continue
             t_eval = d.t if per_detection else scan.t
             if t_eval >= t_next - _EPS_T:
-                return False
+                return "tick"
             for rid in (scan.robot,) if is_lm else (scan.robot, d.target):
                 r = self.robots.get(rid)
-                if (r is None or not r.connected or not r.kf_t or t_eval > r.track.t_last
-                        or t_eval < r.track.t_first - _EPS_T
+                # who is in the graph, keyframes and gaps change at ticks only
+                if (r is None or not r.connected or not r.kf_t or t_eval < r.track.t_first - _EPS_T
                         or (r.resume_t is not None and r.resume_t > r.kf_t[-1] + _EPS_T)):
-                    return False
+                    return "tick"
                 j = self._kf_before(r, t_eval)
                 if j < r.first_in_graph or r.kf_t[j] < floor - _EPS_T:
-                    return False
-        return True
+                    return "tick"
+                if t_eval > r.track.t_last:
+                    wait = "odometry"
+        return wait
 
     def finish_tick(self) -> GraphIncrement | None:
         """A last tick at the latest event time when it is past the last tick (end of the run);
@@ -532,6 +544,7 @@ class GraphBuilder:
                 self._classify(scan, d)
         self._scans = keep
         self._ready_scans.clear()
+        self._tick_scans.clear()
         self._ready_detections = 0
 
     def _classify(self, scan: Scan, d: Detection) -> None:
