@@ -224,6 +224,7 @@ class GraphBuilder:
         self._ahead: GraphIncrement | None = None
         self._ready_scans: set[int] = set()  # id() of the scans among those found ready
         self._tick_scans: set[int] = set()  # id() of those that must wait for the tick
+        self._forget_due: float | None = None  # tick time whose forgetting housekeep() still owes
         self._ready_detections = 0  # their detections
         #: scans whose factors :meth:`build_arrived` built ahead of their tick
         self.scans_built_on_arrival = 0
@@ -350,6 +351,7 @@ class GraphBuilder:
     def tick(self, t: float) -> GraphIncrement:
         """Create keyframes at ``t``, turn waiting scans into factors, place joining robots.
         The increment includes what :meth:`build_arrived` built for this tick beforehand."""
+        self.housekeep()  # normally done since the last tick
         inc, self._ahead = (self._ahead or GraphIncrement(t=t)), None
         inc.t = t
         self.t_last_tick = t
@@ -983,7 +985,15 @@ class GraphBuilder:
         before = len(self._pending)
         self._pending = [p for p in self._pending if p.t >= floor]
         self.counts["dropped_stale_unconnected"] += before - len(self._pending)
-        self._forget(t, floor)
+        self._forget_due = t  # housekeep(): after the tick's estimate is out
+
+    def housekeep(self) -> None:
+        """Fixed lag: drop the odometry and estimates the last tick left out of reach
+        (:meth:`_forget`). A live tracker calls this once the tick's estimate is out (at the next
+        event), so it is not part of the tick's latency; the next tick does it otherwise."""
+        if self._forget_due is not None:
+            t, self._forget_due = self._forget_due, None
+            self._forget(t, self._lag_floor(t))
 
     def _forget(self, t: float, floor: float) -> None:
         """Fixed lag: drop odometry samples and keyframe estimates that no query can reach any more

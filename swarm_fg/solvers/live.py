@@ -144,6 +144,7 @@ class IncrementalSmoother:
     # -------------------------------------------------------------- feeding
     def feed(self, event: Event) -> list[TickResult]:
         """Take one event (time-ordered); returns the live updates of the ticks it completed."""
+        self.builder.housekeep()  # what the last tick left, now that its estimate is out
         out = self._advance(event.t)
         if self.odometry_scale is not None and isinstance(event, Odometry):
             event = self.odometry_scale.apply(event)
@@ -184,6 +185,7 @@ class IncrementalSmoother:
         pos = {rid: 0 for rid in streams}
         n_scans, js = len(scans), 0
         while True:
+            self.builder.housekeep()
             heads = [st[0][pos[rid]] for rid, st in streams.items() if pos[rid] < len(st[0])]
             if js < n_scans:
                 heads.append(scans[js].t)
