@@ -31,6 +31,7 @@ already marginalised are dropped and counted in :attr:`GraphBuilder.counts`.
 from __future__ import annotations
 
 import bisect
+import itertools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -823,9 +824,6 @@ class GraphBuilder:
         s = self.settings
         n = len(ready)
         compact = s.detection_factor == "compact"
-        # the observer's offset from its keyframe to each detection time (zero at the keyframe)
-        d_a, cov_a = np.zeros((n, 3)), np.zeros((n, 3, 3))
-        _fill_offsets(((i, d.ro, d.ro.kf_t[d.ja], d.p.t) for i, d in enumerate(ready)), d_a, cov_a)
         # the target's side: its pose at the detection time (an auxiliary pose tied to its
         # keyframe by the odometry offset), or with compact detections its keyframe and the shift
         tkeys = [d.tkey for d in ready]
@@ -858,8 +856,13 @@ class GraphBuilder:
                     tkeys[i] = cached
                     continue
             need.append((i, d.rt, t_kf, d.p.t))
-        d_b, cov_b = np.zeros((n, 3)), np.zeros((n, 3, 3))
-        _fill_offsets(iter(need), d_b, cov_b)
+        # one pass for both sides' odometry offsets (rows n + i: the target's; below ~30 queries
+        # the scalar method is used, and arrival batches are small): the observer's offset from
+        # its keyframe to each detection time (zero at the keyframe), the target's from its key
+        offsets, offsets_cov = np.zeros((2 * n, 3)), np.zeros((2 * n, 3, 3))
+        _fill_offsets(itertools.chain(((i, d.ro, d.ro.kf_t[d.ja], d.p.t) for i, d in enumerate(ready)),
+                                      ((n + i, r, t0, t1) for i, r, t0, t1 in need)), offsets, offsets_cov)
+        d_a, cov_a, d_b, cov_b = offsets[:n], offsets_cov[:n], offsets[n:], offsets_cov[n:]
         shifted = []
         for i, rt, _, t_det in need:
             d = ready[i]
