@@ -224,9 +224,9 @@ class GraphBuilder:
         #: the next tick's increment, begun by :meth:`build_arrived` before the tick
         self._ahead: GraphIncrement | None = None
         self._ready_scans: set[int] = set()  # id() of the scans among those found ready
+        self._ready_detections = 0  # their detections
         self._tick_scans: set[int] = set()  # id() of those that must wait for the tick
         self._forget_due: float | None = None  # tick time whose forgetting housekeep() still owes
-        self._ready_detections = 0  # their detections
         #: scans whose factors :meth:`build_arrived` built ahead of their tick
         self.scans_built_on_arrival = 0
         self._init_scans: list[Scan] = []
@@ -871,8 +871,7 @@ class GraphBuilder:
             else:
                 tkeys[i] = self._pose_var_at(rt, d.jb, t_det, inc, (d_b[i], cov_b[i]))
         if shifted:
-            self._shifts_from([ready[i] for i in shifted], [tkeys[i] for i in shifted], np.array(shifted),
-                              d_b, cov_b, shift_xy, shift_cov)
+            self._shifts_from(ready, tkeys, np.array(shifted), d_b, cov_b, shift_xy, shift_cov)
         r, b, cov, zero = keyframe_range_bearings(
             d_a, cov_a, np.array([d.p.det.range_m for d in ready]), np.array([d.p.det.bearing_rad for d in ready]),
             np.array([d.sr for d in ready]), np.array([d.sb for d in ready]), shift_xy, shift_cov)
@@ -887,17 +886,19 @@ class GraphBuilder:
 
     def _shifts_from(self, ready: list[_Ready], target_keys: list[int], rows: np.ndarray, d: np.ndarray,
                      cov: np.ndarray, shift_xy: np.ndarray, shift_cov: np.ndarray) -> None:
-        """Rows ``rows`` (M,) of the target shifts (N, 2) and their covariances (N, 2, 2) of compact
-        or grid detections ``ready`` (M): each target's motion from the pose ``target_keys[m]``
-        (its keyframe, compact; its pose on the grid, ``target_pose_grid_s``), whose odometry
-        offset is ``d[rows[m]]`` (3,) with covariance ``cov[rows[m]]`` (3, 3), as a point shift
+        """Rows ``rows`` (M,) of the target shifts (N, 2) and their covariances (N, 2, 2) of the
+        compact or grid detections ``ready[i]`` (of N), i in ``rows``: each target's motion from
+        the pose ``target_keys[i]`` (its keyframe, compact; its pose on the grid,
+        ``target_pose_grid_s``), whose odometry offset is ``d[i]`` (3,) with covariance ``cov[i]``
+        (3, 3), as a point shift
         in the observer's keyframe frame: the translation rotated by the current estimate of the
         two poses' relative heading (for a grid pose, its heading when it was created, a tick or
         two before; the solver's estimates of auxiliary poses are not cached), with the odometry
         covariance and ``compact_heading_sigma_rad`` on that heading. Rows whose target did not
         move stay zero."""
         phi = np.empty(len(rows))
-        for m, (r, key) in enumerate(zip(ready, target_keys)):
+        for m, i in enumerate(rows.tolist()):
+            r, key = ready[i], target_keys[i]
             heading = self._aux_heading.get(key)
             if heading is None:
                 heading = self.estimates[key][2]
@@ -996,13 +997,13 @@ class GraphBuilder:
         event), so it is not part of the tick's latency; the next tick does it otherwise."""
         if self._forget_due is not None:
             t, self._forget_due = self._forget_due, None
-            self._forget(t, self._lag_floor(t))
+            self._forget(t)
 
-    def _forget(self, t: float, floor: float) -> None:
+    def _forget(self, t: float) -> None:
         """Fixed lag: drop odometry samples and keyframe estimates that no query can reach any more
         (older than the lag and the placement window with a margin), so memory stays bounded."""
         s = self.settings
-        horizon = min(floor, t - s.placement_window_s) - s.placement_window_s - 2.0 * s.keyframe_interval_s
+        horizon = min(self._lag_floor(t), t - s.placement_window_s) - s.placement_window_s - 2.0 * s.keyframe_interval_s
         if s.odometry_scale_online:  # the scale loop compares its window's keyframes with their odometry
             horizon = min(horizon, t - s.odometry_scale_online_window_s - 2.0 * s.keyframe_interval_s)
         for r in self.robots.values():
