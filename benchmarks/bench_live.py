@@ -177,10 +177,12 @@ def write_results(rows: list[dict], out_dir: Path) -> None:
                      f"{r['factors_held']}/{r['factors_added']} | {r['rss_growth_mb']:.1f} | "
                      f"{'' if r.get('rss_growth_mb_per_h_after_2min') is None else format(r['rss_growth_mb_per_h_after_2min'], '.1f')} |")
     lines += ["", "Detections (`EstimatorSettings.detection_factor`), side by side on the same runs: `keyframe` (the",
-              "default: the observer's offset folded into the measurement; the target's poses on the live",
-              "tracker's default 0.5 s grid, `target_pose_grid_s`, each shared by the detections of its slot),",
-              "`keyframe-grid<S>` (the same with an S-second grid; `keyframe-grid0`: a target pose at each",
-              "detection's own time, the exact form and the default before 2026-12-14 17:00 UTC), `compact` (no",
+              "default: the observer's offset folded into the measurement; the target's pose variables on the",
+              "live tracker's default grid, `target_pose_grid_s`: since 2026-12-14 22:00 UTC the keyframe",
+              "interval, i.e. the target's keyframe with its motion since folded in, once a pair has been in the",
+              "graph for `compact_settle_s`; 0.5 s before), `keyframe-grid<S>` (an S-second grid, one pose per",
+              "robot and slot; `keyframe-grid0`: a target pose at each detection's own time, the exact form and",
+              "the default before 2026-12-14 17:00 UTC), `compact` (no",
               "variable per detection; opt-in, see its caveat in the settings) and `auxiliary` (the previous",
               "formulation: two auxiliary poses per detection); `<form>@tick`: that form with every factor built",
               "at the tick (`build_on_arrival=False`). Live error: the causal estimate's mean aligned",

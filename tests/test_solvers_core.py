@@ -35,19 +35,30 @@ def test_target_pose_grid_shares_poses_and_keeps_the_accuracy():
     run, truth = make_run(5, 30.0, seed=4, sigma_range_m=0.05, sigma_bearing_rad=0.05)
     exact = EstimatorSettings(live_covariance=False, target_pose_grid_s=0.0)
     grid = replace(exact, target_pose_grid_s=0.5)
-    counts = {}
-    for name, s in (("exact", exact), ("grid", grid)):
+    default = replace(exact, target_pose_grid_s=None)  # live: the keyframe interval (1 s)
+    never_settled = replace(grid, compact_settle_s=1e9)  # the grid only after a settle time
+    counts, final = {}, {}
+    for name, s in (("exact", exact), ("grid", grid), ("default", default), ("never_settled", never_settled)):
         sm = IncrementalSmoother(run.config, s)
         sm.feed_all(run.sensor_events())
         sm.finish()
         counts[name] = (sm.factors_added, sm.builder.counts["used_robot"], sm._isam.getLinearizationPoint().size())
         errors = aligned_errors(sm.causal_estimate(), truth)
         counts[name] += (errors[0],)
-    # the same detections, fewer target poses (one per robot and 0.5 s instead of one per detection)
-    assert counts["grid"][1] == counts["exact"][1] > 200
+        final[name] = sm.smoothed_estimate()
+    assert sm.builder.target_grid_s == 0.5 and IncrementalSmoother(run.config, default).builder.target_grid_s == 1.0
+    # the same detections, fewer target poses (one per robot and 0.5 s instead of one per detection;
+    # by default none but the keyframes, after the settle time)
+    assert counts["grid"][1] == counts["default"][1] == counts["exact"][1] > 200
     assert counts["grid"][2] < 0.7 * counts["exact"][2]
+    assert counts["default"][2] < 0.8 * counts["grid"][2]
     # ... and the live error within 10 % of the exact form's
     assert counts["grid"][3] < 1.1 * counts["exact"][3] + 1e-3
+    assert counts["default"][3] < 1.1 * counts["exact"][3] + 1e-3
+    # pairs not yet settled after a join use the exact form: never settled = exact throughout
+    assert counts["never_settled"][:3] == counts["exact"][:3]
+    for rid, tr in final["exact"].trajectories.items():
+        assert np.allclose(final["never_settled"].trajectories[rid].poses, tr.poses, atol=1e-9)
     with pytest.raises(ConfigError, match="target_pose_grid_s"):
         EstimatorSettings(target_pose_grid_s=-1.0)
 

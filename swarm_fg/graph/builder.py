@@ -158,9 +158,6 @@ class _Ready:
     tkey: int | None
 
 
-#: the live tracker's default target-pose grid (settings.target_pose_grid_s), s
-LIVE_TARGET_GRID_S = 0.5
-
 #: the live tracker builds arrived scans' factors ahead of the tick (GraphBuilder.build_arrived)
 #: once they hold this many detections: the numpy passes over a batch have a fixed cost, and
 #: below ~30 odometry queries the scalar path is used (odometry._VECTOR_MIN_QUERIES). Measured on
@@ -201,9 +198,10 @@ class GraphBuilder:
         self.settings = s = settings or EstimatorSettings()
         #: anchors as constants (unary factors) rather than variables (see settings.landmark_model)
         self.landmark_constant = s.landmark_model == "constant" or (s.landmark_model == "auto" and live)
-        #: keyframe detections' target-pose grid, s (settings.target_pose_grid_s; None: 0.5 s live, 0 in batch)
+        #: keyframe detections' target-pose grid, s (settings.target_pose_grid_s; None: the keyframe
+        #: interval live, i.e. the target's keyframe with its motion folded in; 0 in batch)
         self.target_grid_s = (s.target_pose_grid_s if s.target_pose_grid_s is not None
-                              else (LIVE_TARGET_GRID_S if live else 0.0))
+                              else (s.keyframe_interval_s if live else 0.0))
         self._noise = OdometryNoiseParams(
             s.odom_sigma_per_sqrt_m, s.odom_sigma_rad_per_sqrt_rad, s.odom_sigma_rad_per_sqrt_m,
             s.odom_sigma_per_sqrt_s_m, s.odom_sigma_floor_m, s.odom_sigma_floor_rad)
@@ -843,7 +841,7 @@ class GraphBuilder:
             if compact and self._settled(d.ro, d.rt, d.p.t):
                 settled[i] = True
                 tkeys[i] = pose_key(d.rt.rid, d.jb)
-            elif grid > 0.0:
+            elif grid > 0.0 and self._settled(d.ro, d.rt, d.p.t):
                 t_grid = t_kf + math.floor((d.p.t - t_kf) / grid + 1e-9) * grid
                 if d.p.t - t_grid > _EPS_T:  # between grid times: the pose at the one before, and a shift
                     settled[i] = True
@@ -917,9 +915,10 @@ class GraphBuilder:
         shift_cov[keep] = cov_xy[moved]
 
     def _settled(self, ro: _Robot, rt: _Robot, t: float) -> bool:
-        """Compact detections only between robots in the graph for ``compact_settle_s`` before
-        ``t``: around a join a robot may be determined only by what a moving target's path says
-        about that target's heading, which the compact form drops (it then uses the exact one)."""
+        """Compact and grid detections only between robots in the graph for ``compact_settle_s``
+        before ``t``: around a join a robot may be determined only by what a moving target's path
+        says about that target's heading, which a shift rotated by an estimated heading drops (the
+        exact form is used until then)."""
         return t >= max(ro.joined_at, rt.joined_at) + self.settings.compact_settle_s
 
     def _degenerate_detection_factor(self, d: _Ready, tkey: int, settled: bool, inc: GraphIncrement) -> gtsam.NonlinearFactor:

@@ -71,18 +71,23 @@ class EstimatorSettings:
     spacing after its keyframe, s, one per robot and grid time, shared by the detections up to
     the next grid time; the target's motion from the grid time to the detection time is folded
     into the measurement as in the compact form (rotated by the estimated relative heading, with
-    ``compact_heading_sigma_rad``), over at most this long. It keeps the heading coupling the
-    compact form drops (the grid pose is tied to the keyframe by the odometry) with fewer
-    variables than one per detection: at 0.5 s, live tracking of 100 robots (3 s lag) ran 1.6x
-    faster with the same error, and dataset 6's errors were unchanged to 0.1 mm
-    (benchmarks/results/live_rerun.md, docs/mrclam.md). Like the compact form, the shift uses
-    the heading estimated when the detection is added: exact when that estimate is (noise-free
-    runs), but batch LM from dead reckoning would rotate it by a dead-reckoned heading. So the
-    default (None) is 0.5 s in the live tracker (and batch started from it) and 0 in a batch
-    graph built from dead reckoning; 0 = a pose at each detection's own time (exact)."""
+    ``compact_heading_sigma_rad``), over at most this long. A grid finer than the keyframes
+    keeps some of the heading coupling the compact form drops (a grid pose is tied to its
+    keyframe by the odometry); a grid of the keyframe interval puts every target pose on the
+    target's keyframe (no variable per detection, like the compact form). Like the compact
+    form, the grid is used only ``compact_settle_s`` after both robots joined (the exact form
+    before) and the shift uses the heading estimated when the detection is added: exact when
+    that estimate is (noise-free runs), but batch LM from dead reckoning would rotate it by a
+    dead-reckoned heading. So the default (None) is the keyframe interval in the live tracker
+    (and batch started from it) and 0 in a batch graph built from dead reckoning; 0 = a pose at
+    each detection's own time (exact). Measured (benchmarks/results/live_rerun.md,
+    docs/mrclam.md): at 0.5 s, live tracking of 100 robots (3 s lag) ran 1.6x faster than the
+    exact form with the same error; at the keyframe interval (the default since 2026-12-14
+    22:00 UTC) the 20-robot iSAM2 update is ~30 % cheaper again than at 0.5 s, with the live error
+    unchanged to 0.1 mm on the simulated flock and dataset 6's within 0.5 mm."""
     compact_settle_s: float = 3.0
-    """With ``detection_factor="compact"``: a pair's detections take the compact form only this
-    long after both robots joined the graph (before, the exact keyframe form), s."""
+    """With ``detection_factor="compact"`` or a target-pose grid: a pair's detections take that
+    form only this long after both robots joined the graph (before, the exact keyframe form), s."""
     compact_heading_sigma_rad: float = 0.05
     """With ``detection_factor="compact"``: 1-sigma of the relative heading used to rotate the
     target's motion, rad."""
