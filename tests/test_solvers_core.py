@@ -36,7 +36,7 @@ def test_target_pose_grid_shares_poses_and_keeps_the_accuracy():
     exact = EstimatorSettings(live_covariance=False, target_pose_grid_s=0.0)
     grid = replace(exact, target_pose_grid_s=0.5)
     default = replace(exact, target_pose_grid_s=None)  # live: the keyframe interval (1 s)
-    never_settled = replace(grid, compact_settle_s=1e9)  # the grid only after a settle time
+    never_settled = replace(default, compact_settle_s=1e9)  # the keyframes only after a settle time
     counts, final = {}, {}
     for name, s in (("exact", exact), ("grid", grid), ("default", default), ("never_settled", never_settled)):
         sm = IncrementalSmoother(run.config, s)
@@ -46,7 +46,7 @@ def test_target_pose_grid_shares_poses_and_keeps_the_accuracy():
         errors = aligned_errors(sm.causal_estimate(), truth)
         counts[name] += (errors[0],)
         final[name] = sm.smoothed_estimate()
-    assert sm.builder.target_grid_s == 0.5 and IncrementalSmoother(run.config, default).builder.target_grid_s == 1.0
+    assert IncrementalSmoother(run.config, default).builder.target_grid_s == 1.0
     # the same detections, fewer target poses (one per robot and 0.5 s instead of one per detection;
     # by default none but the keyframes, after the settle time)
     assert counts["grid"][1] == counts["default"][1] == counts["exact"][1] > 200
@@ -55,9 +55,10 @@ def test_target_pose_grid_shares_poses_and_keeps_the_accuracy():
     # ... and the live error within 10 % of the exact form's
     assert counts["grid"][3] < 1.1 * counts["exact"][3] + 1e-3
     assert counts["default"][3] < 1.1 * counts["exact"][3] + 1e-3
-    # pairs not yet settled after a join use the exact form: never settled = exact throughout
-    assert counts["never_settled"][:3] == counts["exact"][:3]
-    for rid, tr in final["exact"].trajectories.items():
+    # pairs not yet settled after a join use a grid of at most 0.5 s (JOINING_TARGET_GRID_S):
+    # never settled = the 0.5 s grid throughout
+    assert counts["never_settled"][:3] == counts["grid"][:3]
+    for rid, tr in final["grid"].trajectories.items():
         assert np.allclose(final["never_settled"].trajectories[rid].poses, tr.poses, atol=1e-9)
     with pytest.raises(ConfigError, match="target_pose_grid_s"):
         EstimatorSettings(target_pose_grid_s=-1.0)

@@ -158,6 +158,12 @@ class _Ready:
     tkey: int | None
 
 
+#: around a join (a pair's first settings.compact_settle_s), target-pose grids are at most this
+#: fine, s: a grid pose between keyframes, tied to its keyframe by the odometry, keeps what the
+#: target's path says about its heading, which may be all that determines a joining robot. (The
+#: exact form there made the first ticks of a 20-robot flock ~1.5x dearer, the same error.)
+JOINING_TARGET_GRID_S = 0.5
+
 #: the live tracker builds arrived scans' factors ahead of the tick (GraphBuilder.build_arrived)
 #: once they hold this many detections: the numpy passes over a batch have a fixed cost, and
 #: below ~30 odometry queries the scalar path is used (odometry._VECTOR_MIN_QUERIES). Measured on
@@ -841,8 +847,9 @@ class GraphBuilder:
             if compact and self._settled(d.ro, d.rt, d.p.t):
                 settled[i] = True
                 tkeys[i] = pose_key(d.rt.rid, d.jb)
-            elif grid > 0.0 and self._settled(d.ro, d.rt, d.p.t):
-                t_grid = t_kf + math.floor((d.p.t - t_kf) / grid + 1e-9) * grid
+            elif grid > 0.0:
+                g = grid if self._settled(d.ro, d.rt, d.p.t) else min(grid, JOINING_TARGET_GRID_S)
+                t_grid = t_kf + math.floor((d.p.t - t_kf) / g + 1e-9) * g
                 if d.p.t - t_grid > _EPS_T:  # between grid times: the pose at the one before, and a shift
                     settled[i] = True
                     tkeys[i] = self._pose_var_at(d.rt, d.jb, t_grid, inc)
@@ -915,10 +922,11 @@ class GraphBuilder:
         shift_cov[keep] = cov_xy[moved]
 
     def _settled(self, ro: _Robot, rt: _Robot, t: float) -> bool:
-        """Compact and grid detections only between robots in the graph for ``compact_settle_s``
-        before ``t``: around a join a robot may be determined only by what a moving target's path
-        says about that target's heading, which a shift rotated by an estimated heading drops (the
-        exact form is used until then)."""
+        """Compact detections (and target-pose grids coarser than ``JOINING_TARGET_GRID_S``) only
+        between robots in the graph for ``compact_settle_s`` before ``t``: around a join a robot
+        may be determined only by what a moving target's path says about that target's heading,
+        which a shift rotated by an estimated heading over a whole keyframe interval drops (the
+        exact form, or that finer grid, is used until then)."""
         return t >= max(ro.joined_at, rt.joined_at) + self.settings.compact_settle_s
 
     def _degenerate_detection_factor(self, d: _Ready, tkey: int, settled: bool, inc: GraphIncrement) -> gtsam.NonlinearFactor:

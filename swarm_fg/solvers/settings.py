@@ -75,8 +75,9 @@ class EstimatorSettings:
     keeps some of the heading coupling the compact form drops (a grid pose is tied to its
     keyframe by the odometry); a grid of the keyframe interval puts every target pose on the
     target's keyframe (no variable per detection, like the compact form). Like the compact
-    form, the grid is used only ``compact_settle_s`` after both robots joined (the exact form
-    before) and the shift uses the heading estimated when the detection is added: exact when
+    form, a grid coarser than 0.5 s is used only ``compact_settle_s`` after both robots joined
+    (a 0.5 s grid before: ``graph.builder.JOINING_TARGET_GRID_S``), and the shift uses the
+    heading estimated when the detection is added: exact when
     that estimate is (noise-free runs), but batch LM from dead reckoning would rotate it by a
     dead-reckoned heading. So the default (None) is the keyframe interval in the live tracker
     (and batch started from it) and 0 in a batch graph built from dead reckoning; 0 = a pose at
@@ -86,8 +87,9 @@ class EstimatorSettings:
     22:00 UTC) the 20-robot iSAM2 update is ~30 % cheaper again than at 0.5 s, with the live error
     unchanged to 0.1 mm on the simulated flock and dataset 6's within 0.5 mm."""
     compact_settle_s: float = 3.0
-    """With ``detection_factor="compact"`` or a target-pose grid: a pair's detections take that
-    form only this long after both robots joined the graph (before, the exact keyframe form), s."""
+    """With ``detection_factor="compact"`` (or a target-pose grid coarser than 0.5 s): a pair's
+    detections take that form only this long after both robots joined the graph (before, the
+    exact keyframe form; for the grid, a 0.5 s grid), s."""
     compact_heading_sigma_rad: float = 0.05
     """With ``detection_factor="compact"``: 1-sigma of the relative heading used to rotate the
     target's motion, rad."""
