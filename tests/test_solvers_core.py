@@ -164,6 +164,39 @@ def test_fixed_lag_mode_bounds_the_graph_and_stays_exact():
     assert n >= 28 and p < 1e-6 and h < 1e-6
 
 
+@pytest.mark.parametrize("lag", [2.0, 3.0])
+def test_fixed_lag_uses_every_detection_younger_than_the_lag(lag):
+    """A detection is used while its observer's and target's keyframes are in the window, i.e. no
+    older than the lag at the update that adds it. A simulated flock's scans reach the tracker up to
+    ~2 s after their first detection (the ~1 s sweep plus the wait for the tick): a 3 s lag uses all
+    that the full smoother does, a 2 s lag (the shortest allowed) all but a few, and both place every
+    robot. (Before 2026-12-14 22:30 UTC the builder kept one keyframe interval in hand: a 3 s lag
+    left out the detections older than 2 s, and a 2 s lag placed no robot at all.)"""
+    from swarm_fg.events import GroundTruth, Odometry, Scan
+    from swarm_fg.metrics import evaluate
+    from swarm_fg.sim import SimSettings, simulate
+
+    res = simulate(SimSettings("flock", 8, 30.0, seed=3))
+    events = [e for e in res.events if isinstance(e, (Odometry, Scan))]
+    truth = [e for e in res.events if isinstance(e, GroundTruth)]
+    out = {}
+    for name, s in (("full", EstimatorSettings(live_covariance=False)),
+                    ("lag", EstimatorSettings(live_covariance=False, fixed_lag_s=lag))):
+        tracker = LiveTracker(res.config, s)
+        tracker.feed_all(events)
+        est = tracker.finish()
+        out[name] = (tracker.smoother.builder.counts, est, evaluate(est, truth).mean_position_error_m)
+    full, lagged = out["full"][0], out["lag"][0]
+    assert full["used_robot"] > 800 and full["dropped_outside_lag"] == 0
+    if lag >= 3.0:
+        assert lagged["used_robot"] == full["used_robot"] and lagged["dropped_outside_lag"] == 0
+    else:
+        assert lagged["used_robot"] + lagged["dropped_outside_lag"] == full["used_robot"]
+        assert 0 < lagged["dropped_outside_lag"] < 0.03 * full["used_robot"]
+    assert set(out["lag"][1].trajectories) == set(out["full"][1].trajectories) == set(range(2, 10))
+    assert out["lag"][2] < 1.2 * out["full"][2]
+
+
 def test_fixed_lag_robot_returning_after_a_long_gap_joins_again():
     run, truth = make_run(3, 30.0, seed=9, end_times={2: 8.0})
     late, _ = make_run(3, 30.0, seed=9, start_times={2: 20.0})

@@ -333,10 +333,14 @@ class GraphBuilder:
         return max(0, bisect.bisect_right(r.kf_t, t + _EPS_T) - 1)
 
     def _lag_floor(self, t_now: float) -> float:
+        """Fixed lag: the oldest keyframe time (s) a factor added at the update of the tick at
+        ``t_now`` may reference, -inf in full mode. That update marginalises the keys older than
+        ``t_now - lag`` (after adding its factors); every earlier update only those older than its
+        own, later floor, so keys from the floor on are still in the window."""
         lag = self.settings.fixed_lag_s
         if lag is None:
             return -math.inf
-        return t_now - lag + self.settings.keyframe_interval_s
+        return t_now - lag
 
     def _pose_at(self, r: _Robot, t: float) -> np.ndarray | None:
         """Current estimate of robot r's pose at time t (from the keyframe before t), or None."""

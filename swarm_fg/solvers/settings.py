@@ -148,7 +148,10 @@ class EstimatorSettings:
     placement_min_detections: int = 3
     """... and at least this many detections involve it (one is never enough for 3 DOF)."""
     fixed_lag_s: float | None = None
-    """None = full smoother (iSAM2 keeps all); a number = IncrementalFixedLagSmoother lag, s."""
+    """None = full smoother (iSAM2 keeps all); a number = IncrementalFixedLagSmoother lag, s. A
+    detection whose observer or target keyframe is older than the lag at the tick that would add
+    it is left out (``counts["dropped_outside_lag"]``): the simulated swarm's scans arrive up to
+    ~2 s after their first detection, so 3 s keeps them all and 2 s (the shortest allowed) nearly all."""
     relinearize_threshold: float = 0.003
     """iSAM2 relinearization threshold (tangent-space units)."""
     relinearize_skip: int = 1
