@@ -276,3 +276,34 @@ def test_vectorised_offsets_and_polar_forms_equal_the_scalar_ones() -> None:
     _, _, _, z = keyframe_range_bearings(np.array([[1.0, 0.0, 0.0]]), np.zeros((1, 3, 3)), np.array([1.0]),
                                          np.array([math.pi]), np.ones(1), np.ones(1), np.zeros((1, 2)), np.zeros((1, 2, 2)))
     assert z[0]
+
+
+def test_grouped_fixed_lag_updates_keep_every_referenced_key_in_the_window() -> None:
+    """With several ticks per update (batch initialisation), a factor may only reference keys
+    that survive the update adding it: a key marginalised by that very update would leave the
+    window at its initial guess, and batch LM would start from that. A robot first seen after
+    driving unseen for longer than the lag joins with keyframes back to the lag floor, which is
+    where it happened (MRCLAM dataset 6: robot 4; relative batch 0.0599 instead of 0.0564 m)."""
+    run, _ = make_run(n_robots=4, duration_s=40.0, seed=6, sigma_range_m=0.05, sigma_bearing_rad=0.03)
+    unseen_until = 20.0  # robot 4 drives from the start, nobody sees it (nor it anyone) before 20 s
+    scans = [replace(sc, detections=tuple(d for d in sc.detections if sc.t >= unseen_until or 4 not in (sc.robot, d.target)))
+             for sc in run.scans]
+    late = RunLog(config=run.config, odometry=run.odometry, scans=scans)
+    s = EstimatorSettings(live_covariance=False, use_landmarks=False, fixed_lag_s=8.0)
+    sm = IncrementalSmoother(late.config, s, update_interval_s=3.0)
+    assert sm.builder.update_delay_s == pytest.approx(2.0)
+    referenced_then_gone = []
+    apply = sm._apply
+
+    def checked_apply(inc, *args):
+        keys = {k for i in range(inc.factors.size()) if inc.factors.at(i) is not None for k in inc.factors.at(i).keys()}
+        out = apply(inc, *args)
+        referenced_then_gone.extend(k for k in keys if not sm._smoother.getISAM2().valueExists(k))
+        return out
+
+    sm._apply = checked_apply
+    sm.feed_log(late.odometry_by_robot(), late.scans)
+    sm.finish()
+    assert 4 in sm.builder.connected_robots() and sm.builder.robots[4].joined_at >= unseen_until
+    assert sm.builder.robots[4].first_in_graph > 0  # it joined at the lag floor, not at its first keyframe
+    assert referenced_then_gone == []

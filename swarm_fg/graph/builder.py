@@ -219,6 +219,9 @@ class GraphBuilder:
         self.estimates = EstimateCache()
         #: set by a fixed-lag solver: whether a key is still a variable (not marginalised)
         self.key_exists = None
+        #: set by a solver that gathers several ticks into one update: how much later than its
+        #: tick an increment may reach the smoother, s (the lag floor moves up by it)
+        self.update_delay_s = 0.0
         self._scans: list[Scan] = []
         self._aux_cache: dict[tuple[int, int, float], int] = {}
         self._aux_heading: dict[int, float] = {}  # auxiliary pose key -> its initial heading, rad
@@ -333,14 +336,14 @@ class GraphBuilder:
         return max(0, bisect.bisect_right(r.kf_t, t + _EPS_T) - 1)
 
     def _lag_floor(self, t_now: float) -> float:
-        """Fixed lag: the oldest keyframe time (s) a factor added at the update of the tick at
-        ``t_now`` may reference, -inf in full mode. That update marginalises the keys older than
-        ``t_now - lag`` (after adding its factors); every earlier update only those older than its
-        own, later floor, so keys from the floor on are still in the window."""
+        """Fixed lag: the oldest keyframe time (s) a factor of the tick at ``t_now`` may reference,
+        -inf in full mode: the keys from it on stay in the window through the update that adds the
+        factor (it marginalises the keys older than its time minus the lag; with
+        ``update_delay_s``, that update comes up to so much later than the tick)."""
         lag = self.settings.fixed_lag_s
         if lag is None:
             return -math.inf
-        return t_now - lag
+        return t_now + self.update_delay_s - lag
 
     def _pose_at(self, r: _Robot, t: float) -> np.ndarray | None:
         """Current estimate of robot r's pose at time t (from the keyframe before t), or None."""
