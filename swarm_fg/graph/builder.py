@@ -199,7 +199,11 @@ class GraphBuilder:
     sets its ``fetch`` and invalidates it after each update (:class:`EstimateCache`).
     """
 
-    def __init__(self, config: RunConfig, settings: EstimatorSettings | None = None, live: bool = False) -> None:
+    def __init__(self, config: RunConfig, settings: EstimatorSettings | None = None, live: bool = False,
+                 update_delay_s: float = 0.0) -> None:
+        """``live``: built tick by tick for a live smoother (its defaults differ from batch's);
+        ``update_delay_s``: with a fixed lag, how much later than its tick an increment may reach
+        the smoother (one update for several ticks), s: the lag floor moves up by it."""
         self.config = config
         self.settings = s = settings or EstimatorSettings()
         #: anchors as constants (unary factors) rather than variables (see settings.landmark_model)
@@ -219,9 +223,7 @@ class GraphBuilder:
         self.estimates = EstimateCache()
         #: set by a fixed-lag solver: whether a key is still a variable (not marginalised)
         self.key_exists = None
-        #: set by a solver that gathers several ticks into one update: how much later than its
-        #: tick an increment may reach the smoother, s (the lag floor moves up by it)
-        self.update_delay_s = 0.0
+        self.update_delay_s = float(update_delay_s)
         self._scans: list[Scan] = []
         self._aux_cache: dict[tuple[int, int, float], int] = {}
         self._aux_heading: dict[int, float] = {}  # auxiliary pose key -> its initial heading, rad

@@ -105,9 +105,9 @@ class IncrementalSmoother:
         self.flag_outliers = True
         self._last_update_t: float | None = None
         self.settings = s = settings or EstimatorSettings()
-        self.builder = GraphBuilder(config, s, live=True)
-        # an increment built at a tick reaches the smoother at the next update, up to this much later
-        self.builder.update_delay_s = max(0.0, self.update_interval_s - s.keyframe_interval_s)
+        # an increment built at a tick reaches the smoother at the next update, up to so much later
+        self.builder = GraphBuilder(config, s, live=True,
+                                    update_delay_s=max(0.0, self.update_interval_s - s.keyframe_interval_s))
         #: build a scan's factors as it arrives, not at the tick (settings.build_on_arrival; feed only)
         self.build_on_arrival = s.build_on_arrival
         #: CPU time (s) spent building factors on arrival: outside the ticks' latencies

@@ -77,11 +77,11 @@ class EstimatorSettings:
     target's keyframe (no variable per detection, like the compact form). Like the compact
     form, a grid coarser than 0.5 s is used only ``compact_settle_s`` after both robots joined
     (a 0.5 s grid before: ``graph.builder.JOINING_TARGET_GRID_S``), and the shift uses the
-    heading estimated when the detection is added: exact when
-    that estimate is (noise-free runs), but batch LM from dead reckoning would rotate it by a
-    dead-reckoned heading. So the default (None) is the keyframe interval in the live tracker
-    (and batch started from it) and 0 in a batch graph built from dead reckoning; 0 = a pose at
-    each detection's own time (exact). Measured (benchmarks/results/live_rerun.md,
+    heading estimated when the detection is added: exact when that estimate is (noise-free
+    runs), but batch LM from dead reckoning would rotate it by a dead-reckoned heading. So the
+    default (None) is the keyframe interval in the live tracker (and batch started from it) and
+    0 in a batch graph built from dead reckoning; 0 = a pose at each detection's own time
+    (exact). Measured (benchmarks/results/live_rerun.md,
     docs/mrclam.md): at 0.5 s, live tracking of 100 robots (3 s lag) ran 1.6x faster than the
     exact form with the same error; at the keyframe interval (the default since 2026-12-14
     22:00 UTC) the 20-robot iSAM2 update is ~30 % cheaper again than at 0.5 s, with the live error
