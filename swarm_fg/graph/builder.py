@@ -904,12 +904,11 @@ class GraphBuilder:
         compact or grid detections ``ready[i]`` (of N), i in ``rows``: each target's motion from
         the pose ``target_keys[i]`` (its keyframe, compact; its pose on the grid,
         ``target_pose_grid_s``), whose odometry offset is ``d[i]`` (3,) with covariance ``cov[i]``
-        (3, 3), as a point shift
-        in the observer's keyframe frame: the translation rotated by the current estimate of the
-        two poses' relative heading (for a grid pose, its heading when it was created, a tick or
-        two before; the solver's estimates of auxiliary poses are not cached), with the odometry
-        covariance and ``compact_heading_sigma_rad`` on that heading. Rows whose target did not
-        move stay zero."""
+        (3, 3), as a point shift in the observer's keyframe frame: the translation rotated by the
+        current estimate of the two poses' relative heading (for a grid pose, its heading when it
+        was created, a tick or two before; the solver's estimates of auxiliary poses are not
+        cached), with the odometry covariance and ``compact_heading_sigma_rad`` on that heading.
+        Rows whose target did not move stay zero."""
         phi = np.empty(len(rows))
         for m, i in enumerate(rows.tolist()):
             r, key = ready[i], target_keys[i]
