@@ -44,6 +44,7 @@ from ..estimate import RobotTrajectory, SwarmEstimate
 from ..events import Detection, Event, Odometry, RunConfig, Scan
 from ..graph.builder import ARRIVAL_BATCH_DETECTIONS, ARRIVAL_FLUSH_S, TIME_TOLERANCE_S, GraphBuilder, GraphIncrement
 from ..graph.factors import landmark_key
+from .marginals import window_marginals
 from .settings import EstimatorSettings
 from . import odomcal as _odomcal
 
@@ -386,7 +387,18 @@ class IncrementalSmoother:
         return covs, age
 
     def _marginals(self, keys: list[int]) -> list[np.ndarray]:
-        """Tangent-frame marginal covariances (3, 3) of ``keys`` (NaN where gtsam cannot)."""
+        """Tangent-frame marginal covariances (3, 3) of ``keys`` (NaN where gtsam cannot).
+
+        Fixed lag: by eliminating the rest of the window (:func:`window_marginals`, 1.6-2.6x
+        cheaper than iSAM2's joint query, whose tree is ordered for marginalisation); full
+        smoother: one joint query on the Bayes tree, whose newest keys sit at its root.
+        """
+        if self.fixed_lag and keys:
+            isam = self._smoother.getISAM2()
+            try:
+                return window_marginals(isam.getFactorsUnsafe(), isam.getLinearizationPoint(), keys)
+            except RuntimeError:
+                pass
         if len(keys) > 1:
             src = self._smoother.getISAM2() if self.fixed_lag else self._isam
             try:
