@@ -87,7 +87,7 @@ def main() -> int:
     ap.add_argument("--sizes", type=int, nargs="+", default=[5, 20, 100], help="swarm sizes")
     ap.add_argument("--durations", type=float, nargs="+", default=[60.0, 30.0, 20.0],
                     help="simulated seconds per size (one value, or one per size)")
-    ap.add_argument("--lag", type=float, default=5.0, help="fixed-lag window of the lagged live tracker, s")
+    ap.add_argument("--lag", type=float, default=3.0, help="fixed-lag window of the lagged live tracker, s (default 3)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"), help="results folder")
     args = ap.parse_args()

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..convert import wrap_angle
 from ..errors import InputError
-from ._blas import single_thread_blas
+from .._blas import single_thread_blas
 from .types import RelObservation
 
 __all__ = [

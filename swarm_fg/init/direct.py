@@ -32,7 +32,7 @@ from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from ..convert import wrap_angle
 from ..errors import InputError
-from ._blas import single_thread_blas
+from .._blas import single_thread_blas
 from .lm import LOSSES, levenberg_marquardt
 from .rigidity import BodyDecomposition, analyse_pins, paper_count_ok, rigid_bodies
 from .se2 import compose, inverse, transform_points

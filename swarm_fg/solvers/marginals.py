@@ -15,6 +15,8 @@ import gtsam
 import numpy as np
 import scipy.linalg
 
+from .._blas import single_thread_blas
+
 __all__ = ["window_marginals"]
 
 
@@ -47,13 +49,15 @@ def window_marginals(factors: gtsam.NonlinearFactorGraph, linearization_point: g
     dims = [zero.dim(k) for k in keys]
     if sum(dims) != information.shape[0]:
         raise RuntimeError("window_marginals: the remaining information does not cover every key")
-    # Cholesky and the inverse from it (LAPACK potrf/potri): a third of a general inverse's work
-    chol, info = scipy.linalg.lapack.dpotrf(information, lower=0, clean=0)
-    if info != 0:
-        raise RuntimeError(f"window_marginals: information not positive definite (potrf info {info})")
-    upper, info = scipy.linalg.lapack.dpotri(chol, lower=0)
-    if info != 0:
-        raise RuntimeError(f"window_marginals: information singular (potri info {info})")
+    # Cholesky and the inverse from it (LAPACK potrf/potri): a third of a general inverse's
+    # work; on one BLAS thread (threaded OpenBLAS made a 15 x 15 case 5x dearer in CPU)
+    with single_thread_blas():
+        chol, info = scipy.linalg.lapack.dpotrf(information, lower=0, clean=0)
+        if info != 0:
+            raise RuntimeError(f"window_marginals: information not positive definite (potrf info {info})")
+        upper, info = scipy.linalg.lapack.dpotri(chol, lower=0)
+        if info != 0:
+            raise RuntimeError(f"window_marginals: information singular (potri info {info})")
     covariance = np.triu(upper)  # potri fills the upper triangle only
     covariance += np.triu(covariance, 1).T
     out, start = [], 0

@@ -1,4 +1,4 @@
-"""Run the initializer's small dense linear algebra on one BLAS thread.
+"""Run small dense linear algebra (the initializer's, the live covariances') on one BLAS thread.
 
 The matrices here are small (at most a few hundred columns). Multi-threaded OpenBLAS gains
 nothing on them and, on a loaded 2-core machine, was measured 15-35x *slower* (a 600 x 150
