@@ -19,9 +19,12 @@ that work (``arrival_build_cpu_s``) done between ticks. Outlier flags are comput
 only (a :class:`swarm_fg.pipeline.LiveTracker` without sinks skips them).
 
 Cost notes (measured, benchmarks/bench_live.py and bench_realtime.py): the live covariances of
-one update come from a single joint marginal query on the Bayes tree (the per-key queries each
-rebuilt the shortcuts iSAM2's update had invalidated: ~5x dearer at 100 robots), optionally
-rate-limited per robot (``live_covariance_interval_s``). iSAM2's relinearization threshold/skip
+one update come from one computation for all robots, optionally rate-limited per robot
+(``live_covariance_interval_s``): with a fixed lag, eliminating the rest of the window
+(:func:`swarm_fg.solvers.marginals.window_marginals`; 100 robots: 41 vs 95-105 ms per update
+for iSAM2's joint query); with the full smoother, a single joint marginal query on the Bayes
+tree (the per-key queries each rebuilt the shortcuts iSAM2's update had invalidated: ~5x
+dearer at 100 robots). iSAM2's relinearization threshold/skip
 and cacheLinearizedFactors changed the 100-robot fixed-lag update time by less than the
 run-to-run noise, QR factorization made it ~2.5x slower: the defaults stay. In fixed-lag mode
 iSAM2 reuses freed factor slots, and the builder forgets odometry and estimates older than the
@@ -369,8 +372,8 @@ class IncrementalSmoother:
         """World-frame covariances (3, 3) of the live keyframes and the oldest one's age (s).
 
         The robots due (all with ``live_covariance_interval_s == 0``) get exact marginals from one
-        joint query on iSAM2's Bayes tree (shared shortcuts: ~5x cheaper than one query per robot);
-        the others carry their last tangent-frame marginal rotated to their current heading.
+        computation for all of them (:meth:`_marginals`); the others carry their last
+        tangent-frame marginal rotated to their current heading.
         """
         interval = self.settings.live_covariance_interval_s
         due = [kf for kf in keyframes if interval <= 0.0 or kf.robot not in self._cov_cache
