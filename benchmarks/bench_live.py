@@ -118,6 +118,8 @@ def main() -> None:
     ap.add_argument("--long-robots", type=int, default=20, help="swarm size of the long run")
     ap.add_argument("--long-full", action="store_true", help="the long run also with the full smoother (slow)")
     ap.add_argument("--no-full", action="store_true", help="skip the full-smoother cases (200 robots: tens of CPU minutes)")
+    ap.add_argument("--full-sizes", type=int, nargs="+", default=None,
+                    help="run the full-smoother case only for these sizes (default: every size, unless --no-full)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--one", nargs=4, metavar=("ROBOTS", "DURATION", "LAG", "FACTOR"), help=argparse.SUPPRESS)
@@ -129,7 +131,8 @@ def main() -> None:
     main_factor, others = args.factors[0], args.factors[1:]
     cases = []
     for n in args.sizes:
-        cases += [(n, args.duration, lag, main_factor) for lag in ((() if args.no_full else (None,)) + tuple(args.lags))]
+        full = not args.no_full and (args.full_sizes is None or n in args.full_sizes)
+        cases += [(n, args.duration, lag, main_factor) for lag in (((None,) if full else ()) + tuple(args.lags))]
         cases += [(n, args.duration, lag, f) for f in others for lag in args.lags]
     if args.long > 0:
         if args.long_full:
@@ -191,7 +194,13 @@ def write_results(rows: list[dict], out_dir: Path) -> None:
               "whole swarm and the lag window), not retained state; retention shows in a long run (`--long S`) as",
               "the growth rate after the first two simulated minutes (RSS sampled every 60 simulated s), per",
               "simulated hour. The live covariances are off here (`live_covariance=False`); bench_realtime.py",
-              "measures them."]
+              "measures them.",
+              "",
+              "The long run's live error is not comparable to the short runs': the simulated flock splits into",
+              "2-3 groups out of each other's 1 m sensing range after ~10 simulated minutes (seed 1: one",
+              "connected detection graph per minute up to 10 min, then 2-3), and where the groups are relative",
+              "to each other is then unobservable; the error over all robots grows from 0.02 m (first 10 min)",
+              "to ~1 m (last 5 min) (measured 2026-12-14 with the fixed lag of 3 s)."]
     (out_dir / "live.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
