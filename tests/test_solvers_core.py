@@ -81,10 +81,13 @@ def test_noisy_live_final_equals_batch_solution(factor, tol):
     detections or the live tracker's default target-pose grid (target motion rotated by the
     heading estimated when added): within 1 mm on 5 cm noise."""
     run, truth = make_run(4, 20.0, seed=3, sigma_range_m=0.05, sigma_bearing_rad=0.05)
+    # iSAM2 relinearizes only variables whose delta exceeds the threshold, so where it ends is
+    # that converged; a tight one here, so that the comparison is about the factors
+    tight = {"relinearize_threshold": 1e-4}
     if factor == "keyframe-grid":  # the defaults: the grid live, exact poses in batch
-        s = EstimatorSettings()
+        s = EstimatorSettings(**tight)
     else:
-        s = EstimatorSettings(detection_factor=factor, target_pose_grid_s=0.0)
+        s = EstimatorSettings(detection_factor=factor, target_pose_grid_s=0.0, **tight)
     batch = estimate_batch(run, s)
     tracker = LiveTracker(run.config, s)
     tracker.feed_all(run.sensor_events())
@@ -241,7 +244,9 @@ def test_direct_initializer_starts_the_graph_and_the_solution_is_still_exact():
         # compact live detections and the live tracker's default target-pose grid: the direct
         # initializer's start is approximate, and the target motion is rotated by the heading
         # estimated then (offset x heading error, ~5e-5 m)
-        tracker = LiveTracker(run.config, replace(s, detection_factor=factor, target_pose_grid_s=grid))
+        # (a tight relinearization threshold: iSAM2's end point is only as converged as that)
+        tracker = LiveTracker(run.config, replace(s, detection_factor=factor, target_pose_grid_s=grid,
+                                                  relinearize_threshold=1e-4))
         tracker.feed_all(run.sensor_events())
         tracker.finish()
         p, h, _ = aligned_errors(tracker.smoothed_estimate(), truth)

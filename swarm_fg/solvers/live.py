@@ -26,7 +26,9 @@ for iSAM2's joint query); with the full smoother, a single joint marginal query 
 tree (the per-key queries each rebuilt the shortcuts iSAM2's update had invalidated: ~5x
 dearer at 100 robots). iSAM2's relinearization threshold/skip
 and cacheLinearizedFactors changed the 100-robot fixed-lag update time by less than the
-run-to-run noise, QR factorization made it ~2.5x slower: the defaults stay. In fixed-lag mode
+run-to-run noise (the window relinearizes nearly all of itself every update), QR factorization
+made it ~2.5x slower; with the full smoother the threshold matters (0.01 vs 0.003: 20 robots'
+update ~30 % cheaper, same errors; see ``EstimatorSettings.relinearize_threshold``). In fixed-lag mode
 iSAM2 reuses freed factor slots, and the builder forgets odometry and estimates older than the
 lag and placement window, so memory stays bounded.
 """

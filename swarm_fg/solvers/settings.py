@@ -152,8 +152,14 @@ class EstimatorSettings:
     detection whose observer or target keyframe is older than the lag at the tick that would add
     it is left out (``counts["dropped_outside_lag"]``): the simulated swarm's scans arrive up to
     ~2 s after their first detection, so 3 s keeps them all and 2 s (the shortest allowed) nearly all."""
-    relinearize_threshold: float = 0.003
-    """iSAM2 relinearization threshold (tangent-space units)."""
+    relinearize_threshold: float = 0.01
+    """iSAM2 relinearization threshold (tangent-space units: m and rad of a pose's delta). Chosen
+    from measurements (2026-12-15; 0.003 before): with the full smoother, 20 robots x 60 s, the
+    update median/p95 19.3/34.0 ms vs 27.6/49.8 ms, live error 0.0244 m both; issue 4's seeds
+    1-5 the same errors (mean 0.0130 m) and NEES (1.90) at 28 % less CPU; MRCLAM dataset 6 live
+    relative 0.1057 vs 0.1056 m, landmark 0.0937 both, 17 % less CPU. 0.03 and 0.1 are faster
+    still but cost MRCLAM 1 % and 3 %. A fixed-lag window relinearizes nearly all of itself
+    every update whatever the threshold (its variables share factors): no change there."""
     relinearize_skip: int = 1
     """iSAM2 relinearizes every this many updates."""
     build_on_arrival: bool = True
