@@ -120,6 +120,12 @@ MRCLAM_ESTIMATOR_DEFAULTS: dict[str, Any] = {
     "batch_init_lag_s": 20.0,
     # (that smoother also updates once per 3 s, batch_init_update_interval_s's generic default:
     # the import + batch of dataset 6 in under 8 s CPU, docs/mrclam.md)
+    # iSAM2 relinearizes a pose whose delta exceeds this (m, rad). The generic 0.01 suits the
+    # swarm's 1 m sensing range (0.01 rad of heading moves a target 1 cm); this camera sees to
+    # 8.6 m, where 0.01 rad is 9 cm, so the tighter 0.003 (1 cm at 3 m). Dataset 6 with 0.01,
+    # for information: whole run relative live 0.1057 vs 0.1056 m, the cold-started 450-750 s
+    # window 0.118 vs 0.115 m, one more LM iteration in batch
+    "relinearize_threshold": 0.003,
 }
 
 _ODOMETRY = "Robot{k}_Odometry.dat"

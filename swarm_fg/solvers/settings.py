@@ -159,7 +159,9 @@ class EstimatorSettings:
     1-5 the same errors (mean 0.0130 m) and NEES (1.90) at 28 % less CPU; MRCLAM dataset 6 live
     relative 0.1057 vs 0.1056 m, landmark 0.0937 both, 17 % less CPU. 0.03 and 0.1 are faster
     still but cost MRCLAM 1 % and 3 %. A fixed-lag window relinearizes nearly all of itself
-    every update whatever the threshold (its variables share factors): no change there."""
+    every update whatever the threshold (its variables share factors): no change there. Scale
+    it with the sensing range (a heading delta moves a target by range x delta): the MRCLAM
+    defaults, for a camera that sees to 8.6 m, keep 0.003."""
     relinearize_skip: int = 1
     """iSAM2 relinearizes every this many updates."""
     build_on_arrival: bool = True
