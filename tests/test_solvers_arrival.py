@@ -79,6 +79,39 @@ def test_arrival_building_gives_the_tick_s_factors(variant, batch, monkeypatch) 
                 for a, b in zip(at_tick.results, on_arrival.results) for k in a.poses)
     assert worst < 1e-6
     assert set(on_arrival.results[-1].poses) == set(range(1, 7))
+    # the keyframes were built ahead of their ticks too (not robot 3's around its silence)
+    n_kf = sum(len(r.kf_t) for r in on_arrival.builder.robots.values())
+    assert at_tick.builder.keyframes_prepared == 0
+    assert on_arrival.builder.keyframes_prepared > 0.7 * n_kf
+
+
+def _irregular_odometry_run():
+    """The gappy run with robot 2's odometry sampled irregularly just before some ticks: a
+    keyframe built ahead at one sample goes stale at the next (whose own interval then says
+    more samples are due before the tick), and robot 4's last sample before some ticks has its
+    twist replaced (a second sample at the same time)."""
+    run = _gappy_run()
+    extra = []
+    for tick in range(3, 38, 2):
+        held = max((e for e in run.odometry if e.robot == 2 and e.t < tick - 0.05), key=lambda e: e.t)
+        extra.append(replace(held, t=tick - 0.05, v_mps=held.v_mps + 0.02))
+        extra.append(replace(held, t=tick - 0.049, v_mps=held.v_mps + 0.04, omega_radps=held.omega_radps - 0.05))
+        last4 = max((e for e in run.odometry if e.robot == 4 and e.t < tick), key=lambda e: e.t)
+        extra.append(replace(last4, omega_radps=last4.omega_radps + 0.1))
+    return replace(run, odometry=sorted(run.odometry + extra, key=lambda e: e.t))
+
+
+@pytest.mark.parametrize("lag", [None, 4.0])
+def test_keyframes_built_ahead_are_rebuilt_when_stale(lag) -> None:
+    run = _irregular_odometry_run()
+    at_tick, on_arrival = _run_both(run, EstimatorSettings(live_covariance=False, fixed_lag_s=lag))
+    worst = max(float(np.max(np.abs(a.poses[k] - b.poses[k])))
+                for a, b in zip(at_tick.results, on_arrival.results) for k in a.poses)
+    assert worst < 1e-6 and len(at_tick.results) > 30
+    assert on_arrival.factors_added == at_tick.factors_added
+    assert on_arrival.builder.counts == at_tick.builder.counts
+    n_kf = sum(len(r.kf_t) for r in on_arrival.builder.robots.values())
+    assert 0.5 * n_kf < on_arrival.builder.keyframes_prepared < n_kf - 30  # some went stale
 
 
 def test_a_scan_at_the_last_tick_s_time_is_not_lost() -> None:

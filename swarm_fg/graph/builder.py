@@ -34,6 +34,7 @@ import bisect
 import itertools
 import logging
 import math
+import time
 from dataclasses import dataclass, field
 
 import gtsam
@@ -144,6 +145,22 @@ class _Robot:
 
 
 @dataclass
+class _PreparedKeyframe:
+    """A robot's keyframe built ahead of its tick (``GraphBuilder.prepare_ahead``): the tick
+    time and the previous keyframe's (s), the odometry track's revision and the estimates'
+    generation it was built from, its pose key, odometry factor and initial pose (3,) (also in
+    the builder's ``_prepared_values``)."""
+
+    t: float
+    t0: float
+    revision: int
+    generation: int
+    key: int
+    factor: gtsam.NonlinearFactor
+    pose: np.ndarray
+
+
+@dataclass
 class _Ready:
     """A detection ready for the graph this tick: observer (robot, keyframe index), target robot
     and keyframe index (None for a landmark), range/bearing sigmas, the landmark's key."""
@@ -238,6 +255,17 @@ class GraphBuilder:
         self._forget_due: float | None = None  # tick time whose forgetting housekeep() still owes
         #: scans whose factors :meth:`build_arrived` built ahead of their tick
         self.scans_built_on_arrival = 0
+        #: scans the last :meth:`build_arrived` found waiting for odometry (the next event may free them)
+        self.scans_waiting_odometry = 0
+        self._prepared: dict[int, _PreparedKeyframe] = {}  # robot -> its next keyframe, built ahead
+        self._prepared_values = gtsam.Values()  # their initial values
+        #: build each robot's keyframe at its last odometry sample before the tick (a live tracker
+        #: that updates at every tick sets it; see :meth:`_prepare_keyframe`)
+        self.prepare_ahead = False
+        #: keyframes built ahead of their tick and used by it, and the CPU time (s) spent building
+        #: keyframes ahead (used or not)
+        self.keyframes_prepared = 0
+        self.prepare_cpu_s = 0.0
         self._init_scans: list[Scan] = []
         self.t_origin: float | None = None
         self._tick_index = 0
@@ -292,6 +320,8 @@ class GraphBuilder:
             elif event.t > r.track.t_last + self.settings.max_extrapolation_s + _EPS_T:
                 r.resume_t = event.t
             r.track.add(event.t, event.v_mps, event.omega_radps)
+            if self.prepare_ahead and r.connected and r.active:
+                self._prepare_keyframe(r)
         elif isinstance(event, Scan):
             self._start(event.t)
             self._scans.append(event)
@@ -415,6 +445,7 @@ class GraphBuilder:
         if not self._scans or not self.gauge_fixed or self.associator is not None:
             return 0
         t_next = self.next_tick_time
+        self.scans_waiting_odometry = 0
         for scan in self._scans:
             key = id(scan)
             if key in self._ready_scans or key in self._tick_scans:
@@ -426,6 +457,8 @@ class GraphBuilder:
                 self._ready_detections += len(scan.detections)
             elif why == "tick":
                 self._tick_scans.add(key)
+            else:
+                self.scans_waiting_odometry += 1
         if not self._ready_scans or (self._ready_detections < min_detections and t_now < t_next - flush_s):
             return 0
         ready = [scan for scan in self._scans if id(scan) in self._ready_scans]
@@ -468,7 +501,11 @@ class GraphBuilder:
                 j = self._kf_before(r, t_eval)
                 if j < r.first_in_graph or r.kf_t[j] < floor - _EPS_T:
                     return "tick"
-                if t_eval > r.track.t_last:
+                # events come in time order: once the stream is past t_eval no sample at or before it
+                # can come, and the held twist integrates to t_eval as the tick would (only within
+                # the extrapolation bound: beyond it the tick's decision depends on later samples)
+                if t_eval > r.track.t_last and (t_eval >= self.t_last_event - _EPS_T
+                                                 or t_eval > r.track.t_last + self.settings.max_extrapolation_s - _EPS_T):
                     wait = "odometry"
         return wait
 
@@ -497,8 +534,25 @@ class GraphBuilder:
                 self._new_keyframe(r, r.resume_t, inc, gap=True)
                 r.active = True
             if live and t > r.kf_t[-1] + _EPS_T:
-                self._new_keyframe(r, t, inc, gap=not r.active)
+                prep = self._prepared.pop(r.rid, None) if self._prepared else None
+                if prep is not None and r.active and self._prepared_valid(r, prep, t):
+                    r.kf_t.append(t)
+                    inc.factors.push_back(prep.factor)
+                    inc.key_times[prep.key] = t  # its initial value is in _prepared_values
+                    self.estimates[prep.key] = prep.pose
+                    inc.keyframes.append(KeyframeRef(r.rid, len(r.kf_t) - 1, t, prep.key))
+                    self.keyframes_prepared += 1
+                else:
+                    if prep is not None:
+                        self._prepared_values.erase(prep.key)
+                    self._new_keyframe(r, t, inc, gap=not r.active)
             r.active = live
+        for prep in self._prepared.values():  # what was not used is stale after this tick
+            self._prepared_values.erase(prep.key)
+        self._prepared.clear()
+        if self._prepared_values.size():
+            inc.values.insert(self._prepared_values)
+            self._prepared_values = gtsam.Values()
 
     def _new_keyframe(self, r: _Robot, t: float, inc: GraphIncrement, gap: bool) -> None:
         k = len(r.kf_t)
@@ -522,12 +576,63 @@ class GraphBuilder:
             return
         if r.connected:
             self._insert_between(r, k - 1, delta, cov, inc)
-            prev = self.estimates[pose_key(r.rid, k - 1)]
-            p = compose_delta(prev, delta)
-            self._insert_pose(r, k, np.array([p[0], p[1], wrap_angle(p[2])]), inc)
-            inc.keyframes.append(KeyframeRef(r.rid, k, t, pose_key(r.rid, k)))
+            self._add_keyframe(r, k, self._pose_after(self.estimates[pose_key(r.rid, k - 1)], delta), inc)
         else:
             r.chain.append((k - 1, delta, cov))
+
+    @staticmethod
+    def _pose_after(prev: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        """The pose (3,) reached from pose ``prev`` (3,) by the body-frame ``delta`` (3,), heading wrapped."""
+        p = compose_delta(prev, delta)
+        return np.array([p[0], p[1], wrap_angle(p[2])])
+
+    def _add_keyframe(self, r: _Robot, k: int, pose: np.ndarray, inc: GraphIncrement) -> None:
+        """Keyframe ``k`` of a robot in the graph into ``inc``: its initial pose and its reference."""
+        self._insert_pose(r, k, pose, inc)
+        inc.keyframes.append(KeyframeRef(r.rid, k, r.kf_t[k], pose_key(r.rid, k)))
+
+    def _prepare_keyframe(self, r: _Robot) -> bool:
+        """With :attr:`prepare_ahead`, at each odometry sample of a robot in the graph: build its
+        keyframe of the next tick (its odometry factor and initial pose) now, when this sample is
+        its last before the tick (the next one is due, by the interval of the latest two, at or
+        after the tick); returns whether it did. The tick then only adds what was built (making
+        20 keyframes was ~1.3 ms of a 20-robot tick). Only the common case is built ahead (driving
+        on without a gap); the tick checks that nothing it depends on changed since (a later
+        sample, an update of the estimates) and builds anew otherwise."""
+        t = self.next_tick_time
+        if t is None or not r.kf_t:
+            return False
+        rid = r.rid
+        tr = r.track
+        dt = tr.last_interval
+        if dt is None or tr.t_last + dt < t - _EPS_T or t > tr.t_last + self.settings.max_extrapolation_s + _EPS_T:
+            return False  # more samples are due before the tick / the tick would extrapolate too far
+        t0 = r.kf_t[-1]
+        if (t <= t0 + _EPS_T or t0 < self._lag_floor(t) - _EPS_T or len(r.kf_t) >= MAX_KEYFRAMES_PER_ROBOT
+                or self.settings.self_calibrate_odometry):
+            return False  # no new keyframe, a rejoin, an overflow: the tick's own path
+        c0 = time.process_time()
+        prev = self.estimates.get(pose_key(rid, len(r.kf_t) - 1))
+        if prev is None:
+            return False
+        s = self.settings
+        delta, cov, _, _ = tr.delta_with_cov(t0, t)
+        key = pose_key(rid, len(r.kf_t))
+        factor = between_factor(pose_key(rid, len(r.kf_t) - 1), key, delta, cov, s.odom_robust, s.odom_huber_k)
+        pose = self._pose_after(prev, delta)
+        # its initial value goes into a Values of its own now (one insert is ~7 us of pybind overload
+        # resolution); the tick merges them into its increment at once
+        if rid in self._prepared:  # built at an earlier sample: this one came after it
+            self._prepared_values.erase(self._prepared[rid].key)
+        self._prepared_values.insert(key, gtsam.Pose2(float(pose[0]), float(pose[1]), float(pose[2])))
+        self._prepared[rid] = _PreparedKeyframe(t, t0, tr.revision, self.estimates.generation, key, factor, pose)
+        self.prepare_cpu_s += time.process_time() - c0
+        return True
+
+    def _prepared_valid(self, r: _Robot, prep: _PreparedKeyframe, t: float) -> bool:
+        """Is ``prep`` the keyframe the tick at ``t`` (s) would build for ``r`` (an active robot)?"""
+        return (r.connected and abs(prep.t - t) <= _EPS_T and prep.t0 == r.kf_t[-1]
+                and prep.revision == r.track.revision and prep.generation == self.estimates.generation)
 
     def _insert_between(self, r: _Robot, k0: int, delta: np.ndarray, cov: np.ndarray, inc: GraphIncrement) -> None:
         s = self.settings

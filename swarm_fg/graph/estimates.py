@@ -28,10 +28,13 @@ class EstimateCache:
         self.fetch = fetch
         self._values: dict[int, np.ndarray] = {}
         self._fresh: set[int] = set()  # keys read from the solver since its last update
+        #: counts the solver's updates (:meth:`invalidate`): a value read at one generation may be stale at the next
+        self.generation = 0
 
     def invalidate(self) -> None:
         """The solver's estimates changed (call after every update)."""
         self._fresh.clear()
+        self.generation += 1
 
     def __getitem__(self, key: int) -> np.ndarray:
         if self.fetch is not None and key not in self._fresh:

@@ -104,6 +104,9 @@ class OdometryTrack:
         self._dist: list[float] = []
         self._turn: list[float] = []
         self._t_start: float | None = None  # first twist ever (kept when old samples are forgotten)
+        #: bumped by every sample added or replaced: what a query beyond the last sample returns may
+        #: have changed (forgetting old samples changes no query it still answers, and does not bump it)
+        self.revision = 0
 
     def __len__(self) -> int:
         return len(self._t)
@@ -118,10 +121,16 @@ class OdometryTrack:
         """Time of the latest twist, s (None before any)."""
         return self._t[-1] if self._t else None
 
+    @property
+    def last_interval(self) -> float | None:
+        """Time between the two latest twists, s (None with fewer than two): when the next one is due."""
+        return self._t[-1] - self._t[-2] if len(self._t) >= 2 else None
+
     def add(self, t: float, v_mps: float, omega_radps: float) -> None:
         """Append a twist valid from ``t`` (s); a twist at the same time as the last replaces it."""
         if self._t and t < self._t[-1]:
             raise ValueError(f"robot {self.robot}: odometry at t={t} is older than the last one ({self._t[-1]})")
+        self.revision += 1
         if self._t and t == self._t[-1]:
             self._v[-1], self._w[-1] = v_mps, omega_radps
             return
@@ -171,6 +180,7 @@ class OdometryTrack:
         w = np.asarray(omega_radps, dtype=float)
         if len(t) == 0:
             return
+        self.revision += 1
         if np.any(np.diff(t) <= 0.0) or (self._t and t[0] <= self._t[-1]):
             # ties and replacements: the per-sample rules
             for ti, vi, wi in zip(t.tolist(), v.tolist(), w.tolist()):

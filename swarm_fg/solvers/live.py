@@ -14,8 +14,9 @@ detections that could not be built before it, the update and reading the estimat
 factors of a scan's detections are built as the scan arrives (``settings.build_on_arrival``,
 :meth:`swarm_fg.graph.builder.GraphBuilder.build_arrived`, in batches of
 ``ARRIVAL_BATCH_DETECTIONS``, each as it comes in the last ``ARRIVAL_FLUSH_S`` before the
-tick) wherever the tick cannot change them: the same factors, with
-that work (``arrival_build_cpu_s``) done between ticks. Outlier flags are computed for views
+tick) wherever the tick cannot change them, and each robot's keyframe of the next tick at its
+last odometry sample before it (``GraphBuilder.prepare_ahead``):
+the same factors, with that work (``arrival_build_cpu_s``) done between ticks. Outlier flags are computed for views
 only (a :class:`swarm_fg.pipeline.LiveTracker` without sinks skips them).
 
 Cost notes (measured, benchmarks/bench_live.py and bench_realtime.py): the live covariances of
@@ -116,8 +117,10 @@ class IncrementalSmoother:
                                     update_delay_s=max(0.0, self.update_interval_s - s.keyframe_interval_s))
         #: build a scan's factors as it arrives, not at the tick (settings.build_on_arrival; feed only)
         self.build_on_arrival = s.build_on_arrival
-        #: CPU time (s) spent building factors on arrival: outside the ticks' latencies
-        self.arrival_build_cpu_s = 0.0
+        # ... and each keyframe at its robot's last odometry sample before the tick (with an update
+        # per tick: the estimates it starts from are those of the last update)
+        self.builder.prepare_ahead = s.build_on_arrival and self.update_interval_s == 0.0
+        self._scan_build_cpu_s = 0.0  # CPU s building scans' factors on arrival
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(s.relinearize_threshold)
         params.relinearizeSkip = s.relinearize_skip
@@ -149,6 +152,13 @@ class IncrementalSmoother:
         self.odometry_scale = _odomcal.from_settings(s)
         self.builder.estimates.fetch = self._estimate_of
 
+    @property
+    def arrival_build_cpu_s(self) -> float:
+        """CPU time (s) spent building factors ahead of their ticks (scans' detections as they
+        arrive, keyframes at their robots' last odometry sample before the tick): outside the
+        ticks' latencies."""
+        return self._scan_build_cpu_s + self.builder.prepare_cpu_s
+
     # -------------------------------------------------------------- feeding
     def feed(self, event: Event) -> list[TickResult]:
         """Take one event (time-ordered); returns the live updates of the ticks it completed."""
@@ -157,10 +167,16 @@ class IncrementalSmoother:
         if self.odometry_scale is not None and isinstance(event, Odometry):
             event = self.odometry_scale.apply(event)
         self.builder.feed(event)
-        if self.build_on_arrival and isinstance(event, Scan):
-            c0 = time.process_time()
-            self.builder.build_arrived(event.t, ARRIVAL_BATCH_DETECTIONS, ARRIVAL_FLUSH_S)
-            self.arrival_build_cpu_s += time.process_time() - c0
+        if self.build_on_arrival:
+            if isinstance(event, Scan):
+                c0 = time.process_time()
+                self.builder.build_arrived(event.t, ARRIVAL_BATCH_DETECTIONS, ARRIVAL_FLUSH_S)
+                self._scan_build_cpu_s += time.process_time() - c0
+            elif isinstance(event, Odometry):
+                if self.builder.scans_waiting_odometry:  # the stream moved past their detections
+                    c0 = time.process_time()
+                    self.builder.build_arrived(event.t, ARRIVAL_BATCH_DETECTIONS, ARRIVAL_FLUSH_S)
+                    self._scan_build_cpu_s += time.process_time() - c0
         return out
 
     def feed_all(self, events: Iterable[Event]) -> None:
