@@ -158,7 +158,8 @@ def write_results(rows: list[dict], out_dir: Path) -> None:
     (out_dir / "live.json").write_text(json.dumps({"cases": rows, "cpu_count": os.cpu_count()}, indent=2))
     lines = ["Latency per keyframe update, from the keyframe tick until the sinks can draw: building the factors",
              "the tick still has to build (since 2026-12-14 19:30 UTC the live tracker builds a scan's factors as",
-             "the scan arrives wherever the tick cannot change them, `build_on_arrival`; `@tick` rows build",
+             "the scan arrives wherever the tick cannot change them, `build_on_arrival`, and since 2026-12-15",
+             "01:00 UTC each robot's keyframe at its last odometry sample before the tick; `@tick` rows build",
              "everything at the tick, as before), the iSAM2 update and reading the estimates (the outlier flags",
              "only with a view attached; none here). Wall clock, and CPU time of the process (on a shared",
              "machine the wall clock includes waiting for a core). CPU s is the whole run, arrival building",
