@@ -15,9 +15,9 @@ factors of a scan's detections are built as the scan arrives (``settings.build_o
 :meth:`swarm_fg.graph.builder.GraphBuilder.build_arrived`, in batches of
 ``ARRIVAL_BATCH_DETECTIONS``, each as it comes in the last ``ARRIVAL_FLUSH_S`` before the
 tick) wherever the tick cannot change them, and each robot's keyframe of the next tick at its
-last odometry sample before it (``GraphBuilder.prepare_ahead``):
-the same factors, with that work (``arrival_build_cpu_s``) done between ticks. Outlier flags are computed for views
-only (a :class:`swarm_fg.pipeline.LiveTracker` without sinks skips them).
+last odometry sample before it (``GraphBuilder.prepare_ahead``): the same factors, with that
+work (``arrival_build_cpu_s``) done between ticks. Outlier flags are computed for views only
+(a :class:`swarm_fg.pipeline.LiveTracker` without sinks skips them).
 
 Cost notes (measured, benchmarks/bench_live.py and bench_realtime.py): the live covariances of
 one update come from one computation for all robots, optionally rate-limited per robot

@@ -168,9 +168,9 @@ class EstimatorSettings:
     """Live tracker: turn a scan's detections into factors when the scan arrives, wherever the
     next tick cannot change them (both robots in the graph, odometry covering the detection;
     :meth:`swarm_fg.graph.builder.GraphBuilder.build_arrived`), and each robot's keyframe of the
-    next tick at its last odometry sample before it (``GraphBuilder.prepare_ahead``), instead of at the
-    tick. The same factors reach the smoother; the work moves out of the tick's latency (CPU in
-    the estimate's ``info["arrival_build_cpu_s"]``). False: everything at the tick."""
+    next tick at its last odometry sample before it (``GraphBuilder.prepare_ahead``), instead of
+    at the tick. The same factors reach the smoother; the work moves out of the tick's latency
+    (CPU in the estimate's ``info["arrival_build_cpu_s"]``). False: everything at the tick."""
     live_covariance: bool = True
     """Compute marginal covariances of the live poses at every update (costs time with many robots)."""
     live_covariance_interval_s: float = 0.0
