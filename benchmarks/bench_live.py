@@ -59,6 +59,9 @@ def one_case(robots: int, duration_s: float, lag: float | None, seed: int, facto
     from swarm_fg.sim import SimSettings, simulate
     from swarm_fg.solvers import EstimatorSettings
 
+    from _machine import reference_loop_s
+
+    machine_ref_s = reference_loop_s()  # the shared machine's speed at this case (see _machine)
     res = simulate(SimSettings("flock", robots, duration_s, seed=seed))
     events = [e for e in res.events if isinstance(e, (Odometry, Scan))]
     import swarm_fg.solvers.live  # noqa: F401 - gtsam's import is not the tracker's memory growth
@@ -82,7 +85,7 @@ def one_case(robots: int, duration_s: float, lag: float | None, seed: int, facto
     upd_cpu = np.array(est.info.get("update_cpu_s", [])) * 1e3
     return {
         "robots": robots, "duration_s": duration_s, "mode": "full" if lag is None else f"lag {lag:g} s",
-        "detection_factor": factor,
+        "detection_factor": factor, "machine_ref_s": machine_ref_s,
         "updates": int(len(lat)), "latency_median_ms": float(np.median(lat)) if len(lat) else None,
         "latency_p95_ms": float(np.percentile(lat, 95)) if len(lat) else None,
         "latency_max_ms": float(lat.max()) if len(lat) else None,
@@ -164,11 +167,11 @@ def write_results(rows: list[dict], out_dir: Path) -> None:
              "only with a view attached; none here). Wall clock, and CPU time of the process (on a shared",
              "machine the wall clock includes waiting for a core). CPU s is the whole run, arrival building",
              "included (its share in the next column).", "",
-             "| robots | sim s | mode | detections | updates | median ms | p95 ms | max ms | CPU median/p95/max ms | iSAM2 update alone, CPU median/p95 ms | CPU s | of which built on arrival, s | real-time factor (CPU) | live error m | factors held/added | RSS growth MB | MB per h after 2 min |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| robots | sim s | mode | detections | updates | median ms | p95 ms | max ms | CPU median/p95/max ms | iSAM2 update alone, CPU median/p95 ms | CPU s | of which built on arrival, s | real-time factor (CPU) | live error m | factors held/added | RSS growth MB | MB per h after 2 min | machine reference loop s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | {r.get('detection_factor', '')} | error: {r['error']} | | | | | | | | | | | | |")
+            lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | {r.get('detection_factor', '')} | error: {r['error']} | | | | | | | | | | | | | |")
             continue
         lines.append(f"| {r['robots']} | {r['duration_s']:g} | {r['mode']} | {r.get('detection_factor', 'auxiliary')} | {r['updates']} | {r['latency_median_ms']:.1f} | "
                      f"{r['latency_p95_ms']:.1f} | {r['latency_max_ms']:.1f} | {r['cpu_latency_median_ms']:.1f}/"
@@ -179,7 +182,8 @@ def write_results(rows: list[dict], out_dir: Path) -> None:
                      f"{r['duration_s'] / r['cpu_s']:.1f}x | "
                      f"{'' if r.get('live_error_m') is None else format(r['live_error_m'], '.4f')} | "
                      f"{r['factors_held']}/{r['factors_added']} | {r['rss_growth_mb']:.1f} | "
-                     f"{'' if r.get('rss_growth_mb_per_h_after_2min') is None else format(r['rss_growth_mb_per_h_after_2min'], '.1f')} |")
+                     f"{'' if r.get('rss_growth_mb_per_h_after_2min') is None else format(r['rss_growth_mb_per_h_after_2min'], '.1f')} | "
+                     f"{'' if r.get('machine_ref_s') is None else format(r['machine_ref_s'], '.2f')} |")
     lines += ["", "Detections (`EstimatorSettings.detection_factor`), side by side on the same runs: `keyframe` (the",
               "default: the observer's offset folded into the measurement; the target's pose variables on the",
               "live tracker's default grid, `target_pose_grid_s`: since 2026-12-14 22:00 UTC the keyframe",
@@ -196,6 +200,10 @@ def write_results(rows: list[dict], out_dir: Path) -> None:
               "the growth rate after the first two simulated minutes (RSS sampled every 60 simulated s), per",
               "simulated hour. The live covariances are off here (`live_covariance=False`); bench_realtime.py",
               "measures them.",
+              "",
+              "Machine reference loop: the CPU seconds of a fixed pure-Python loop, measured just before each",
+              "case (`benchmarks/_machine.py`). This shared machine's speed drifts by up to 2x within an hour",
+              "(the loop takes 0.14-0.28 s), and every figure of a row moves with it.",
               "",
               "The long run's live error is not comparable to the short runs': the simulated flock splits into",
               "2-3 groups out of each other's 1 m sensing range after ~10 simulated minutes (seed 1: one",

@@ -52,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
+from _machine import reference_loop_s
 from swarm_fg.io.log import read_log, write_log, write_run
 from swarm_fg.io.mrclam import import_mrclam_run
 
@@ -72,16 +73,6 @@ def _timed_cli(argv: list[str]) -> tuple[None, float, float]:
     wall = time.perf_counter() - w0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return None, wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-
-
-def _reference_workload() -> float:
-    """CPU s of a fixed pure-Python loop: this shared machine's speed drifts by up to 2x within an
-    hour, so each round records it beside its timings (compare rounds by it, not by the clock)."""
-    c0 = time.process_time()
-    acc = 0.0
-    for i in range(3_000_000):
-        acc += i * 0.5
-    return time.process_time() - c0
 
 
 def _timed(fn):
@@ -110,7 +101,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         p_ev, p_bl = Path(tmp) / "events.mcap", Path(tmp) / "blocks.mcap"
         for _ in range(args.rounds):
-            ref = _reference_workload()
+            ref = reference_loop_s()  # each round records the machine's speed beside its timings
             rows.setdefault("machine reference (fixed Python loop)", []).append((ref, ref))
             (imported, stats), w, c = _timed(lambda: import_mrclam_run(args.data, None, args.duration))
             rows.setdefault("import", []).append((w, c))

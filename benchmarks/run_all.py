@@ -68,10 +68,12 @@ def _live_rows(d: dict[str, Any]) -> list[Row]:
     for c in cases:
         if c["robots"] == 20 and c["duration_s"] < 600:
             p95 = c.get("latency_p95_ms")
+            ref = c.get("machine_ref_s")
             rows.append({"target": f"20 robots: p95 live update latency <= 5 ms ({c['mode']}, {c.get('detection_factor', 'auxiliary')} detections)",
                          "measured": f"p95 {_f(p95, '.1f')} ms wall (CPU p95 {_f(c.get('cpu_latency_p95_ms'), '.1f')} ms), "
                                      f"median {_f(c.get('latency_median_ms'), '.1f')} ms; the iSAM2 update alone CPU p95 "
-                                     f"{_f(c.get('cpu_update_p95_ms'), '.1f')} ms",
+                                     f"{_f(c.get('cpu_update_p95_ms'), '.1f')} ms"
+                                     + ("" if ref is None else f"; machine reference loop {ref:.2f} s"),
                          # CPU time: on this shared machine the wall clock includes waiting for a core
                          "met": None if c.get("cpu_latency_p95_ms") is None else c["cpu_latency_p95_ms"] <= 5.0,
                          "source": "live"})
