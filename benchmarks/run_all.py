@@ -235,11 +235,15 @@ def write_results_md(scripts: list[Path], runs: dict[str, dict[str, Any]]) -> Pa
             rows.extend(EXTRACTORS[name](d))
         except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
             problems.append(f"results/{name}.json could not be read for the table ({type(exc).__name__}: {exc})")
-    rerun = _load("live_rerun")  # bench_live.py --out ... on a subset of cases, after changes to the tracker
-    if rerun is not None:
-        when = dt.datetime.fromtimestamp((RESULTS / "live_rerun.json").stat().st_mtime, dt.UTC).isoformat(timespec="minutes")
-        for r in _live_rows(rerun):
-            rows.append({**r, "target": r["target"] + f" — re-run {when}", "source": "live (live_rerun.md)"})
+    # other bench_live.py runs kept beside the main table (results/live_<label>.json): a subset
+    # re-run after a change to the tracker (live_rerun), the same table at another machine speed
+    # (live_slow: this shared machine's speed drifts up to 2x)
+    for extra in sorted(RESULTS.glob("live_*.json")):
+        label = extra.stem.removeprefix("live_")
+        when = dt.datetime.fromtimestamp(extra.stat().st_mtime, dt.UTC).isoformat(timespec="minutes")
+        for r in _live_rows(json.loads(extra.read_text())):
+            rows.append({**r, "target": r["target"] + f" — {label.replace('_', ' ')} run {when}",
+                         "source": f"live ({extra.stem}.md)"})
     for prefix, source in REQUIRED:
         if not any(r["target"].startswith(prefix) for r in rows):
             rows.append({"target": prefix + " ...", "measured": f"not measured (no result in results/{source}.json)",
