@@ -36,6 +36,8 @@ import platform
 import time
 from pathlib import Path
 
+from _machine import reference_loop_s
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -109,7 +111,8 @@ def main() -> int:
         res = simulate(SimSettings("flock", n, d, seed=args.seed))
         run = _run_log(res)
         case = {"robots": n, "duration_s": d, "sim_wall_s": time.perf_counter() - t0,
-                "detections": sum(len(s.detections) for s in run.scans), "methods": {}}
+                "detections": sum(len(s.detections) for s in run.scans), "methods": {},
+                "machine_ref_s": reference_loop_s()}  # the shared machine's speed at this case (see _machine)
         for name, fn in methods.items():
             case["methods"][name] = m = _measure(fn, run, d)
             print(f"{n} robots, {d:g} s: {name}: {json.dumps(m)}", flush=True)
@@ -145,17 +148,21 @@ def main() -> int:
              f"method in turn in one process. RTF = simulated s / compute s (> 1: faster than real time); CPU = "
              f"process CPU time (all threads), wall = elapsed. {os.cpu_count()} CPUs, load average at the end "
              f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (other jobs share the machine: wall times include waiting for a core).", "",
-             "| robots | sim s | detections | method | CPU s | CPU s per sim s | RTF (CPU) | RTF (wall) | CPU vs UKF | mean pos err (m) |",
-             "|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|"]
+             "Machine reference loop: CPU s of a fixed pure-Python loop before each size (`benchmarks/_machine.py`; "
+             "this shared machine's speed drifts by up to 2x within an hour, and the absolute figures with it; the ratio "
+             "to the UKF, measured in the same process minutes apart, moves much less).", "",
+             "| robots | sim s | detections | method | CPU s | CPU s per sim s | RTF (CPU) | RTF (wall) | CPU vs UKF | mean pos err (m) | machine reference loop s |",
+             "|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
     for c in cases:
         for name, m in c["methods"].items():
             if "error" in m:
-                lines.append(f"| {c['robots']} | {c['duration_s']:g} | {c['detections']} | {name} | error: {m['error']} | | | | | |")
+                lines.append(f"| {c['robots']} | {c['duration_s']:g} | {c['detections']} | {name} | error: {m['error']} | | | | | | |")
                 continue
             ratio = f"{m['cpu_ratio_vs_ukf']:.3f}" if m["cpu_ratio_vs_ukf"] is not None else "-"
             err = f"{m['mean_position_error_m']:.3f}" if m["mean_position_error_m"] is not None else "-"
             lines.append(f"| {c['robots']} | {c['duration_s']:g} | {c['detections']} | {name} | {m['cpu_s']:.2f} | "
-                         f"{m['cpu_s_per_sim_s']:.4f} | {m['realtime_factor_cpu']:.1f} | {m['realtime_factor_wall']:.1f} | {ratio} | {err} |")
+                         f"{m['cpu_s_per_sim_s']:.4f} | {m['realtime_factor_cpu']:.1f} | {m['realtime_factor_wall']:.1f} | {ratio} | {err} | "
+                         f"{'' if c.get('machine_ref_s') is None else format(c['machine_ref_s'], '.2f')} |")
     if targets:
         lines += ["", "| target (issue 10) | measured RTF (CPU) | met |", "|---|---:|---|"]
         for t in targets:

@@ -235,15 +235,19 @@ def write_results_md(scripts: list[Path], runs: dict[str, dict[str, Any]]) -> Pa
             rows.extend(EXTRACTORS[name](d))
         except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
             problems.append(f"results/{name}.json could not be read for the table ({type(exc).__name__}: {exc})")
-    # other bench_live.py runs kept beside the main table (results/live_<label>.json): a subset
-    # re-run after a change to the tracker (live_rerun), the same table at another machine speed
-    # (live_slow: this shared machine's speed drifts up to 2x)
-    for extra in sorted(RESULTS.glob("live_*.json")):
-        label = extra.stem.removeprefix("live_")
-        when = dt.datetime.fromtimestamp(extra.stat().st_mtime, dt.UTC).isoformat(timespec="minutes")
-        for r in _live_rows(json.loads(extra.read_text())):
-            rows.append({**r, "target": r["target"] + f" — {label.replace('_', ' ')} run {when}",
-                         "source": f"live ({extra.stem}.md)"})
+    # other runs of bench_live.py / bench_realtime.py kept beside the main ones (results/live_<label>.json,
+    # realtime_<label>.json): a subset re-run after a change to the tracker (live_rerun), other
+    # options (realtime_lag2), the same at another machine speed (*_slow: this shared machine's
+    # speed drifts up to 2x)
+    for name, extract in (("live", _live_rows), ("realtime", _realtime_rows)):
+        for extra in sorted(RESULTS.glob(f"{name}_*.json")):
+            label = extra.stem.removeprefix(f"{name}_")
+            when = dt.datetime.fromtimestamp(extra.stat().st_mtime, dt.UTC).isoformat(timespec="minutes")
+            for r in extract(json.loads(extra.read_text())):
+                if r["met"] is None and name == "realtime":
+                    continue  # the figure rows: in the result file
+                rows.append({**r, "target": r["target"] + f" — {label.replace('_', ' ')} run {when}",
+                             "source": f"{name} ({extra.stem}.md)"})
     for prefix, source in REQUIRED:
         if not any(r["target"].startswith(prefix) for r in rows):
             rows.append({"target": prefix + " ...", "measured": f"not measured (no result in results/{source}.json)",
