@@ -17,6 +17,7 @@ Writes ``benchmarks/results/live.json`` and ``live.md``.
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import json
 import os
 import subprocess
@@ -158,7 +159,9 @@ def main() -> None:
 def write_results(rows: list[dict], out_dir: Path) -> None:
     """Write ``live.json`` and the markdown table ``live.md`` of these cases into ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "live.json").write_text(json.dumps({"cases": rows, "cpu_count": os.cpu_count()}, indent=2))
+    measured = dt.datetime.now(dt.UTC).isoformat(timespec="minutes")
+    (out_dir / "live.json").write_text(json.dumps({"cases": rows, "cpu_count": os.cpu_count(), "measured_utc": measured},
+                                                  indent=2))
     lines = ["Latency per keyframe update, from the keyframe tick until the sinks can draw: building the factors",
              "the tick still has to build (since 2026-12-14 19:30 UTC the live tracker builds a scan's factors as",
              "the scan arrives wherever the tick cannot change them, `build_on_arrival`, and since 2026-12-15",

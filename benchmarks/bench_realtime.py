@@ -30,6 +30,7 @@ Writes benchmarks/results/realtime.json and realtime.md.
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import json
 import os
 import platform
@@ -138,7 +139,8 @@ def main() -> int:
                                 "met": bool(m.get("realtime_factor_cpu") and m["realtime_factor_cpu"] >= 1.0)})
     load = os.getloadavg()
     result = {"cases": cases, "lag_s": args.lag, "seed": args.seed, "targets": targets, "cpu_count": os.cpu_count(),
-              "load_average": list(load), "python": platform.python_version(), "total_wall_s": time.perf_counter() - t_all}
+              "load_average": list(load), "python": platform.python_version(), "total_wall_s": time.perf_counter() - t_all,
+              "measured_utc": dt.datetime.now(dt.UTC).isoformat(timespec="minutes")}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "realtime.json").write_text(json.dumps(result, indent=2))

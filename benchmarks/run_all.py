@@ -242,8 +242,10 @@ def write_results_md(scripts: list[Path], runs: dict[str, dict[str, Any]]) -> Pa
     for name, extract in (("live", _live_rows), ("realtime", _realtime_rows)):
         for extra in sorted(RESULTS.glob(f"{name}_*.json")):
             label = extra.stem.removeprefix(f"{name}_")
-            when = dt.datetime.fromtimestamp(extra.stat().st_mtime, dt.UTC).isoformat(timespec="minutes")
-            for r in extract(json.loads(extra.read_text())):
+            d = json.loads(extra.read_text())
+            # when it was measured (a checkout's file times are the checkout's)
+            when = d.get("measured_utc") or dt.datetime.fromtimestamp(extra.stat().st_mtime, dt.UTC).isoformat(timespec="minutes")
+            for r in extract(d):
                 if r["met"] is None and name == "realtime":
                     continue  # the figure rows: in the result file
                 rows.append({**r, "target": r["target"] + f" — {label.replace('_', ' ')} run {when}",
