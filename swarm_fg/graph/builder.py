@@ -442,10 +442,10 @@ class GraphBuilder:
         A scan found ready stays ready until the tick. Anything else (before the gauge is
         fixed, frequency reuse, robots still joining) waits for the tick as before.
         """
+        self.scans_waiting_odometry = 0  # (else each odometry sample would call this again for nothing)
         if not self._scans or not self.gauge_fixed or self.associator is not None:
             return 0
         t_next = self.next_tick_time
-        self.scans_waiting_odometry = 0
         for scan in self._scans:
             key = id(scan)
             if key in self._ready_scans or key in self._tick_scans:
@@ -591,30 +591,30 @@ class GraphBuilder:
         self._insert_pose(r, k, pose, inc)
         inc.keyframes.append(KeyframeRef(r.rid, k, r.kf_t[k], pose_key(r.rid, k)))
 
-    def _prepare_keyframe(self, r: _Robot) -> bool:
+    def _prepare_keyframe(self, r: _Robot) -> None:
         """With :attr:`prepare_ahead`, at each odometry sample of a robot in the graph: build its
         keyframe of the next tick (its odometry factor and initial pose) now, when this sample is
         its last before the tick (the next one is due, by the interval of the latest two, at or
-        after the tick); returns whether it did. The tick then only adds what was built (making
-        20 keyframes was ~1.3 ms of a 20-robot tick). Only the common case is built ahead (driving
-        on without a gap); the tick checks that nothing it depends on changed since (a later
-        sample, an update of the estimates) and builds anew otherwise."""
+        after the tick). The tick then only adds what was built (making 20 keyframes was ~1.3 ms
+        of a 20-robot tick). Only the common case is built ahead (driving on without a gap); the
+        tick checks that nothing it depends on changed since (a later sample, an update of the
+        estimates) and builds anew otherwise."""
         t = self.next_tick_time
         if t is None or not r.kf_t:
-            return False
+            return
         rid = r.rid
         tr = r.track
         dt = tr.last_interval
         if dt is None or tr.t_last + dt < t - _EPS_T or t > tr.t_last + self.settings.max_extrapolation_s + _EPS_T:
-            return False  # more samples are due before the tick / the tick would extrapolate too far
+            return  # more samples are due before the tick / the tick would extrapolate too far
         t0 = r.kf_t[-1]
         if (t <= t0 + _EPS_T or t0 < self._lag_floor(t) - _EPS_T or len(r.kf_t) >= MAX_KEYFRAMES_PER_ROBOT
                 or self.settings.self_calibrate_odometry):
-            return False  # no new keyframe, a rejoin, an overflow: the tick's own path
+            return  # no new keyframe, a rejoin, an overflow: the tick's own path
         c0 = time.process_time()
         prev = self.estimates.get(pose_key(rid, len(r.kf_t) - 1))
         if prev is None:
-            return False
+            return
         s = self.settings
         delta, cov, _, _ = tr.delta_with_cov(t0, t)
         key = pose_key(rid, len(r.kf_t))
@@ -627,7 +627,6 @@ class GraphBuilder:
         self._prepared_values.insert(key, gtsam.Pose2(float(pose[0]), float(pose[1]), float(pose[2])))
         self._prepared[rid] = _PreparedKeyframe(t, t0, tr.revision, self.estimates.generation, key, factor, pose)
         self.prepare_cpu_s += time.process_time() - c0
-        return True
 
     def _prepared_valid(self, r: _Robot, prep: _PreparedKeyframe, t: float) -> bool:
         """Is ``prep`` the keyframe the tick at ``t`` (s) would build for ``r`` (an active robot)?"""
@@ -667,6 +666,7 @@ class GraphBuilder:
         self._ready_scans.clear()
         self._tick_scans.clear()
         self._ready_detections = 0
+        self.scans_waiting_odometry = 0  # the tick took them
 
     def _classify(self, scan: Scan, d: Detection) -> None:
         c = self.counts
