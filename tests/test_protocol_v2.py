@@ -240,3 +240,16 @@ def test_large_scans_are_sent_as_fragments_and_joined():
     assert conv.stats["frames"] == 3 * 2 + 3  # heartbeat + config per robot, 3 SCAN fragments
     assert len(scans) == 1 and len(scans[0].detections) == 40
     assert [d.range_m for d in scans[0].detections] == pytest.approx([d.range_m for d in dets], abs=5e-4)
+
+
+def test_a_detection_time_outside_its_sweep_is_dropped_and_counted():
+    # older firmware wrapped the 270-degree row's time in backward sweeps: dt = 2**32 - small
+    cfg = _config()
+    conv = StreamConverter(cfg, "v2")
+    good = v2.V2Detection(500_000, 600, 9000, 1, 255, 1.0)
+    wrapped = v2.V2Detection(4_293_922_846, 600, 27000, 1, 255, 1.0)
+    out = conv.feed(v2.encode_message(v2.ScanReport(7, 1_000_000, False, (good, wrapped)), 2, 0, 0, 2_100_000), 2.1)
+    scans = [e for e in out if isinstance(e, Scan)]
+    assert len(scans) == 1 and len(scans[0].detections) == 1
+    assert scans[0].detections[0].t <= scans[0].t
+    assert conv.stats["detections_bad_time"] == 1 and conv.stats["detections"] == 1

@@ -84,6 +84,22 @@ int sw_find_peaks(const float *raw, const sw_peak_params_t *p, sw_peak_t *out, i
     return count;
 }
 
+void sw_sweep_store(float *raw, uint32_t *row_time_us, int pos, uint32_t now_us, const float *front, const float *back) {
+    int f, row_front = pos / 2, row_back = (pos + 180) / 2;
+    for (f = 0; f < SW_NUM_BINS; f++) {
+        raw[row_front * SW_NUM_BINS + f] = front[f];
+        raw[row_back * SW_NUM_BINS + f] = back[f];
+    }
+    row_time_us[row_front] = now_us;
+    row_time_us[row_back] = now_us;
+}
+
+void sw_sweep_close(float *raw, uint32_t *row_time_us, int forward) {
+    int fresh = forward ? 0 : 180, stale = forward ? 180 : 0;
+    memcpy(raw + stale * SW_NUM_BINS, raw + fresh * SW_NUM_BINS, sizeof(float) * SW_NUM_BINS);
+    row_time_us[stale] = row_time_us[fresh];
+}
+
 float sw_magnitude_to_cm(float magnitude, float calib1, float calib2) {
     if (!(magnitude > 0.0f) || calib1 == 0.0f) return 0.0f;
     return powf(magnitude / calib1, calib2);

@@ -38,6 +38,16 @@ void sw_peak_params_default(sw_peak_params_t *p);
 /* raw is RawData flattened row-major: raw[row * SW_NUM_BINS + bin], SW_SWEEP_ROWS rows. */
 int sw_find_peaks(const float *raw, const sw_peak_params_t *p, sw_peak_t *out, int max_out);
 
+/* One servo position of a half-sweep: the front sensor's bin magnitudes go to row pos/2, the back sensor's to row
+ * (pos+180)/2, both stamped with now_us. pos is the servo position in degrees, even, 0..180. */
+void sw_sweep_store(float *raw, uint32_t *row_time_us, int pos, uint32_t now_us, const float *front, const float *back);
+
+/* End of a half-sweep, before sw_find_peaks. The 270-degree direction has two rows, 0 and 180, and a half-sweep
+ * samples only one: forward (pos 0 up to 178) row 0, backward (180 down to 2) row 180. The other still holds the
+ * previous half-sweep; this copies the fresh row over it, magnitudes and time, so that the peaks and the detection
+ * times (row_time_us[peak.row] - sweep start) are of this half-sweep only. */
+void sw_sweep_close(float *raw, uint32_t *row_time_us, int forward);
+
 /* magToCm: pow(m / calib1, calib2) for m > 0 (calib1 = A, calib2 = 1/B of m = A d_cm^B), else 0. */
 float sw_magnitude_to_cm(float magnitude, float calib1, float calib2);
 

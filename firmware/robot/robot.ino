@@ -162,6 +162,7 @@ static void finishSweep() {
   sw_peak_t peaks[MAX_PEAKS];
   sw_v2_detection_t dets[MAX_PEAKS];
   sw_peak_params_default(&prm);
+  sw_sweep_close(raw_data, row_time_us, dir < 0);  // dir has already turned: dir < 0 ends a forward half-sweep
   int n = sw_find_peaks(raw_data, &prm, peaks, MAX_PEAKS);
   for (int i = 0; i < n; i++) {
     float strength = peaks[i].magnitude;
@@ -190,12 +191,12 @@ static void sweepStep() {
   if (!(fft0.available() && fft1.available())) return;  // (the 2018 race: see the reference §1.4)
   uint32_t now = micros();
   if ((dir > 0 && pos == 0) || (dir < 0 && pos == 180)) sweep_start_us = now;
+  float front[SW_NUM_BINS], back[SW_NUM_BINS];
   for (int i = 0; i < SW_NUM_BINS; i++) {
-    raw_data[(pos / 2) * SW_NUM_BINS + i] = fft0.read(FREQ_BINS[i]);
-    raw_data[((pos + 180) / 2) * SW_NUM_BINS + i] = fft1.read(FREQ_BINS[i]);
+    front[i] = fft0.read(FREQ_BINS[i]);
+    back[i] = fft1.read(FREQ_BINS[i]);
   }
-  row_time_us[pos / 2] = now;
-  row_time_us[(pos + 180) / 2] = now;
+  sw_sweep_store(raw_data, row_time_us, pos, now, front, back);
   pos += SERVO_SPEED * dir;
   servo.write((int)((180 - (pos + SERVO_LAG_COMP * dir)) * SERVO_SCALE_FACTOR));
   if (pos > 178 || pos < 2) {

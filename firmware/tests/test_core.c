@@ -165,6 +165,49 @@ static void test_peaks(void) {
     CHECK(sw_angle_separation(350, 10) == 20 && sw_angle_separation(10, 350) == 20 && sw_angle_separation(0, 180) == 180);
 }
 
+/* The robot's sweep bookkeeping (robot.ino sweepStep/finishSweep) over alternating half-sweeps, with one beacon at
+ * 270 deg: its row (0, or 180 for the back sensor at pos 180) is sampled by one half-sweep direction only. Every
+ * detection time must lie inside its own half-sweep; without sw_sweep_close the backward ones read the previous
+ * sweep's row-0 time and wrapped to ~4294 s. */
+static void test_sweep_times(void) {
+    static float raw[SW_SWEEP_ROWS * SW_NUM_BINS];
+    static uint32_t row_time_us[SW_SWEEP_ROWS];
+    sw_peak_params_t prm;
+    sw_peak_t peaks[10];
+    uint32_t now = 5000000u, start = 0;
+    int pos = 0, dir = 1, half, n, i, f;
+    sw_peak_params_default(&prm);
+    memset(raw, 0, sizeof raw);
+    memset(row_time_us, 0, sizeof row_time_us);
+    for (half = 0; half < 6; half++) {
+        for (;;) {
+            float front[SW_NUM_BINS], back[SW_NUM_BINS];
+            /* the beacon at 270 deg, seen over +-4 deg: by the front sensor at pos 0..4 (rows 0..2) and by
+               the back sensor at pos 176..180 (rows 178..180) */
+            int d_front = pos, d_back = 180 - pos;
+            if ((dir > 0 && pos == 0) || (dir < 0 && pos == 180)) start = now;
+            for (f = 0; f < SW_NUM_BINS; f++) {
+                front[f] = (f == 2 && d_front <= 4) ? 0.5f * (1.0f - 0.2f * (float)d_front) : 0.0f;
+                back[f] = (f == 2 && d_back <= 4) ? 0.5f * (1.0f - 0.2f * (float)d_back) : 0.0f;
+            }
+            sw_sweep_store(raw, row_time_us, pos, now, front, back);
+            now += 11605u;
+            pos += 2 * dir;
+            if (pos > 178 || pos < 2) {
+                dir = -dir;
+                break;
+            }
+        }
+        sw_sweep_close(raw, row_time_us, dir < 0);
+        n = sw_find_peaks(raw, &prm, peaks, 10);
+        CHECK(n == 1 && peaks[0].direction == 270);
+        for (i = 0; i < n; i++) {
+            uint32_t dt = row_time_us[peaks[i].row] - start;
+            CHECK(dt <= 90u * 11605u);
+        }
+    }
+}
+
 static void test_range(void) {
     /* Chassis 3 fit: m = 3160.9 d^-1.9322 -> calib (3160.9, 1/-1.9322) */
     float m = 3160.9f * powf(50.0f, -1.9322f);
@@ -233,6 +276,7 @@ int main(int argc, char **argv) {
     test_cobs_vectors();
     test_frames_and_resync();
     test_peaks();
+    test_sweep_times();
     test_range();
     test_python_vectors(argc > 1 ? argv[1] : "vectors");
     printf("firmware core: %d checks, %d failed\n", checks, failures);

@@ -54,6 +54,9 @@ log = logging.getLogger(__name__)
 _COUNT_TOLERANCE_STEPS = 3
 #: smallest step between two emitted events, s (keeps the stream strictly time-ordered)
 _NUDGE_S = 1e-9
+#: latest plausible v2 detection time after its sweep's start, s: a half-sweep is 90 samples (1.04 s); the servo waits
+#: for the FFT, so allow three. A later one is a corrupt time (the wrapped u32 of an older firmware's 270-deg row).
+MAX_DETECTION_DT_S = 3.0 * SAMPLES_PER_HALF_SWEEP * SAMPLE_PERIOD_S
 
 
 def behaviour_constants(e: EepromData) -> BehaviourConstants:
@@ -117,6 +120,7 @@ class StreamConverter:
             "odometry_count_mismatches": 0,
             "auto_without_consts": 0,
             "incomplete_scans": 0,
+            "detections_bad_time": 0,
         }
         self._scan_frags: dict[int, v2.ScanReport] = {}
 
@@ -360,6 +364,13 @@ class StreamConverter:
         info = self.config.robot(robot)
         dets = []
         for d in m.detections:
+            if d.dt_us * 1e-6 > MAX_DETECTION_DT_S:
+                self._c["detections_bad_time"] += 1
+                if ("bad_time", robot) not in self._warned:
+                    self._warned.add(("bad_time", robot))
+                    log.warning("robot %d: a detection %.1f s after its sweep's start dropped (a half-sweep lasts "
+                                "~1 s; firmware before the 270-degree row fix sends such times)", robot, d.dt_us * 1e-6)
+                continue
             if d.range_mm == 0:
                 if info.range_a > 0 and d.magnitude > 0:
                     rng = float(magnitude_to_range_m(d.magnitude, info.range_a, info.range_b))
