@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from swarm_fg.events import Detection, GroundTruth, Odometry, PoseEstimate, RobotInfo, RunConfig, Scan
 from swarm_fg.io.log import LogWriter, read_log, write_log
@@ -139,3 +140,22 @@ def test_write_run_without_columns_writes_the_events(tmp_path):
     assert n == write_log(tmp_path / "ref.mcap", _config(), [e for e in events if not isinstance(e, PoseEstimate)],
                           blocks=True)
     assert list(back.all_events()) == list(src.all_events()) and back.estimates == {}
+
+
+def test_odometry_with_one_wheel_speed_keeps_it_in_a_block_log(tmp_path):
+    events = [Odometry(0.1 * i, 1, 0.1, 0.2, 0.3 if i % 2 else None, None) for i in range(6)]
+    events.append(Odometry(0.7, 1, 0.1, 0.2, 0.05, 0.15))
+    write_log(tmp_path / "b.mcap", RunConfig(robots=(RobotInfo(1),)), events, blocks=True)
+    assert list(read_log(tmp_path / "b.mcap").odometry) == events
+
+
+def test_event_times_must_be_finite_and_huge_ones_round_trip(tmp_path):
+    from swarm_fg.errors import InputError
+
+    for blocks in (False, True):
+        p = tmp_path / f"t{blocks}.mcap"
+        events = [Odometry(2e10, 1, 0.1, 0.2), Odometry(3e10, 1, 0.1, 0.2)]
+        write_log(p, RunConfig(robots=(RobotInfo(1),)), events, blocks=blocks)
+        assert list(read_log(p).odometry) == events
+        with pytest.raises(InputError, match="finite"):
+            write_log(p, RunConfig(robots=(RobotInfo(1),)), [Odometry(float("nan"), 1, 0.1, 0.2)], blocks=False)

@@ -134,6 +134,49 @@ def test_truncation_at_every_cut_never_raises_unexpectedly(tmp_path):
     assert counts == sorted(counts) and counts[-1] > 0
 
 
+def _chunk_offsets(data: bytes) -> list[tuple[int, int]]:
+    """(start, end) of every Chunk record of an MCAP file."""
+    import io
+    import struct
+
+    from mcap.opcode import Opcode
+
+    out, pos = [], 8
+    while pos + 9 <= len(data):
+        op, (length,) = data[pos], struct.unpack_from("<Q", data, pos + 1)
+        if op == Opcode.CHUNK:
+            out.append((pos, pos + 9 + length))
+        if op == Opcode.FOOTER:
+            break
+        pos += 9 + length
+    return out
+
+
+@pytest.mark.parametrize("where", ["compressed data", "compression name"])
+def test_a_damaged_chunk_is_skipped_and_the_later_chunks_are_read(tmp_path, where):
+    events = [Odometry(0.01 * i, 1, 0.001 * i, -0.002 * i) for i in range(20000)]
+    write_log(tmp_path / "full.mcap", _config(), events)
+    data = bytearray((tmp_path / "full.mcap").read_bytes())
+    chunks = _chunk_offsets(bytes(data))
+    assert len(chunks) >= 5
+    start, end = chunks[2]
+    if where == "compressed data":
+        data[(start + end) // 2] ^= 0x10  # one bit: decompresses to different numbers, or fails to
+    else:
+        # opcode 1 + length 8 + start/end time 16 + uncompressed size 8 + crc 4 + name length 4, then the name
+        data[start + 41] ^= 0x80
+    (tmp_path / "bad.mcap").write_bytes(bytes(data))
+    log = read_log(tmp_path / "bad.mcap")
+    rec = log.recovery
+    assert not rec.complete and not rec.truncated and rec.damaged_chunks == 1
+    assert rec.damaged_bytes == end - start
+    assert "damaged log" in rec.describe() and "1 damaged chunk" in rec.describe()
+    got = list(log.odometry)
+    assert set(got) <= set(events)  # nothing read back changed: the chunk CRC catches a flip that decompresses
+    assert 0.7 * len(events) < len(got) < len(events)
+    assert got[-1] == events[-1]  # the chunks after the damaged one are read
+
+
 def test_not_mcap_is_a_one_line_error(tmp_path):
     p = tmp_path / "notes.mcap"
     p.write_text("hello\n")

@@ -78,6 +78,16 @@ def test_window_is_shifted_and_holds_the_twist_in_force(tmp_path):
         import_mrclam(folder, start_s=100.0, duration_s=5.0)
     with pytest.raises(InputError, match="duration"):
         import_mrclam(folder, duration_s=-1.0)
+    for bad in ({"start_s": math.nan}, {"start_s": math.inf}, {"duration_s": math.nan}):
+        with pytest.raises(InputError, match="start|duration"):
+            import_mrclam(folder, **bad)
+
+
+def test_a_window_past_the_runs_end_lasts_to_its_last_row(tmp_path):
+    folder = write_run(tmp_path / "run")
+    whole, _, _ = import_mrclam(folder)
+    config, events, _ = import_mrclam(folder, start_s=whole.duration_s - 1.0, duration_s=5.0)
+    assert config.duration_s == pytest.approx(max(e.t for e in events)) and config.duration_s <= 1.0
 
 
 def test_measurements_without_odometry_are_dropped_and_counted(tmp_path):

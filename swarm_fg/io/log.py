@@ -34,6 +34,7 @@ import dataclasses
 import io
 import json
 import logging
+import math
 import os
 import struct
 import sys
@@ -210,6 +211,18 @@ def _decode(schema: str, d: dict[str, Any]) -> Event:
     raise LogFormatError(f"unknown schema {schema!r}")
 
 
+#: largest MCAP log time (u64 ns)
+_MAX_LOG_TIME_NS = 2**64 - 1
+
+
+def _log_time_ns(t: float) -> int:
+    """MCAP log time of an event at ``t`` s: ns, clamped to the u64 range (the payload keeps ``t`` exactly).
+    Raises InputError for a time that is not a finite number."""
+    if not math.isfinite(t):
+        raise InputError(f"cannot log an event at time {t!r}: event times must be finite seconds")
+    return min(_MAX_LOG_TIME_NS, max(0, int(round(t * 1e9))))
+
+
 class LogWriter:
     """Writes one run into an MCAP file as events arrive.
 
@@ -258,7 +271,7 @@ class LogWriter:
         return cid
 
     def _write_json(self, topic: str, schema: str, payload: dict[str, Any], t: float, seq: int | None = None) -> None:
-        t_ns = max(0, int(round(t * 1e9)))
+        t_ns = _log_time_ns(t)
         if seq is None:
             seq = self._seq
             self._seq += 1
@@ -274,8 +287,9 @@ class LogWriter:
             self._write_json(f"/estimates/{event.method}", "swarm_fg.PoseEstimate", _encode(event), event.t)
             return
         if self.blocks:
-            if isinstance(event, Odometry):
-                wheels = event.v_left_mps is not None and event.v_right_mps is not None
+            if isinstance(event, Odometry) and (event.v_left_mps is None) == (event.v_right_mps is None):
+                # (a block holds both wheel speeds or neither: one alone goes out as a per-event message)
+                wheels = event.v_left_mps is not None
                 row = ((event.t, event.v_mps, event.omega_radps, event.v_left_mps, event.v_right_mps, self._seq) if wheels
                        else (event.t, event.v_mps, event.omega_radps, self._seq))
                 self._add_row(("odometry", event.robot, wheels), row)
@@ -352,7 +366,7 @@ class LogWriter:
                 self._schema_ids[schema_name] = sid
             cid = self._writer.register_channel(topic, message_encoding, sid)
             self._channel_ids[topic] = cid
-        t_ns = max(0, int(round(t * 1e9)))
+        t_ns = _log_time_ns(t)
         self._writer.add_message(cid, t_ns, data, t_ns, self._seq & 0xFFFFFFFF)
         self._seq += 1
         self._file.flush()
@@ -382,14 +396,21 @@ class Recovery:
     messages: int  #: messages recovered
     bytes_read: int  #: bytes up to the end of the last complete record
     bytes_total: int  #: size of the file
-    reason: str = ""  #: why reading stopped early, when it did
+    reason: str = ""  #: why reading stopped early, or the first damaged chunk's fault
+    damaged_chunks: int = 0  #: chunks skipped whole: checksum, compression or framing inside them failed
+    damaged_bytes: int = 0  #: their size in the file
+    truncated: bool = False  #: reading stopped before the footer (cut short, or damaged framing)
 
     def describe(self) -> str:
         """One line for users."""
         if self.complete:
             return f"{self.messages} messages"
+        damaged = (f"{self.damaged_chunks} damaged chunk{'s' if self.damaged_chunks != 1 else ''} "
+                   f"({self.damaged_bytes} bytes) skipped" if self.damaged_chunks else "")
+        if not self.truncated:
+            return f"damaged log: recovered {self.messages} messages, {damaged} ({self.reason})"
         return (f"truncated log: recovered {self.messages} messages from the first {self.bytes_read} of "
-                f"{self.bytes_total} bytes ({self.reason})")
+                f"{self.bytes_total} bytes{', ' + damaged if damaged else ''} ({self.reason})")
 
 
 class LazyEvents(Sequence):
@@ -589,6 +610,48 @@ def _block_columns(schema: str, d: dict[str, Any]) -> tuple[str, int, list[np.nd
     return kind, int(d["robot"]), cols, _array_b64(d["seq"], "<i8", n)
 
 
+def _decompression_errors() -> tuple[type[BaseException], ...]:
+    """The exception types the chunk decompressors raise on damaged data."""
+    errors: list[type[BaseException]] = []
+    try:
+        import zstandard
+        errors.append(zstandard.ZstdError)
+    except ImportError:  # pragma: no cover - mcap depends on zstandard
+        pass
+    return tuple(errors)
+
+
+def _fault(exc: BaseException) -> str:
+    """``Type: message`` of a reading fault, for Recovery.reason."""
+    text = f"{type(exc).__name__}: {exc}".strip()
+    return type(exc).__name__ if text.endswith(":") else text
+
+
+def _summary_records(raw: bytes) -> list[Any]:
+    """Schema and Channel records of the file's summary section, in that order; [] when it has none readable."""
+    from mcap.reader import SeekingReader
+
+    try:
+        summary = SeekingReader(io.BytesIO(raw), validate_crcs=True).get_summary()
+    except Exception:  # noqa: BLE001 - a missing or damaged summary only means no head start
+        return []
+    if summary is None:
+        return []
+    return [*summary.schemas.values(), *summary.channels.values()]
+
+
+def _chunk_end(raw: bytes, offset: int) -> int | None:
+    """End offset of the Chunk record starting at ``offset`` if its opcode and length are sane, else None."""
+    from mcap.opcode import Opcode
+
+    if offset + 9 > len(raw) or raw[offset] != Opcode.CHUNK:
+        return None
+    (length,) = struct.unpack_from("<Q", raw, offset + 1)
+    end = offset + 9 + length
+    # the file still needs a footer and its magic after it; a chunk is not allowed to run into them
+    return end if end <= len(raw) - len(MCAP_MAGIC) else None
+
+
 def read_log(path: str | os.PathLike[str]) -> RunLog:
     """Read a run log; recovers what it can from a truncated file (see ``RunLog.recovery``).
 
@@ -597,8 +660,8 @@ def read_log(path: str | os.PathLike[str]) -> RunLog:
     schemas or lacks the ``/config`` message; InputError for a missing file.
     """
     from mcap.exceptions import McapError
-    from mcap.records import Channel, Footer, Message, Schema
-    from mcap.stream_reader import StreamReader
+    from mcap.records import Channel, Chunk, Footer, Message, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
 
     p = Path(path)
     try:
@@ -610,8 +673,6 @@ def read_log(path: str | os.PathLike[str]) -> RunLog:
     if not raw.startswith(MCAP_MAGIC):
         raise LogFormatError(f"{p} is not an MCAP log (bad magic bytes)")
 
-    stream = io.BytesIO(raw)
-    reader = StreamReader(stream, skip_magic=False, record_size_limit=len(raw))
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
     config: RunConfig | None = None
@@ -620,47 +681,91 @@ def read_log(path: str | os.PathLike[str]) -> RunLog:
     estimates: dict[str, _Stream] = {}
     kind_of = {Odometry: "odometry", Scan: "scans", GroundTruth: "ground_truth", Command: "commands",
                RawSerial: "raw_serial"}
-    complete = False
-    reason = ""
     n_messages = 0
+
+    def take(record: Any) -> None:
+        nonlocal config, n_messages
+        if isinstance(record, Schema):
+            schemas[record.id] = record.name
+        elif isinstance(record, Channel):
+            name = schemas.get(record.schema_id, "")
+            if name not in SCHEMAS and not name.startswith(_PASSTHROUGH_PREFIXES):
+                raise LogFormatError(f"{p}: channel {record.topic!r} has unknown schema {name!r}")
+            channels[record.id] = (record.topic, name)
+        elif isinstance(record, Message):
+            topic, schema = channels.get(record.channel_id, ("?", ""))
+            if schema not in SCHEMAS:
+                out.skipped_channels[topic] = out.skipped_channels.get(topic, 0) + 1
+                return
+            payload = json.loads(record.data)
+            n_messages += 1
+            if schema == "swarm_fg.RunConfig":
+                config = RunConfig.from_dict(payload)
+                return
+            if schema.endswith("Block"):
+                kind, robot, cols, seq = _block_columns(schema, payload)
+                streams[kind].blocks.append((robot, cols, seq))
+                return
+            ev = _decode(schema, payload)
+            st = (estimates.setdefault(ev.method, _Stream()) if isinstance(ev, PoseEstimate)
+                  else streams[kind_of[type(ev)]])
+            st.events.append(ev)
+            st.seqs.append(record.sequence)
+
+    # channels and schemas from the summary section first, when the file has one: a damaged chunk may hold the only
+    # in-data definition of a channel whose later messages are intact
+    for record in _summary_records(raw):
+        take(record)
+
+    # Chunks are broken up here, one at a time, so that a chunk whose checksum or decompression fails is skipped
+    # whole and the chunks after it are still read (the reader's own breakup would end the file there). Chunk and
+    # data-section CRCs are checked: a flipped bit that decompresses is found too.
+    faults = (McapError, EOFError, struct.error, ValueError, KeyError, TypeError, IndexError, RuntimeError,
+              *_decompression_errors())
+    stream = io.BytesIO(raw)
+    complete = truncated = False
+    reason = ""
+    damaged_chunks = damaged_bytes = 0
     last_good = len(MCAP_MAGIC)
-    try:
-        for record in reader.records:
-            if isinstance(record, Schema):
-                schemas[record.id] = record.name
-            elif isinstance(record, Channel):
-                name = schemas.get(record.schema_id, "")
-                if name not in SCHEMAS and not name.startswith(_PASSTHROUGH_PREFIXES):
-                    raise LogFormatError(f"{p}: channel {record.topic!r} has unknown schema {name!r}")
-                channels[record.id] = (record.topic, name)
-            elif isinstance(record, Message):
-                topic, schema = channels.get(record.channel_id, ("?", ""))
-                if schema not in SCHEMAS:
-                    out.skipped_channels[topic] = out.skipped_channels.get(topic, 0) + 1
-                    continue
-                payload = json.loads(record.data)
-                n_messages += 1
-                if schema == "swarm_fg.RunConfig":
-                    config = RunConfig.from_dict(payload)
-                    continue
-                if schema.endswith("Block"):
-                    kind, robot, cols, seq = _block_columns(schema, payload)
-                    streams[kind].blocks.append((robot, cols, seq))
-                    continue
-                ev = _decode(schema, payload)
-                st = (estimates.setdefault(ev.method, _Stream()) if isinstance(ev, PoseEstimate)
-                      else streams[kind_of[type(ev)]])
-                st.events.append(ev)
-                st.seqs.append(record.sequence)
-            elif isinstance(record, Footer):
-                complete = True
-            last_good = stream.tell()
-    except LogFormatError:
-        raise
-    except (McapError, EOFError, struct.error, ValueError, KeyError, TypeError, IndexError) as exc:
-        reason = f"{type(exc).__name__}: {exc}".strip()
-        if not reason or reason.endswith(":"):
-            reason = type(exc).__name__
+    skip_magic = False
+    while True:
+        reader = StreamReader(stream, skip_magic=skip_magic, emit_chunks=True, validate_crcs=True,
+                              record_size_limit=len(raw))
+        try:
+            for record in reader.records:
+                if isinstance(record, Chunk):
+                    try:
+                        for inner in breakup_chunk(record, validate_crc=True):
+                            take(inner)
+                    except LogFormatError:
+                        raise
+                    except faults as exc:
+                        damaged_chunks += 1
+                        damaged_bytes += stream.tell() - last_good
+                        reason = reason or _fault(exc)
+                else:
+                    take(record)
+                if isinstance(record, Footer):
+                    complete = True
+                last_good = stream.tell()
+            break
+        except LogFormatError:
+            raise
+        except faults as exc:
+            # the record at last_good did not read; a chunk whose header is damaged has intact framing (opcode,
+            # length) more often than not: skip it and go on after it
+            end = _chunk_end(raw, last_good)
+            if end is None:
+                truncated = True
+                reason = reason or _fault(exc)
+                break
+            damaged_chunks += 1
+            damaged_bytes += end - last_good
+            reason = reason or _fault(exc)
+            last_good = end
+            stream.seek(end)
+            skip_magic = True
+    complete = complete and damaged_chunks == 0
     if config is None:
         raise LogFormatError(f"{p}: no readable /config message; not a swarm_fg log or damaged at its start")
     out.config = config
@@ -673,7 +778,8 @@ def read_log(path: str | os.PathLike[str]) -> RunLog:
     out.commands = streams["commands"].finish(None)
     out.raw_serial = streams["raw_serial"].finish(None)
     out.estimates = {m: st.finish(None) for m, st in estimates.items()}
-    out.recovery = Recovery(complete, n_messages, last_good if not complete else len(raw), len(raw), reason)
+    out.recovery = Recovery(complete, n_messages, len(raw) if complete else last_good, len(raw), reason,
+                            damaged_chunks, damaged_bytes, truncated)
     if not complete:
         log.warning("%s: %s", p, out.recovery.describe())
     return out

@@ -336,9 +336,9 @@ def _import_streams(folder: str | os.PathLike[str], start_s: float | None, durat
     root = Path(folder)
     _check_folder(root)
     start = float(start_s or 0.0)
-    if start < 0:
-        raise InputError(f"--start must be >= 0 s, got {start}")
-    if duration_s is not None and duration_s <= 0:
+    if not (math.isfinite(start) and start >= 0):
+        raise InputError(f"--start must be a finite number of seconds >= 0, got {start}")
+    if duration_s is not None and not (float(duration_s) > 0):  # (a NaN fails this too; inf means "to the end")
         raise InputError(f"--duration must be > 0 s, got {duration_s}")
     end = math.inf if duration_s is None else start + float(duration_s)
     stats = ImportStats(folder=str(root), window_s=(start, end))
@@ -379,6 +379,7 @@ def _import_streams(folder: str | os.PathLike[str], start_s: float | None, durat
     if not firsts:
         raise InputError(f"MRCLAM run {root} holds no data rows")
     epoch_ms = min(firsts)
+    run_last_ms = max(int(_to_ms(a[:, 0]).max()) for d in (raw_odo, raw_meas, raw_truth) for a in d.values() if len(a))
     start_ms = epoch_ms + int(round(start * 1000))
     end_ms = math.inf if math.isinf(end) else epoch_ms + int(round(end * 1000))
 
@@ -500,7 +501,8 @@ def _import_streams(folder: str | os.PathLike[str], start_s: float | None, durat
     stats.odometry, stats.scans, stats.ground_truth = len(odo_events), len(scans), len(truth_events)
 
     t_max = max([float(c[0][-1]) for c in (*odo_cols, *truth_cols) if len(c[0])] + [s_.t for s_ in scans[-1:]])
-    window_end = float(t_max) if math.isinf(end) else end - start
+    # a window that runs past the run's last row lasts to that row (not the length asked for)
+    window_end = float(t_max) if math.isinf(end) or run_last_ms < end_ms else end - start
     config = RunConfig(
         robots=tuple(RobotInfo(k, None, None, 0.0, -2.0, MRCLAM_WHEEL_BASE_M) for k in MRCLAM_ROBOT_SUBJECTS),
         landmarks=landmarks,
