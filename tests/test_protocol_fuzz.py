@@ -9,6 +9,7 @@ stream at any byte boundaries gives the same frames and counters (hypothesis).
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -127,6 +128,27 @@ def test_v2_byte_at_a_time_equals_one_chunk():
     b = v2.V2Decoder()
     got = [f for i in range(len(data)) for f in b.feed(data[i : i + 1])]
     assert got == ref and len(ref) > 0
+
+
+def test_v2_an_overlong_garbage_run_is_one_length_error_however_it_is_fed():
+    data = bytes([0x55]) * 600 + b"\x00" + v2.encode_frame(1, 2, 0, 0, 0, b"")
+    a, b = v2.V2Decoder(), v2.V2Decoder()
+    ref = a.feed(data)
+    got = [f for i in range(len(data)) for f in b.feed(data[i : i + 1])]
+    assert got == ref and len(ref) == 1
+    assert a.stats["length_errors"] == b.stats["length_errors"] == 1
+    assert a.stats["bytes_skipped"] == b.stats["bytes_skipped"] == 601
+
+
+def test_encoders_raise_protocol_error_for_values_that_are_not_bytes():
+    from swarm_fg.errors import ProtocolError
+    from swarm_fg.protocol import legacy
+
+    for msg in (v2.CommandMsg(256), v2.CommandMsg(-1), v2.CommandMsg(0x16, [300])):
+        with pytest.raises(ProtocolError):
+            v2.encode_message(msg, 0, 5, 1, 0)
+    with pytest.raises(ProtocolError):
+        legacy.encode_status(1, 0, 256, 0, b"")
 
 
 @settings(max_examples=100, deadline=None)

@@ -301,6 +301,8 @@ def encode_status(sender: int, update: int, packet_number: int, last_index: int,
     """Gateway -> host status packet ``[len+6][sender][0x01][update][number][last][data]``."""
     if len(data) > STATUS_DATA_PER_PACKET:
         raise ProtocolError(f"status data of {len(data)} bytes exceeds {STATUS_DATA_PER_PACKET} per packet")
+    if not (0 <= packet_number <= 255 and 0 <= last_index <= 255):
+        raise ProtocolError(f"status packet number {packet_number} / last index {last_index} must be bytes (0..255)")
     return bytes((len(data) + 6, sender & 0xFF, STATUS_SIGNAL, update & 0xFF, packet_number, last_index)) + bytes(data)
 
 

@@ -226,7 +226,7 @@ def pack_message(msg: Message) -> tuple[int, bytes]:
             return MsgType.COMMAND, bytes((msg.cmd,)) + bytes(msg.args)
         if isinstance(msg, Ack):
             return MsgType.ACK, _ACK.pack(msg.acked_seq, msg.cmd, msg.status)
-    except struct.error as exc:
+    except (struct.error, ValueError) as exc:  # (bytes() raises ValueError for a command byte outside 0..255)
         raise ProtocolError(f"cannot encode {type(msg).__name__}: {exc}") from None
     raise ProtocolError(f"not a v2 message: {msg!r}")
 
@@ -356,8 +356,10 @@ class V2Decoder:
                 out.append(f)
         del buf[:start]
         if len(buf) > MAX_ENCODED:
-            # no valid frame is this long: drop it now (bounded memory) and the rest up to the next 0x00
-            self._c.length_errors += 1
+            # no valid frame is this long: drop it now (bounded memory) and the rest up to the next 0x00; one
+            # overlong run is one length error however it was split into feeds (as in the firmware's receiver)
+            if not self._discarding:
+                self._c.length_errors += 1
             self._bad(len(buf))
             buf.clear()
             self._discarding = True
