@@ -118,6 +118,36 @@ def test_log_of_a_killed_writer_is_recovered(tmp_path):
     assert all(abs(t - 0.01 * k) < 1e-9 for k, t in enumerate(ts))  # no gap: a prefix
 
 
+_SLOW_WRITER = textwrap.dedent(
+    """
+    import sys, time
+    from swarm_fg.events import PoseEstimate, RobotInfo, RunConfig
+    from swarm_fg.io.log import LogWriter
+    w = LogWriter(sys.argv[1], RunConfig(robots=(RobotInfo(1),)), flush_interval_s=0.2)
+    for i in range(10**6):
+        w.write(PoseEstimate(float(i), 1, 0.1 * i, 0.0, 0.0, "isam2"))
+        print(i + 1, flush=True)
+        time.sleep(0.05)
+    """
+)
+
+
+def test_a_slow_stream_killed_before_its_first_chunk_fills_is_recovered(tmp_path):
+    # a live estimates log: a few small messages a second never fill a 64 KiB chunk
+    path = tmp_path / "estimates.mcap"
+    proc = subprocess.Popen([sys.executable, "-c", _SLOW_WRITER, str(path)], stdout=subprocess.PIPE, text=True)
+    written = 0
+    deadline = time.time() + 60
+    while written < 20 and time.time() < deadline:
+        written = int(proc.stdout.readline())
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    log = read_log(path)
+    assert not log.recovery.complete and log.config.robot_ids == (1,)
+    got = log.estimates["isam2"]
+    assert written - 10 <= len(got) <= written and [e.t for e in got] == [float(i) for i in range(len(got))]
+
+
 def test_truncation_at_every_cut_never_raises_unexpectedly(tmp_path):
     write_log(tmp_path / "full.mcap", _config(), [Odometry(0.01 * i, 1, 0.03, 0.1) for i in range(3000)])
     data = (tmp_path / "full.mcap").read_bytes()

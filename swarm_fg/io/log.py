@@ -38,6 +38,7 @@ import math
 import os
 import struct
 import sys
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from itertools import repeat
@@ -227,7 +228,10 @@ class LogWriter:
     """Writes one run into an MCAP file as events arrive.
 
     Chunks are small (``chunk_size`` bytes) and flushed to the OS as soon as they are written,
-    so a writer that is killed loses at most the chunk it was filling. Use as a context manager.
+    and the chunk being filled is closed once ``flush_interval_s`` seconds (wall clock) have
+    passed since the last one, and right after the ``/config`` message: a writer that is killed
+    loses at most that long of a slow stream (an estimates-only live log never fills a chunk).
+    Use as a context manager.
 
     With ``blocks=True`` odometry and ground truth are gathered per robot into block messages
     (``/odometry_blocks``, ``/ground_truth_blocks``), each closed after ``block_span_s`` seconds
@@ -236,7 +240,8 @@ class LogWriter:
     """
 
     def __init__(self, path: str | os.PathLike[str], config: RunConfig, chunk_size: int = 64 * 1024,
-                 blocks: bool = False, block_span_s: float = 1.0, block_max: int = 4096) -> None:
+                 blocks: bool = False, block_span_s: float = 1.0, block_max: int = 4096,
+                 flush_interval_s: float = 2.0) -> None:
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
@@ -250,6 +255,7 @@ class LogWriter:
         self._channel_ids: dict[str, int] = {}
         self._closed = False
         self._seq = 0
+        self._last_flush = time.monotonic()
         self.blocks = blocks
         self.block_span_s = float(block_span_s)
         self.block_max = int(block_max)
@@ -257,7 +263,9 @@ class LogWriter:
         self._open: dict[tuple[str, int, bool], list[tuple]] = {}
         self.messages_written = 0  #: MCAP messages written so far (a block counts once)
         self.events_written = 0  #: events accepted so far (incl. those in open blocks)
+        self.flush_interval_s = float(flush_interval_s)
         self._write_json("/config", "swarm_fg.RunConfig", config.to_dict(), 0.0)
+        self._flush_chunk()
 
     def _channel(self, topic: str, schema: str) -> int:
         cid = self._channel_ids.get(topic)
@@ -279,6 +287,14 @@ class LogWriter:
                                  t_ns, seq & 0xFFFFFFFF)
         self._file.flush()  # a no-op unless a chunk was just completed
         self.messages_written += 1
+        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self._flush_chunk()
+
+    def _flush_chunk(self) -> None:
+        """Close the chunk being filled (if it holds a message) and hand everything to the OS."""
+        self._writer.flush()
+        self._file.flush()
+        self._last_flush = time.monotonic()
 
     def write(self, event: Event) -> None:
         """Append one event (any :data:`~swarm_fg.events.Event`)."""
@@ -371,6 +387,8 @@ class LogWriter:
         self._seq += 1
         self._file.flush()
         self.messages_written += 1
+        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self._flush_chunk()
 
     def close(self) -> None:
         """Finish the file (open blocks, summary and footer). Safe to call twice."""
