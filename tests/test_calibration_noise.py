@@ -141,3 +141,25 @@ def test_bearing_sigma_keeps_both_modes_of_an_alternating_sweep():
     ref = rng.uniform(-3, 3, n)
     nc = characterise_noise(0.61 + rng.normal(0, 0.07, n), 0.61, ref + b_err, ref)
     assert abs(nc.recommended_sigma_bearing_rad - true_std) < 0.05 * true_std
+
+
+def test_bearing_sigma_of_quantised_errors_keeps_the_neighbouring_step():
+    """Directions come on the sweep's 2-degree grid: a short run's errors can sit mostly on one
+    step, with a smaller group one step away. The IQR then spans the one step only and once
+    called the neighbouring group outliers (0.0014 rad recommended, against ~0.02)."""
+    import numpy as np
+
+    from swarm_fg.calibration.noise import SWEEP_DIRECTION_STEP_RAD, characterise_noise, spread_sigma
+
+    rng = np.random.default_rng(5)
+    n = 30
+    step = np.r_[np.zeros(25), np.ones(5)]  # 5 in 6 on the true step, the rest one step up
+    b_err = step * SWEEP_DIRECTION_STEP_RAD + rng.normal(0.0, np.radians(0.08), n)
+    b_err[:2] += np.radians(30.0)  # two gross outliers still go
+    sigma, dropped = spread_sigma(b_err, resolution=SWEEP_DIRECTION_STEP_RAD)
+    assert dropped == 2 and sigma == pytest.approx(float(np.std(b_err[2:], ddof=1)))
+    ref = rng.uniform(-3, 3, n)
+    nc = characterise_noise(0.61 + rng.normal(0, 0.07, n), 0.61, ref + b_err, ref)
+    assert nc.recommended_sigma_bearing_rad > 0.01
+    # without the resolution floor the neighbouring step is dropped
+    assert spread_sigma(b_err)[1] > 2

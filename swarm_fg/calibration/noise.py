@@ -55,6 +55,8 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 _MAD_TO_SIGMA = 1.4826
+#: the sweep reports a direction per 2-degree servo step (its RawData rows)
+SWEEP_DIRECTION_STEP_RAD = math.radians(2.0)
 
 
 @dataclass(frozen=True)
@@ -107,16 +109,19 @@ def robust_sigma(x: np.ndarray, clip_sigmas: float = 3.0, max_iter: int = 50) ->
                        clip_sigmas * sigma, mask)
 
 
-def spread_sigma(x: np.ndarray, gross_sigmas: float = 5.0) -> tuple[float, int]:
+def spread_sigma(x: np.ndarray, gross_sigmas: float = 5.0, resolution: float = 0.0) -> tuple[float, int]:
     """Standard deviation of ``x`` (N,) without gross outliers, for errors that need not be
     Gaussian (e.g. two modes): samples farther than ``gross_sigmas`` interquartile sigmas
-    (IQR / 1.349) from the median are dropped, the rest keep their full spread. Returns
-    (sigma, number dropped), sigma in the unit of ``x``."""
+    (IQR / 1.349) from the median are dropped, the rest keep their full spread. ``resolution``
+    is the step of a quantised measurement (the sweep's 2-degree direction grid): the scale is
+    at least that step's own spread, step / sqrt(12), since the IQR of quantised errors can
+    span a single step and would call the neighbouring step outliers. Returns (sigma, number
+    dropped), sigma in the unit of ``x``."""
     x = np.asarray(x, dtype=float).ravel()
     if x.size < 3:
         raise CalibrationError(f"need at least 3 samples for a spread, got {x.size}")
     q25, q50, q75 = np.percentile(x, [25, 50, 75])
-    s0 = (q75 - q25) / 1.349
+    s0 = max((q75 - q25) / 1.349, float(resolution) / math.sqrt(12.0))
     keep = np.abs(x - q50) <= gross_sigmas * s0 if s0 > 0 else np.ones(x.size, dtype=bool)
     if keep.sum() < 3:
         keep = np.ones(x.size, dtype=bool)
@@ -332,7 +337,7 @@ def characterise_noise(
         # not robust_sigma's iterative clipping: the bearing error is not a Gaussian core plus
         # outliers but (the sweep alternating direction) often two modes ~1-2 deg apart, and the
         # clipping then keeps one mode and calls the other outliers (0.2 deg instead of 1.2 deg)
-        sig_b, n_b_out = spread_sigma(b_err)
+        sig_b, n_b_out = spread_sigma(b_err, resolution=SWEEP_DIRECTION_STEP_RAD)
         sig_b, sig_b_all = sig_b * correction, float(np.std(b_err, ddof=1)) * correction
     else:
         bearing_reference = "none"
