@@ -307,3 +307,32 @@ def test_grouped_fixed_lag_updates_keep_every_referenced_key_in_the_window() -> 
     assert 4 in sm.builder.connected_robots() and sm.builder.robots[4].joined_at >= unseen_until
     assert sm.builder.robots[4].first_in_graph > 0  # it joined at the lag floor, not at its first keyframe
     assert referenced_then_gone == []
+
+
+def _shifted(run: RunLog, dt: float) -> RunLog:
+    """The same run with every time moved by ``dt`` s."""
+    scans = [replace(s, t=s.t + dt, t_start=None if s.t_start is None else s.t_start + dt,
+                     detections=tuple(replace(d, t=d.t + dt) for d in s.detections)) for s in run.scans]
+    return replace(run, odometry=[replace(e, t=e.t + dt) for e in run.odometry], scans=scans,
+                   ground_truth=[replace(g, t=g.t + dt) for g in run.ground_truth])
+
+
+@pytest.mark.parametrize("offset_s", [1e7, 1.7e9])
+def test_whole_log_feed_of_a_run_on_a_unix_clock(offset_s) -> None:
+    # the 1e-9 s tolerance is below the float spacing of such times; the feed once made no progress there
+    import threading
+
+    run, _ = make_run(n_robots=3, duration_s=12.0, seed=5, sigma_range_m=0.05, sigma_bearing_rad=0.03)
+    ref = estimate_live(run)
+    out: dict = {}
+    worker = threading.Thread(target=lambda: out.update(est=estimate_live(_shifted(run, offset_s))), daemon=True)
+    worker.start()
+    worker.join(120.0)
+    assert "est" in out, "estimate_live did not finish"
+    est = out["est"]
+    assert set(est.trajectories) == set(ref.trajectories)
+    for rid, tr in ref.trajectories.items():
+        got = est.trajectories[rid]
+        assert len(got.t) == len(tr.t)
+        assert np.allclose(np.asarray(got.t) - offset_s, tr.t, atol=1e-6)
+        assert np.allclose(got.poses, tr.poses, atol=1e-3)

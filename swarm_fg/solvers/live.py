@@ -237,6 +237,23 @@ class IncrementalSmoother:
                 self.builder.feed(scans[js])
                 js += 1
                 done += 1
+            if not done:
+                # eps is below the float spacing of times past ~1e7 s (a host or Unix clock), so t + eps == t: take
+                # the events at t_e themselves, or this loop would never move on
+                for rid, (t, v, w) in streams.items():
+                    i = pos[rid]
+                    k = int(np.searchsorted(t, t_e, side="right"))
+                    if k > i:
+                        vb, wb = v[i:k], w[i:k]
+                        if self.odometry_scale is not None:
+                            vb, wb = self.odometry_scale.apply_arrays(rid, vb, wb)
+                        self.builder.feed_odometry_block(rid, t[i:k], vb, wb)
+                        done += k - i
+                        pos[rid] = k
+                while js < n_scans and scans[js].t <= t_e:
+                    self.builder.feed(scans[js])
+                    js += 1
+                    done += 1
             if on_progress is not None and done:
                 on_progress(done)
 
