@@ -22,9 +22,32 @@ def _pyplot():
     return plt
 
 
+def _save(fig, path: str | os.PathLike[str]) -> Path:
+    """Write ``fig`` to ``path`` and close it; returns the file written: PNG at ``path`` + ``.png``
+    when ``path`` has no suffix (as matplotlib names it), else the suffix's format. InputError
+    if the file cannot be written."""
+    from ..errors import InputError
+
+    plt = _pyplot()
+    text = os.fspath(path)
+    if not os.path.splitext(text)[1][1:]:
+        text = text.rstrip(".") + ".png"
+    p = Path(text)
+    try:
+        fig.savefig(p, dpi=120)
+    except OSError as exc:
+        raise InputError(f"cannot write {p}: {exc.strerror or exc}") from None
+    except ValueError as exc:  # an unknown format suffix
+        raise InputError(f"cannot write {p}: {exc}") from None
+    finally:
+        plt.close(fig)
+    return p
+
+
 def plot_range_fit(fit: PowerLawFit, distance_m: np.ndarray, magnitude: np.ndarray,
                    path: str | os.PathLike[str], title: str = "Range calibration") -> Path:
-    """Sweep points (fitted, saturated), the fitted power law, and the range residuals; writes ``path``."""
+    """Sweep points (fitted, saturated), the fitted power law, and the range residuals; writes
+    ``path`` (``path.png`` without a suffix) and returns the file written."""
     plt = _pyplot()
     d = np.asarray(distance_m, float)
     m = np.asarray(magnitude, float)
@@ -48,16 +71,14 @@ def plot_range_fit(fit: PowerLawFit, distance_m: np.ndarray, magnitude: np.ndarr
     axr.set_xlabel("distance (m)")
     axr.set_ylabel("range error (cm)")
     fig.tight_layout()
-    p = Path(path)
-    fig.savefig(p, dpi=120)
-    plt.close(fig)
-    return p
+    return _save(fig, path)
 
 
 def plot_noise_histogram(nc: NoiseCharacterisation, ranges_m: np.ndarray, path: str | os.PathLike[str],
                          title: str = "Range noise") -> Path:
     """The paper's Fig. 4: range histogram, true distance (red), Gaussian of the same mean and
-    variance (blue), and the robust (outlier-free) Gaussian (green, dashed); writes ``path``."""
+    variance (blue), and the robust (outlier-free) Gaussian (green, dashed); writes ``path``
+    (``path.png`` without a suffix) and returns the file written."""
     from scipy.stats import norm
 
     plt = _pyplot()
@@ -78,7 +99,4 @@ def plot_noise_histogram(nc: NoiseCharacterisation, ranges_m: np.ndarray, path: 
     ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    p = Path(path)
-    fig.savefig(p, dpi=120)
-    plt.close(fig)
-    return p
+    return _save(fig, path)

@@ -123,6 +123,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _check_paths(args: argparse.Namespace) -> None:
+    """Refuse outputs that cannot be written or that would overwrite the run or each other."""
+    from pathlib import Path
+
+    from ._paths import check_distinct, output_dir, output_file
+
+    output_file(args.out, "--out")
+    outputs = [("--out", args.out)]
+    if args.csv:
+        output_dir(args.csv, "--csv")
+        outputs.append(("--csv", Path(args.csv) / "batch.csv"))
+    if args.tum:
+        output_dir(args.tum, "--tum")
+    if getattr(args, "write_calibration", None):
+        output_file(args.write_calibration, "--write-calibration", make_parents=True)
+        outputs.append(("--write-calibration", args.write_calibration))
+    check_distinct([("the run log", args.log), ("--settings", args.settings)], outputs)
+
+
 def run(args: argparse.Namespace) -> int:
     from ..io.export import write_csv, write_tum
     from ..io.log import LogWriter
@@ -130,16 +149,17 @@ def run(args: argparse.Namespace) -> int:
     from ..progress import progress_bar
     from ..solvers import estimate_batch
 
+    if getattr(args, "write_calibration", None) and not getattr(args, "self_calibrate", None):
+        from ..errors import InputError
+
+        raise InputError("--write-calibration needs --self-calibrate range|odometry|both")
+    _check_paths(args)
     log = read_run(args.log, show_progress=not args.no_progress)
     settings = estimator_settings(args, log.config.params.get("estimator_defaults"), batch_init=args.init,
                                   initializer=args.initializer,
                                   batch_covariance=False if args.no_covariance else None,
                                   self_calibrate_range=True if getattr(args, "self_calibrate", None) in ("range", "both") else None,
                                   self_calibrate_odometry=True if getattr(args, "self_calibrate", None) in ("odometry", "both") else None)
-    if getattr(args, "write_calibration", None) and not getattr(args, "self_calibrate", None):
-        from ..errors import InputError
-
-        raise InputError("--write-calibration needs --self-calibrate range|odometry|both")
     if not log.odometry:
         from ..errors import InputError
 

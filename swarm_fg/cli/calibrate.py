@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from pathlib import Path
 
 __all__ = ["register", "run_range", "run_noise", "run_camera", "run_import_camera"]
 
@@ -89,6 +90,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     i.set_defaults(func=run_import_camera)
 
 
+def _check_outputs(args: argparse.Namespace, inputs: list) -> Path | None:
+    """Check --out (a calibration TOML; missing folders are created) and --plot against each
+    other and ``inputs``; returns the file the figure will be written to (None without --plot)."""
+    from ._paths import check_distinct, figure_file, output_file
+
+    if args.out:
+        output_file(args.out, "--out", make_parents=True)
+    plot = figure_file(args.plot) if args.plot else None
+    check_distinct(inputs, [("--out", args.out), ("--plot", plot)])
+    return plot
+
+
+def _check_outputs_file(out: str, inputs: list) -> None:
+    """Check the camera TOML to write (``--out``) against the inputs."""
+    from ._paths import check_distinct, output_file
+
+    output_file(out, "--out")
+    check_distinct(inputs, [("--out", out)])
+
+
 def _fmt(v: float | None, scale: float = 1.0, digits: int = 3) -> str:
     return "n/a" if v is None else f"{v * scale:.{digits}f}"
 
@@ -101,6 +122,7 @@ def run_range(args: argparse.Namespace) -> int:
 
     if args.push and (args.port is None or args.robot is None):
         raise InputError("--push needs --port DEVICE (the gateway) and --robot ID (the robot to program)")
+    plot = _check_outputs(args, [("the sweep", args.sweep)])
     sweep = read_sweep_csv(args.sweep, args.units)
     kw = dict(exclude_saturated=not args.keep_saturated, plateau_tol=args.plateau_tol, knee_sigmas=args.knee_sigmas)
     pooled = fit_power_law(sweep.distance_m, sweep.magnitude, **kw)
@@ -139,7 +161,7 @@ def run_range(args: argparse.Namespace) -> int:
     if args.plot:
         from ..calibration.plots import plot_range_fit
 
-        plot_range_fit(pooled, sweep.distance_m, sweep.magnitude, args.plot, title=f"Range calibration: {args.sweep}")
+        plot = plot_range_fit(pooled, sweep.distance_m, sweep.magnitude, plot, title=f"Range calibration: {args.sweep}")
     if args.push:
         _push(args, per_rx.get(args.robot, pooled))
     if args.json:
@@ -166,6 +188,8 @@ def run_range(args: argparse.Namespace) -> int:
         print(f"  pair {rx}<-{tx}: A = {g.a:.5g}, B = {g.b:.4f}, valid {g.d_min_m:.2f}-{g.d_max_m:.2f} m")
     if args.out:
         print(f"  wrote {args.out}")
+    if plot:
+        print(f"  wrote {plot}")
     if args.push:
         print(f"  pushed SensorCalib1/2 to robot {args.robot} via {args.port}")
     return 0
@@ -200,6 +224,7 @@ def run_noise(args: argparse.Namespace) -> int:
 
     if args.distance is not None and not args.distance > 0:
         raise InputError("--distance must be positive (metres)")
+    plot = _check_outputs(args, [("the run log", args.log)])
     run = read_log(args.log)
     ps, nc, cal = calibrate_noise_run(run, args.observer, args.target, args.distance, args.outlier_above,
                                       source=str(args.log))
@@ -208,7 +233,7 @@ def run_noise(args: argparse.Namespace) -> int:
     if args.plot:
         from ..calibration.plots import plot_noise_histogram
 
-        plot_noise_histogram(nc, ps.range_m, args.plot, title=f"Range, robot {ps.observer} seeing {ps.target}")
+        plot = plot_noise_histogram(nc, ps.range_m, plot, title=f"Range, robot {ps.observer} seeing {ps.target}")
     if args.out:
         save_calibration(args.out, cal)
     if args.json:
@@ -227,8 +252,8 @@ def run_noise(args: argparse.Namespace) -> int:
     print(f"  recommended: sigma_range_m = {rec['sigma_range_m']:.4f} with huber_k = {rec['huber_k']:.2f} "
           f"(robust estimator); sigma_range_m = {rec['sigma_range_gaussian_m']:.4f} for a Gaussian-only filter"
           + (f"; sigma_bearing_rad = {rec['sigma_bearing_rad']:.4f}" if "sigma_bearing_rad" in rec else ""))
-    if args.plot:
-        print(f"  wrote {args.plot}")
+    if plot:
+        print(f"  wrote {plot}")
     return 0
 
 
@@ -240,6 +265,7 @@ def run_camera(args: argparse.Namespace) -> int:
     from ..groundtruth.charuco import calibrate_camera_charuco, parse_board_spec
     from ..progress import progress
 
+    _check_outputs_file(args.out, [("an image", i) for i in args.images])
     spec = parse_board_spec(args.board)
     flags = cv2.CALIB_FIX_K3 if args.fix_k3 else 0
     images = ((p, load_image_gray(p)) for p in progress(args.images, total=len(args.images), desc="views"))
@@ -266,6 +292,7 @@ def run_import_camera(args: argparse.Namespace) -> int:
         w, h = (int(v) for v in args.size.lower().split("x"))
     except ValueError:
         raise InputError(f"--size must look like 1920x1080, got {args.size!r}") from None
+    _check_outputs_file(args.out, [("the source", args.source)])
     cam = import_swarm_thesis_calibration(args.source, args.which, image_size=(w, h))
     save_camera_calibration(args.out, cam)
     k = cam.camera_matrix

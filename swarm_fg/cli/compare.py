@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["register", "run", "load_estimates"]
+__all__ = ["register", "run", "load_estimates", "check_same_run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -38,8 +38,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def load_estimates(paths: list[str], taken: set[str]) -> dict:
-    """Read every ``/estimates/<method>`` of the given logs as SwarmEstimates, named uniquely."""
+def check_same_run(path: str, config, run_config) -> None:
+    """InputError when the estimate log's stored run configuration ``config`` is not of the run
+    scored (``run_config``): other robots, or a different source, scenario or seed where both say."""
+    from ..errors import InputError
+
+    ids, run_ids = sorted(config.robot_ids), sorted(run_config.robot_ids)
+    if ids != run_ids:
+        raise InputError(f"{path} estimates robots {ids}, the run has robots {run_ids}: not an estimate of this run")
+    for name, unset in (("source", "unknown"), ("scenario", None), ("seed", None)):
+        mine, theirs = getattr(config, name), getattr(run_config, name)
+        if mine != unset and theirs != unset and mine != theirs:
+            raise InputError(f"{path} was estimated on a run with {name} {mine!r}, this run has {name} {theirs!r}: "
+                             "not an estimate of this run")
+
+
+def load_estimates(paths: list[str], taken: set[str], run_config=None) -> dict:
+    """Read every ``/estimates/<method>`` of the given logs as SwarmEstimates, named uniquely;
+    with ``run_config``, refuse a log whose stored configuration is of another run."""
     from ..errors import InputError
     from ..estimate import SwarmEstimate
     from ..io.log import read_log
@@ -49,6 +65,8 @@ def load_estimates(paths: list[str], taken: set[str]) -> dict:
         log = read_log(path)
         if not log.estimates:
             raise InputError(f"{path} holds no estimates (/estimates/<method> channels)")
+        if run_config is not None:
+            check_same_run(path, log.config, run_config)
         for method, events in log.estimates.items():
             name = method
             if name in taken or name in out:
@@ -58,18 +76,24 @@ def load_estimates(paths: list[str], taken: set[str]) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    import math
     import sys
 
     from ..compare import compare_run, parse_methods
+    from ..errors import EstimationError, InputError
     from ..io.run import read_run
     from ..viz.report import markdown_table, write_report
+    from ._paths import input_file, output_dir
 
     methods = () if args.methods.strip() == "none" else parse_methods(args.methods)
+    if not (args.dt > 0 and math.isfinite(args.dt)):
+        raise InputError(f"--dt must be a positive number of seconds, got {args.dt:g}")
+    for path in args.estimates:
+        input_file(path, "--estimates")
+    output_dir(args.report, "--report")
     log = read_run(args.log, show_progress=not args.no_progress)
-    estimates = load_estimates(args.estimates, set(methods))
+    estimates = load_estimates(args.estimates, set(methods), log.config)
     if not methods and not estimates:
-        from ..errors import InputError
-
         raise InputError("nothing to compare: give --methods or --estimates")
     est_settings = None
     if any(m in methods for m in ("isam2", "batch")):
@@ -90,4 +114,6 @@ def run(args: argparse.Namespace) -> int:
         if r.status != "ok":
             print(f"{r.name} {r.status}: {r.message}")
     print(f"report: {paths['report']} (summary {paths['summary']}, figures in {paths['report'].parent})")
+    if all(r.status == "failed" for r in comparison.results.values()):
+        raise EstimationError(f"no method produced a scored result ({len(comparison.results)} failed; see {paths['report']})")
     return 0

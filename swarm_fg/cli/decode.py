@@ -3,6 +3,9 @@
 Prints frame and error counts (``frames``, ``crc_errors``, ``bytes_skipped``,
 ``sequence_gaps``, ``resyncs``, frames per type and source); with a robot registry (or the
 log's own configuration) also what the stream converts to (scans, detections, odometry).
+When bytes gave no frame at all, a warning on stderr says whether the other protocol decodes
+them. Exit code 0 whenever the input was read (the counts are the answer, even all zero);
+2 for an input that cannot be read.
 """
 
 from __future__ import annotations
@@ -89,8 +92,9 @@ def decode_bytes(chunks: list[tuple[float, bytes]], protocol: str, config: Any =
 def _chunks_from_file(path: Path, protocol: str | None) -> tuple[list[tuple[float, bytes]], str, Any]:
     from ..errors import InputError
 
-    if not path.exists():
-        raise InputError(f"{path} does not exist")
+    from ._paths import input_file
+
+    input_file(path, "the input")
     if path.suffix == ".mcap":
         from ..io.log import read_log
 
@@ -100,9 +104,25 @@ def _chunks_from_file(path: Path, protocol: str | None) -> tuple[list[tuple[floa
             raise InputError(f"{path} has no raw serial bytes (/raw_serial) to decode")
         proto = protocol or rx[0].protocol
         return [(r.t, r.data) for r in rx], proto, log.config
-    data = path.read_bytes()
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"cannot read {path}: {exc.strerror}") from None
     step = 4096
     return [(0.0, data[i : i + step]) for i in range(0, len(data), step)], protocol or "v2", None
+
+
+def _no_frames_hint(path: Path, chunks: list[tuple[float, bytes]], protocol: str) -> None:
+    """Say on stderr that a non-empty stream gave no frame, and whether the other protocol
+    decodes it (a wrong --protocol is the usual cause)."""
+    import sys
+
+    other = "legacy" if protocol == "v2" else "v2"
+    n_other = decode_bytes(chunks, other)["frames"]
+    hint = (f"it decodes as {other} ({n_other} frames): try --protocol {other}" if n_other
+            else f"nor as {other}: not a gateway capture?")
+    print(f"swarm-fg decode: warning: no {protocol} frames in the {sum(len(d) for _, d in chunks)} bytes of {path}; "
+          f"{hint}", file=sys.stderr)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -115,6 +135,8 @@ def run(args: argparse.Namespace) -> int:
     if config is not None and not config.robots:
         config = None
     out = decode_bytes(chunks, protocol, config, listing=args.list)
+    if out["bytes"] and not out["frames"]:
+        _no_frames_hint(path, chunks, protocol)
     out = {"input": str(path), **out}
     if args.json:
         print(json.dumps(out, indent=2))

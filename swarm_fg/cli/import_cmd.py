@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 __all__ = ["register", "run_mrclam"]
 
@@ -41,7 +42,11 @@ def run_mrclam(args: argparse.Namespace) -> int:
     from ..io.log import write_run
     from ..io.mrclam import import_mrclam_run, required_files
     from ..progress import progress_bar
+    from ._paths import check_distinct, output_file
 
+    output_file(args.out, "--out")
+    check_distinct([("a file of the run folder", Path(args.folder) / name) for name in required_files()],
+                   [("--out", args.out)])
     t0 = time.perf_counter()
     with progress_bar(total=len(required_files()), desc="reading MRCLAM", enabled=not args.no_progress, unit="file") as bar:
         run, stats = import_mrclam_run(args.folder, args.start, args.duration, progress=lambda _s: bar.update(1))

@@ -59,7 +59,25 @@ def _frames(args):
         return video_frames(args.video, args.fps, args.t0, args.frames)
     if not args.images:
         raise InputError("no input: give image files, --video FILE or --camera N")
-    return image_frames(args.images, args.fps or 1.0, args.t0)
+    return image_frames(args.images, 1.0 if args.fps is None else args.fps, args.t0)
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    """Refuse non-positive sizes, rates and limits, and an --out that names an input."""
+    import math
+
+    from ..errors import InputError
+    from ._paths import check_distinct, output_file
+
+    for flag, value in (("--marker-size", args.marker_size), ("--fps", args.fps), ("--height-m", args.height_m),
+                        ("--frames", args.frames), ("--duration", args.duration)):
+        if value is not None and not (value > 0 and math.isfinite(value)):
+            raise InputError(f"{flag} must be a positive number, got {value:g}")
+    if args.out:
+        output_file(args.out, "--out")
+        inputs = [("an image", i) for i in args.images]
+        inputs += [("--video", args.video), ("--camera-calib", args.camera_calib), ("--markers", args.markers)]
+        check_distinct(inputs, [("--out", args.out)])
 
 
 def run(args: argparse.Namespace) -> int:
@@ -72,14 +90,13 @@ def run(args: argparse.Namespace) -> int:
     from ..groundtruth.pose import marker_pose, observations_to_ground_truth
     from ..io.log import LogWriter
 
+    _check_args(args)
     camera = load_camera_calibration(args.camera_calib) if args.camera_calib else None
     mmap = load_marker_map(args.markers) if args.markers else None
     if args.out and (camera is None or mmap is None):
         raise InputError("--out needs --camera-calib CAM.toml and --markers MAP.toml")
     if not args.json and not args.out:
         raise InputError("nothing to do: give --out GT.mcap and/or --json")
-    if args.height_m is not None and not args.height_m > 0:
-        raise InputError("--height-m must be positive")
     settings = MocapSettings(plane="level" if args.height_m is not None else args.plane, height_m=args.height_m,
                              corner_refinement=args.refine)
     dictionary = args.dictionary or (mmap.dictionary if mmap else "DICT_6X6_250")

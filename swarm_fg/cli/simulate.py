@@ -59,6 +59,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _registry_path(args: argparse.Namespace) -> str | None:
+    """Where the robot registry goes: --registry-out, or with --serial-pty OUT.robots.toml."""
+    if args.registry_out is None and args.serial_pty:
+        return str(Path(args.out).with_suffix("")) + ".robots.toml"
+    return args.registry_out
+
+
+def _check_paths(args: argparse.Namespace, registry: str | None) -> None:
+    """Refuse outputs that cannot be written or name the same file, before simulating."""
+    from ._paths import check_distinct, output_file
+
+    outputs = [("--out", args.out), ("--raw-out", args.raw_out), ("--registry-out", registry)]
+    for label, path in outputs:
+        if path:
+            output_file(path, label)
+    check_distinct([], outputs)
+
+
 def run(args: argparse.Namespace) -> int:
     """Simulate, write the log (and raw bytes / registry / pty playback if asked); exit code 0."""
     from ..errors import InputError
@@ -68,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.max_targets is not None and args.max_targets < 0:
         raise InputError(f"--max-targets must be >= 0, got {args.max_targets}")
+    registry = _registry_path(args)
+    _check_paths(args, registry)
     settings = SimSettings(
         scenario=args.scenario,
         robots=args.robots,
@@ -106,13 +126,13 @@ def run(args: argparse.Namespace) -> int:
           f"{s['saturated']} saturated")
     if args.raw_out:
         print(f"{args.raw_out}: {sum(len(r.data) for r in raws if r.direction == 'rx')} bytes ({args.protocol})")
-    registry = args.registry_out
-    if registry is None and args.serial_pty:
-        registry = str(Path(args.out).with_suffix("")) + ".robots.toml"
     if registry:
         from ..io.serial_transport import write_registry
 
-        write_registry(result.config, registry)
+        try:
+            write_registry(result.config, registry)
+        except OSError as exc:
+            raise InputError(f"cannot write {registry}: {exc.strerror}") from None
         print(f"{registry}: robot registry for the host")
     if args.serial_pty:
         gw = virtual_gateway.PtyGateway(result.config, result.events, args.protocol, speed=args.speed)

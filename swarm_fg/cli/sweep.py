@@ -92,6 +92,18 @@ def build_grid(args: argparse.Namespace):
     return SweepGrid(params=cli_params, **kw)
 
 
+def _quiet_dask_logs() -> None:
+    """Only warnings from Dask's ``distributed`` (it logs every scheduler and worker start and
+    stop at INFO). Its import sets that level from its own configuration, so import it first."""
+    import logging
+
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        return
+    logging.getLogger("distributed").setLevel(logging.WARNING)
+
+
 def run(args: argparse.Namespace) -> int:
     import json
     import sys
@@ -99,10 +111,6 @@ def run(args: argparse.Namespace) -> int:
 
     from ..sweep import ResultStore, aggregate, run_dask, run_serial, write_plots, write_tables
 
-    import logging
-
-    if getattr(args, "verbose", 0) < 2:  # distributed logs every worker start/stop at INFO
-        logging.getLogger("distributed").setLevel(logging.WARNING)
     grid = build_grid(args)
     specs = grid.expand()
     store = ResultStore(args.out)
@@ -114,6 +122,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     show = not args.no_progress
     retry = not args.keep_failed
+    if not args.serial and not getattr(args, "verbose", 0):
+        _quiet_dask_logs()
     if args.serial:
         outcome = run_serial(specs, store, retry_failed=retry, show_progress=show)
     else:

@@ -49,6 +49,23 @@ def _foxglove_port(args: argparse.Namespace) -> int:
     return 8765
 
 
+def _check_paths(args: argparse.Namespace, replay_port_is_ws: bool) -> None:
+    """Refuse --record with --replay, and outputs that cannot be written or would overwrite an
+    input or each other (before anything is opened)."""
+    from ..errors import InputError
+    from ._paths import check_distinct, output_file
+
+    if args.record and args.replay:
+        raise InputError("--record is for --port sessions (a replayed run is already recorded)")
+    outputs = [("--out", args.out), ("--record", args.record)]
+    for label, path in outputs:
+        if path:
+            output_file(path, label)
+    port = None if replay_port_is_ws else args.port
+    check_distinct([("--replay", args.replay), ("--port", port), ("--robots", args.robots), ("--settings", args.settings)],
+                   outputs)
+
+
 def run(args: argparse.Namespace) -> int:
     import time
 
@@ -60,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
     replay_port_is_ws = bool(args.replay and args.port and args.port.isdigit())
     if bool(args.replay) == bool(args.port and not replay_port_is_ws):
         raise InputError("give exactly one source: --replay RUN.mcap or --port DEVICE")
+    _check_paths(args, replay_port_is_ws)
     source_log = None
     if args.replay:
         from ..io.log import read_log
@@ -75,39 +93,43 @@ def run(args: argparse.Namespace) -> int:
     settings = estimator_settings(args, config.params.get("estimator_defaults"), fixed_lag_s=args.fixed_lag)
 
     writers = []
-    sinks = []
+    view_sinks = []
+    fox_sink = None
+    tracker = None
     out_writer = record_writer = serial_source = None
     try:
         from ..io.log import LogWriter
 
+        # what can fail to open (serial port, Foxglove server, a window without a display) opens
+        # before the output logs, so a failure leaves no config-only log behind
         if args.port and source_log is None:
             from ..io.serial_transport import SerialSource
 
             serial_source = SerialSource(args.port, config, args.protocol)
+        if args.foxglove:
+            from ..viz.foxglove_stream import FoxgloveSink
 
+            # the decoder's error counts reach the operator's status panel
+            status_source = (lambda: serial_source.stats) if serial_source is not None else None
+            fox_sink = FoxgloveSink(config, args.host, _foxglove_port(args), status_source=status_source)
+            view_sinks.append(fox_sink)
+        if args.plot:
+            from ..viz.live_plot import LivePlotSink
+
+            view_sinks.append(LivePlotSink(config))
+
+        sinks = []
         if args.out:
             out_writer = LogWriter(args.out, config)
             writers.append(out_writer)
             sinks.append(EstimateLogSink(out_writer))
         if args.record:
-            if args.replay:
-                raise InputError("--record is for --port sessions (a replayed run is already recorded)")
             record_writer = LogWriter(args.record, config)
             writers.append(record_writer)
             sinks.append(EstimateLogSink(record_writer))
-        if args.foxglove:
-            from ..viz.foxglove_stream import FoxgloveSink
-
-            # the scene goes into whichever log this session writes; the decoder's error counts
-            # reach the operator's status panel
-            status_source = (lambda: serial_source.stats) if serial_source is not None else None
-            sinks.append(FoxgloveSink(config, args.host, _foxglove_port(args), log_writer=out_writer or record_writer,
-                                      status_source=status_source))
-        if args.plot:
-            from ..viz.live_plot import LivePlotSink
-
-            sinks.append(LivePlotSink(config))
-        tracker = LiveTracker(config, settings, sinks)
+        if fox_sink is not None:
+            fox_sink.log_writer = out_writer or record_writer  # the scene goes into whichever log this session writes
+        tracker = LiveTracker(config, settings, sinks + view_sinks)
         t0 = time.perf_counter()
         interrupted = False
         try:
@@ -121,6 +143,9 @@ def run(args: argparse.Namespace) -> int:
         wall = time.perf_counter() - t0
         tracker.close()
     finally:
+        if tracker is None:  # setup failed: the views opened so far are not the tracker's to close
+            for sink in view_sinks:
+                sink.close()
         if serial_source is not None:
             serial_source.close()
         for w in writers:

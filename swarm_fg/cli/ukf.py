@@ -30,10 +30,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..baseline.ukf import UKFSettings, estimate_ukf
+    from ..errors import InputError
     from ..io.log import LogWriter
     from ..io.run import read_run
+    from ._paths import check_distinct, output_file
 
+    output_file(args.out, "--out")
+    check_distinct([("the run log", args.log)], [("--out", args.out)])
     log = read_run(args.log, show_progress=not args.no_progress)
+    if args.landmarks and not log.config.landmarks:  # as compare --landmarks
+        raise InputError("--landmarks needs a run with landmarks (anchors) in its configuration")
     run_sensor = log.config.params.get("estimator_defaults") or {}
     sensor = {k: v for k, v in run_sensor.items() if k in ("sigma_range_m", "sigma_bearing_rad", "sigma_range_per_m")}
     for key, value in (("sigma_range_m", args.sigma_range), ("sigma_bearing_rad", args.sigma_bearing),

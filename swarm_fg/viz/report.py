@@ -112,6 +112,12 @@ def _new_figure(w: float, h: float, ncols: int = 1, nrows: int = 1) -> tuple[Any
     return fig, axes
 
 
+def _legend(ax: Any, **kw: Any) -> None:
+    """A legend, if anything on ``ax`` is labelled (a method without a scored time draws nothing)."""
+    if ax.get_legend_handles_labels()[1]:
+        ax.legend(**kw)
+
+
 def _scored(comparison: Any) -> list[tuple[str, Any]]:
     return [(n, r) for n, r in comparison.results.items() if r.metrics is not None]
 
@@ -130,8 +136,7 @@ def _error_vs_time(comparison: Any, path: Path) -> None:
     ax.set_title("Average error between estimated and true relative positions")
     ax.grid(alpha=0.3)
     ax.set_ylim(bottom=0)
-    if scored:
-        ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
     if absolute:
         ax2 = axes[1, 0]
         for name, r in scored:
@@ -142,8 +147,7 @@ def _error_vs_time(comparison: Any, path: Path) -> None:
         ax2.set_ylabel("mean absolute position error [m]")
         ax2.grid(alpha=0.3)
         ax2.set_ylim(bottom=0)
-        if scored:
-            ax2.legend(fontsize=8)
+        _legend(ax2, fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
 
@@ -185,7 +189,7 @@ def _trajectories(comparison: Any, path: Path) -> None:
         ax.set_ylabel("y [m]")
         ax.grid(alpha=0.3)
         if idx == 0:
-            ax.legend(fontsize=7, loc="best")
+            _legend(ax, fontsize=7, loc="best")
     for idx in range(len(scored), nrows * ncols):
         axes[idx // ncols, idx % ncols].set_visible(False)
     fig.suptitle("Trajectories: truth (grey) and estimates")
@@ -206,7 +210,7 @@ def _error_distribution(comparison: Any, path: Path) -> None:
     ax.set_title("Error distribution (empirical CDF)")
     ax.set_xscale("log")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
 

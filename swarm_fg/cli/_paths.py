@@ -1,0 +1,105 @@
+"""Checks of the file arguments of ``swarm-fg`` commands, made before any long work and before
+any output file is opened (an output opened for writing is truncated at once, so a clash found
+later would already have destroyed the file).
+
+Every check raises :class:`swarm_fg.errors.InputError`, one line naming the flag. ``label`` is
+what the message calls the argument: a flag (``--out``) or a positional's role (``the run log``).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Iterable, Optional, Union
+
+from ..errors import InputError
+
+__all__ = ["same_file", "input_file", "output_file", "output_dir", "figure_file", "check_distinct"]
+
+PathLike = Union[str, "os.PathLike[str]"]
+#: (label, path) pairs; a None path (an option not given) is skipped
+Named = Iterable[tuple[str, Optional[PathLike]]]
+
+
+def same_file(a: PathLike, b: PathLike) -> bool:
+    """Whether ``a`` and ``b`` name the same file: the same resolved path (symlinks, ``..``), or,
+    when both exist, the same file on disk (hard links, case-insensitive file systems)."""
+    pa, pb = Path(a), Path(b)
+    try:
+        if pa.resolve() == pb.resolve():
+            return True
+        return pa.exists() and pb.exists() and os.path.samefile(pa, pb)
+    except OSError:
+        return False
+
+
+def input_file(path: PathLike, label: str) -> Path:
+    """``path`` as an existing file (not a folder)."""
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{label} {p} is a folder, not a file")
+    if not p.exists():
+        raise InputError(f"{label} {p} does not exist")
+    return p
+
+
+def output_file(path: PathLike, label: str, make_parents: bool = False) -> Path:
+    """``path`` as a file that can be written: not an existing folder, in an existing folder
+    (or, with ``make_parents``, the writer creates the missing folders: then no existing
+    ancestor may be a file)."""
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{label} {p} is a folder; give a file name")
+    parent = p.parent
+    if make_parents:
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        raise InputError(f"{label} {p}: {parent} is not a folder")
+    if not parent.exists():
+        raise InputError(f"{label} {p}: folder {parent} does not exist")
+    return p
+
+
+def output_dir(path: PathLike, label: str) -> Path:
+    """``path`` as a folder to write into (created with its parents if missing): not a file, and
+    no existing ancestor a file."""
+    p = Path(path)
+    probe = p
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise InputError(f"{label} {p}: {probe} is a file, not a folder")
+    return p
+
+
+def figure_file(path: PathLike, label: str = "--plot") -> Path:
+    """The file a figure saved as ``path`` ends up in, checked like :func:`output_file`.
+
+    Matplotlib takes the format from the suffix; without one it writes PNG to ``PATH.png``
+    (a trailing dot dropped). An unknown suffix is refused here, not after the work.
+    """
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    if Path(path).is_dir():
+        raise InputError(f"{label} {path} is a folder; give a file name")
+    text = os.fspath(path)
+    fmt = os.path.splitext(text)[1][1:].lower()
+    if not fmt:
+        text = text.rstrip(".") + ".png"
+    elif fmt not in FigureCanvasBase.get_supported_filetypes():
+        raise InputError(f"{label} {path}: unknown figure format {fmt!r} (use .png, .pdf or .svg)")
+    return output_file(text, label)
+
+
+def check_distinct(inputs: Named, outputs: Named) -> None:
+    """Refuse an output that names the same file as an input, or as another output."""
+    ins = [(label, p) for label, p in inputs if p is not None]
+    outs = [(label, p) for label, p in outputs if p is not None]
+    for i, (out_label, out) in enumerate(outs):
+        for in_label, src in ins:
+            if same_file(out, src):
+                raise InputError(f"{out_label} {out} is the same file as {in_label} {src}: refusing to overwrite it")
+        for other_label, other in outs[:i]:
+            if same_file(out, other):
+                raise InputError(f"{other_label} and {out_label} name the same file {out}")
