@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import dataclasses
 import heapq
+import math
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Iterator, Union
 
 from .convert import wheel_speeds_to_twist
-from .errors import ConfigError
+from .errors import ConfigError, InputError
 
 __all__ = [
     "Odometry",
@@ -225,9 +226,17 @@ def event_time(event: Event) -> float:
 
 
 def merge_events(*streams: Iterable[Event]) -> Iterator[Event]:
-    """Merge time-sorted event streams into one time-ordered stream (stable on ties)."""
+    """Merge time-sorted event streams into one time-ordered stream (stable on ties).
+
+    Raises InputError when a stream is not in time order (merged, it would reach the estimators
+    out of order)."""
     def keyed(index: int, stream: Iterable[Event]) -> Iterator[tuple[float, int, int, Event]]:
+        last = -math.inf
         for n, e in enumerate(stream):
+            if e.t < last:
+                raise InputError(f"a {type(e).__name__} stream is not in time order: t={e.t} s after t={last} s "
+                                 "(each stream of a run must be sorted by time)")
+            last = e.t
             yield (e.t, index, n, e)
 
     for _, _, _, e in heapq.merge(*(keyed(i, s) for i, s in enumerate(streams))):

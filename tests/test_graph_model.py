@@ -8,6 +8,8 @@ import gtsam
 import numpy as np
 import pytest
 
+from swarm_fg.errors import InputError
+
 from swarm_fg.graph.factors import (
     between_factor,
     landmark_key,
@@ -108,7 +110,7 @@ def test_odometry_before_first_sample_and_out_of_order_raise():
     tr.add(1.0, 0.1, 0.0)
     with pytest.raises(ValueError):
         tr.delta(0.5, 1.5)
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError, match="time order"):
         tr.add(0.5, 0.0, 0.0)
 
 

@@ -197,3 +197,17 @@ def test_gauge_frame_nees_is_two_for_consistent_errors_and_absent_without_gauge(
     plain = evaluate(SwarmEstimate("m", trajs), _gt_events(tr), dt_s=1.0)
     assert plain.gauge_nees is None and plain.summary()["nees_kind"] == "aligned"
     assert plain.nees_mean == pytest.approx(plain.nees_aligned_mean)
+
+
+def test_min_robots_one_scores_a_single_robot_in_absolute_mode():
+    import warnings
+
+    tr = _truth(n_robots=1)
+    est = _estimate(tr, offset={1: np.array([0.3, 0.4])})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "mean of empty slice"
+        m = evaluate(est, _gt_events(tr), absolute=True, min_robots=1)
+    assert len(m.times_s) == 11
+    assert m.mean_absolute_position_error_m == pytest.approx(0.5)
+    assert np.isnan(m.pairwise_distance_error_m).all()
+    assert len(evaluate(est, _gt_events(tr)).times_s) == 0  # the default still needs a pair

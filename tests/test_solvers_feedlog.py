@@ -12,6 +12,7 @@ import pytest
 from _core_synth import make_run
 from _mrclam_synth import write_run
 from swarm_fg.cli.main import main
+from swarm_fg.errors import InputError
 from swarm_fg.events import Odometry
 from swarm_fg.graph.estimates import EstimateCache
 from swarm_fg.graph.odometry import OdometryTrack
@@ -51,7 +52,7 @@ def test_add_many_keeps_the_replacement_rule() -> None:
         a.add(ti, vi, 0.0)
     b.add_many(np.array([0.0, 1.0, 1.0, 2.0]), np.array([0.1, 0.2, 0.3, 0.1]), np.zeros(4))
     assert a.twist_at(1.5) == b.twist_at(1.5) == (0.3, 0.0)
-    with pytest.raises(ValueError, match="older"):
+    with pytest.raises(InputError, match="older"):
         b.add_many(np.array([1.5]), np.array([0.0]), np.array([0.0]))
 
 

@@ -55,6 +55,11 @@ class TwistHistory:
         self._v.append(v_mps)
         self._w.append(omega_radps)
 
+    @property
+    def t_last(self) -> float | None:
+        """Time of the newest twist, s (None before the first)."""
+        return self._t[-1] if self._t else None
+
     def prune(self, t_keep_s: float) -> None:
         """Forget pieces that ended before ``t_keep_s`` (keeps the piece covering it)."""
         i = bisect.bisect_right(self._t, t_keep_s) - 1

@@ -148,10 +148,15 @@ class UKFSettings:
     """Longest window of scans the direct-estimation initialiser may use, s."""
     divergence_sigma_m: float = 10.0
     """Position 1-sigma above which a robot's filter is reported as diverged, m."""
+    max_extrapolation_s: float = 1.5
+    """A robot's estimates are emitted only up to this long after its last odometry sample, s (as
+    the factor graph's EstimatorSettings.max_extrapolation_s): after that its filter only replays
+    the last twist. Its filter keeps running and is emitted again when odometry resumes."""
 
     def __post_init__(self) -> None:
         for name in ("sigma_range_m", "sigma_bearing_rad", "process_sigma_xy_m", "process_sigma_theta_rad",
-                     "step_s", "initial_sigma_xy_m", "initial_sigma_theta_rad", "output_interval_s"):
+                     "step_s", "initial_sigma_xy_m", "initial_sigma_theta_rad", "output_interval_s",
+                     "max_extrapolation_s"):
             if not getattr(self, name) > 0.0:
                 raise InputError(f"UKFSettings.{name} must be positive, got {getattr(self, name)}")
 
@@ -189,6 +194,7 @@ class _Run:
     joins: dict[int, _Join] = field(default_factory=dict)
     dropped: dict[str, int] = field(default_factory=lambda: {k: 0 for k in DROP_REASONS})
     updates: int = 0
+    odometry_invalid: int = 0
     detections_used: int = 0
     rejected_updates: int = 0
     covariance_resets: int = 0
@@ -279,6 +285,9 @@ def estimate_ukf(run: Any, settings: UKFSettings | None = None, *, initial: Any 
 
     def emit() -> None:
         for rid, f in st.filters.items():
+            t_last = st.histories[rid].t_last
+            if t_last is not None and t_now > t_last + settings.max_extrapolation_s + 1e-9:
+                continue  # its odometry has stopped: no estimates made of the last twist alone
             out.setdefault(rid, []).append((t_now, f.x.copy(), f.P.copy()))
 
     def advance(t_event: float) -> None:
@@ -309,6 +318,9 @@ def estimate_ukf(run: Any, settings: UKFSettings | None = None, *, initial: Any 
         iterator = bar(events, total=len(events), desc="ukf", unit="ev")
     for ev in iterator:
         if isinstance(ev, Odometry):
+            if not (math.isfinite(ev.t) and math.isfinite(ev.v_mps) and math.isfinite(ev.omega_radps)):
+                st.odometry_invalid += 1  # dropped: the previous twist holds on
+                continue
             if ev.robot in st.histories:
                 st.histories[ev.robot].add(ev.t, ev.v_mps, ev.omega_radps)
             if ev.t > t_ref:
@@ -341,6 +353,7 @@ def estimate_ukf(run: Any, settings: UKFSettings | None = None, *, initial: Any 
         "updates": st.updates,
         "detections_used": st.detections_used,
         "dropped": dict(st.dropped),
+        "odometry_invalid": st.odometry_invalid,
         "rejected_updates": st.rejected_updates,
         "covariance_resets": st.covariance_resets,
         "nis_per_dim_mean": (st.nis_sum / st.nis_dim) if st.nis_dim else float("nan"),
@@ -380,7 +393,7 @@ def _process_scan(st: _Run, scan: Scan, t_now: float) -> None:
         if target == observer:
             st.dropped["self"] += 1
             continue
-        if not (math.isfinite(d.range_m) and d.range_m > 0.0 and math.isfinite(d.bearing_rad)):
+        if not (math.isfinite(d.range_m) and d.range_m > 0.0 and math.isfinite(d.bearing_rad) and math.isfinite(d.t)):
             st.dropped["invalid"] += 1
             continue
         if target in st.landmarks:

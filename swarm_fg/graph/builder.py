@@ -278,7 +278,7 @@ class GraphBuilder:
             "detections_total": 0, "used_robot": 0, "used_landmark": 0, "dropped_self": 0,
             "dropped_ambiguous_identity": 0, "dropped_unknown_target": 0, "dropped_landmark_unused": 0,
             "dropped_before_odometry": 0, "dropped_after_odometry": 0, "dropped_outside_lag": 0,
-            "dropped_stale_unconnected": 0, "odometry_gaps": 0,
+            "dropped_stale_unconnected": 0, "odometry_gaps": 0, "dropped_invalid": 0, "odometry_invalid": 0,
         }
         #: self-calibration variables handed out (swarm_fg.graph.selfcal)
         self.scale_keys: set[int] = set()
@@ -313,6 +313,9 @@ class GraphBuilder:
     def feed(self, event: Event) -> None:
         """Take one event (Odometry and Scan are used; others ignored). Ticks must be run first."""
         if isinstance(event, Odometry):
+            if not (math.isfinite(event.t) and math.isfinite(event.v_mps) and math.isfinite(event.omega_radps)):
+                self.counts["odometry_invalid"] += 1  # dropped: the robot's previous twist holds on
+                return
             self._start(event.t)
             r = self.robots.get(event.robot)
             if r is None:
@@ -333,9 +336,13 @@ class GraphBuilder:
         """Take a robot's odometry samples (each (N,): times in s, increasing; m/s; rad/s) at once:
         the same as feeding them one by one as :class:`Odometry` events when no tick is due
         before the last of them (the caller splits blocks at ticks)."""
+        t = np.asarray(t, dtype=float)
+        ok = np.isfinite(t) & np.isfinite(v_mps) & np.isfinite(omega_radps)
+        if not ok.all():
+            self.counts["odometry_invalid"] += int(len(t) - ok.sum())  # dropped: the previous twist holds on
+            t, v_mps, omega_radps = t[ok], np.asarray(v_mps)[ok], np.asarray(omega_radps)[ok]
         if len(t) == 0:
             return
-        t = np.asarray(t, dtype=float)
         self._start(float(t[0]))
         r = self.robots.get(robot)
         if r is None:
@@ -671,6 +678,9 @@ class GraphBuilder:
     def _classify(self, scan: Scan, d: Detection) -> None:
         c = self.counts
         c["detections_total"] += 1
+        if not (math.isfinite(d.t) and math.isfinite(d.range_m) and d.range_m > 0.0 and math.isfinite(d.bearing_rad)):
+            c["dropped_invalid"] += 1  # a NaN/inf value or a range that is not positive (as the UKF drops them)
+            return
         if d.target is None:
             if self.associator is not None and d.bin is not None and self._queue_ambiguous(scan, d):
                 return

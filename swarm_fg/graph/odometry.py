@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
+
 
 __all__ = ["OdometryNoiseParams", "OdometryTrack", "compose_delta", "invert_delta", "adjoint_inverse", "wrap"]
 
@@ -129,7 +131,8 @@ class OdometryTrack:
     def add(self, t: float, v_mps: float, omega_radps: float) -> None:
         """Append a twist valid from ``t`` (s); a twist at the same time as the last replaces it."""
         if self._t and t < self._t[-1]:
-            raise ValueError(f"robot {self.robot}: odometry at t={t} is older than the last one ({self._t[-1]})")
+            raise InputError(f"robot {self.robot}: odometry at t={t} s is older than the last one ({self._t[-1]} s); "
+                             "each robot's odometry must come in time order")
         self.revision += 1
         if self._t and t == self._t[-1]:
             self._v[-1], self._w[-1] = v_mps, omega_radps

@@ -91,7 +91,7 @@ class MethodMetrics:
     times_s: np.ndarray  #: (K,) evaluation times, s
     position_error_m: np.ndarray  #: (K, R) aligned position error, m
     heading_error_rad: np.ndarray  #: (K, R) aligned heading error, rad (absolute value)
-    pairwise_distance_error_m: np.ndarray  #: (K,) mean |d_est - d_true| over pairs, m
+    pairwise_distance_error_m: np.ndarray  #: (K,) mean |d_est - d_true| over pairs, m (NaN with one robot)
     nees: np.ndarray  #: (K, R) aligned position NEES (dimension 2), NaN without covariance
     position: ErrorStats = field(init=False)
     heading: ErrorStats = field(init=False)
@@ -338,6 +338,7 @@ def evaluate(
     head = np.full((K, R), np.nan)
     nees = np.full((K, R), np.nan)
     pair = np.full(K, np.nan)
+    scored = np.zeros(K, dtype=bool)
     abs_pos = np.full((K, R), np.nan) if absolute else None
     abs_head = np.full((K, R), np.nan) if absolute else None
     abs_nees = np.full((K, R), np.nan) if absolute else None
@@ -388,8 +389,10 @@ def evaluate(
         de = np.linalg.norm(E[:, None, :2] - E[None, :, :2], axis=2)
         dtr = np.linalg.norm(T[:, None, :2] - T[None, :, :2], axis=2)
         iu = np.triu_indices(len(rows), 1)
-        pair[k] = float(np.mean(np.abs(de[iu] - dtr[iu])))
-    keep = np.isfinite(pair)
+        if len(iu[0]):  # (min_robots=1: a time with one robot has no pair, but counts)
+            pair[k] = float(np.mean(np.abs(de[iu] - dtr[iu])))
+        scored[k] = True
+    keep = scored
     t_arr = np.array(times)[keep] if K else np.zeros(0)
 
     def sel(a: np.ndarray | None) -> np.ndarray | None:

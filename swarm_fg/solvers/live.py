@@ -45,7 +45,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import gtsam
 import numpy as np
 
-from ..errors import EstimationError
+from ..errors import EstimationError, InputError
 from ..estimate import RobotTrajectory, SwarmEstimate
 from ..events import Detection, Event, Odometry, RunConfig, Scan
 from ..graph.builder import ARRIVAL_BATCH_DETECTIONS, ARRIVAL_FLUSH_S, TIME_TOLERANCE_S, GraphBuilder, GraphIncrement
@@ -203,6 +203,11 @@ class IncrementalSmoother:
     def _feed_log(self, odometry: Mapping[int, tuple[np.ndarray, np.ndarray, np.ndarray]], scans: Sequence[Scan],
                   on_progress: Callable[[int], None] | None) -> None:
         eps = TIME_TOLERANCE_S
+        scan_t = np.fromiter((sc.t for sc in scans), dtype=float, count=len(scans))
+        if len(scan_t) > 1 and np.any(np.diff(scan_t) < 0.0):
+            i = int(np.flatnonzero(np.diff(scan_t) < 0.0)[0])
+            raise InputError(f"the scans are not in time order: t={scan_t[i + 1]} s after t={scan_t[i]} s "
+                             "(each stream of a run must be sorted by time)")
         streams = {rid: (np.asarray(t, dtype=float), np.asarray(v, dtype=float), np.asarray(w, dtype=float))
                    for rid, (t, v, w) in odometry.items()}
         shifted = {rid: st[0] + eps for rid, st in streams.items()}
