@@ -267,3 +267,26 @@ def test_legacy_stream_reproduces_the_simulators_odometry_in_auto_and_manual():
         n += 1
     assert n == 4 * 25 * 30
     assert any(m.v_mps != 0 for r in (3, 4, 5) for m in mine[r])  # the followers did move
+
+
+def test_a_manual_robot_keeps_its_drive_command_fresh_with_each_sweep():
+    """One DRIVE, then target lists for 8 s: each sweep restates the held twist, so the live
+    tracker still uses the robot's detections after max_extrapolation_s (1.5 s)."""
+    from swarm_fg.pipeline import LiveTracker
+
+    cfg = _config()
+    conv = StreamConverter(cfg, "legacy", legacy_latency_s=0.0)
+    events = list(conv.on_command(Command(0.5, 2, "drive", 60, 60)))
+    events += conv.on_command(Command(0.5, 3, "drive", 0, 0))
+    events += conv.on_command(Command(0.5, 4, "drive", 0, 0))
+    for k in range(1, 9):
+        for sender, tg in ((2, [LegacyTarget(60.0, 0, 1)]), (3, [LegacyTarget(60.0, 180, 0)])):
+            events += conv.feed(b"".join(legacy.encode_target_list(sender, tg)), float(k) + 0.01 * sender)
+    odo2 = [e for e in events if isinstance(e, Odometry) and e.robot == 2]
+    assert len(odo2) == 9 and len({(e.v_mps, e.omega_radps) for e in odo2}) == 1 and odo2[0].v_mps > 0
+    tracker = LiveTracker(cfg)
+    for e in events:
+        tracker.feed(e)
+    tracker.close()
+    counts = tracker.smoother.builder.counts
+    assert counts["dropped_after_odometry"] == 0 and counts["used_robot"] > 10

@@ -108,6 +108,8 @@ class StreamConverter:
         self._watermark = -math.inf
         self._assume_stopped = legacy_assume_stopped
         self._moving_known: set[int] = set()
+        #: legacy robots in manual mode: the (right, left) speed units of their last DRIVE (or the boot's 0, 0)
+        self._held: dict[int, tuple[int, int]] = {}
         self._c = {
             "scans": 0,
             "detections": 0,
@@ -203,9 +205,11 @@ class StreamConverter:
             self._moving_known.add(r)
             if command.name == "drive":
                 self._auto[r] = False
+                self._held[r] = (command.right_speed, command.left_speed)
                 out.append(self._wheel_odometry(command.t, r, command.right_speed, command.left_speed))
             elif command.name == "auto":
                 self._auto[r] = True
+                self._held.pop(r, None)
                 out.append(self._wheel_odometry(command.t, r, 0, 0))
         return self._ordered(out)
 
@@ -244,10 +248,13 @@ class StreamConverter:
             self._count_unknown(robot)
             return []
         out: list[Event] = []
+        booted = False
         if self._assume_stopped and robot not in self._moving_known:
             # the firmware boots in manual mode with both wheels stopped; until this host
             # commands the robot, that is what it does
             self._moving_known.add(robot)
+            self._held[robot] = (0, 0)
+            booted = True
             out.append(self._wheel_odometry(t_host, robot, 0, 0))
         t_end = t_host - self._latency_s
         forward = self._sweeps.next(robot, t_end)
@@ -287,6 +294,10 @@ class StreamConverter:
             consts = behaviour_constants(e) if e is not None else BehaviourConstants()
             right, left = attraction_repulsion([(t.magnitude_cm, t.direction_deg) for t in f.occupied], consts)
             out.append(self._wheel_odometry(t_host, robot, right, left))
+        elif robot in self._held and not booted:
+            # a manual robot drives its last DRIVE until the next: say so with each sweep, or after one command
+            # its odometry would look stopped (estimators drop detections beyond max_extrapolation_s of the last)
+            out.append(self._wheel_odometry(t_host, robot, *self._held[robot]))
         return out
 
     # ------------------------------------------------------------------ v2
