@@ -62,7 +62,7 @@ def test_invalid_files(tmp_path):
     with pytest.raises(InputError):
         load_calibration_file(p)
     p.write_text("[[robots]]\nid = 1\nrange_a = 0.1\nrange_b = 1.5\n")
-    with pytest.raises(ConfigError, match="range_b < 0"):
+    with pytest.raises(ConfigError, match="range_b < -0.1"):
         load_calibration_file(p)
     p.write_text("[[robots]]\nrange_a = 0.1\n")
     with pytest.raises(ConfigError, match="id"):

@@ -163,3 +163,21 @@ def test_bearing_sigma_of_quantised_errors_keeps_the_neighbouring_step():
     assert nc.recommended_sigma_bearing_rad > 0.01
     # without the resolution floor the neighbouring step is dropped
     assert spread_sigma(b_err)[1] > 2
+
+
+def test_ranges_that_do_not_vary_are_refused_and_non_finite_ones_left_out():
+    import numpy as np
+
+    from swarm_fg.calibration.noise import characterise_noise
+    from swarm_fg.errors import CalibrationError
+
+    with pytest.raises(CalibrationError, match="do not vary"):
+        characterise_noise(np.full(50, 0.61), 0.61)
+    with pytest.raises(CalibrationError, match="spread"):
+        characterise_noise(np.r_[np.full(40, 0.61), np.linspace(0.3, 0.9, 10)], 0.61)
+    rng = np.random.default_rng(1)
+    r = 0.61 + rng.normal(0, 0.05, 200)
+    ref = characterise_noise(r, 0.61)
+    r_nan = np.r_[r, np.nan, np.inf]
+    got = characterise_noise(r_nan, 0.61)
+    assert got.n_samples == 200 and got.sigma_range_robust_m == pytest.approx(ref.sigma_range_robust_m)

@@ -90,7 +90,7 @@ def test_plateau_detection_and_fit_errors():
     assert detect_plateau(np.array([0.1, 0.2, 0.3, 0.4]), np.array([2.0, 1.99, 1.0, 0.5])) == 2
     with pytest.raises(CalibrationError):
         fit_power_law(np.array([0.1, 0.2, 0.3]), np.array([1.0, 0.5, 0.3]))
-    with pytest.raises(CalibrationError, match="not negative"):
+    with pytest.raises(CalibrationError, match="not below"):
         fit_power_law(np.linspace(0.2, 1, 10), np.linspace(0.1, 1, 10), exclude_saturated=False)
 
 
@@ -180,3 +180,29 @@ def test_cli_range_push_writes_set_consts_through_a_pty_gateway(tmp_path, capsys
         assert "pushed SensorCalib1/2 to robot 3" in capsys.readouterr().out
         time.sleep(0.1)
         assert gw.commands_received[-1].name == "set_consts" and gw.commands_received[-1].robot == 3
+
+
+def test_a_sweep_at_one_distance_or_with_a_flat_law_is_refused():
+    import numpy as np
+
+    from swarm_fg.calibration.range_fit import fit_power_law
+    from swarm_fg.errors import CalibrationError
+
+    with pytest.raises(CalibrationError, match="two or more distances"):
+        fit_power_law(np.full(6, 1.2), np.array([0.5, 0.52, 0.49, 0.51, 0.5, 0.5]))
+    with pytest.raises(CalibrationError, match="not below"):
+        fit_power_law(np.linspace(0.3, 0.7, 9), np.full(9, 0.5), exclude_saturated=False)
+
+
+def test_robot_flag_must_name_a_receiver_of_the_sweep(tmp_path):
+    from swarm_fg.cli.main import main
+
+    csv = tmp_path / "pairs.csv"
+    rows = ["receiver,transmitter,distance_cm,magnitude"]
+    for rx in (3, 4):
+        for d in range(30, 100, 10):
+            rows.append(f"{rx},2,{d},{3000.0 * d ** -1.9:.6f}")
+    csv.write_text("\n".join(rows) + "\n")
+    assert main(["calibrate", "range", str(csv), "--robot", "7", "--out", str(tmp_path / "r.toml")]) == 2
+    assert not (tmp_path / "r.toml").exists()
+    assert main(["calibrate", "range", str(csv), "--robot", "3", "--out", str(tmp_path / "r.toml")]) == 0

@@ -52,6 +52,7 @@ from typing import Any, Mapping
 
 from ..errors import ConfigError, InputError
 from ..tomlfile import read_toml
+from .range_fit import RANGE_EXPONENT_MAX
 from ..events import RobotInfo, RunConfig
 
 __all__ = [
@@ -99,9 +100,9 @@ def _check_law(entry: Mapping[str, Any], where: str) -> None:
         a, b = entry.get("range_a"), entry.get("range_b")
         if not isinstance(a, (int, float)) or not isinstance(b, (int, float)):
             raise ConfigError(f"{where}: range_a and range_b must both be numbers")
-        if not (a > 0 and math.isfinite(a)) or not (b < 0 and math.isfinite(b)):
-            raise ConfigError(f"{where}: need range_a > 0 and range_b < 0 (magnitude falls with distance), "
-                              f"got range_a={a}, range_b={b}")
+        if not (a > 0 and math.isfinite(a)) or not (b < RANGE_EXPONENT_MAX and math.isfinite(b)):
+            raise ConfigError(f"{where}: need range_a > 0 and range_b < {RANGE_EXPONENT_MAX} (magnitude falls with "
+                              f"distance), got range_a={a}, range_b={b}")
 
 
 def load_calibration_file(path: str | os.PathLike[str]) -> CalibrationFile:

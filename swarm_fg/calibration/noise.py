@@ -308,13 +308,24 @@ def characterise_noise(
     ``bearing_reference == "odometry"`` the reference is known up to a constant, whose circular
     mean over the ``offset_window`` samples on either side (not the sample itself) is removed
     first, so slow odometry drift (wheel slip) does not count as noise. ``outlier_threshold_m`` replaces the clipping for ranges by a fixed
-    rule ``range > threshold`` (the paper's 0.9 m).
+    rule ``range > threshold`` (the paper's 0.9 m). Samples with a non-finite range or truth are left out.
+    Raises CalibrationError for fewer than 5 samples, or ranges that do not vary at all (no noise
+    to measure: a sigma of 0 would make every later estimator refuse the file).
     """
     r = np.asarray(range_m, dtype=float).ravel()
-    n = r.size
     truth = np.broadcast_to(np.asarray(true_range_m, dtype=float), r.shape)
+    finite = np.isfinite(r) & np.isfinite(truth)
+    if not finite.all():
+        r, truth = r[finite], truth[finite]
+        if bearing_rad is not None and reference_bearing_rad is not None:
+            bearing_rad = np.asarray(bearing_rad, dtype=float).ravel()[finite]
+            reference_bearing_rad = np.asarray(reference_bearing_rad, dtype=float).ravel()[finite]
+    n = r.size
     if n < 5:
         raise CalibrationError(f"need at least 5 detections to characterise noise, got {n}")
+    if np.ptp(r - truth) == 0.0:
+        raise CalibrationError(f"all {n} range errors are equal ({float(r[0] - truth[0]):+.4f} m): the ranges do not "
+                               "vary, so they carry no noise to measure (is this a real or noisy simulated run?)")
     err = r - truth
     if outlier_threshold_m is not None:
         inl = r <= outlier_threshold_m
@@ -324,6 +335,9 @@ def characterise_noise(
                             int((~inl).sum()), float(outlier_threshold_m - np.mean(truth)), inl)
     else:
         stats = robust_sigma(err, clip_sigmas)
+    if not stats.sigma > 0.0:
+        raise CalibrationError(f"the robust range spread of {n} samples is 0 (most ranges are identical): no noise "
+                               "level to recommend")
     frac = stats.n_outliers / n
     b_err = sig_b = sig_b_all = None
     n_b_out = 0

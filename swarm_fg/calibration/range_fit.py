@@ -145,6 +145,11 @@ def _loglog_fit(d: np.ndarray, m: np.ndarray) -> tuple[float, float, np.ndarray]
     return float(np.exp(ln_a)), float(b), y - (ln_a + b * x)
 
 
+#: largest (least negative) power-law exponent B accepted: a law flatter than d**-0.1 turns a small magnitude
+#: error into a huge range error (range = (m / A) ** (1 / B)), and no IR beacon falls off that slowly
+RANGE_EXPONENT_MAX = -0.1
+
+
 def fit_power_law_points(distance_m: np.ndarray, magnitude: np.ndarray) -> tuple[float, float]:
     """Plain log-log least-squares fit of ``m = a d^b`` to all points given; returns ``(a, b)``."""
     d, m = _clean(distance_m, magnitude)
@@ -169,7 +174,8 @@ def fit_power_law(
     ``distance_m`` (N,) true distances in metres; ``magnitude`` (N,) readings (dimensionless).
     Points with non-positive or missing values are ignored. With ``exclude_saturated`` the
     plateau and the knee (see the module docstring) are dropped. Raises CalibrationError when
-    fewer than ``min_points`` points remain or the fitted exponent is not negative.
+    fewer than ``min_points`` points remain, they are all at one distance, or the fitted exponent
+    is not below RANGE_EXPONENT_MAX (-0.1).
     """
     d, m = _clean(distance_m, magnitude)
     n_total = int(d.size)
@@ -192,9 +198,13 @@ def fit_power_law(
             f"only {n_total - start} unsaturated points remain of {n_total} (plateau {n_plateau}); "
             f"the sweep must extend further beyond the saturation region")
     dd, mm = d[start:], m[start:]
+    if np.unique(dd).size < 2:
+        raise CalibrationError(f"the {dd.size} points used are all at {dd[0]:.3f} m: a power-law fit needs readings "
+                               "at two or more distances")
     a, b, log_res = _loglog_fit(dd, mm)
-    if not b < 0:
-        raise CalibrationError(f"fitted exponent B = {b:.3f} is not negative: magnitude does not fall with distance")
+    if not b < RANGE_EXPONENT_MAX:
+        raise CalibrationError(f"fitted exponent B = {b:.3g} is not below {RANGE_EXPONENT_MAX}: the magnitude does not "
+                               "fall with distance (an IR beacon's falls roughly as d**-2)")
     res = mm - a * dd**b
     r_fit = (mm / a) ** (1.0 / b)
     range_err = r_fit - dd

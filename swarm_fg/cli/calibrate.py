@@ -124,6 +124,11 @@ def run_range(args: argparse.Namespace) -> int:
         raise InputError("--push needs --port DEVICE (the gateway) and --robot ID (the robot to program)")
     plot = _check_outputs(args, [("the sweep", args.sweep)])
     sweep = read_sweep_csv(args.sweep, args.units)
+    if sweep.receiver is not None and args.robot is not None:
+        receivers = sorted(set(sweep.receiver.tolist()))
+        if args.robot not in receivers:
+            raise InputError(f"--robot {args.robot}: the sweep's receiver column holds robots {receivers}; give one of "
+                             "them, or leave --robot out to calibrate each")
     kw = dict(exclude_saturated=not args.keep_saturated, plateau_tol=args.plateau_tol, knee_sigmas=args.knee_sigmas)
     pooled = fit_power_law(sweep.distance_m, sweep.magnitude, **kw)
     groups = sweep.groups()
