@@ -4,9 +4,10 @@ Firmware conventions (see ``shared/reference/swarm-thesis-hardware-and-software.
 §1.8, §1.16):
 
 * ranges in centimetres; directions in integer degrees, **clockwise** positive from forward;
-* wheel speeds in "speed units" ``s``: the stepper period is ``1024 // |s|`` ticks, so the
-  effective speed is quantised to ``1024 / (1024 // |s|)``; ``|s| > 1024`` gives period 0,
-  which silently stops the motor; 0.04 cm/s of wheel speed per effective unit;
+* wheel speeds in "speed units" ``s``: the stepper period is ``1024 // |s|`` ticks and STEP
+  toggles ``ceil(1024 / period)`` times per 1024 ticks, so the effective speed is quantised to
+  ``ceil(1024 / (1024 // |s|))`` (§1.16); ``|s| > 1024`` gives period 0, which silently stops
+  the motor; 0.04 cm/s of wheel speed per effective unit;
 * the range power law ``magnitude = A_cm * d_cm ** B``; the firmware stores ``A`` and ``1/B``.
 
 Inside swarm_fg: metres, radians counter-clockwise positive wrapped to (-pi, pi], m/s, and
@@ -45,9 +46,10 @@ __all__ = [
 WHEEL_SPEED_MPS_PER_UNIT = 0.0004
 #: Largest |speed| the stepper driver honours; above it the period is 0 and the motor stops.
 FIRMWARE_MAX_SPEED_UNITS = 1024
-#: Wheel travel per stepper step, m. The step ISR runs every 300 us and toggles STEP every
-#: ``period = 1024 // |s|`` ticks, so one step takes 600 us * period: ``steps/s = eff / 0.6144``
-#: for ``eff = 1024 / period`` effective units, i.e. 0.0004 m/s * 0.6144 s = 0.24576 mm per step.
+#: Wheel travel per stepper step, m. The step ISR runs every 300 us and toggles STEP when its
+#: 0..1023 counter is a multiple of ``period = 1024 // |s|``: ``eff = ceil(1024 / period)``
+#: toggles per 1024 ticks (307.2 ms), two per step, so ``steps/s = eff / 0.6144``, i.e.
+#: 0.0004 m/s * 0.6144 s = 0.24576 mm per step.
 WHEEL_M_PER_STEP = WHEEL_SPEED_MPS_PER_UNIT * 0.6144
 
 
@@ -81,14 +83,18 @@ def bearing_to_firmware_direction(bearing_rad) -> int:
 def effective_speed_units(speed_units: int) -> float:
     """Stepper speed actually executed for commanded ``speed_units`` (signed, firmware units).
 
-    Reproduces ``period = 1024 / |s|`` (integer division): the effective speed is
-    ``sign(s) * 1024 / period``; ``s == 0`` and ``|s| > 1024`` (period 0) both stop the wheel.
+    The firmware sets ``period = 1024 / |s|`` (integer division) and toggles the STEP pin when
+    its 0..1023 tick counter is a multiple of the period: ``ceil(1024 / period)`` toggles per
+    1024 ticks, so the effective speed is ``sign(s) * ceil(1024 / period)`` (the 2018
+    controller's model, ``1024 / period``, is 0.3-1.6 % slow at everyday speeds; the v2
+    firmware's reported rates count toggles the same way). ``s == 0`` and ``|s| > 1024``
+    (period 0) both stop the wheel.
     """
     s = int(speed_units)
     if s == 0 or abs(s) > FIRMWARE_MAX_SPEED_UNITS:
         return 0.0
     period = FIRMWARE_MAX_SPEED_UNITS // abs(s)
-    return math.copysign(FIRMWARE_MAX_SPEED_UNITS / period, s)
+    return math.copysign(float(-(-FIRMWARE_MAX_SPEED_UNITS // period)), s)
 
 
 def speed_units_to_wheel_mps(speed_units: int) -> float:

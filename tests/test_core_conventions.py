@@ -33,15 +33,18 @@ def test_firmware_directions_are_clockwise_degrees():
 
 
 def test_stepper_speed_quantisation_matches_the_firmware():
-    # s = 100..102 -> period 10 -> 102.4 effective; s = 110 -> period 9 -> 113.8; |s| > 1024 stops
-    assert convert.effective_speed_units(100) == pytest.approx(102.4)
-    assert convert.effective_speed_units(102) == pytest.approx(102.4)
-    assert convert.effective_speed_units(110) == pytest.approx(1024 / 9)
-    assert convert.effective_speed_units(-120) == pytest.approx(-1024 / 8)
+    # s = 100..102 -> period 10 -> ceil(102.4) = 103 toggles per 1024 ticks; s = 110 -> period 9 -> 114;
+    # |s| > 1024 stops
+    assert convert.effective_speed_units(100) == pytest.approx(103)
+    assert convert.effective_speed_units(102) == pytest.approx(103)
+    assert convert.effective_speed_units(110) == pytest.approx(114)
+    assert convert.effective_speed_units(-120) == pytest.approx(-1024 / 8)  # period 8 divides 1024
     assert convert.effective_speed_units(1025) == 0.0
     assert convert.effective_speed_units(0) == 0.0
-    # 100 units -> 4.10 cm/s (hardware reference §1.16)
-    assert convert.speed_units_to_wheel_mps(100) == pytest.approx(0.04096)
+    # 100 units -> 167.6 steps/s (hardware reference §1.16) x 0.24576 mm/step = 4.12 cm/s (the 2018
+    # controller's model, 1024 / 10 units, said 4.10)
+    assert convert.speed_units_to_wheel_mps(100) == pytest.approx(0.0412)
+    assert convert.speed_units_to_wheel_mps(100) / convert.WHEEL_M_PER_STEP == pytest.approx(167.6, abs=0.05)
 
 
 def test_power_law_units():

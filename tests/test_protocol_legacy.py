@@ -207,8 +207,8 @@ def test_drive_commands_give_executed_wheel_speeds():
     ev = conv.on_command(Command(1.0, 3, "drive", 110, 100))
     assert len(ev) == 1 and isinstance(ev[0], Odometry)
     o = ev[0]
-    assert o.v_right_mps == pytest.approx(1024 / (1024 // 110) * 0.0004)  # 113.8 effective units
-    assert o.v_left_mps == pytest.approx(102.4 * 0.0004)
+    assert o.v_right_mps == pytest.approx(114 * 0.0004)  # period 9: ceil(1024 / 9) = 114 toggles per 1024 ticks
+    assert o.v_left_mps == pytest.approx(103 * 0.0004)  # period 10: 103
     assert o.omega_radps == pytest.approx((o.v_right_mps - o.v_left_mps) / 0.11)
     ev = conv.on_command(Command(2.0, 0, "drive", 0, 0))  # broadcast reaches every robot
     assert sorted(e.robot for e in ev) == [2, 3, 4] and all(e.v_mps == 0 for e in ev)

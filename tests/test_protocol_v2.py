@@ -206,7 +206,7 @@ def test_raw_tx_records_are_applied_as_commands_in_legacy():
     data, _ = CommandEncoder("legacy").encode(Command(3.0, 2, "drive", 100, 100))
     ev = conv.feed_raw(RawSerial(3.0, data, "tx", "legacy"))
     assert isinstance(ev[0], Command) and ev[0].right_speed == 100
-    assert isinstance(ev[1], Odometry) and ev[1].v_mps == pytest.approx(102.4 * 0.0004)
+    assert isinstance(ev[1], Odometry) and ev[1].v_mps == pytest.approx(103 * 0.0004)
 
 
 def test_scan_fragments_of_one_sweep_are_joined():

@@ -195,7 +195,7 @@ def _true_distances(sim) -> np.ndarray:
 def test_accordion_changes_neighbour_distances_line_does_not() -> None:
     acc = _true_distances(_sim("accordion", noise=False))
     line = _true_distances(_sim("line", noise=False))
-    # neighbours 0.5 m apart, opening by one leg each way: 10 s x 2 x 3.15 cm/s = 0.63 m
+    # neighbours 0.5 m apart, opening by one leg each way: 10 s x 2 x 3.16 cm/s = 0.63 m
     assert acc.min() == pytest.approx(0.5, abs=0.01)
     assert acc.max() == pytest.approx(math.hypot(0.5, 0.63), abs=0.02)
     assert np.ptp(line) < 1e-9

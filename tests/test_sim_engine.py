@@ -92,8 +92,9 @@ def test_log_reads_back_with_detections_inside_their_sweeps(tmp_path):
 
 def test_speed_quantisation_drives_odometry_and_truth():
     r = run("line", 3, 2.0, noise=False)
-    # the line drives forward at 75 units = 1024 / (1024 // 75) = 78.77 effective = 3.1508 cm/s
-    v_exec = 1024 / (1024 // 75) * 0.0004
+    # the line drives forward at 75 units: period 1024 // 75 = 13 ticks, ceil(1024 / 13) = 79 toggles
+    # per 1024 ticks, 79 effective units = 3.16 cm/s
+    v_exec = 79 * 0.0004
     assert speed_units_to_wheel_mps(75) == pytest.approx(v_exec)
     cmds = [c for c in of_type(r, Command) if c.name == "drive"]
     assert cmds and all((c.right_speed, c.left_speed) == (75, 75) for c in cmds)
@@ -354,3 +355,26 @@ def test_servo_lag_error_biases_bearings_with_the_sweep_direction():
         # CCW bearings read +lag on forward half-sweeps and -lag on backward ones (+ jitter, 2-degree steps)
         assert np.mean(e) == pytest.approx(hw.servo_lag_deg[i] * (1 if forward else -1), abs=0.5)
     assert len(err) == 8
+
+
+def test_virtual_gateway_v2_sweep_direction_flags_follow_each_robots_sweep():
+    # robots boot at random sweep phases: about half report a backward half-sweep first
+    from swarm_fg.protocol import v2
+    from swarm_fg.sim import SimSettings, simulate, virtual_gateway
+    from swarm_fg.sim.hardware import SAMPLE_PERIOD_S, SAMPLES_PER_HALF_SWEEP
+
+    r = simulate(SimSettings("static", 5, 12.0, seed=4))
+    phase = r.truth["hardware"].sweep_phase_s
+    dec, flags = v2.V2Decoder(), {}
+    for raw in virtual_gateway.encode_run(r.config, r.events, "v2"):
+        for f in dec.feed(raw.data):
+            m = v2.parse_message(f)
+            if isinstance(m, v2.ScanReport) and not m.more:
+                flags.setdefault(f.src, []).append(m.forward)
+    truth = {}
+    for e in r.events:
+        if isinstance(e, Scan):
+            k0 = round((e.t_start - phase[r.config.robot_ids.index(e.robot)]) / SAMPLE_PERIOD_S)
+            truth.setdefault(e.robot, []).append((k0 // SAMPLES_PER_HALF_SWEEP) % 2 == 0)
+    assert flags == truth
+    assert {v[0] for v in truth.values()} == {True, False}  # both first directions occur

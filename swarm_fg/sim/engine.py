@@ -107,7 +107,10 @@ def _config(settings: SimSettings, ids: np.ndarray, bins: np.ndarray, hw: RobotH
     )
     params: dict[str, Any] = settings.to_params()
     params.update({"sample_period_s": SAMPLE_PERIOD_S, "half_sweep_s": HALF_SWEEP_S,
-                   "samples_per_half_sweep": SAMPLES_PER_HALF_SWEEP, "simulator": "swarm_fg.sim"})
+                   "samples_per_half_sweep": SAMPLES_PER_HALF_SWEEP, "simulator": "swarm_fg.sim",
+                   # when each robot's sweep sample 0 was (its boot), for the virtual gateway's v2 direction flags;
+                   # the estimators do not read it (a real host does not know it)
+                   "sweep_phase_s": {str(int(ids[i])): float(hw.sweep_phase_s[i]) for i in range(len(ids))}})
     return RunConfig(robots=robots, source="sim", scenario=settings.scenario, seed=settings.seed,
                      duration_s=float(settings.duration_s), params=params)
 

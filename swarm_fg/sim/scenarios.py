@@ -22,7 +22,7 @@ __all__ = ["Scenario", "make_scenario", "spawn_formation", "TURN_UNITS", "FORWAR
 
 #: Wheel command for turning in place at ~20 deg/s: 48 units -> 48.76 effective -> 20.3 deg/s.
 TURN_UNITS = 48
-#: Wheel command for ~3 cm/s forward: 75 units -> 78.77 effective -> 3.15 cm/s.
+#: Wheel command for ~3 cm/s forward: 75 units -> 79 effective -> 3.16 cm/s.
 FORWARD_UNITS = 75
 
 
@@ -86,7 +86,7 @@ class AccordionScenario(Scenario):
     """A line formation whose members move relative to each other (issue 9's self-calibration run).
 
     Robots start as in ``line`` (0.5 m apart along y, facing +x). Even-indexed robots drive
-    forward then back, odd-indexed ones back then forward, ``period_s / 2`` per leg at 3.15 cm/s,
+    forward then back, odd-indexed ones back then forward, ``period_s / 2`` per leg at 3.16 cm/s,
     so neighbours open from 0.5 m to ~0.8 m apart and close again every period. In ``line`` every
     robot makes the same motion, so the formation keeps its shape and its size (the common range
     scale) is not observable; here odometry sees the inter-robot distances change.
@@ -136,7 +136,7 @@ class WaypointScenario(Scenario):
     """Each robot drives to random waypoints in the formation's area: turn, then drive.
 
     ``drivers`` selects the host-driven robots (all by default); ``forward_units`` sets the
-    cruise speed (75 = 3.15 cm/s).
+    cruise speed (75 = 3.16 cm/s).
     """
 
     name = "waypoints"

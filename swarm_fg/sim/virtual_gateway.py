@@ -49,6 +49,7 @@ from ..protocol import legacy, v2
 from ..protocol.cobs import decode as _cobs_decode
 from ..protocol.commands import CommandEncoder, check_protocol, command_from_legacy, command_from_v2
 from ..protocol.legacy import EepromData, LegacyTarget
+from .hardware import SAMPLE_PERIOD_S, SAMPLES_PER_HALF_SWEEP
 
 __all__ = ["encode_run", "write_raw", "robot_eeprom", "PtyGateway", "ODOMETRY_PERIOD_S", "HEARTBEAT_PERIOD_S"]
 
@@ -186,6 +187,16 @@ class _V2Robots:
         msg = v2.OdometryReport(int(round(st.steps[0])), int(round(st.steps[1])), rates[0], rates[1])
         return self.frame(o.robot, msg, o.t)
 
+    def _forward(self, robot: int, t_start: float, sweep_id: int) -> bool:
+        """Whether the half-sweep starting at ``t_start`` (s) ran forward: the simulator's robots
+        alternate from their boot (sample 0 at ``params["sweep_phase_s"]``), forward first; a
+        run without the phases alternates from its first reported sweep."""
+        phase = (self.config.params.get("sweep_phase_s") or {}).get(str(robot))
+        if phase is None:
+            return sweep_id % 2 == 0
+        k0 = int(round((t_start - float(phase)) / SAMPLE_PERIOD_S))
+        return (k0 // SAMPLES_PER_HALF_SWEEP) % 2 == 0
+
     def scan(self, s: Scan) -> bytes:
         """SCAN frame(s) of one Scan: more than 16 detections go out as fragments of one sweep."""
         st = self.state[s.robot]
@@ -206,7 +217,8 @@ class _V2Robots:
             ))
         k = v2.MAX_DETECTIONS
         parts = [tuple(dets[i : i + k]) for i in range(0, len(dets), k)] or [()]
-        frames = [self.frame(s.robot, v2.ScanReport(st.sweep_id, st.t_us(start), st.sweep_id % 2 == 0, part, i + 1 < len(parts)), s.t)
+        forward = self._forward(s.robot, start, st.sweep_id)
+        frames = [self.frame(s.robot, v2.ScanReport(st.sweep_id, st.t_us(start), forward, part, i + 1 < len(parts)), s.t)
                   for i, part in enumerate(parts)]
         st.sweep_id = (st.sweep_id + 1) & 0xFFFF
         return b"".join(frames)
