@@ -54,7 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="--serial-pty playback speed, x real time (default: 1)")
     p.add_argument("--registry-out", metavar="ROBOTS.toml", default=None,
                    help="write the robot registry the host needs for `track --port` (with --serial-pty: "
-                        "default OUT.robots.toml)")
+                        "default: OUT with its .mcap suffix replaced by .robots.toml)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 

@@ -42,7 +42,13 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class OdometryScaleSettings:
-    """How the online odometry scale is estimated (SI units)."""
+    """How the online odometry scale is estimated (SI units).
+
+    The live tracker takes ``gain`` and ``window_s`` from its EstimatorSettings
+    (``odometry_scale_online_gain`` 0.1, ``odometry_scale_online_window_s`` 120 s: the design
+    values, see docs/mrclam.md) and the rest from here; the defaults here are a quicker loop
+    for direct use.
+    """
 
     interval_s: float = 10.0
     """Time between scale updates, s."""

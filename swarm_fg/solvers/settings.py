@@ -230,7 +230,8 @@ class EstimatorSettings:
     """Live tracker only: estimate each robot's (forward, angular) odometry scale from the
     smoother's own recent trajectory and scale the odometry fed to the graph from then on (an
     outer loop, :mod:`swarm_fg.solvers.odomcal`; no graph variable, so iSAM2's cost is unchanged).
-    Batch LM is not affected."""
+    Batch LM from dead reckoning is not affected; batch LM started from the live result
+    (``batch_init="live"``) optimises the live graph, so it gets the scaled odometry too."""
     odometry_scale_online_gain: float = 0.1
     """Damping of that loop: the fraction (exponent) of each measured ratio applied per update
     (0.1 at one update per 10 s: a ~100 s time constant, several windows averaged)."""

@@ -64,6 +64,13 @@ STATUS_SCHEMA: dict[str, Any] = {
         "detections": {"type": "integer", "description": "detections used in this update"},
         "outliers": {"type": "integer", "description": "of those, down-weighted by the robust kernel"},
         "truth_mean_error_m": {"type": ["number", "null"], "description": "mean aligned error vs truth"},
+        # what the live tracker adds (swarm_fg.solvers.live TickResult.status)
+        "latency_cpu_s": {"type": "number", "description": "CPU time of the update and its estimates, s"},
+        "update_cpu_s": {"type": "number", "description": "of that, the iSAM2 / fixed-lag update alone, s"},
+        "factors": {"type": "integer", "description": "factors added to the graph so far"},
+        "pending_detections": {"type": "integer", "description": "detections waiting for a robot to be placed"},
+        "reference_robot": {"type": ["integer", "null"], "description": "the robot that fixed the gauge"},
+        "covariance_age_s": {"type": "number", "description": "age of the covariances drawn, s"},
     },
     "required": ["t", "method", "update"],
 }
