@@ -96,15 +96,22 @@ _KILLED_WRITER = textwrap.dedent(
 )
 
 
-def test_log_of_a_killed_writer_is_recovered(tmp_path):
-    path = tmp_path / "killed.mcap"
-    proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(path)], stdout=subprocess.PIPE, text=True)
+def _kill_writer_after(script: str, path, n: int) -> int:
+    """Run a writer ``script`` (it prints how many events it has written) on ``path`` and SIGKILL
+    it once it has written ``n``; returns the last count it printed."""
+    proc = subprocess.Popen([sys.executable, "-c", script, str(path)], stdout=subprocess.PIPE, text=True)
     written = 0
     deadline = time.time() + 60
-    while written < 5000 and time.time() < deadline:
+    while written < n and time.time() < deadline:
         written = int(proc.stdout.readline())
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+    return written
+
+
+def test_log_of_a_killed_writer_is_recovered(tmp_path):
+    path = tmp_path / "killed.mcap"
+    written = _kill_writer_after(_KILLED_WRITER, path, 5000)
     assert written >= 5000
     log = read_log(path)
     rec = log.recovery
@@ -135,13 +142,7 @@ _SLOW_WRITER = textwrap.dedent(
 def test_a_slow_stream_killed_before_its_first_chunk_fills_is_recovered(tmp_path):
     # a live estimates log: a few small messages a second never fill a 64 KiB chunk
     path = tmp_path / "estimates.mcap"
-    proc = subprocess.Popen([sys.executable, "-c", _SLOW_WRITER, str(path)], stdout=subprocess.PIPE, text=True)
-    written = 0
-    deadline = time.time() + 60
-    while written < 20 and time.time() < deadline:
-        written = int(proc.stdout.readline())
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    written = _kill_writer_after(_SLOW_WRITER, path, 20)
     log = read_log(path)
     assert not log.recovery.complete and log.config.robot_ids == (1,)
     got = log.estimates["isam2"]

@@ -213,6 +213,20 @@ class IncrementalSmoother:
         shifted = {rid: st[0] + eps for rid, st in streams.items()}
         pos = {rid: 0 for rid in streams}
         n_scans, js = len(scans), 0
+
+        def take_odometry(rid: int, k: int) -> int:
+            """Feed robot ``rid``'s samples from its position up to (not including) index ``k``; how many."""
+            t, v, w = streams[rid]
+            i = pos[rid]
+            if k <= i:
+                return 0
+            vb, wb = v[i:k], w[i:k]
+            if self.odometry_scale is not None:
+                vb, wb = self.odometry_scale.apply_arrays(rid, vb, wb)
+            self.builder.feed_odometry_block(rid, t[i:k], vb, wb)
+            pos[rid] = k
+            return k - i
+
         while True:
             self.builder.housekeep()
             heads = [st[0][pos[rid]] for rid, st in streams.items() if pos[rid] < len(st[0])]
@@ -226,18 +240,9 @@ class IncrementalSmoother:
             if t_tick is None:
                 t_tick = t_e + 2.0 * eps  # the very first event: just the events at its time
             done = 0
-            for rid, (t, v, w) in streams.items():
-                i = pos[rid]
+            for rid in streams:
                 # the samples that do not make the next tick due (it is due once t + eps >= its time)
-                k = int(np.searchsorted(shifted[rid], t_tick, side="left"))
-                if k <= i:
-                    continue
-                vb, wb = v[i:k], w[i:k]
-                if self.odometry_scale is not None:
-                    vb, wb = self.odometry_scale.apply_arrays(rid, vb, wb)
-                self.builder.feed_odometry_block(rid, t[i:k], vb, wb)
-                done += k - i
-                pos[rid] = k
+                done += take_odometry(rid, int(np.searchsorted(shifted[rid], t_tick, side="left")))
             while js < n_scans and scans[js].t + eps < t_tick:
                 self.builder.feed(scans[js])
                 js += 1
@@ -245,16 +250,8 @@ class IncrementalSmoother:
             if not done:
                 # eps is below the float spacing of times past ~1e7 s (a host or Unix clock), so t + eps == t: take
                 # the events at t_e themselves, or this loop would never move on
-                for rid, (t, v, w) in streams.items():
-                    i = pos[rid]
-                    k = int(np.searchsorted(t, t_e, side="right"))
-                    if k > i:
-                        vb, wb = v[i:k], w[i:k]
-                        if self.odometry_scale is not None:
-                            vb, wb = self.odometry_scale.apply_arrays(rid, vb, wb)
-                        self.builder.feed_odometry_block(rid, t[i:k], vb, wb)
-                        done += k - i
-                        pos[rid] = k
+                for rid, st in streams.items():
+                    done += take_odometry(rid, int(np.searchsorted(st[0], t_e, side="right")))
                 while js < n_scans and scans[js].t <= t_e:
                     self.builder.feed(scans[js])
                     js += 1
