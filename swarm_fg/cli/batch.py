@@ -42,8 +42,8 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--target-grid", type=float, default=None, metavar="S",
                    help="keyframe detections: the target's pose variables on an S-second grid, each shared by "
                         "the detections up to the next grid time (S = the keyframe interval: the target's "
-                        "keyframe; live tracking of 100 robots 1.6x faster than the exact form at S = 0.5 with the "
-                        "same error; see EstimatorSettings.target_pose_grid_s); 0 = a pose at each detection's own "
+                        "keyframe; live tracking of 100 robots 1.4x faster than the exact form at S = 0.5 and 1.6x at "
+                        "the default, with the same error; see EstimatorSettings.target_pose_grid_s); 0 = a pose at each detection's own "
                         "time (default: the keyframe interval in live tracking and in batch started from it, 0 in "
                         "batch from dead reckoning)")
     g.add_argument("--no-landmarks", action="store_true",

@@ -81,11 +81,10 @@ class EstimatorSettings:
     runs), but batch LM from dead reckoning would rotate it by a dead-reckoned heading. So the
     default (None) is the keyframe interval in the live tracker (and batch started from it) and
     0 in a batch graph built from dead reckoning; 0 = a pose at each detection's own time
-    (exact). Measured (benchmarks/results/live_rerun.md,
-    docs/mrclam.md): at 0.5 s, live tracking of 100 robots (3 s lag) ran 1.6x faster than the
-    exact form with the same error; at the keyframe interval (the default since 2026-12-14
-    22:00 UTC) the 20-robot iSAM2 update is ~30 % cheaper again than at 0.5 s, with the live error
-    unchanged to 0.1 mm on the simulated flock and dataset 6's within 0.5 mm."""
+    (exact). Measured (benchmarks/results/live_grid.md, 2026-12-15; docs/mrclam.md): live
+    tracking of 100 robots with a 3 s lag ran at 6.6x real time (CPU) exact, 9.4x at 0.5 s (1.4x)
+    and 10.4x at the keyframe interval (1.6x; the default since 2026-12-14 22:00 UTC), with the
+    live error the same to 0.1 mm (0.0547-0.0548 m); dataset 6's within 0.5 mm."""
     compact_settle_s: float = 3.0
     """With ``detection_factor="compact"`` (or a target-pose grid coarser than 0.5 s): a pair's
     detections take that form only this long after both robots joined the graph (before, the
