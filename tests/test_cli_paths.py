@@ -204,3 +204,9 @@ def test_sweep_on_a_local_cluster_is_quiet_without_verbose(tmp_path):
                           "--no-progress", "--no-plots"], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     assert "INFO distributed" not in res.stderr
+
+
+def test_simulate_refuses_measurement_errors_with_noise_free(tmp_path):
+    out = tmp_path / "x.mcap"
+    assert main(["simulate", "--noise-free", "--outlier-rate", "0.1", "--duration", "5", "--out", str(out)]) == 2
+    assert not out.exists()

@@ -84,7 +84,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                                     "camera_calib_mtx.npy with its _dist.npy) into a swarm_fg CAM.toml.")
     i.add_argument("source", help="camera_calib.json or camera_calib_mtx.npy")
     i.add_argument("--set", dest="which", default="Controller", choices=("Controller", "ImageTracking"),
-                   help="which set of camera_calib.json (default: Controller, the one used at run time)")
+                   help="which set of camera_calib.json (default: Controller, the one used at run time; the .npy "
+                        "files hold one set and ignore this)")
     i.add_argument("--size", default="1920x1080", help="image size WxH the calibration belongs to (default 1920x1080)")
     i.add_argument("--out", required=True, help="CAM.toml to write")
     i.set_defaults(func=run_import_camera)
@@ -301,6 +302,7 @@ def run_import_camera(args: argparse.Namespace) -> int:
     cam = import_swarm_thesis_calibration(args.source, args.which, image_size=(w, h))
     save_camera_calibration(args.out, cam)
     k = cam.camera_matrix
-    print(f"{args.source} [{args.which}]: fx {k[0, 0]:.3f} fy {k[1, 1]:.3f} cx {k[0, 2]:.3f} cy {k[1, 2]:.3f} px, "
+    # (the .npy files hold one set only: the set named is the one recorded as the source, not --set)
+    print(f"{cam.meta.get('source', args.source)}: fx {k[0, 0]:.3f} fy {k[1, 1]:.3f} cx {k[0, 2]:.3f} cy {k[1, 2]:.3f} px, "
           f"{w}x{h}; wrote {args.out}")
     return 0

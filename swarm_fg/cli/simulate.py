@@ -86,6 +86,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.max_targets is not None and args.max_targets < 0:
         raise InputError(f"--max-targets must be >= 0, got {args.max_targets}")
+    if args.noise_free and (args.outlier_rate or args.servo_lag_error):
+        raise InputError("--outlier-rate and --servo-lag-error are measurement errors: they have no effect with "
+                         "--noise-free (leave one out)")
     registry = _registry_path(args)
     _check_paths(args, registry)
     settings = SimSettings(
