@@ -240,3 +240,23 @@ def test_foxglove_channels_are_skipped_and_counted(tmp_path):
     log = read_log(tmp_path / "scene.mcap")
     assert len(log.odometry) == 1
     assert log.skipped_channels == {"/scene": 3}
+
+
+def test_a_data_section_checksum_mismatch_keeps_every_message_and_says_damaged(tmp_path):
+    # swarm_fg writes no data-section CRC (0); other writers do: a wrong one fails at the DataEnd record
+    import struct
+
+    from mcap.opcode import Opcode
+
+    events = [Odometry(0.01 * i, 1, 0.03, 0.1) for i in range(3000)]
+    write_log(tmp_path / "full.mcap", _config(), events)
+    data = bytearray((tmp_path / "full.mcap").read_bytes())
+    pos = 8
+    while data[pos] != Opcode.DATA_END:
+        pos += 9 + struct.unpack_from("<Q", data, pos + 1)[0]
+    struct.pack_into("<I", data, pos + 9, 0xDEADBEEF)
+    (tmp_path / "crc.mcap").write_bytes(bytes(data))
+    log = read_log(tmp_path / "crc.mcap")
+    assert list(log.odometry) == events
+    assert not log.recovery.complete and not log.recovery.truncated
+    assert log.recovery.describe().startswith("damaged log") and "CRC" in log.recovery.describe()

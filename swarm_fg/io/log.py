@@ -426,7 +426,7 @@ class Recovery:
         damaged = (f"{self.damaged_chunks} damaged chunk{'s' if self.damaged_chunks != 1 else ''} "
                    f"({self.damaged_bytes} bytes) skipped" if self.damaged_chunks else "")
         if not self.truncated:
-            return f"damaged log: recovered {self.messages} messages, {damaged} ({self.reason})"
+            return f"damaged log: recovered {self.messages} messages{', ' + damaged if damaged else ''} ({self.reason})"
         return (f"truncated log: recovered {self.messages} messages from the first {self.bytes_read} of "
                 f"{self.bytes_total} bytes{', ' + damaged if damaged else ''} ({self.reason})")
 
@@ -658,6 +658,13 @@ def _summary_records(raw: bytes) -> list[Any]:
     return [*summary.schemas.values(), *summary.channels.values()]
 
 
+def _is_data_end(raw: bytes, offset: int) -> bool:
+    """Whether the record at ``offset`` is the DataEnd record (the data section's last)."""
+    from mcap.opcode import Opcode
+
+    return offset < len(raw) and raw[offset] == Opcode.DATA_END
+
+
 def _chunk_end(raw: bytes, offset: int) -> int | None:
     """End offset of the Chunk record starting at ``offset`` if its opcode and length are sane, else None."""
     from mcap.opcode import Opcode
@@ -774,7 +781,9 @@ def read_log(path: str | os.PathLike[str]) -> RunLog:
             # length) more often than not: skip it and go on after it
             end = _chunk_end(raw, last_good)
             if end is None:
-                truncated = True
+                # a data-section checksum that fails at its DataEnd record: every data record was read (what is
+                # damaged was skipped or sits outside the chunks); otherwise the file stops here
+                truncated = not _is_data_end(raw, last_good)
                 reason = reason or _fault(exc)
                 break
             damaged_chunks += 1
