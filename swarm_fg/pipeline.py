@@ -10,7 +10,7 @@ sees it. No gtsam here (it lives in :mod:`swarm_fg.solvers`).
 from __future__ import annotations
 
 import logging
-from typing import Iterable, Sequence
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -123,9 +123,14 @@ class LiveTracker:
                 log.warning("closing sink %s: %s", type(sink).__name__, exc)
 
 
-def run_source(source: Iterable[tuple[RawSerial, list[Event]]], tracker: LiveTracker, writer=None) -> int:
+def run_source(source: Iterable[tuple[RawSerial, list[Event]]], tracker: LiveTracker, writer=None,
+               should_stop: Callable[[], bool] | None = None) -> int:
     """Drive ``tracker`` from a byte source yielding ``(RawSerial, events)``; the raw bytes are
-    written to ``writer`` (a LogWriter, optional) before the decoded events. Returns events fed."""
+    written to ``writer`` (a LogWriter, optional) before the decoded events. Returns events fed.
+
+    ``should_stop()`` is asked after each chunk: a stop (Ctrl-C) then ends the session between
+    chunks, with every chunk's bytes, events and updates complete (re-decoding the recording
+    gives the recorded events)."""
     n = 0
     for raw, events in source:
         if writer is not None:
@@ -135,4 +140,6 @@ def run_source(source: Iterable[tuple[RawSerial, list[Event]]], tracker: LiveTra
                 writer.write(e)
             tracker.feed(e)
             n += 1
+        if should_stop is not None and should_stop():
+            break
     return n

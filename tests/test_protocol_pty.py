@@ -116,6 +116,12 @@ def test_send_cli_drive_and_dump_over_a_pty(run, capsys):
     (["drive", "3", "2000", "0"], "outside -1024..1024"),
     (["drive", "1", "10", "10"], "not a robot address"),
     (["set-consts", "3", "--freq-hz", "500"], "733..20000"),
+    (["set-consts", "3", "--attraction", "nan"], "finite"),
+    (["set-consts", "3", "--repulsion", "inf"], "finite"),
+    (["set-consts", "3", "--sensor-calib2", "0"], "nonzero"),
+    (["set-consts", "3", "--sensor-calib1", "-5"], "must be > 0"),
+    (["set-consts", "3", "--angular-velocity-const", "0"], "would not move"),
+    (["--timeout", "-1", "dump", "3"], "--timeout"),
 ])
 def test_send_refuses_invalid_values_before_opening_the_port(argv, message, capsys):
     assert main(["send", "--port", "/nonexistent/port", *argv]) == 2

@@ -392,7 +392,9 @@ def test_track_cli_streams_to_a_foxglove_client_and_records_the_scene(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, err
-    assert out.startswith("track: 3 robots")
+    lines = out.splitlines()
+    assert lines[0] == f"foxglove: ws://127.0.0.1:{port} (open it in Foxglove: Open connection, Foxglove WebSocket)"
+    assert lines[1].startswith("track: 3 robots")
     log = read_log(est_path)
     estimates = log.estimates["isam2"]
     scenes = [(t, cls.FromString(p)) for s, t, p in frames if s == 1]

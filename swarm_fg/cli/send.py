@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import time
 from typing import Any
 
@@ -62,6 +63,8 @@ def _validate(args: argparse.Namespace) -> Any:
     from ..events import Command
     from ..protocol.legacy import validate_speed
 
+    if not (args.timeout > 0 and math.isfinite(args.timeout)):
+        raise ProtocolError(f"--timeout must be a positive number of seconds, got {args.timeout}")
     robot = args.robot
     if robot == 1 or not 0 <= robot <= 254:
         raise ProtocolError(f"robot id {robot} is not a robot address (0 = broadcast, 2..254)")
@@ -74,6 +77,19 @@ def _validate(args: argparse.Namespace) -> Any:
             raise ProtocolError(f"beacon frequency {args.freq_hz} Hz is outside 733..20000 (the beacon timer is 16-bit)")
         if args.node_id is not None and not 2 <= args.node_id <= 254:
             raise ProtocolError(f"node id {args.node_id} must be 2..254")
+        for name, kind, _ in _FIELDS:
+            value = getattr(args, name, None)
+            if kind is float and value is not None and not math.isfinite(value):
+                raise ProtocolError(f"--{name.replace('_', '-')} must be a finite number, got {value}")
+        # the firmware computes range = pow(m / SensorCalib1, SensorCalib2): 1, 1 is its "uncalibrated" identity
+        if args.sensor_calib1 is not None and not args.sensor_calib1 > 0:
+            raise ProtocolError(f"--sensor-calib1 (A, cm) must be > 0, got {args.sensor_calib1}")
+        if args.sensor_calib2 is not None and args.sensor_calib2 == 0:
+            raise ProtocolError("--sensor-calib2 (1/B) must be nonzero (0 makes every range 1 cm)")
+        for name in ("angular_velocity_const", "linear_velocity_const"):
+            value = getattr(args, name, None)
+            if value is not None and value <= 0:
+                raise ProtocolError(f"--{name.replace('_', '-')} must be > 0 (the behaviour would not move), got {value}")
         return Command(0.0, robot, "set_consts")
     return Command(0.0, robot, args.action)
 

@@ -7,7 +7,9 @@ One iSAM2 update per keyframe tick; the causal estimate (each robot's live pose 
 that time) is written to ``/estimates/isam2`` of ``--out`` (and of ``--record``) as it is made.
 With a serial port the raw bytes are recorded before decoding. ``--foxglove`` serves the live
 view on a WebSocket (``--host``, ``--foxglove-port``; with ``--replay``, a numeric ``--port`` is
-taken as the Foxglove port). Ctrl-C ends a live session cleanly.
+taken as the Foxglove port). Ctrl-C or SIGTERM ends a session cleanly at the next chunk of bytes
+(replay: the next event), with the logs and the estimate complete up to there; a second Ctrl-C
+stops at once. A gateway that goes away ends the session the same way, and says so.
 """
 
 from __future__ import annotations
@@ -33,7 +35,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fixed-lag smoothing over the last S seconds (bounded memory); default: full smoother")
     p.add_argument("--foxglove", action="store_true", help="serve the live view to Foxglove over a WebSocket")
     p.add_argument("--host", default="127.0.0.1", help="Foxglove server address (default: 127.0.0.1)")
-    p.add_argument("--foxglove-port", type=int, default=None, help="Foxglove server port (default: 8765)")
+    p.add_argument("--foxglove-port", type=int, default=None, help="Foxglove server port, 0..65535 (0: any free "
+                   "port; default: 8765)")
     p.add_argument("--plot", action="store_true", help="show a live matplotlib view")
     p.add_argument("--realtime", action="store_true", help="replay at the recorded pace instead of as fast as possible")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -42,11 +45,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _foxglove_port(args: argparse.Namespace) -> int:
+    """The Foxglove server port: --foxglove-port, or with --replay a numeric --port; InputError outside 0..65535."""
+    from ..errors import InputError
+
+    port = 8765
     if args.foxglove_port is not None:
-        return args.foxglove_port
-    if args.replay and args.port and args.port.isdigit():
-        return int(args.port)
-    return 8765
+        port = args.foxglove_port
+    elif args.replay and args.port and args.port.isdigit():
+        port = int(args.port)
+    if not 0 <= port <= 65535:
+        raise InputError(f"the Foxglove port must be 0..65535, got {port}")
+    return port
 
 
 def _check_paths(args: argparse.Namespace, replay_port_is_ws: bool) -> None:
@@ -78,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
     if bool(args.replay) == bool(args.port and not replay_port_is_ws):
         raise InputError("give exactly one source: --replay RUN.mcap or --port DEVICE")
     _check_paths(args, replay_port_is_ws)
+    if args.foxglove:
+        _foxglove_port(args)  # a bad port is refused before anything opens
     source_log = None
     if args.replay:
         from ..io.log import read_log
@@ -113,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
             status_source = (lambda: serial_source.stats) if serial_source is not None else None
             fox_sink = FoxgloveSink(config, args.host, _foxglove_port(args), status_source=status_source)
             view_sinks.append(fox_sink)
+            print(f"foxglove: {fox_sink.url} (open it in Foxglove: Open connection, Foxglove WebSocket)", flush=True)
         if args.plot:
             from ..viz.live_plot import LivePlotSink
 
@@ -132,13 +144,16 @@ def run(args: argparse.Namespace) -> int:
         tracker = LiveTracker(config, settings, sinks + view_sinks)
         t0 = time.perf_counter()
         interrupted = False
-        try:
-            if source_log is not None:
-                _replay(source_log, tracker, args)
-            else:
-                run_source(serial_source, tracker, record_writer)
-        except KeyboardInterrupt:
-            interrupted = True
+        stop = _StopRequest(serial_source.request_stop if serial_source is not None else None)
+        with stop:
+            try:
+                if source_log is not None:
+                    _replay(source_log, tracker, args, lambda: stop.requested)
+                else:
+                    run_source(serial_source, tracker, record_writer, should_stop=lambda: stop.requested)
+            except KeyboardInterrupt:  # a second Ctrl-C: at once, wherever it lands
+                interrupted = True
+        interrupted = interrupted or stop.requested
         est = tracker.finish()
         wall = time.perf_counter() - t0
         tracker.close()
@@ -151,18 +166,76 @@ def run(args: argparse.Namespace) -> int:
         for w in writers:
             w.close()
     lat = np.array(est.info.get("latency_s", []))
-    med = float(np.median(lat)) * 1e3 if len(lat) else float("nan")
-    p95 = float(np.percentile(lat, 95)) * 1e3 if len(lat) else float("nan")
     info = est.info
     missing = info.get("robots_not_placed") or []
-    print(f"track{' (interrupted)' if interrupted else ''}: {len(est.trajectories)} robots, "
+    latency = (f"latency median {float(np.median(lat)) * 1e3:.1f} ms, p95 {float(np.percentile(lat, 95)) * 1e3:.1f} ms"
+               if len(lat) else "no updates")
+    how = f" ({stop.signal_name or 'interrupted'})" if interrupted else ""
+    print(f"track{how}: {len(est.trajectories)} robots, "
           f"{info.get('keyframes', 0)} keyframes, {tracker.factors_added} factors, {len(lat)} updates, "
-          f"runtime {wall:.2f} s, latency median {med:.1f} ms, p95 {p95:.1f} ms"
+          f"runtime {wall:.2f} s, {latency}"
           + (f" -> {args.out}" if args.out else "") + (f"; not placed: {missing}" if missing else ""))
+    if serial_source is not None:
+        _report_source(serial_source, args)
     return 0
 
 
-def _replay(log, tracker, args: argparse.Namespace) -> None:
+def _report_source(source, args: argparse.Namespace) -> None:
+    """Say on stderr why a live session ended by itself and whether its bytes decoded at all."""
+    import sys
+
+    stats = source.stats
+    if source.ended and source.ended.startswith("port closed"):
+        print(f"swarm-fg track: the gateway went away after {source.now():.1f} s ({source.ended}); "
+              "everything received until then is kept", file=sys.stderr)
+    if source.bytes_read and not stats.get("scans"):
+        # (a gateway sends each robot's scan about once a second; the legacy framing is weak enough to find a few
+        # "frames" in v2 bytes, so the scans are what tells)
+        other = "v2" if args.protocol == "legacy" else "legacy"
+        print(f"swarm-fg track: warning: {source.bytes_read} bytes received ({stats.get('bytes_skipped', 0)} skipped "
+              f"as undecodable) but no {args.protocol} scan decoded; is the gateway speaking {other} "
+              f"(--protocol {other})?", file=sys.stderr)
+
+
+class _StopRequest:
+    """Ctrl-C (SIGINT) and SIGTERM end the session at the next chunk or event boundary, so the logs and
+    the estimate hold everything fed so far; a second Ctrl-C stops at once (KeyboardInterrupt).
+    Handlers are installed only in the main thread, and restored on exit."""
+
+    def __init__(self, on_stop=None) -> None:
+        self.requested = False
+        self.signal_name: str | None = None
+        self._on_stop = on_stop
+        self._saved: dict = {}
+
+    def _handle(self, signum, frame) -> None:
+        import signal
+
+        if self.requested and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.requested = True
+        self.signal_name = "interrupted" if signum == signal.SIGINT else signal.Signals(signum).name
+        if self._on_stop is not None:
+            self._on_stop()
+
+    def __enter__(self) -> "_StopRequest":
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._saved[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import signal
+
+        for sig, handler in self._saved.items():
+            signal.signal(sig, handler)
+        self._saved.clear()
+
+
+def _replay(log, tracker, args: argparse.Namespace, should_stop=lambda: False) -> None:
     import time
 
     from ..events import merge_events
@@ -172,6 +245,8 @@ def _replay(log, tracker, args: argparse.Namespace) -> None:
     t_wall0 = time.perf_counter()
     t_log0 = events[0].t if events else 0.0
     for e in progress(events, total=len(events), desc="track", enabled=not args.no_progress and not args.realtime, unit="ev"):
+        if should_stop():
+            break
         if args.realtime:
             wait = (e.t - t_log0) - (time.perf_counter() - t_wall0)
             if wait > 0:

@@ -76,6 +76,10 @@ class SerialSource:
         self._idle_timeout_s = idle_timeout_s
         self._tx: deque[tuple[RawSerial, list[Event]]] = deque()
         self._closed = False
+        self._stop = False
+        #: why the iterator ended by itself: "port closed: <reason>" (the gateway went away), "idle" (no data
+        #: for idle_timeout_s), or None (still running, stopped, or closed by the caller)
+        self.ended: str | None = None
         self.bytes_read = 0
         self.bytes_written = 0
 
@@ -115,6 +119,11 @@ class SerialSource:
         self._serial.flush()
         self.bytes_written += len(data)
 
+    def request_stop(self) -> None:
+        """Make the iterator end after the chunk it is on (safe from a signal handler; the port stays open
+        until :meth:`close`)."""
+        self._stop = True
+
     def close(self) -> None:
         """Close the port (the iterator ends)."""
         self._closed = True
@@ -133,7 +142,7 @@ class SerialSource:
         import serial
 
         last_data = self.now()
-        while not self._closed:
+        while not self._closed and not self._stop:
             while self._tx:
                 yield self._tx.popleft()
             for data in self._link.poll(self.now()):
@@ -144,11 +153,13 @@ class SerialSource:
                 data = self._serial.read(max(1, min(waiting, 65536)))
             except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
                 if not self._closed:
+                    self.ended = f"port closed: {exc}"
                     log.info("serial port %s closed: %s", self.port, exc)
                 return
             t = self.now()
             if not data:
                 if self._idle_timeout_s is not None and t - last_data > self._idle_timeout_s:
+                    self.ended = "idle"
                     return
                 continue
             last_data = t
