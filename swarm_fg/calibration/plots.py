@@ -22,17 +22,22 @@ def _pyplot():
     return plt
 
 
-def _save(fig, path: str | os.PathLike[str]) -> Path:
-    """Write ``fig`` to ``path`` and close it; returns the file written: PNG at ``path`` + ``.png``
-    when ``path`` has no suffix (as matplotlib names it), else the suffix's format. InputError
-    if the file cannot be written."""
-    from ..errors import InputError
-
-    plt = _pyplot()
+def figure_path(path: str | os.PathLike[str]) -> Path:
+    """The file a figure saved as ``path`` ends up in: matplotlib takes the format from the
+    suffix and, without one, writes PNG to ``path`` + ``.png`` (a trailing dot dropped)."""
     text = os.fspath(path)
     if not os.path.splitext(text)[1][1:]:
         text = text.rstrip(".") + ".png"
-    p = Path(text)
+    return Path(text)
+
+
+def _save(fig, path: str | os.PathLike[str]) -> Path:
+    """Write ``fig`` to :func:`figure_path` of ``path`` and close it; returns that file.
+    InputError if it cannot be written."""
+    from ..errors import InputError
+
+    plt = _pyplot()
+    p = figure_path(path)
     try:
         fig.savefig(p, dpi=120)
     except OSError as exc:

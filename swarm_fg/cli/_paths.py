@@ -81,15 +81,15 @@ def figure_file(path: PathLike, label: str = "--plot") -> Path:
     """
     from matplotlib.backend_bases import FigureCanvasBase
 
+    from ..calibration.plots import figure_path
+
     if Path(path).is_dir():
         raise InputError(f"{label} {path} is a folder; give a file name")
-    text = os.fspath(path)
-    fmt = os.path.splitext(text)[1][1:].lower()
-    if not fmt:
-        text = text.rstrip(".") + ".png"
-    elif fmt not in FigureCanvasBase.get_supported_filetypes():
+    target = figure_path(path)
+    fmt = target.suffix[1:].lower()
+    if fmt not in FigureCanvasBase.get_supported_filetypes():
         raise InputError(f"{label} {path}: unknown figure format {fmt!r} (use .png, .pdf or .svg)")
-    return output_file(text, label)
+    return output_file(target, label)
 
 
 def check_distinct(inputs: Named, outputs: Named) -> None:
