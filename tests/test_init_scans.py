@@ -45,16 +45,30 @@ def test_window_ends_at_the_first_scan_that_determines_everyone() -> None:
     assert len(observations_from_scans(_config(ids, (lm,)), scans)) == 24
 
 
-def test_robot_never_seen_is_listed_after_the_whole_window() -> None:
+def test_robot_never_seen_does_not_hold_the_others_back() -> None:
+    # robot 9 is in the registry but neither sees nor is seen: the first round that determines 1-3 is used
+    # (before, the whole 10 s window was waited for and blended), and 9 is listed unconstrained
     rng = np.random.default_rng(2)
     ids = (1, 2, 3)
     poses = random_poses(rng, 3, 1.0)
     scans = _scans(poses, ids, t0=0.0) + _scans(poses, ids, t0=5.0) + _scans(poses, ids, t0=20.0)
     config = _config(ids + (9,))
     t_ref, res = initialize_from_scans(config, scans, max_window_s=10.0)
-    assert res.status == "under_determined" and res.unconstrained == (9,)
-    assert t_ref == pytest.approx(5.4)  # the last scan inside the 10 s window
+    assert res.status == "under_determined" and res.unconstrained == (9,) and "[9] neither saw" in res.message
+    assert t_ref == pytest.approx(0.4)  # the third robot's first scan
     assert set(res.poses) == set(ids)
+    np.testing.assert_allclose(np.array([res.poses[i] for i in ids]), compose(inverse(poses[0]), poses), atol=1e-9)
+
+
+def test_robot_seen_only_late_in_the_window_is_still_waited_for() -> None:
+    rng = np.random.default_rng(2)
+    ids = (1, 2, 3, 4)
+    poses = random_poses(rng, 4, 1.0)
+    early = [s for s in _scans(poses, ids, t0=0.0) if s.robot != 4]
+    early = [Scan(s.t, s.robot, tuple(d for d in s.detections if d.target != 4)) for s in early]
+    scans = early + _scans(poses, ids, t0=5.0)
+    t_ref, res = initialize_from_scans(_config(ids), scans, max_window_s=10.0)
+    assert res.status == "ok" and t_ref == pytest.approx(5.6)
 
 
 def test_no_scans_is_an_input_error() -> None:

@@ -17,6 +17,7 @@ estimate became available, the time a causal tracker can start from.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Sequence
 
 from ..errors import InputError
@@ -55,7 +56,10 @@ def initialize_from_scans(
     Returns ``(t_ref, result)``: ``t_ref`` (s) is the arrival time of the last scan used. If no
     window of at most ``max_window_s`` (s, from the first scan's arrival) determines every
     robot, the result for the whole window is returned (status "under_determined", the robots
-    still unconstrained listed). ``kwargs`` go to :func:`direct_estimate` (sigmas, loss, n_starts...).
+    still unconstrained listed). A registry robot that neither sees nor is seen anywhere in the
+    window does not hold the others back: the earliest window that determines the rest is used,
+    and that robot is listed unconstrained (status "under_determined"), to join when it appears.
+    ``kwargs`` go to :func:`direct_estimate` (sigmas, loss, n_starts...).
     Raises InputError when there are no scans or ``max_window_s`` is negative.
     """
     if max_window_s < 0:
@@ -63,10 +67,15 @@ def initialize_from_scans(
     ordered = sorted((s for s in scans if s.robot in set(config.robot_ids)), key=lambda s: s.t)
     if not ordered:
         raise InputError("no scans from the run's robots to initialise from")
-    ids = config.robot_ids
-    robots = frozenset(ids)
+    robots = frozenset(config.robot_ids)
     t_first = ordered[0].t
     window = [scan for scan in ordered if scan.t - t_first <= max_window_s]
+    # a registry robot that neither sees nor is seen in the whole window (switched off, out of range) cannot be
+    # determined by it: the others are not kept waiting for it; it is reported unconstrained and joins later
+    present = {r for scan in window for ob in _scan_observations(scan, robots) if ob.observer != ob.target
+               for r in (ob.observer, ob.target)}
+    ids = tuple(r for r in config.robot_ids if r in present) if present else config.robot_ids
+    absent = [r for r in config.robot_ids if r not in ids]
     observations: list[RelObservation] = []
     ends: list[int] = []  # observation count after each scan
     gate = len(window)  # first scan index after which the cheap necessary conditions hold
@@ -85,14 +94,21 @@ def initialize_from_scans(
     def solve(k: int) -> DirectResult:
         return direct_estimate(ids, observations[: ends[k]], **kwargs)  # type: ignore[arg-type]
 
+    def reported(res: DirectResult) -> DirectResult:
+        if not absent or res.status == "failed":
+            return res
+        return dataclasses.replace(
+            res, status="under_determined", unconstrained=tuple(sorted({*res.unconstrained, *absent})),
+            message=f"{res.message}; robots {absent} neither saw nor were seen in the first {max_window_s:g} s")
+
     last = len(window) - 1
     if gate < last:
         first = solve(gate)
         if first.status == "ok":
-            return window[gate].t, first
+            return window[gate].t, reported(first)
     full = solve(last)
     if full.status != "ok" or gate >= last:
-        return window[last].t, full
+        return window[last].t, reported(full)
     # more observations never make a swarm less determined: bisect for the earliest window
     lo, hi, best = gate + 1, last, full
     while lo < hi:
@@ -102,4 +118,4 @@ def initialize_from_scans(
             hi, best = mid, res
         else:
             lo = mid + 1
-    return window[hi].t, best
+    return window[hi].t, reported(best)
