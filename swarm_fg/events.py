@@ -57,6 +57,10 @@ class Odometry:
         v, w = wheel_speeds_to_twist(v_left_mps, v_right_mps, wheel_base_m)
         return cls(t, robot, v, w, v_left_mps, v_right_mps)
 
+    def is_finite(self) -> bool:
+        """Whether time and twist are finite numbers (estimators drop and count the others)."""
+        return math.isfinite(self.t) and math.isfinite(self.v_mps) and math.isfinite(self.omega_radps)
+
 
 @dataclass(frozen=True, slots=True)
 class Detection:
@@ -69,6 +73,12 @@ class Detection:
     bin: int | None = None  #: beacon frequency channel index (0..n-1), if identity came from one
     magnitude: float | None = None  #: raw peak strength (dimensionless), if known
     quality: float | None = None  #: peak quality in [0, 1] (protocol v2), if known
+
+    def is_usable(self) -> bool:
+        """Whether time, range and bearing are finite and the range positive (estimators drop and count
+        the others)."""
+        return (math.isfinite(self.t) and math.isfinite(self.range_m) and self.range_m > 0.0
+                and math.isfinite(self.bearing_rad))
 
 
 @dataclass(frozen=True, slots=True)

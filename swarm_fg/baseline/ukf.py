@@ -318,7 +318,7 @@ def estimate_ukf(run: Any, settings: UKFSettings | None = None, *, initial: Any 
         iterator = bar(events, total=len(events), desc="ukf", unit="ev")
     for ev in iterator:
         if isinstance(ev, Odometry):
-            if not (math.isfinite(ev.t) and math.isfinite(ev.v_mps) and math.isfinite(ev.omega_radps)):
+            if not ev.is_finite():
                 st.odometry_invalid += 1  # dropped: the previous twist holds on
                 continue
             if ev.robot in st.histories:
@@ -393,7 +393,7 @@ def _process_scan(st: _Run, scan: Scan, t_now: float) -> None:
         if target == observer:
             st.dropped["self"] += 1
             continue
-        if not (math.isfinite(d.range_m) and d.range_m > 0.0 and math.isfinite(d.bearing_rad) and math.isfinite(d.t)):
+        if not d.is_usable():
             st.dropped["invalid"] += 1
             continue
         if target in st.landmarks:

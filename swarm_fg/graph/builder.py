@@ -313,7 +313,7 @@ class GraphBuilder:
     def feed(self, event: Event) -> None:
         """Take one event (Odometry and Scan are used; others ignored). Ticks must be run first."""
         if isinstance(event, Odometry):
-            if not (math.isfinite(event.t) and math.isfinite(event.v_mps) and math.isfinite(event.omega_radps)):
+            if not event.is_finite():
                 self.counts["odometry_invalid"] += 1  # dropped: the robot's previous twist holds on
                 return
             self._start(event.t)
@@ -678,7 +678,7 @@ class GraphBuilder:
     def _classify(self, scan: Scan, d: Detection) -> None:
         c = self.counts
         c["detections_total"] += 1
-        if not (math.isfinite(d.t) and math.isfinite(d.range_m) and d.range_m > 0.0 and math.isfinite(d.bearing_rad)):
+        if not d.is_usable():
             c["dropped_invalid"] += 1  # a NaN/inf value or a range that is not positive (as the UKF drops them)
             return
         if d.target is None:

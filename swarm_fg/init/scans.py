@@ -72,8 +72,8 @@ def initialize_from_scans(
     window = [scan for scan in ordered if scan.t - t_first <= max_window_s]
     # a registry robot that neither sees nor is seen in the whole window (switched off, out of range) cannot be
     # determined by it: the others are not kept waiting for it; it is reported unconstrained and joins later
-    present = {r for scan in window for ob in _scan_observations(scan, robots) if ob.observer != ob.target
-               for r in (ob.observer, ob.target)}
+    per_scan = [_scan_observations(scan, robots) for scan in window]
+    present = {r for obs in per_scan for ob in obs if ob.observer != ob.target for r in (ob.observer, ob.target)}
     ids = tuple(r for r in config.robot_ids if r in present) if present else config.robot_ids
     absent = [r for r in config.robot_ids if r not in ids]
     observations: list[RelObservation] = []
@@ -81,8 +81,8 @@ def initialize_from_scans(
     gate = len(window)  # first scan index after which the cheap necessary conditions hold
     pairs: set[tuple[int, int]] = set()
     observers: set[int] = set()
-    for k, scan in enumerate(window):
-        for ob in _scan_observations(scan, robots):
+    for k, obs in enumerate(per_scan):
+        for ob in obs:
             observations.append(ob)
             if ob.observer != ob.target:
                 pairs.add((ob.observer, ob.target))
