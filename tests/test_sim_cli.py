@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
+import math
 
 import pytest
 
@@ -62,15 +64,53 @@ def test_bad_input_is_one_line_and_nonzero(tmp_path, capsys, argv, message):
     assert not (tmp_path / "x.mcap").exists()
 
 
+def _flat(value):
+    """Every scalar of an event (or a sequence of them), in field order, for a tolerant comparison."""
+    if dataclasses.is_dataclass(value):
+        for f in dataclasses.fields(value):
+            yield from _flat(getattr(value, f.name))
+    elif isinstance(value, (tuple, list)):
+        yield type(value).__name__, len(value)
+        for item in value:
+            yield from _flat(item)
+    elif isinstance(value, dict):
+        yield "dict", sorted(value)
+        for key in sorted(value):
+            yield from _flat(value[key])
+    else:
+        yield value
+
+
+def _same_events(recorded, fresh) -> list[str]:
+    """Where two event lists differ: types, ids, counts and None exactly; floats to 1e-9 relative.
+
+    The simulator's floats go through libm and numpy's SIMD kernels (sin, cos, pow, exp), whose
+    last bit differs between CPUs and library builds: the shipped log, made on one machine, and a
+    fresh run on another differ by about one ulp (4e-16 relative measured between two machines).
+    1e-9 leaves room for a few operations' worth of such rounding, and is far below any change a
+    real simulator edit makes (the smallest, a stepper-quantisation fix, moved values by ~1e-3).
+    """
+    a, b = list(_flat(recorded)), list(_flat(fresh))
+    if len(a) != len(b):
+        return [f"{len(a)} values recorded, {len(b)} simulated"]
+    diffs = []
+    for i, (x, y) in enumerate(zip(a, b)):
+        if isinstance(x, float) and isinstance(y, float):
+            if not math.isclose(x, y, rel_tol=1e-9, abs_tol=1e-12):
+                diffs.append(f"value {i}: {x!r} != {y!r}")
+        elif x != y or type(x) is not type(y):
+            diffs.append(f"value {i}: {x!r} != {y!r}")
+    return diffs
+
+
 def test_shipped_demo_log_is_what_the_simulator_makes():
+    """data/demo_flock.mcap holds what the simulator makes now, to float rounding (see _same_events)."""
     import sys
     from pathlib import Path
 
-    from swarm_fg.events import Scan
+    from swarm_fg.events import GroundTruth, Odometry, Scan
 
     data = Path(__file__).resolve().parents[1] / "data"
-    if not (data / "demo_flock.mcap").exists():
-        pytest.skip("no demo log")
     sys.path.insert(0, str(data))
     try:
         import make_demo
@@ -80,8 +120,12 @@ def test_shipped_demo_log_is_what_the_simulator_makes():
 
     result = simulate(make_demo.DEMOS["demo_flock.mcap"])
     log = read_log(data / "demo_flock.mcap")
-    assert log.scans == [e for e in result.events if isinstance(e, Scan)], "run `python data/make_demo.py`"
-    assert log.config == result.config
+    for kind, recorded in ((Scan, log.scans), (Odometry, log.odometry), (GroundTruth, log.ground_truth)):
+        assert recorded, f"the demo log holds no {kind.__name__} events"
+        diffs = _same_events(recorded, [e for e in result.events if isinstance(e, kind)])
+        assert not diffs, f"{kind.__name__}: {len(diffs)} differences, first {diffs[:3]}; run `python data/make_demo.py`"
+    config_diffs = _same_events([log.config], [result.config])
+    assert not config_diffs, f"run config: {config_diffs[:3]}"
 
 
 @pytest.mark.skipif(importlib.util.find_spec("swarm_fg.io.serial_transport") is None, reason="no registry writer")
