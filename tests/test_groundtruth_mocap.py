@@ -72,12 +72,15 @@ def test_synthetic_ceiling_frames_pose_accuracy():
     for plane in ("fit", "level"):
         res = run_mocap(frames, cam, mm, MocapSettings(plane=plane))
         assert len(res.ground_truth) == 15  # every board of every frame
-        assert res.plane.height_m == pytest.approx(HEIGHT_M, abs=0.01)
+        # scene seeds 2024, 1-4: plane height within 0.1-2.4 mm of the truth
+        assert res.plane.height_m == pytest.approx(HEIGHT_M, abs=0.003)
         pos, head = _errors(res, truth)
         results[plane] = (pos.max(), np.degrees(head.max()))
-        assert pos.max() < 0.005, f"{plane}: position error {pos.max() * 1000:.2f} mm"
-        assert np.degrees(head.max()) < 1.0, f"{plane}: heading error {np.degrees(head.max()):.3f} deg"
-    assert results["level"][0] < 0.002
+        # this scene (seed 2024): worst position 0.88 mm (fit) / 0.39 mm (level), heading 0.134 / 0.144 deg;
+        # over seeds 1-4 the fit's worst is 1.87 mm, the level's 0.38 mm, headings 0.10-0.14 deg
+        limit_m = 0.0015 if plane == "fit" else 0.0006
+        assert pos.max() < limit_m, f"{plane}: position error {pos.max() * 1000:.2f} mm"
+        assert np.degrees(head.max()) < 0.22, f"{plane}: heading error {np.degrees(head.max()):.3f} deg"
     # the original corner finder alone (contour corners, ~0.5 px inward) is measurably worse
     coarse = run_mocap(frames, cam, mm, MocapSettings(plane="level", corner_refinement="none"))
     assert _errors(coarse, truth)[1].max() > 2 * math.radians(results["level"][1])
@@ -88,11 +91,13 @@ def test_tilted_camera_needs_the_fitted_plane():
     cam = _real_camera()
     mm, truth, frames = _scene(3, 1, 3.0)
     res = run_mocap(frames, cam, mm, MocapSettings(plane="fit"))
-    assert res.plane.tilt_deg() == pytest.approx(3.0, abs=0.3)
+    # scene seed 1: tilt 3.009 deg, worst position 0.48 mm, heading 0.133 deg; level plane 8.6 mm
+    # (seeds 2, 3: tilt 2.64 / 3.10 deg, 1.71 / 1.01 mm, 0.12 / 0.07 deg; level 8.0 / 11.8 mm)
+    assert res.plane.tilt_deg() == pytest.approx(3.0, abs=0.05)
     pos, head = _errors(res, truth)
-    assert pos.max() < 0.005 and np.degrees(head.max()) < 1.0
+    assert pos.max() < 0.0008 and np.degrees(head.max()) < 0.2
     level = run_mocap(frames, cam, mm, MocapSettings(plane="level"))
-    assert _errors(level, truth)[0].max() > 2 * pos.max()  # assuming a level camera costs accuracy
+    assert _errors(level, truth)[0].max() > 8 * pos.max()  # assuming a level camera costs accuracy
 
 
 @needs_data
@@ -110,7 +115,7 @@ def test_live_tracker_and_video_cli(tmp_path, capsys):
     # causal poses use only the frames seen so far; still at the millimetre level
     pos = [math.hypot(g.x_m - truth[(round(g.t * 30), g.robot)][0], g.y_m - truth[(round(g.t * 30), g.robot)][1])
            for g in causal]
-    assert max(pos) < 0.005
+    assert max(pos) < 0.001  # seed 2024: 0.67 mm (seeds 1-4: 0.38-1.31 mm)
     # the same frames as a video file through the CLI; times from the video's frame rate
     video = tmp_path / "run.avi"
     w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (1920, 1080), False)
@@ -129,7 +134,7 @@ def test_live_tracker_and_video_cli(tmp_path, capsys):
     assert len(gt) == 15 and sorted({round(g.t * 30) for g in gt}) == [0, 1, 2]
     errs = [math.hypot(g.x_m - truth[(round(g.t * 30), g.robot)][0], g.y_m - truth[(round(g.t * 30), g.robot)][1])
             for g in gt]
-    assert max(errs) < 0.005  # MJPG compression included
+    assert max(errs) < 0.0015  # MJPG compression included: 0.97 mm
 
 
 @needs_data
