@@ -72,14 +72,15 @@ _TIGHT = dict(process_sigma_xy_m=1e-5, process_sigma_theta_rad=1e-5, initial_sig
 
 
 def test_noise_free_run_is_recovered_exactly_up_to_the_gauge():
-    # with wider sigma points the unscented transform is exact to rounding on this run
+    """Exact odometry and detections, tight noise settings: the filters stay on the truth."""
     run, truth = _synthetic(3, 12.0)
     est = estimate_ukf(run, UKFSettings(alpha=0.1, **_TIGHT), initial=_init_at(truth, 1.5))
     m = evaluate(est, run.ground_truth)
-    assert m.max_position_error_m < 1e-5 and m.mean_heading_error_rad < 1e-6
-    # the paper's alpha = 1e-5 (weights ~1e10) loses a little to cancellation
+    # wider sigma points: measured max 0.8e-7..2.8e-7 m, mean heading 1.5e-8..4.4e-8 rad over _synthetic seeds 0-4
+    assert m.max_position_error_m < 4e-7 and m.mean_heading_error_rad < 6e-8
+    # the paper's alpha = 1e-5 (weights ~1e10) loses a little to cancellation: measured 3.2e-4..4.3e-4 m, seeds 0-4
     paper_alpha = evaluate(estimate_ukf(run, UKFSettings(**_TIGHT), initial=_init_at(truth, 1.5)), run.ground_truth)
-    assert paper_alpha.max_position_error_m < 2e-3
+    assert paper_alpha.max_position_error_m < 6e-4
 
 
 def test_paper_settings_track_a_noise_free_run():
@@ -89,9 +90,10 @@ def test_paper_settings_track_a_noise_free_run():
     assert est.method == "ukf" and est.info["diverged"] is False
     assert est.info["updates"] == 4 * 18 and est.info["detections_used"] == 4 * 18 * 3
     # the paper's heading process noise (0.03 rad per 1/30 s step) bends the predicted mean
-    # (E[cos theta] < cos E[theta]); the scans hold the error to millimetres
-    assert m.max_position_error_m < 6e-3
-    assert m.mean_heading_error_rad < 5e-3
+    # (E[cos theta] < cos E[theta]); the scans hold the error to millimetres.
+    # measured over _synthetic seeds 0-4: max 3.1e-3..6.0e-3 m, mean heading 0.5e-3..2.4e-3 rad
+    assert m.max_position_error_m < 8e-3
+    assert m.mean_heading_error_rad < 3.5e-3
     # causal output every 0.1 s from t_ref, world-frame covariances
     tr = est.trajectories[1]
     assert tr.t[0] == pytest.approx(1.5) and np.allclose(np.diff(tr.t)[:-1], 0.1, atol=1e-6)
@@ -99,10 +101,16 @@ def test_paper_settings_track_a_noise_free_run():
 
 
 def test_detection_times_matter_for_a_moving_swarm():
+    """Each detection at its own sample time beats the whole sweep at its arrival, heading above all."""
     run, truth = _synthetic(3, 12.0)
     exact = evaluate(estimate_ukf(run, initial=_init_at(truth, 1.5)), run.ground_truth)
     snapped = evaluate(estimate_ukf(run, UKFSettings(use_detection_times=False), initial=_init_at(truth, 1.5)), run.ground_truth)
-    assert snapped.mean_position_error_m > 3 * exact.mean_position_error_m
+    # measured over _synthetic seeds 0-4: exact mean heading error 0.4e-3..1.6e-3 rad and 21..300x
+    # less than snapped; mean position error 1.2e-3..2.9e-3 m and 1.4..11x less than snapped
+    assert exact.mean_heading_error_rad < 2.4e-3
+    assert snapped.mean_heading_error_rad > 14 * exact.mean_heading_error_rad
+    assert exact.mean_position_error_m < 4.4e-3
+    assert snapped.mean_position_error_m > exact.mean_position_error_m
 
 
 def test_self_ambiguous_unknown_and_invalid_detections_are_dropped_and_counted():
@@ -127,7 +135,7 @@ def test_unconstrained_robot_joins_when_seen_and_seeing():
     assert "3" in est.info["joined_late"] and est.info["never_initialised"] == []
     assert est.trajectories[3].t[0] > 1.5
     m = evaluate(est, run.ground_truth, t_start_s=8.0)
-    assert m.per_robot_mean_error_m[3] < 0.05
+    assert m.per_robot_mean_error_m[3] < 0.01  # measured 0.6e-3..6.9e-3 m over _synthetic seeds 0-4
 
 
 def test_garbage_detections_never_crash_and_are_reported():
@@ -149,12 +157,14 @@ def test_landmark_mode_starts_each_robot_from_two_landmarks_in_the_anchor_frame(
     assert est.info["landmark_frame"] is True and est.info["init_status"] == "landmarks"
     assert sorted(est.info["joined_late"]) == ["1", "2", "3"] and est.info["never_initialised"] == []
     m = evaluate(est, run.ground_truth, absolute=True)
-    # the first fix ignores the (exact) odometry curvature only through the UT: millimetres
-    assert m.mean_absolute_position_error_m < 0.01 and m.max_position_error_m < 0.02
+    # the first fix ignores the (exact) odometry curvature only through the UT: millimetres.
+    # measured over _synthetic seeds 0-4: mean 1.8e-3..2.9e-3 m, max 3.5e-3..8.5e-3 m
+    assert m.mean_absolute_position_error_m < 4.3e-3 and m.max_position_error_m < 0.0125
     assert est.info["dropped"]["landmark_before_fix"] == 3 * 3  # each robot's first scan
     rel = estimate_ukf(run, UKFSettings(use_landmarks=False), initial=_init_at(truth, 1.5))
     assert rel.info["dropped"]["landmark_unused"] == 3 * 10 * 3
-    assert evaluate(rel, run.ground_truth, absolute=True).mean_absolute_position_error_m > 1.0
+    # an arbitrary gauge is metres off the anchors' frame: measured 3.3..4.1 m over _synthetic seeds 0-4
+    assert evaluate(rel, run.ground_truth, absolute=True).mean_absolute_position_error_m > 2.2
 
 
 def test_no_initialisation_is_an_estimation_error():
@@ -177,7 +187,9 @@ def test_tracks_the_simulated_flock_with_direct_estimation_start():
     m = evaluate(est, run.ground_truth)
     assert est.info["init_status"] == "ok"
     assert est.info["dropped"]["self"] > 0  # the simulated hardware sees its own beacon
-    assert m.mean_position_error_m < 0.15 and m.mean_heading_error_rad < 0.2
+    # measured over SimSettings seeds 0-4: mean position 0.018..0.151 m (seed 0: a poor direct-estimation
+    # start the UKF takes the whole run to work off; seed 3, this one, 0.020), mean heading 0.013..0.037 rad
+    assert m.mean_position_error_m < 0.2 and m.mean_heading_error_rad < 0.055
     assert len(m.times_s) >= 21
 
 

@@ -50,16 +50,20 @@ def _run_pair(alpha: float, steps: int = 40) -> tuple[list[np.ndarray], list[np.
 
 
 def test_ukf_equals_kf_on_linear_model_with_wide_sigma_points():
+    """On a linear model the unscented transform is exact: the UKF is the Kalman filter to rounding."""
     dx, dp = _run_pair(alpha=0.5)
-    assert max(d.max() for d in dx) < 1e-9
-    assert max(d.max() for d in dp) < 1e-9
+    # rounding: measured 5e-16..1.4e-15 (x) and 5e-17..1.9e-16 (P) over rng seeds 7, 1-4; the bound leaves
+    # room for other BLAS builds' summation orders
+    assert max(d.max() for d in dx) < 1e-13
+    assert max(d.max() for d in dp) < 1e-13
 
 
 def test_ukf_equals_kf_with_the_papers_alpha():
-    # alpha = 1e-5 gives weights of ~1e10: equal up to the cancellation error of those weights
+    """alpha = 1e-5 (weights ~1e10): the Kalman filter up to the cancellation error of those weights."""
     dx, dp = _run_pair(alpha=1e-5)
-    assert max(d.max() for d in dx) < 2e-5
-    assert max(d.max() for d in dp) < 1e-9
+    # measured 3.1e-6..7.1e-6 (x) and 4.7e-12..3.3e-11 (P) over rng seeds 7, 1-4
+    assert max(d.max() for d in dx) < 1e-5
+    assert max(d.max() for d in dp) < 5e-11
 
 
 def test_angle_helpers_wrap_and_average_on_the_circle():
