@@ -35,8 +35,9 @@ def test_case_b_noisy_half_field_range_is_within_robot_size() -> None:
     res = direct_estimate(case.robot_ids, case.observations, sigma_range_m=case.sigma_range_m, sigma_bearing_rad=case.sigma_bearing_rad)
     pos, _ = _errors(res, case)
     assert res.status == "ok" and len(res.poses) == 20
-    assert pos.mean() < 0.1  # "on the order of the robot size" (~0.11 m); measured 0.035 m
-    assert pos.mean() > 0.005  # noise really is there
+    # the paper: "on the order of the robot size" (~0.11 m); measured 0.031..0.039 m over case seeds 7, 1-4
+    assert pos.mean() < 0.055
+    assert pos.mean() > 0.02  # noise really is there
 
 
 def test_case_c_short_range_is_reported_under_determined_with_the_free_robots() -> None:

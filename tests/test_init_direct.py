@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.optimize import least_squares
 
 from swarm_fg.errors import InputError
 from swarm_fg.init import DirectResult, RelObservation, direct_estimate
@@ -71,7 +72,7 @@ def test_self_detections_unknown_ids_and_invalid_ranges_are_dropped_and_counted(
 def test_single_robot_and_input_errors() -> None:
     res = direct_estimate([4], [])
     assert res.status == "ok" and set(res.poses) == {4}
-    np.testing.assert_allclose(res.poses[4], 0.0)
+    np.testing.assert_allclose(res.poses[4], 0.0, atol=1e-12)
     with pytest.raises(InputError):
         direct_estimate([], [])
     with pytest.raises(InputError):
@@ -95,20 +96,73 @@ def test_cauchy_loss_mostly_ignores_a_blind_spot_range_that_plain_least_squares_
     plain = direct_estimate(ids, obs, loss="linear")
     err_robust = _pose_errors(robust, ids, poses)[0]
     err_plain = _pose_errors(plain, ids, poses)[0]
-    # measured: 0.011 m (Cauchy) vs 0.30 m (plain); the redescending loss still pulls a little
+    # measured over rng seeds 8, 1-4: 0.005..0.015 m (Cauchy), 22..30x less than plain least squares;
+    # the redescending loss still pulls a little
     assert robust.status == "ok" and err_robust < 0.02
-    assert err_plain > 10 * err_robust
+    assert err_plain > 15 * err_robust
 
 
-def test_noisy_estimate_is_close_and_weights_matter() -> None:
+def test_noisy_estimate_is_close() -> None:
+    """Ten robots, 1.5 m sensing range, 2 cm / 2 degree noise: centimetres and a few degrees."""
     rng = np.random.default_rng(21)
     ids = tuple(range(1, 11))
     poses = random_poses(rng, 10, 2.0)
     obs = observe(poses, ids, 1.5, rng, sigma_range_m=0.02, sigma_bearing_rad=math.radians(2.0))
     res = direct_estimate(ids, obs, sigma_range_m=0.02, sigma_bearing_rad=math.radians(2.0))
     pos, head = _pose_errors(res, ids, poses)
-    assert res.status == "ok" and pos < 0.15 and head < 0.15
-    assert 0.005 < res.residual_rms < 0.1
+    # measured over rng seeds 21, 1-4: max position 0.018..0.027 m, max heading 0.017..0.041 rad,
+    # residual RMS 0.033..0.037 m
+    assert res.status == "ok" and pos < 0.04 and head < 0.06
+    assert 0.025 < res.residual_rms < 0.055
+
+
+def _least_squares_fit(ids, obs, sigma_range_m: float, sigma_bearing_rad: float, range_weighted: bool, start: np.ndarray) -> np.ndarray:
+    """Poses (N, 3), first robot fixed at 0, minimising the whitened local-frame displacement errors.
+
+    Each error ``R(theta_n)^T (p_m - p_n) - range (cos, sin)(bearing)`` is split along the ray
+    (divided by sigma_range) and across it (divided by range * sigma_bearing when
+    ``range_weighted``, by sigma_bearing alone otherwise). Independent of swarm_fg.init's solver.
+    """
+    idx = {r: i for i, r in enumerate(ids)}
+    oi = np.array([idx[o.observer] for o in obs])
+    oj = np.array([idx[o.target] for o in obs])
+    r = np.array([o.range_m for o in obs])
+    b = np.array([o.bearing_rad for o in obs])
+    w_across = 1.0 / (sigma_bearing_rad * (r if range_weighted else np.ones_like(r)))
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        p = np.vstack([np.zeros(3), x.reshape(-1, 3)])
+        d = p[oj, :2] - p[oi, :2]
+        c, s = np.cos(p[oi, 2]), np.sin(p[oi, 2])
+        ex = c * d[:, 0] + s * d[:, 1] - r * np.cos(b)
+        ey = -s * d[:, 0] + c * d[:, 1] - r * np.sin(b)
+        along = np.cos(b) * ex + np.sin(b) * ey
+        across = -np.sin(b) * ex + np.cos(b) * ey
+        return np.concatenate([along / sigma_range_m, across * w_across])
+
+    sol = least_squares(residuals, start[1:].ravel(), xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    return np.vstack([np.zeros(3), sol.x.reshape(-1, 3)])
+
+
+def test_bearing_residual_is_weighted_by_range() -> None:
+    """The fit weights each bearing error by 1/(range sigma_bearing): it lands on that least-squares
+    optimum, centimetres away from the optimum of range-blind bearing weights."""
+    rng = np.random.default_rng(0)
+    ids = (1, 2, 3, 4, 5)
+    # a close group (0.2-0.3 m apart) and two robots 2-3 m away: ranges differ by 10x
+    poses = np.array([[0.0, 0.0, 0.3], [0.25, 0.1, 2.0], [0.1, 0.3, -1.0], [2.5, 0.4, 1.2], [2.2, -1.5, -2.5]])
+    poses[:, :2] += rng.normal(0.0, 0.05, (5, 2))
+    sr, sb = 0.02, 0.05
+    obs = observe(poses, ids, math.inf, rng, sigma_range_m=sr, sigma_bearing_rad=sb)
+    assert min(o.range_m for o in obs) > 0.05  # no range below the code's weight floor
+    res = direct_estimate(ids, obs, sigma_range_m=sr, sigma_bearing_rad=sb, loss="linear")
+    got = np.array([res.poses[i] for i in ids])
+    start = _relative_to(poses, 0)
+    weighted = _least_squares_fit(ids, obs, sr, sb, True, start)
+    blind = _least_squares_fit(ids, obs, sr, sb, False, start)
+    # the two optima are 1.2..4.8 cm apart over rng seeds 0-4 (3.2 cm here); the code is within 2.4e-7 of the weighted one
+    assert np.abs(weighted - blind).max() > 0.008
+    np.testing.assert_allclose(got, weighted, rtol=0.0, atol=1e-5)  # the solvers' convergence, not rounding
 
 
 def test_residual_jacobian_matches_numerical_derivative() -> None:

@@ -45,7 +45,9 @@ def test_slsqp_from_zero_solves_a_small_all_visible_swarm() -> None:
     assert res.method == "paper" and res.status == "ok" and set(res.poses) == set(ids)
     ref = compose(inverse(poses[0]), poses)
     est = np.array([res.poses[i] for i in ids])
-    np.testing.assert_allclose(est[:, :2], ref[:, :2], atol=1e-5)  # SLSQP's default ftol (1e-6 px^2)
+    # SLSQP's default ftol (1e-6 px^2): measured 1.7e-8..2.1e-7 m, 6.5e-8..6.9e-7 rad over rng seeds 3, 1, 2, 4, 5
+    np.testing.assert_allclose(est[:, :2], ref[:, :2], rtol=0.0, atol=3e-7)
+    assert np.abs(np.remainder(est[:, 2] - ref[:, 2] + np.pi, 2 * np.pi) - np.pi).max() < 1e-6
     np.testing.assert_allclose(res.poses[1], 0.0, atol=1e-12)
 
 

@@ -63,6 +63,13 @@ def test_two_clusters_joined_by_one_one_way_detection_are_not_rigid() -> None:
     np.testing.assert_allclose([(o.range_m, o.bearing_rad) for o in moved], [(o.range_m, o.bearing_rad) for o in obs], atol=1e-12)
 
 
+def test_paper_count_is_two_constraints_per_seen_pair_against_3n_minus_3() -> None:
+    """2 sum |M_n| >= 3N - 3 holds at equality and fails one pair below it."""
+    assert paper_count_ok(3, 3) and not paper_count_ok(3, 2)  # 6 >= 6, 4 < 6
+    assert paper_count_ok(20, 29) and not paper_count_ok(20, 28)  # 58 >= 57, 56 < 57
+    assert paper_count_ok(1, 0) and paper_count_ok(2, 2) and not paper_count_ok(2, 1)
+
+
 def test_second_detection_between_the_clusters_makes_them_rigid() -> None:
     p, ids, obs = _clusters()
     res = direct_estimate(ids, obs + _obs(p, ids, [(6, 0)]))  # 7 -> 1: a second, distinct pin point

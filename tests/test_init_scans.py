@@ -87,7 +87,8 @@ def test_simulated_static_swarm_noise_free_is_recovered() -> None:
         if isinstance(e, GroundTruth):
             truth.setdefault(e.robot, np.array([e.x_m, e.y_m, e.theta_rad]))
     t_ref, out = initialize_from_scans(res.config, scans)
-    assert out.status == "ok" and t_ref - scans[0].t < 2.1
+    # one round suffices: measured 0.34..0.72 s after the first scan over SimSettings seeds 3, 1, 2, 4, 5
+    assert out.status == "ok" and t_ref - scans[0].t < 1.1
     ids = res.config.robot_ids
     pos, head = aligned_position_errors(np.array([out.poses[i] for i in ids]), np.array([truth[i] for i in ids]))
-    assert pos.max() < 1e-6 and head.max() < 1e-6
+    assert pos.max() < 1e-12 and head.max() < 1e-12  # rounding: measured <= 8.9e-16 over seeds 3, 1, 2, 4, 5
