@@ -110,9 +110,10 @@ def _kill_writer_after(script: str, path, n: int) -> int:
 
 
 def test_log_of_a_killed_writer_is_recovered(tmp_path):
-    path = tmp_path / "killed.mcap"
-    written = _kill_writer_after(_KILLED_WRITER, path, 5000)
+    written = _kill_writer_after(_KILLED_WRITER, tmp_path / "killed.mcap", 5000)
     assert written >= 5000
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["killed.mcap.partial"]  # a writer renames on close only
+    path = tmp_path / "killed.mcap.partial"
     log = read_log(path)
     rec = log.recovery
     assert not rec.complete
@@ -141,9 +142,8 @@ _SLOW_WRITER = textwrap.dedent(
 
 def test_a_slow_stream_killed_before_its_first_chunk_fills_is_recovered(tmp_path):
     # a live estimates log: a few small messages a second never fill a 64 KiB chunk
-    path = tmp_path / "estimates.mcap"
-    written = _kill_writer_after(_SLOW_WRITER, path, 20)
-    log = read_log(path)
+    written = _kill_writer_after(_SLOW_WRITER, tmp_path / "estimates.mcap", 20)
+    log = read_log(tmp_path / "estimates.mcap.partial")
     assert not log.recovery.complete and log.config.robot_ids == (1,)
     got = log.estimates["isam2"]
     assert written - 10 <= len(got) <= written and [e.t for e in got] == [float(i) for i in range(len(got))]

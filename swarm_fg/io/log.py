@@ -237,23 +237,35 @@ class LogWriter:
     (``/odometry_blocks``, ``/ground_truth_blocks``), each closed after ``block_span_s`` seconds
     of data or ``block_max`` events, and at :meth:`close`; a killed writer then also loses the
     open blocks. Other events are written one per message either way.
+
+    The log is written to ``PATH.partial`` and renamed onto ``path`` by :meth:`close`
+    (:class:`swarm_fg.io.atomic.AtomicOutput`: locked against a second writer, an existing file
+    that is not a swarm_fg log refused); a killed writer leaves ``PATH.partial``, which
+    :func:`read_log` reads. Leaving the ``with`` block by an exception throws the file away (the
+    old ``path`` is kept), or, with ``live=True`` (a recording that cannot be made again), keeps
+    it finished as ``PATH.partial``. ``close(discard=True)`` throws it away.
     """
 
     def __init__(self, path: str | os.PathLike[str], config: RunConfig, chunk_size: int = 64 * 1024,
                  blocks: bool = False, block_span_s: float = 1.0, block_max: int = 4096,
-                 flush_interval_s: float = 2.0) -> None:
+                 flush_interval_s: float = 2.0, live: bool = False) -> None:
         from mcap.writer import CompressionType, Writer
 
+        from .atomic import AtomicOutput
+
         self.path = Path(path)
-        try:
-            self._file = open(self.path, "wb")
-        except OSError as exc:
-            raise InputError(f"cannot write log {self.path}: {exc.strerror}") from None
+        self.live = live
+        self._closed = True
+        self._file = AtomicOutput(self.path, "mcap")
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library="swarm_fg")
+        self._closed = False
+        try:
+            self._writer.start(profile="", library="swarm_fg")
+        except BaseException:
+            self.close(discard=True)
+            raise
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
-        self._closed = False
         self._seq = 0
         self._last_flush = time.monotonic()
         self.blocks = blocks
@@ -264,8 +276,12 @@ class LogWriter:
         self.messages_written = 0  #: MCAP messages written so far (a block counts once)
         self.events_written = 0  #: events accepted so far (incl. those in open blocks)
         self.flush_interval_s = float(flush_interval_s)
-        self._write_json("/config", "swarm_fg.RunConfig", config.to_dict(), 0.0)
-        self._flush_chunk()
+        try:
+            self._write_json("/config", "swarm_fg.RunConfig", config.to_dict(), 0.0)
+            self._flush_chunk()
+        except BaseException:
+            self.close(discard=True)
+            raise
 
     def _channel(self, topic: str, schema: str) -> int:
         cid = self._channel_ids.get(topic)
@@ -390,20 +406,32 @@ class LogWriter:
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
             self._flush_chunk()
 
-    def close(self) -> None:
-        """Finish the file (open blocks, summary and footer). Safe to call twice."""
-        if not self._closed:
+    def close(self, discard: bool = False, keep_partial: bool = False) -> None:
+        """Finish the file (open blocks, summary and footer) and rename it onto the target; with
+        ``discard`` remove it instead, with ``keep_partial`` leave it finished as ``PATH.partial``.
+        Safe to call twice; a write error discards the file."""
+        if self._closed:
+            return
+        self._closed = True
+        if discard:
+            self._file.discard()
+            return
+        try:
             self.flush_blocks()
             self._writer.finish()
-            self._file.flush()
-            self._file.close()
-            self._closed = True
+        except BaseException:
+            self._file.keep() if keep_partial else self._file.discard()
+            raise
+        self._file.keep() if keep_partial else self._file.commit()
 
     def __enter__(self) -> "LogWriter":
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.close(discard=not self.live, keep_partial=self.live)
 
 
 @dataclass

@@ -1,0 +1,439 @@
+"""Atomic, exclusive, non-destructive output files.
+
+Every file swarm_fg writes goes through :class:`AtomicOutput` (streamed: MCAP logs) or
+:func:`write_file` (written at once: exports, reports, calibration files, figures):
+
+* the data goes to ``NAME.partial`` beside the target; when it is complete it is fsynced and
+  renamed onto ``NAME``, so an existing ``NAME`` is replaced in one step or not at all. On an
+  exception (Ctrl-C included) the partial file is removed and the old target is untouched; a
+  killed process leaves only ``NAME.partial`` (a killed log is still readable by ``read_log``);
+* the partial file is held under an exclusive ``flock`` while it is written: a second process
+  writing the same output is refused ("... is being written by another swarm-fg process");
+* an existing target that swarm_fg did not write (judged from its contents, per ``kind``) is not
+  overwritten unless overwriting is allowed (:func:`overwrite_allowed`, the CLI's ``--force``);
+  an empty file is always replaced;
+* ``ENOSPC``, ``EIO`` and the like become one-line :class:`~swarm_fg.errors.InputError` naming
+  the target ("cannot write X: No space left on device").
+
+A target that exists and is not a regular file (``/dev/null``, ``/dev/full``, a FIFO) is
+written directly, without a partial file or lock.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import contextvars
+import errno
+import fcntl
+import json
+import os
+import stat
+from pathlib import Path
+from typing import Callable, Iterator, Optional, Union
+
+from ..errors import InputError
+
+__all__ = ["AtomicOutput", "write_file", "check_target", "overwrite_allowed", "partial_path", "KINDS",
+           "PARTIAL_SUFFIX", "save_figure"]
+
+PathLike = Union[str, "os.PathLike[str]"]
+PARTIAL_SUFFIX = ".partial"
+_HEAD = 64 * 1024
+_TAIL = 8 * 1024
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+_FORCE: contextvars.ContextVar[bool] = contextvars.ContextVar("swarm_fg_overwrite_allowed", default=False)
+
+
+@contextlib.contextmanager
+def overwrite_allowed(allowed: bool = True) -> Iterator[None]:
+    """Within this block, outputs may replace existing files swarm_fg did not write (``--force``)."""
+    token = _FORCE.set(bool(allowed))
+    try:
+        yield
+    finally:
+        _FORCE.reset(token)
+
+
+def partial_path(target: PathLike) -> Path:
+    """The file an output is written to before it is complete: ``NAME.partial`` beside it."""
+    p = Path(target)
+    return p.with_name(p.name + PARTIAL_SUFFIX)
+
+
+# ----------------------------------------------------------------------------- ownership
+
+
+def _mcap_ours(head: bytes, tail: bytes) -> bool:
+    """An MCAP file whose header names the library ``swarm_fg``."""
+    if not head.startswith(_MCAP_MAGIC) or len(head) < 21 or head[8] != 0x01:
+        return False
+    at = 17
+    plen = int.from_bytes(head[at:at + 4], "little")
+    at += 4 + plen
+    llen = int.from_bytes(head[at:at + 4], "little")
+    return head[at + 4:at + 4 + llen] == b"swarm_fg"
+
+
+def _tum_ours(head: bytes, tail: bytes) -> bool:
+    """Planar TUM lines as :func:`swarm_fg.io.export.write_tum` writes them (z, qx, qy zero)."""
+    lines = head.split(b"\n")
+    if len(head) >= _HEAD:
+        lines = lines[:-1]  # the head may end inside a line
+    rows = [ln.split() for ln in lines if ln.strip()]
+    try:
+        return bool(rows) and all(len(r) == 8 and all(float(v) == 0.0 for v in r[3:6]) for r in rows)
+    except ValueError:
+        return False
+
+
+def _starts(prefix: bytes) -> Callable[[bytes, bytes], bool]:
+    """A recogniser of files beginning with ``prefix``."""
+    return lambda head, tail: head.startswith(prefix)
+
+
+def _json_with(key: str) -> Callable[[bytes, bytes], bool]:
+    """A recogniser of JSON objects holding ``key`` at the top level."""
+    def ours(head: bytes, tail: bytes) -> bool:
+        if len(head) < _HEAD:
+            try:
+                doc = json.loads(head)
+            except ValueError:
+                return False
+            return isinstance(doc, dict) and key in doc
+        return head.lstrip().startswith(b"{") and f'"{key}"'.encode() in head
+    return ours
+
+
+def _markdown_with(marker: bytes) -> Callable[[bytes, bytes], bool]:
+    """A recogniser of markdown files with a ``# `` title holding ``marker``."""
+    return lambda head, tail: head.startswith(b"# ") and marker in head
+
+
+def _figure_ours(head: bytes, tail: bytes) -> bool:
+    """A PNG, PDF or SVG that names Matplotlib as its producer."""
+    return b"Matplotlib" in head or b"Matplotlib" in tail
+
+
+def _raw_ours(head: bytes, tail: bytes) -> bool:
+    """Gateway bytes (``simulate --raw-out``): frames of either protocol from the first byte, nothing skipped."""
+    from ..protocol import legacy, v2
+
+    for dec in (v2.V2Decoder(), legacy.LegacyDecoder()):
+        frames = dec.feed(head)
+        if frames and not dec.stats.get("bytes_skipped", 0) and not dec.stats.get("crc_errors", 0):
+            return True
+    return False
+
+
+#: kind -> (what the message calls it, recogniser(head bytes, tail bytes))
+KINDS: dict[str, tuple[str, Callable[[bytes, bytes], bool]]] = {
+    "mcap": ("MCAP log", _mcap_ours),
+    "tum": ("TUM trajectory", _tum_ours),
+    "csv": ("trajectory CSV", _starts(b"t_s,robot,x_m,y_m,theta_rad")),
+    "sweep-csv": ("sweep table", _starts(b"scenario,")),
+    "summary-json": ("comparison summary", _json_with("methods")),
+    "sweep-json": ("sweep summary", _json_with("grid")),
+    "run-json": ("sweep run record", _json_with("key")),
+    "report-md": ("comparison report", _markdown_with(b"| method | status |")),
+    "sweep-md": ("sweep table", _starts(b"# Sweep results")),
+    "figure": ("Matplotlib figure", _figure_ours),
+    "calibration": ("calibration file", _starts(b"# swarm_fg calibration file")),
+    "camera": ("camera calibration", _starts(b"# swarm_fg camera calibration")),
+    "registry": ("robot registry", _starts(b"# robot registry written by swarm_fg")),
+    "raw": ("gateway byte stream", _raw_ours),
+}
+
+
+def _is_regular_or_missing(path: Path) -> bool:
+    """Whether ``path`` is absent or a regular file (following symlinks)."""
+    try:
+        return stat.S_ISREG(os.stat(path).st_mode)
+    except FileNotFoundError:
+        return True
+
+
+def _written_by_us(path: Path, kind: str) -> bool:
+    """Whether the existing regular file ``path`` is empty or recognisably a ``kind`` swarm_fg wrote."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(_HEAD)
+            size = os.fstat(f.fileno()).st_size
+            tail = b""
+            if size > _HEAD:
+                f.seek(max(_HEAD, size - _TAIL))
+                tail = f.read(_TAIL)
+    except OSError as exc:
+        raise InputError(f"cannot read {path}: {exc.strerror}") from None
+    return size == 0 or KINDS[kind][1](head, tail)
+
+
+def _locker_pid(fd: int) -> Optional[int]:
+    """The pid holding a flock on the file of ``fd``, from /proc/locks (None if unknown)."""
+    st = os.fstat(fd)
+    want = (os.major(st.st_dev), os.minor(st.st_dev), st.st_ino)
+    try:
+        with open("/proc/locks") as f:
+            lines = f.read().splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        parts = line.split()
+        if "->" in parts or len(parts) < 6 or parts[1] != "FLOCK":
+            continue
+        try:
+            major, minor, ino = parts[5].split(":")
+            if (int(major, 16), int(minor, 16), int(ino)) == want:
+                return int(parts[4])
+        except ValueError:
+            continue
+    return None
+
+
+def _busy_error(target: Path, fd: int) -> InputError:
+    """The refusal of an output another process holds."""
+    pid = _locker_pid(fd)
+    return InputError(f"{target} is being written by another swarm-fg process ({f'pid {pid}' if pid else 'pid unknown'})")
+
+
+def _stale_partial_error(target: Path, part: Path, size: int) -> InputError:
+    """The refusal to reuse a log left by a killed writer (it may hold the only copy of a recording)."""
+    return InputError(f"{part} ({size} bytes) is left from an interrupted swarm-fg run writing {target}; "
+                      "move it away (it is readable as a log) or give --force to replace it")
+
+
+def check_target(path: PathLike, kind: str) -> None:
+    """Refuse, before any work, an output ``path`` that :class:`AtomicOutput` would refuse: an
+    existing file that is not a ``kind`` swarm_fg wrote (unless overwriting is allowed), one
+    being written by another process, or (logs) a partial log left by a killed writer."""
+    target = Path(path)
+    if not _is_regular_or_missing(target):
+        return
+    target = Path(os.path.realpath(target))
+    if target.exists() and not _FORCE.get() and not _written_by_us(target, kind):
+        raise _foreign_error(target, kind)
+    part = partial_path(target)
+    try:
+        fd = os.open(part, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise _busy_error(target, fd) from None
+        size = os.fstat(fd).st_size
+        if kind == "mcap" and size and not _FORCE.get():
+            raise _stale_partial_error(target, part, size)
+    finally:
+        os.close(fd)
+
+
+def _foreign_error(target: Path, kind: str) -> InputError:
+    """The refusal to overwrite a file swarm_fg did not write."""
+    return InputError(f"{target} exists and is not a {KINDS[kind][0]} written by swarm_fg: refusing to overwrite "
+                      "it (give --force to replace it)")
+
+
+def _write_error(target: Path, exc: OSError) -> InputError:
+    """An OSError while writing ``target`` as one line."""
+    return InputError(f"cannot write {target}: {exc.strerror or exc}")
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+class AtomicOutput:
+    """A binary output file written to ``NAME.partial`` and renamed onto ``NAME`` by :meth:`commit`.
+
+    A file-like object (``write``, ``flush``, ``tell``); as a context manager it commits on
+    success and discards (removes the partial file) on an exception. ``kind`` (a key of
+    :data:`KINDS`) says which existing files it may replace. Opening takes the output's lock and
+    checks the target; every failure is an InputError naming the target.
+    """
+
+    def __init__(self, path: PathLike, kind: str) -> None:
+        self.target = Path(path)
+        self.kind = kind
+        self._direct = not _is_regular_or_missing(self.target)
+        if not self._direct:
+            self.target = Path(os.path.realpath(self.target))
+        self.partial = None if self._direct else partial_path(self.target)
+        self._file = None
+        self._open()
+
+    def _open(self) -> None:
+        """Take the lock on a fresh or stale partial file, check the target, start empty."""
+        if self._direct:
+            try:
+                self._file = open(self.target, "wb")
+            except OSError as exc:
+                raise _write_error(self.target, exc) from None
+            return
+        fd = self._locked_partial()
+        try:
+            size = os.fstat(fd).st_size
+            if self.kind == "mcap" and size and not _FORCE.get():
+                raise _stale_partial_error(self.target, self.partial, size)
+            if self.target.exists() and not _FORCE.get() and not _written_by_us(self.target, self.kind):
+                raise _foreign_error(self.target, self.kind)
+            os.ftruncate(fd, 0)
+            self._copy_mode(fd)
+            self._file = os.fdopen(fd, "wb")
+        except BaseException:
+            with contextlib.suppress(OSError):
+                if os.fstat(fd).st_size == 0:
+                    os.unlink(self.partial)  # (still under the lock: nobody else uses it)
+            os.close(fd)
+            raise
+
+    def _locked_partial(self) -> int:
+        """An fd of the partial file under an exclusive flock (retried if the file was renamed away meanwhile)."""
+        for _ in range(100):
+            try:
+                fd = os.open(self.partial, os.O_RDWR | os.O_CREAT, 0o666)
+            except OSError as exc:
+                raise _write_error(self.target, exc) from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                err = _busy_error(self.target, fd)
+                os.close(fd)
+                raise err from None
+            try:
+                same = os.stat(self.partial).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                return fd
+            os.close(fd)
+        raise InputError(f"cannot write {self.target}: its partial file {self.partial} keeps changing")
+
+    def _copy_mode(self, fd: int) -> None:
+        """Give the partial file the permission bits of the target it replaces."""
+        try:
+            os.fchmod(fd, stat.S_IMODE(os.stat(self.target).st_mode))
+        except OSError:
+            pass
+
+    @property
+    def closed(self) -> bool:
+        """Whether the output is committed or discarded."""
+        return self._file is None
+
+    def write(self, data: bytes) -> int:
+        """Append ``data``; InputError on a write error (e.g. a full disk)."""
+        try:
+            return self._file.write(data)
+        except OSError as exc:
+            raise _write_error(self.target, exc) from None
+
+    def flush(self) -> None:
+        """Hand the buffered data to the OS (the partial file is then complete up to here)."""
+        try:
+            self._file.flush()
+        except OSError as exc:
+            raise _write_error(self.target, exc) from None
+
+    def tell(self) -> int:
+        """Bytes written so far."""
+        return self._file.tell()
+
+    def commit(self) -> Path:
+        """Flush, fsync and rename the partial file onto the target; returns the target. Once only."""
+        f = self._file
+        if f is None:
+            return self.target
+        try:
+            f.flush()
+            if not self._direct:
+                os.fsync(f.fileno())
+                os.replace(self.partial, self.target)
+                _fsync_dir(self.target.parent)
+        except OSError as exc:
+            self.discard()
+            raise _write_error(self.target, exc) from None
+        self._file = None
+        _close_quietly(f)
+        return self.target
+
+    def discard(self) -> None:
+        """Remove the partial file (the target keeps its old contents); safe to call twice."""
+        f, self._file = self._file, None
+        if f is None:
+            return
+        if not self._direct:
+            with contextlib.suppress(OSError):
+                os.unlink(self.partial)
+        _close_quietly(f)
+
+    def keep(self) -> Path:
+        """Flush and close, leaving the data in the partial file (a live recording that failed); returns it."""
+        f, self._file = self._file, None
+        if f is None:
+            return self.partial or self.target
+        with contextlib.suppress(OSError):
+            f.flush()
+            if not self._direct:
+                os.fsync(f.fileno())
+        _close_quietly(f)
+        return self.partial or self.target
+
+    def __enter__(self) -> "AtomicOutput":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.discard()
+
+
+def _close_quietly(f) -> None:
+    """Close ``f``, ignoring a failing final flush (the data is either committed or thrown away)."""
+    with contextlib.suppress(OSError):
+        f.close()  # (a buffered file closes its descriptor even when the final flush fails)
+
+
+def _fsync_dir(folder: Path) -> None:
+    """fsync a folder so a rename in it survives a crash (best effort)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        if exc.errno not in (errno.EINVAL, errno.EBADF, errno.EISDIR):
+            raise
+    finally:
+        os.close(fd)
+
+
+def write_file(path: PathLike, data: Union[bytes, str], kind: str, make_parents: bool = False) -> Path:
+    """Write ``data`` (str: UTF-8) to ``path`` atomically as a ``kind`` output; returns the path.
+
+    With ``make_parents`` missing folders are created. InputError for every failure."""
+    p = Path(path)
+    if make_parents:
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"cannot create folder {p.parent}: {exc.strerror}") from None
+    payload = data.encode("utf-8") if isinstance(data, str) else data
+    with AtomicOutput(p, kind) as out:
+        out.write(payload)
+    return p
+
+
+def save_figure(fig, path: PathLike, **savefig_kw) -> Path:
+    """Render a matplotlib figure (format from the suffix) and write it atomically to ``path``."""
+    import io
+
+    p = Path(path)
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format=p.suffix[1:].lower() or "png", **savefig_kw)
+    except ValueError as exc:  # an unknown format
+        raise InputError(f"cannot write {p}: {exc}") from None
+    return write_file(p, buf.getvalue(), "figure")
