@@ -16,15 +16,18 @@ from swarm_fg.io.log import RunLog, read_log, write_log
 
 
 def test_robust_sigma_is_unbiased_on_gaussian_and_ignores_outliers():
+    """The clipped sigma of a Gaussian sample is unbiased (the truncated-normal correction is
+    1.4 % at 3 sigma, well outside the sampling spread of 200k samples) and 10 % gross outliers
+    do not move it."""
     rng = np.random.default_rng(11)
-    x = rng.normal(2.0, 0.5, 20000)
+    x = rng.normal(2.0, 0.5, 200_000)
     st = robust_sigma(x)
-    assert st.sigma == pytest.approx(0.5, rel=0.02)
-    assert st.center == pytest.approx(2.0, abs=0.01)
-    y = np.concatenate([x, rng.uniform(6.0, 12.0, 2000)])
+    assert st.sigma == pytest.approx(0.5, rel=0.005)  # seeds 0-19: within 0.35 % (without the correction: 1.1-1.9 % low)
+    assert st.center == pytest.approx(2.0, abs=0.0035)  # seeds 0-19: within 0.0022
+    y = np.concatenate([x, rng.uniform(6.0, 12.0, 20_000)])
     st2 = robust_sigma(y)
-    assert st2.sigma == pytest.approx(0.5, rel=0.03)
-    assert st2.n_outliers >= 2000
+    assert st2.sigma == pytest.approx(0.5, rel=0.005)  # seeds 0-19: within 0.35 %
+    assert st2.n_outliers >= 20_000
 
 
 def test_huber_minimax_k_matches_hubers_table():

@@ -11,7 +11,6 @@ from swarm_fg.errors import InputError
 from swarm_fg.estimate import RobotTrajectory, SwarmEstimate
 from swarm_fg.events import GroundTruth
 from swarm_fg.metrics import evaluate, interpolate_trajectory
-from swarm_fg.metrics.alignment import apply_se2
 
 
 def _truth(n_robots: int = 4, duration: float = 10.0, rate: float = 10.0, seed: int = 0):
@@ -29,6 +28,14 @@ def _truth(n_robots: int = 4, duration: float = 10.0, rate: float = 10.0, seed: 
     return out
 
 
+def _rigid(angle: float, shift: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Poses (N, 3) moved by a rotation about the origin, then a shift, written out here rather
+    than with the module's own apply_se2 (whose defects would then cancel in the tests)."""
+    c, s = math.cos(angle), math.sin(angle)
+    th = np.array([math.remainder(v, 2 * math.pi) for v in p[:, 2] + angle])
+    return np.stack([c * p[:, 0] - s * p[:, 1] + shift[0], s * p[:, 0] + c * p[:, 1] + shift[1], th], axis=1)
+
+
 def _gt_events(tr):
     return [GroundTruth(float(t[k]), r, *map(float, p[k])) for r, (t, p) in tr.items() for k in range(len(t))]
 
@@ -36,7 +43,7 @@ def _gt_events(tr):
 def _estimate(tr, transform=(0.0, np.zeros(2)), offset=None, method="m", cov=None):
     trajs = {}
     for r, (t, p) in tr.items():
-        q = apply_se2(transform[0], transform[1], p)
+        q = _rigid(transform[0], transform[1], p)
         if offset is not None and r in offset:
             q = q.copy()
             q[:, :2] += offset[r]
@@ -185,7 +192,7 @@ def test_gauge_frame_nees_is_two_for_consistent_errors_and_absent_without_gauge(
     cov[2, 2] = 0.1
     trajs = {}
     for r, (t, p) in tr.items():
-        q = apply_se2(0.7, np.array([1.0, 2.0]), p)
+        q = _rigid(0.7, np.array([1.0, 2.0]), p)
         if r != 1:  # the gauge robot's first pose is exact by construction
             q[:, :2] += rng.standard_normal((len(t), 2)) @ L.T
         trajs[r] = RobotTrajectory(r, t.copy(), q, np.repeat(cov[None], len(t), axis=0))
@@ -211,3 +218,23 @@ def test_min_robots_one_scores_a_single_robot_in_absolute_mode():
     assert m.mean_absolute_position_error_m == pytest.approx(0.5)
     assert np.isnan(m.pairwise_distance_error_m).all()
     assert len(evaluate(est, _gt_events(tr)).times_s) == 0  # the default still needs a pair
+
+
+def test_estimate_is_compared_at_the_truth_samples_own_time():
+    """Truth sampled off the evaluation grid (every 0.07 s; evaluation every 1 s): each robot's
+    estimate is interpolated at the time of the truth sample it is compared with, not at the
+    evaluation time, so an exact estimate of robots moving at 1 m/s scores zero (taking it 0.02 s
+    off would give ~0.01 m)."""
+    t_truth = np.arange(0.0, 10.0, 0.07)
+    t_est = np.arange(0.0, 10.0 + 1e-9, 0.01)
+    vel = {1: (1.0, 0.0), 2: (0.0, 1.0), 3: (0.0, 0.0)}
+
+    def poses(r, t):
+        return np.stack([vel[r][0] * t + r, vel[r][1] * t, np.full(len(t), 0.2 * r)], axis=1)
+
+    truth = [GroundTruth(float(t), r, *map(float, p)) for r in vel for t, p in zip(t_truth, poses(r, t_truth))]
+    est = SwarmEstimate("m", {r: RobotTrajectory(r, t_est, poses(r, t_est)) for r in vel})
+    m = evaluate(est, truth, dt_s=1.0, absolute=True)
+    assert len(m.times_s) == 10
+    assert m.max_position_error_m == pytest.approx(0.0, abs=1e-9)
+    assert m.mean_absolute_position_error_m == pytest.approx(0.0, abs=1e-9)
