@@ -303,3 +303,26 @@ def test_keyframe_factor_error_is_zero_at_the_truth_and_matches_the_offset_facto
     g = range_bearing_factor(pose_key(1, 0), pose_key(2, 0), d, np.zeros(3), r, b, 0.1, 0.1, "none", 1.345)
     f_plain = keyframe_range_bearing_factor(pose_key(1, 0), pose_key(2, 0), d, None, r, b, 0.1, 0.1, "none", 1.345)
     assert f_plain.error(values) == pytest.approx(g.error(values), rel=0.02)
+
+
+def _range_outlier_factor_error(kernel: str, k: float, whitened: float) -> float:
+    """Loss of a bearing/range factor whose range residual is ``whitened`` sigmas (bearing exact)."""
+    from swarm_fg.graph.factors import bearing_range_factor
+
+    sigma_r, sigma_b = 0.1, 0.05
+    ka, kb = pose_key(1, 0), pose_key(2, 0)
+    f = bearing_range_factor(ka, kb, 0.0, 1.0, np.diag([sigma_b**2, sigma_r**2]), kernel, k)
+    return f.error(_values([(ka, (0.0, 0.0, 0.0)), (kb, (1.0 + whitened * sigma_r, 0.0, 0.3))]))
+
+
+@pytest.mark.parametrize("k", [0.8, 1.345, 2.0])
+def test_huber_kernel_uses_its_own_threshold(k):
+    """With Huber threshold ``k`` (whitened units) a detection's loss is quadratic up to k sigmas
+    and k|e| - k^2/2 beyond it (gtsam's Huber loss); without a kernel it stays e^2/2; Cauchy
+    is k^2/2 log(1 + (e/k)^2). Closed forms, so float tolerances only."""
+    for e in (0.5, 5.0):
+        huber = 0.5 * e * e if e <= k else k * e - 0.5 * k * k
+        assert _range_outlier_factor_error("huber", k, e) == pytest.approx(huber, rel=1e-9)
+        assert _range_outlier_factor_error("none", k, e) == pytest.approx(0.5 * e * e, rel=1e-9)
+        cauchy = 0.5 * k * k * math.log1p((e / k) ** 2)
+        assert _range_outlier_factor_error("cauchy", k, e) == pytest.approx(cauchy, rel=1e-9)

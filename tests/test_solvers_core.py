@@ -124,16 +124,59 @@ def test_batch_started_from_live_result_gives_the_same_optimum():
         assert np.allclose(a.trajectories[rid].poses, c.trajectories[rid].poses, atol=2e-3)
 
 
-def test_batch_covariances_are_world_frame_and_positive():
-    run, _ = make_run(3, 8.0, seed=6, sigma_range_m=0.05, sigma_bearing_rad=0.05)
-    est = estimate_batch(run)
-    for tr in est.trajectories.values():
-        assert tr.cov is not None
-        for c in tr.cov:
-            assert np.allclose(c, c.T) and np.all(np.linalg.eigvalsh(c) > 0)
-    # rotation of a tangent covariance: long axis along the robot's heading ends up in the world frame
+def _retract_jacobian(pose) -> np.ndarray:
+    """Numerical Jacobian (3, 3) of a Pose2's world (x, y, theta) w.r.t. gtsam's right perturbation."""
+    import gtsam
+
+    p0 = gtsam.Pose2(*pose)
+    cols = []
+    for i in range(3):
+        xi = np.zeros(3)
+        xi[i] = 1e-7
+        p1 = p0.retract(xi)
+        cols.append((np.array([p1.x(), p1.y(), p1.theta()]) - np.array([p0.x(), p0.y(), p0.theta()])) / 1e-7)
+    return np.column_stack(cols)
+
+
+def test_world_covariance_is_the_image_of_the_tangent_covariance():
+    """world_covariance(theta, C) = J C J^T with J the world-frame derivative of a right
+    perturbation (numerical here, independent of the code): at headings where rotating by
+    +theta and -theta differ (a quarter turn would not tell them apart)."""
+    c_tangent = np.array([[4.0, 0.5, 0.2], [0.5, 1.0, -0.1], [0.2, -0.1, 0.3]]) * 1e-4
+    for theta in (0.7, -2.1, math.pi / 2):
+        j = _retract_jacobian((0.3, -0.4, theta))
+        # 1e-7 finite-difference steps: the Jacobian is good to ~1e-7 relative
+        np.testing.assert_allclose(world_covariance(theta, c_tangent), j @ c_tangent @ j.T, rtol=1e-5, atol=1e-12)
+    # the long axis along the robot's heading ends up along that heading in the world frame
     c = world_covariance(math.pi / 2, np.diag([4.0, 1.0, 0.1]))
     assert np.allclose(c, np.diag([1.0, 4.0, 0.1]))
+
+
+def test_batch_covariances_are_world_frame_and_positive():
+    """Batch covariances are gtsam's tangent-frame marginals at the LM optimum, rotated into the
+    world frame by each keyframe's heading (the frame the metrics and the UKF use)."""
+    import gtsam
+
+    from swarm_fg.solvers.batch import build_graph, solve_lm
+
+    run, _ = make_run(3, 8.0, seed=6, sigma_range_m=0.05, sigma_bearing_rad=0.05)
+    s = EstimatorSettings()
+    est = estimate_batch(run, s)
+    builder, graph, initial = build_graph(run, s)
+    result, _ = solve_lm(graph, initial, s.batch_max_iterations, s.batch_relative_tolerance)
+    marginals = gtsam.Marginals(graph, result)
+    headings = []
+    for rid, tr in est.trajectories.items():
+        assert tr.cov is not None
+        for kf, pose, c in zip(builder.keyframes_of(rid), tr.poses, tr.cov):
+            assert np.allclose(c, c.T) and np.all(np.linalg.eigvalsh(c) > 0)
+            j = _retract_jacobian(pose)
+            expected = j @ np.asarray(marginals.marginalCovariance(kf.key)) @ j.T
+            # the same deterministic LM on the same graph; 1e-4 covers the numerical Jacobian
+            # and any last-digit difference in where LM stopped
+            np.testing.assert_allclose(c, expected, rtol=1e-4, atol=1e-12)
+            headings.append(pose[2])
+    assert np.ptp(np.cos(headings)) > 0.5  # robots face different ways: a frame error would show
 
 
 @pytest.mark.parametrize("model", ["variable", "constant"])
@@ -270,3 +313,24 @@ def test_keyframe_detections_need_fewer_variables_and_agree_with_auxiliary_poses
     assert max(diffs) < 5e-3  # 5 mm, against 5 cm measurement noise
     e_kf, e_aux = aligned_errors(kf, truth)[0], aligned_errors(aux, truth)[0]
     assert abs(e_kf - e_aux) < 0.1 * e_aux
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_new_keyframes_start_at_the_previous_estimate_composed_with_odometry(seed):
+    """A new keyframe's initial value is the previous keyframe's estimate composed with the
+    odometry since (in batch and in the live tracker, whose keyframes are mostly built ahead
+    of their tick): with exact measurements every factor is then satisfied by the initial
+    values before any solve. Measured graph error (gtsam's 0.5 x squared whitened residuals)
+    over seeds 1-3: 7e-25 to 1e-24 batch, 1.5e-24 to 2.4e-23 live; below 1e-12 means every
+    whitened residual is below ~1e-6 (float rounding of the compositions, not a tolerance for
+    a wrong start, which costs orders of magnitude more)."""
+    from swarm_fg.solvers.batch import build_graph
+
+    run, _ = make_run(4, 12.0, seed=seed)
+    _, graph, initial = build_graph(run, EstimatorSettings(target_pose_grid_s=0.0))
+    assert graph.size() > 300 and graph.error(initial) < 1e-12
+    sm = IncrementalSmoother(run.config, EstimatorSettings(live_covariance=False), keep_graph=True)
+    sm.feed_all(run.sensor_events())
+    sm.finish()
+    assert sm.builder.keyframes_prepared > 30
+    assert sm.all_factors.size() > 190 and sm.all_factors.error(sm.all_values) < 1e-12
