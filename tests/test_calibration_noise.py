@@ -70,14 +70,15 @@ def test_synthetic_log_recovers_sigmas(with_truth):
     assert ps.bearing_reference == ("ground_truth" if with_truth else "odometry")
     nc = characterise_noise(ps.range_m, 0.61, ps.bearing_rad, ps.true_bearing_rad, ps.bearing_reference)
     assert nc.n_samples == 400
-    assert nc.sigma_range_robust_m == pytest.approx(0.07, rel=0.10)
+    # seeds 0-11 (400 scans): range sigma within 4.2 %, bearing within 6.8 %, outlier share within 0.025
+    assert nc.sigma_range_robust_m == pytest.approx(0.07, rel=0.065)
     assert nc.sigma_bearing_rad == pytest.approx(0.03, rel=0.10)
     assert nc.outlier_fraction == pytest.approx(0.08, abs=0.03)
     assert nc.sigma_range_all_m > 2 * nc.sigma_range_robust_m
     assert nc.recommended_huber_k == pytest.approx(huber_minimax_k(nc.outlier_fraction))
     # the paper's fixed rule (ranges above 0.9 m are outliers) finds the same core
     fixed = characterise_noise(ps.range_m, 0.61, outlier_threshold_m=0.9)
-    assert fixed.sigma_range_robust_m == pytest.approx(0.07, rel=0.10)
+    assert fixed.sigma_range_robust_m == pytest.approx(0.07, rel=0.08)  # seeds 0-11: within 5.3 %
     assert fixed.sigma_bearing_rad is None and fixed.bearing_reference == "none"
 
 
@@ -91,7 +92,7 @@ def test_noise_cli_json_plot_and_out(tmp_path, capsys):
                  "--out", str(out)]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["observer"] == 3 and res["target"] == 2
-    assert res["recommended"]["sigma_range_m"] == pytest.approx(0.07, rel=0.15)
+    assert res["recommended"]["sigma_range_m"] == pytest.approx(0.07, rel=0.15)  # 150 scans, seeds 0-11: within 11 %
     assert fig.stat().st_size > 10_000
     from swarm_fg.calibration.files import load_calibration_file
 

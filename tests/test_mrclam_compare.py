@@ -1,11 +1,11 @@
 """A short window of dataset 6 through the whole comparison: import -> log -> UKF, iSAM2, batch.
 
-Issue 7's targets hold for the whole 900 s run (relative: live <= 0.10 m, batch <= 0.06 m;
-landmark: live absolute <= 0.10 m, batch absolute <= 0.075 m). A 120 s window starts cold: the
-first seconds, before every robot is placed and converged, weigh ~7x more than in the whole run,
-and a batch solution has far less to smooth over. The thresholds here are the targets scaled for
-that: x1.5 for the live smoother, x2 for batch. The window (300-420 s) is outside the sensor
-model's calibration window (0-120 s). Estimator settings are the run's MRCLAM defaults.
+The window (300-420 s) is outside the sensor model's calibration window (0-120 s); estimator
+settings are the run's MRCLAM defaults. The run is deterministic, so each limit sits ~10 %
+above the error measured on this window (the whole-run targets of issue 7, relative live <=
+0.10 m / batch <= 0.06 m, landmark live <= 0.10 m / batch <= 0.075 m, are for 900 s; a cold-
+started 120 s window weighs its first, unconverged seconds ~7x more). The odometry's timing,
+which these errors hardly see, is checked by tests/test_mrclam_odometry.py.
 """
 
 from __future__ import annotations
@@ -21,8 +21,11 @@ from swarm_fg.io.mrclam import MRCLAM_CALIBRATION_WINDOW_S, import_mrclam
 pytestmark = pytest.mark.skipif(not (SHARED_MRCLAM / "Barcodes.dat").is_file(), reason="MRCLAM dataset 6 not present")
 
 WINDOW = (300.0, 120.0)
-TARGETS = {"relative": {"isam2": 0.10, "batch": 0.06}, "landmark": {"isam2": 0.10, "batch": 0.075}}
-SCALE = {"isam2": 1.5, "batch": 2.0}
+#: mean position error limits, m (landmark: absolute; relative: aligned), ~1.1x what was measured
+LIMITS = {
+    "landmark": {"isam2": 0.105, "batch": 0.075, "ukf": 0.16},  # measured 0.0962 / 0.0676 / 0.144
+    "relative": {"isam2": 0.135, "batch": 0.102},  # measured 0.1234 / 0.0926 (UKF diverges: 0.271)
+}
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +44,10 @@ def _settings(run):
 
 
 @pytest.mark.parametrize("mode", ["landmark", "relative"])
-def test_factor_graph_beats_the_scaled_targets_and_the_ukf(run, mode):
+def test_factor_graph_errors_stay_at_the_measured_level_and_beat_the_ukf(run, mode):
+    """iSAM2 and batch place all five robots within ~10 % of the error measured on this window,
+    batch below live and live below the paper's UKF (in landmark mode the UKF, too, stays near
+    its measured error)."""
     from swarm_fg.compare import compare_run
 
     cmp = compare_run(run, ("ukf", "isam2", "batch"), landmarks=(mode == "landmark"), estimator_settings=_settings(run))
@@ -53,13 +59,15 @@ def test_factor_graph_beats_the_scaled_targets_and_the_ukf(run, mode):
         assert set(m.robot_ids) == {1, 2, 3, 4, 5}
         err[name] = m.mean_absolute_position_error_m if mode == "landmark" else m.mean_position_error_m
         assert math.isfinite(err[name])
-        assert err[name] <= TARGETS[mode][name] * SCALE[name], (mode, name, err[name])
+        assert err[name] <= LIMITS[mode][name], (mode, name, err[name])
     assert err["batch"] < err["isam2"]  # smoothing with the future beats the causal estimate
     # the paper's UKF runs too; diverged or not, it is reported, and the live factor graph beats it
     ukf = res["ukf"]
     assert ukf.status in ("ok", "diverged"), ukf.message
     u = ukf.metrics.mean_absolute_position_error_m if mode == "landmark" else ukf.metrics.mean_position_error_m
     assert err["isam2"] < u
+    if mode == "landmark":
+        assert u <= LIMITS[mode]["ukf"], u
     if mode == "relative":
         # the MRCLAM defaults switch on the online odometry-scale loop (swarm_fg.solvers.odomcal):
         # every robot's scales are estimated and stay within bounds (120 s from a cold start is
@@ -109,4 +117,5 @@ def test_compact_detections_wait_for_joined_robots_to_settle():
         est = estimate_live(run, base.with_overrides(detection_factor=factor))
         assert set(est.trajectories) == {1, 2, 3, 4, 5}
         err[factor] = evaluate(est, truth).mean_position_error_m
-    assert abs(err["compact"] - err["keyframe"]) < 0.1 * err["keyframe"]
+    assert err["keyframe"] < 0.07, err  # measured 0.0636 m
+    assert abs(err["compact"] - err["keyframe"]) < 0.1 * err["keyframe"], err  # measured 0.0610 vs 0.0636 m (4 %)
