@@ -457,16 +457,11 @@ class ResultStore:
         return rec if isinstance(rec, dict) and rec.get("key") == key else None
 
     def save(self, record: Mapping[str, Any]) -> Path:
-        """Write ``record`` (its ``key`` names the file); temp file + rename, so never half-written."""
-        try:
-            self.runs_dir.mkdir(parents=True, exist_ok=True)
-            path = self.path(record["key"])
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            tmp.write_text(json.dumps(record, indent=1, allow_nan=False, default=str))
-            os.replace(tmp, path)
-        except OSError as exc:
-            raise InputError(f"cannot write sweep results to {self.runs_dir}: {exc}") from None
-        return path
+        """Write ``record`` (its ``key`` names the file) atomically (:func:`swarm_fg.io.atomic.write_file`)."""
+        from .io.atomic import write_file
+
+        return write_file(self.path(record["key"]), json.dumps(record, indent=1, allow_nan=False, default=str),
+                          "run-json", make_parents=True)
 
     def pending(self, specs: Sequence[RunSpec], retry_failed: bool = True) -> list[RunSpec]:
         """The specs still to run: no record, or (with ``retry_failed``) a failed one."""
@@ -668,15 +663,18 @@ def _fmt(v: Any, digits: int = 3) -> str:
 def write_tables(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[str],
                  header: str = "") -> dict[str, Path]:
     """Write ``sweep.csv`` (every column) and ``sweep.md`` (headline columns) into ``out_dir``."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    import io
+
+    from .io.atomic import write_files
+
+    out = _made_dir(out_dir)
     csv_path, md_path = out / "sweep.csv", out / "sweep.md"
     cols = list(rows[0].keys()) if rows else ["scenario", "robots", "method"]
-    with csv_path.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=cols)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: ("" if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()})
+    fh = io.StringIO(newline="")
+    w = csv.DictWriter(fh, fieldnames=cols)
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()})
     md = ["# Sweep results", ""]
     if header:
         md += [header, ""]
@@ -696,8 +694,18 @@ def write_tables(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[s
         md.append(f"| {r['scenario']} | {r['robots']} | {r['params']} | {r['method']} | {r['runs']} | {r['ok']} | "
                   f"{r['diverged']} | {r['failed']} | {pm(r, 'mean_position_error_m')} | {pm(r, 'p95_position_error_m')} | "
                   f"{pm(r, 'mean_heading_error_rad')} | {pm(r, 'nees_mean', 2)} | {pm(r, 'runtime_s', 2)} |")
-    md_path.write_text("\n".join(md) + "\n")
+    write_files([(csv_path, fh.getvalue(), "sweep-csv"), (md_path, "\n".join(md) + "\n", "sweep-md")])
     return {"csv": csv_path, "md": md_path}
+
+
+def _made_dir(out_dir: str | os.PathLike[str]) -> Path:
+    """``out_dir``, created if missing; InputError if it cannot be."""
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create folder {out}: {exc.strerror}") from None
+    return out
 
 
 def write_plots(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[str]) -> list[Path]:
@@ -712,8 +720,9 @@ def write_plots(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[st
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    from .io.atomic import save_figure
+
+    out = _made_dir(out_dir)
     paths: list[Path] = []
     ok_rows = [r for r in rows if math.isfinite(r["mean_position_error_m_mean"]) or math.isfinite(r["runtime_s_mean"])]
     for scenario in sorted({r["scenario"] for r in ok_rows}):
@@ -743,8 +752,10 @@ def write_plots(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[st
             ax.legend(fontsize="small")
             fig.tight_layout()
             p = out / f"{name}_{scenario}.png"
-            fig.savefig(p, dpi=100)
-            plt.close(fig)
+            try:
+                save_figure(fig, p, dpi=100)
+            finally:
+                plt.close(fig)
             paths.append(p)
     varying = [k for k in {k for r in ok_rows for k in r} if k not in ("scenario", "robots", "duration_s", "params",
                "method", "runs", "ok", "diverged", "failed", "seeds") and not k.endswith(("_mean", "_std"))]
@@ -767,7 +778,9 @@ def write_plots(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[st
             ax.legend(fontsize="small")
             fig.tight_layout()
             p = out / f"error_vs_{pname.replace('.', '_')}.png"
-            fig.savefig(p, dpi=100)
-            plt.close(fig)
+            try:
+                save_figure(fig, p, dpi=100)
+            finally:
+                plt.close(fig)
             paths.append(p)
     return paths

@@ -49,7 +49,8 @@ def test_compare_scores_methods_and_ready_made_estimates(run_path, est_path, tmp
     run = read_log(run_path)
     m = evaluate(SwarmEstimate.from_pose_events("ukf", read_log(est_path).estimates["ukf"]), run.ground_truth)
     assert s["methods"]["ukf"]["mean_position_error_m"] == pytest.approx(m.mean_position_error_m, rel=1e-9)
-    assert s["methods"]["ukf"]["status"] == "ok" and s["methods"]["ukf"]["mean_position_error_m"] < 0.2
+    # 1.5x this run's 0.0248 m (the same 3-robot, 12 s flock, seeds 3-5: 0.0282, 0.0248, 0.0394 m)
+    assert s["methods"]["ukf"]["status"] == "ok" and s["methods"]["ukf"]["mean_position_error_m"] < 0.037
     out = capsys.readouterr().out
     assert "| ukf | ok |" in out and "report.md" in out
     assert (rep / "report.md").exists() and (rep / "error_vs_time.png").exists()
@@ -74,7 +75,10 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     from swarm_fg.calibration.files import load_calibration_file
 
     noise = load_calibration_file(out / "noise_calibration.toml").noise
-    assert 0.04 < noise["sigma_range_m"] < 0.11 and 0.01 < noise["sigma_bearing_rad"] < 0.03
+    # within 1.5x either way of the calibrations of noise-test seeds 1001-1003 (the demo's is 1001):
+    # sigma_range 0.0663, 0.0708, 0.0627 m; sigma_bearing 0.0205, 0.0188, 0.0200 rad
+    assert 0.0627 / 1.5 < noise["sigma_range_m"] < 0.0708 * 1.5
+    assert 0.0188 / 1.5 < noise["sigma_bearing_rad"] < 0.0205 * 1.5
     assert s["settings"]["estimator"]["sigma_range_m"] == pytest.approx(noise["sigma_range_m"])
     assert s["settings"]["estimator"]["huber_k"] == pytest.approx(noise["huber_k"])
     assert s["settings"]["ukf"]["sigma_range_m"] == pytest.approx(0.15)

@@ -190,14 +190,9 @@ def save_calibration(path: str | os.PathLike[str], cal: CalibrationFile) -> Path
     if cal.pairs:
         doc["pairs"] = [_clean_value({"receiver": k[0], "transmitter": k[1], **e}) for k, e in sorted(cal.pairs.items())]
     text = "# swarm_fg calibration file: SI units; magnitude = range_a * d_m ** range_b\n" + tomlkit.dumps(doc)
-    p = Path(path)
-    try:
-        if p.parent and not p.parent.exists():
-            p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(text, encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"cannot write calibration file {p}: {exc.strerror}") from None
-    return p
+    from ..io.atomic import write_file
+
+    return write_file(path, text, "calibration", make_parents=True)
 
 
 def apply_calibration(config: RunConfig, calibration: CalibrationFile | Mapping[int, Mapping[str, Any]],

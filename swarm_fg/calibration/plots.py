@@ -34,19 +34,13 @@ def figure_path(path: str | os.PathLike[str]) -> Path:
 def _save(fig, path: str | os.PathLike[str]) -> Path:
     """Write ``fig`` to :func:`figure_path` of ``path`` and close it; returns that file.
     InputError if it cannot be written."""
-    from ..errors import InputError
+    from ..io.atomic import save_figure
 
     plt = _pyplot()
-    p = figure_path(path)
     try:
-        fig.savefig(p, dpi=120)
-    except OSError as exc:
-        raise InputError(f"cannot write {p}: {exc.strerror or exc}") from None
-    except ValueError as exc:  # an unknown format suffix
-        raise InputError(f"cannot write {p}: {exc}") from None
+        return save_figure(fig, figure_path(path), dpi=120)
     finally:
         plt.close(fig)
-    return p
 
 
 def plot_range_fit(fit: PowerLawFit, distance_m: np.ndarray, magnitude: np.ndarray,

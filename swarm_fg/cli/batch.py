@@ -101,6 +101,8 @@ def settings_file_overrides(path: str) -> dict:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from ._paths import add_force_argument
+
     p = sub.add_parser("batch", help="re-optimise a recorded run (batch Levenberg-Marquardt)", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("log", help="a swarm_fg run log (.mcap), or an MRCLAM run folder (imported in memory)")
@@ -120,6 +122,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--write-calibration", metavar="FILE.toml", default=None,
                    help="write the run's calibration updated with the estimated scales (needs --self-calibrate)")
     add_estimator_arguments(p)
+    add_force_argument(p)
     p.set_defaults(func=run)
 
 
@@ -127,7 +130,7 @@ def _check_paths(args: argparse.Namespace) -> None:
     """Refuse outputs that cannot be written or that would overwrite the run or each other."""
     from pathlib import Path
 
-    from ._paths import check_distinct, output_dir, output_file
+    from ._paths import check_distinct, check_kinds, output_dir, output_file
 
     output_file(args.out, "--out")
     outputs = [("--out", args.out)]
@@ -140,6 +143,23 @@ def _check_paths(args: argparse.Namespace) -> None:
         output_file(args.write_calibration, "--write-calibration", make_parents=True)
         outputs.append(("--write-calibration", args.write_calibration))
     check_distinct([("the run log", args.log), ("--settings", args.settings)], outputs)
+    kinds = {"--out": "mcap", "--csv": "csv", "--write-calibration": "calibration"}
+    check_kinds([(label, path, kinds[label]) for label, path in outputs])
+
+
+def _check_tum_paths(args: argparse.Namespace, robot_ids) -> None:
+    """Refuse --tum files (known once the run's robots are) that name an input or another output,
+    or that would replace a file that is not a TUM trajectory, before the estimate is made."""
+    from ..io.export import tum_paths
+    from ._paths import check_distinct, check_kinds
+
+    if not args.tum:
+        return
+    tums = [("--tum", p) for p in tum_paths(args.tum, "batch", robot_ids)]
+    others = [("--out", args.out), ("--csv", args.csv and f"{args.csv}/batch.csv"),
+              ("--write-calibration", getattr(args, "write_calibration", None))]
+    check_distinct([("the run log", args.log), ("--settings", args.settings)] + others, tums)
+    check_kinds([(label, p, "tum") for label, p in tums])
 
 
 def run(args: argparse.Namespace) -> int:
@@ -155,6 +175,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--write-calibration needs --self-calibrate range|odometry|both")
     _check_paths(args)
     log = read_run(args.log, show_progress=not args.no_progress)
+    _check_tum_paths(args, log.config.robot_ids)
     settings = estimator_settings(args, log.config.params.get("estimator_defaults"), batch_init=args.init,
                                   initializer=args.initializer,
                                   batch_covariance=False if args.no_covariance else None,

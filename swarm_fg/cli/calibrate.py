@@ -11,6 +11,8 @@
 from __future__ import annotations
 
 import argparse
+
+from . import _paths
 import json
 import math
 from pathlib import Path
@@ -49,6 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "through the gateway: DUMP, change the two fields, SET_CONSTS")
     r.add_argument("--port", default=None, help="gateway serial device for --push")
     r.add_argument("--protocol", choices=("legacy", "v2"), default="legacy", help="gateway protocol for --push")
+    _paths.add_force_argument(r)
     r.set_defaults(func=run_range)
 
     n = csub.add_parser("noise", help="range/bearing noise from a two-robot log (one rotating)",
@@ -65,6 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     n.add_argument("--plot", default=None, help="write the range histogram with the Gaussian fits (PNG)")
     n.add_argument("--json", action="store_true", help="print the result as JSON")
     n.add_argument("--out", default=None, help="write the recommendations as a calibration TOML [noise] table")
+    _paths.add_force_argument(n)
     n.set_defaults(func=run_noise)
 
     c = csub.add_parser("camera", help="camera intrinsics from ChArUco board images",
@@ -77,6 +81,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--min-corners", type=int, default=8, help="skip views with fewer board corners (default 8)")
     c.add_argument("--fix-k3", action="store_true", help="fix the k3 distortion term at 0 (few or central views)")
     c.add_argument("--json", action="store_true", help="print the result as JSON")
+    _paths.add_force_argument(c)
     c.set_defaults(func=run_camera)
 
     i = csub.add_parser("import-camera", help="convert the original camera_calib.json / .npy into CAM.toml",
@@ -88,6 +93,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "files hold one set and ignore this)")
     i.add_argument("--size", default="1920x1080", help="image size WxH the calibration belongs to (default 1920x1080)")
     i.add_argument("--out", required=True, help="CAM.toml to write")
+    _paths.add_force_argument(i)
     i.set_defaults(func=run_import_camera)
 
 
@@ -100,6 +106,7 @@ def _check_outputs(args: argparse.Namespace, inputs: list) -> Path | None:
         output_file(args.out, "--out", make_parents=True)
     plot = figure_file(args.plot) if args.plot else None
     check_distinct(inputs, [("--out", args.out), ("--plot", plot)])
+    _paths.check_kinds([("--out", args.out, "calibration"), ("--plot", plot, "figure")])
     return plot
 
 
@@ -109,6 +116,7 @@ def _check_outputs_file(out: str, inputs: list) -> None:
 
     output_file(out, "--out")
     check_distinct(inputs, [("--out", out)])
+    output_file(out, "--out", kind="camera")
 
 
 def _fmt(v: float | None, scale: float = 1.0, digits: int = 3) -> str:

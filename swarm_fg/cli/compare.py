@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import argparse
 
+from . import _paths
+
 __all__ = ["register", "run", "load_estimates", "check_same_run"]
 
 
@@ -35,6 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="how the factor-graph methods start: direct estimation like the UKF (default) or "
                         "joining robots one by one as they see each other")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
+    _paths.add_force_argument(p)
     p.set_defaults(func=run)
 
 
@@ -75,6 +78,18 @@ def load_estimates(paths: list[str], taken: set[str], run_config=None) -> dict:
     return out
 
 
+def _check_report_files(args: argparse.Namespace) -> None:
+    """Refuse report files (summary.json, report.md, figures) that name an input, or that would
+    replace files of the report folder swarm_fg did not write."""
+    from ..viz.report import REPORT_KINDS, report_paths
+
+    files = report_paths(args.report)
+    outputs = [(f"--report {key}", path) for key, path in files.items()]
+    inputs = [("the run log", args.log), ("--settings", args.settings)] + [("--estimates", p) for p in args.estimates]
+    _paths.check_distinct(inputs, outputs)
+    _paths.check_kinds([(f"--report {key}", path, REPORT_KINDS[key]) for key, path in files.items()])
+
+
 def run(args: argparse.Namespace) -> int:
     import math
     import sys
@@ -91,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
     for path in args.estimates:
         input_file(path, "--estimates")
     output_dir(args.report, "--report")
+    _check_report_files(args)
     log = read_run(args.log, show_progress=not args.no_progress)
     estimates = load_estimates(args.estimates, set(methods), log.config)
     if not methods and not estimates:

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import argparse
 
+from . import _paths
+
 __all__ = ["register", "run", "calibrate_on_noise_test", "CALIBRATION_SEED_OFFSET", "CALIBRATION_DURATION_S"]
 
 #: the calibration run's seed is the demo's plus this (a different run, never scored)
@@ -62,7 +64,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-calibration", action="store_true",
                    help="skip the noise calibration run: the factor graph uses the paper's sigmas")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
+    _paths.add_force_argument(p)
     p.set_defaults(func=run)
+
+
+def _check_demo_files(out, calibration: bool) -> None:
+    """Refuse, before simulating, files of the demo folder ``out`` that the demo would replace
+    and swarm_fg did not write (or that another swarm-fg process is writing)."""
+    from ..viz.report import REPORT_KINDS, report_paths
+
+    files = [("--out", out / "run.mcap", "mcap")]
+    if calibration:
+        files += [("--out", out / "noise_calibration_run.mcap", "mcap"),
+                  ("--out", out / "noise_calibration.toml", "calibration")]
+    files += [("--out", path, REPORT_KINDS[key]) for key, path in report_paths(out / "report").items()]
+    _paths.check_kinds(files)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -82,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"cannot create {out}: {exc.strerror}") from None
+    _check_demo_files(out, calibration=not args.no_calibration)
     show = not args.no_progress and sys.stderr.isatty()
     t0 = time.perf_counter()
 

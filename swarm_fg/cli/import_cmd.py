@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+
+from . import _paths
 import json
 import sys
 from pathlib import Path
@@ -31,6 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="window length, s (default: to the end of the run)")
     m.add_argument("--json", action="store_true", help="print the import statistics as JSON")
     m.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _paths.add_force_argument(m)
     m.set_defaults(func=run_mrclam)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -47,6 +50,7 @@ def run_mrclam(args: argparse.Namespace) -> int:
     output_file(args.out, "--out")
     check_distinct([("a file of the run folder", Path(args.folder) / name) for name in required_files()],
                    [("--out", args.out)])
+    output_file(args.out, "--out", kind="mcap")
     t0 = time.perf_counter()
     with progress_bar(total=len(required_files()), desc="reading MRCLAM", enabled=not args.no_progress, unit="file") as bar:
         run, stats = import_mrclam_run(args.folder, args.start, args.duration, progress=lambda _s: bar.update(1))

@@ -17,6 +17,7 @@ __all__ = ["register", "run"]
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``simulate`` subcommand to ``sub``."""
+    from ._paths import add_force_argument
     from ..sim.names import SCENARIOS
 
     p = sub.add_parser("simulate", help="simulate a swarm run and write it as a log (.mcap)", description=__doc__,
@@ -56,6 +57,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="write the robot registry the host needs for `track --port` (with --serial-pty: "
                         "default: OUT with its .mcap suffix replaced by .robots.toml)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_force_argument(p)
     p.set_defaults(func=run)
 
 
@@ -71,10 +73,14 @@ def _check_paths(args: argparse.Namespace, registry: str | None) -> None:
     from ._paths import check_distinct, output_file
 
     outputs = [("--out", args.out), ("--raw-out", args.raw_out), ("--registry-out", registry)]
+    kinds = {"--out": "mcap", "--raw-out": "raw", "--registry-out": "registry"}
     for label, path in outputs:
         if path:
             output_file(path, label)
     check_distinct([], outputs)
+    for label, path in outputs:
+        if path:
+            output_file(path, label, kind=kinds[label])
 
 
 def run(args: argparse.Namespace) -> int:
@@ -114,12 +120,7 @@ def run(args: argparse.Namespace) -> int:
 
         raws = virtual_gateway.encode_run(result.config, events, args.protocol)
     if args.raw_out:
-        data = b"".join(r.data for r in raws if r.direction == "rx")
-        try:
-            with open(args.raw_out, "wb") as fh:
-                fh.write(data)
-        except OSError as exc:
-            raise InputError(f"cannot write {args.raw_out}: {exc.strerror}") from None
+        virtual_gateway.write_raw(args.raw_out, raws)
         events = sorted(events + raws, key=lambda e: e.t)
     write_log(args.out, result.config, events)
     s = result.stats

@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import argparse
 
+from . import _paths
+
 __all__ = ["register", "run"]
 
 
@@ -58,6 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-plots", action="store_true", help="write the tables only")
     p.add_argument("--dry-run", action="store_true", help="list the runs (and which are stored) and stop")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _paths.add_force_argument(p)
     p.set_defaults(func=run)
 
 
@@ -109,11 +112,15 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
+    from ..io.atomic import write_file
     from ..sweep import ResultStore, aggregate, run_dask, run_serial, write_plots, write_tables
 
     grid = build_grid(args)
     specs = grid.expand()
     store = ResultStore(args.out)
+    _paths.output_dir(args.out, "--out")
+    _paths.check_kinds([("--out", Path(args.out) / name, kind) for name, kind in
+                        (("sweep.csv", "sweep-csv"), ("sweep.md", "sweep-md"), ("sweep.json", "sweep-json"))])
     if args.dry_run:
         todo = {s.key for s in store.pending(specs, retry_failed=not args.keep_failed)}
         for s in specs:
@@ -143,14 +150,14 @@ def run(args: argparse.Namespace) -> int:
     paths = write_tables(rows, args.out, header=header)
     plots = [] if args.no_plots else write_plots(rows, args.out)
     errors = [r for r in records if r.get("status") != "ok"]
-    (Path(args.out) / "sweep.json").write_text(json.dumps({
+    write_file(Path(args.out) / "sweep.json", json.dumps({
         "grid": {"scenarios": grid.scenarios, "robots": grid.robots, "seeds": grid.seeds, "duration_s": grid.duration_s,
                  "methods": grid.methods, "params": {k: list(v) for k, v in grid.params}, "landmarks": grid.landmarks,
                  "dt_s": grid.dt_s},
         "last_invocation": {"executor": outcome.executor, "where": where, "ran": outcome.ran, "skipped": outcome.skipped,
                             "failed": outcome.failed, "wall_time_s": outcome.wall_time_s},
         "runs": len(records), "errors": {r["key"]: r.get("error", "") for r in errors},
-    }, indent=1, default=str))
+    }, indent=1, default=str), "sweep-json")
     print(f"sweep: {outcome.total} runs: {outcome.ran} run now ({where}, {outcome.wall_time_s:.1f} s), "
           f"{outcome.skipped} already stored, {outcome.failed} failed now; {len(errors)} stored runs have errors")
     for r in errors[:10]:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 
+from . import _paths
+
 __all__ = ["register", "run"]
 
 
@@ -25,6 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="1-sigma bearing noise, rad (default: the run's sensor model, else 0.15, the paper's)")
     p.add_argument("--output-interval", type=float, default=0.1, help="interval of the written estimates, s (default: 0.1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _paths.add_force_argument(p)
     p.set_defaults(func=run)
 
 
@@ -37,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
 
     output_file(args.out, "--out")
     check_distinct([("the run log", args.log)], [("--out", args.out)])
+    output_file(args.out, "--out", kind="mcap")
     log = read_run(args.log, show_progress=not args.no_progress)
     if args.landmarks and not log.config.landmarks:  # as compare --landmarks
         raise InputError("--landmarks needs a run with landmarks (anchors) in its configuration")

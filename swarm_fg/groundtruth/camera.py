@@ -108,13 +108,10 @@ def save_camera_calibration(path: str | os.PathLike[str], cam: CameraCalibration
     meta = {k: v for k, v in cam.meta.items() if v is not None}
     meta.setdefault("date", utc_now_iso())
     doc["meta"] = meta
-    p = Path(path)
-    try:
-        p.write_text("# swarm_fg camera calibration: pixels, OpenCV distortion model\n" + tomlkit.dumps(doc),
-                     encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"cannot write camera calibration {p}: {exc.strerror}") from None
-    return p
+    from ..io.atomic import write_file
+
+    return write_file(path, "# swarm_fg camera calibration: pixels, OpenCV distortion model\n" + tomlkit.dumps(doc),
+                      "camera")
 
 
 def import_swarm_thesis_calibration(path: str | os.PathLike[str], which: str = "Controller",

@@ -33,8 +33,8 @@ from typing import Callable, Iterator, Optional, Union
 
 from ..errors import InputError
 
-__all__ = ["AtomicOutput", "write_file", "check_target", "overwrite_allowed", "partial_path", "KINDS",
-           "PARTIAL_SUFFIX", "save_figure"]
+__all__ = ["AtomicOutput", "write_file", "write_files", "check_target", "overwrite_allowed", "partial_path",
+           "KINDS", "PARTIAL_SUFFIX", "render_figure", "save_figure"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 PARTIAL_SUFFIX = ".partial"
@@ -128,20 +128,20 @@ def _raw_ours(head: bytes, tail: bytes) -> bool:
 
 #: kind -> (what the message calls it, recogniser(head bytes, tail bytes))
 KINDS: dict[str, tuple[str, Callable[[bytes, bytes], bool]]] = {
-    "mcap": ("MCAP log", _mcap_ours),
-    "tum": ("TUM trajectory", _tum_ours),
-    "csv": ("trajectory CSV", _starts(b"t_s,robot,x_m,y_m,theta_rad")),
-    "sweep-csv": ("sweep table", _starts(b"scenario,")),
-    "summary-json": ("comparison summary", _json_with("methods")),
-    "sweep-json": ("sweep summary", _json_with("grid")),
-    "run-json": ("sweep run record", _json_with("key")),
-    "report-md": ("comparison report", _markdown_with(b"| method | status |")),
-    "sweep-md": ("sweep table", _starts(b"# Sweep results")),
-    "figure": ("Matplotlib figure", _figure_ours),
-    "calibration": ("calibration file", _starts(b"# swarm_fg calibration file")),
-    "camera": ("camera calibration", _starts(b"# swarm_fg camera calibration")),
-    "registry": ("robot registry", _starts(b"# robot registry written by swarm_fg")),
-    "raw": ("gateway byte stream", _raw_ours),
+    "mcap": ("an MCAP log", _mcap_ours),
+    "tum": ("a TUM trajectory", _tum_ours),
+    "csv": ("a trajectory CSV", _starts(b"t_s,robot,x_m,y_m,theta_rad")),
+    "sweep-csv": ("a sweep table", _starts(b"scenario,")),
+    "summary-json": ("a comparison summary", _json_with("methods")),
+    "sweep-json": ("a sweep summary", _json_with("grid")),
+    "run-json": ("a sweep run record", _json_with("key")),
+    "report-md": ("a comparison report", _markdown_with(b"| method | status |")),
+    "sweep-md": ("a sweep table", _starts(b"# Sweep results")),
+    "figure": ("a Matplotlib figure", _figure_ours),
+    "calibration": ("a calibration file", _starts(b"# swarm_fg calibration file")),
+    "camera": ("a camera calibration", _starts(b"# swarm_fg camera calibration")),
+    "registry": ("a robot registry", _starts(b"# robot registry written by swarm_fg")),
+    "raw": ("a gateway byte stream", _raw_ours),
 }
 
 
@@ -231,7 +231,7 @@ def check_target(path: PathLike, kind: str) -> None:
 
 def _foreign_error(target: Path, kind: str) -> InputError:
     """The refusal to overwrite a file swarm_fg did not write."""
-    return InputError(f"{target} exists and is not a {KINDS[kind][0]} written by swarm_fg: refusing to overwrite "
+    return InputError(f"{target} exists and is not {KINDS[kind][0]} written by swarm_fg: refusing to overwrite "
                       "it (give --force to replace it)")
 
 
@@ -426,8 +426,32 @@ def write_file(path: PathLike, data: Union[bytes, str], kind: str, make_parents:
     return p
 
 
-def save_figure(fig, path: PathLike, **savefig_kw) -> Path:
-    """Render a matplotlib figure (format from the suffix) and write it atomically to ``path``."""
+def write_files(items: list[tuple[PathLike, Union[bytes, str], str]]) -> list[Path]:
+    """Write several ``(path, data, kind)`` outputs as one: every partial file is written before
+    any is renamed into place, so a refusal or a write error (a full disk) changes none of the
+    targets. Returns the paths."""
+    outs: list[AtomicOutput] = []
+    try:
+        for path, data, kind in items:
+            outs.append(AtomicOutput(path, kind))
+            outs[-1].write(data.encode("utf-8") if isinstance(data, str) else data)
+            outs[-1].flush()
+    except BaseException:
+        for out in outs:
+            out.discard()
+        raise
+    for i, out in enumerate(outs):
+        try:
+            out.commit()
+        except BaseException:
+            for rest in outs[i + 1:]:
+                rest.discard()
+            raise
+    return [Path(p) for p, _, _ in items]
+
+
+def render_figure(fig, path: PathLike, **savefig_kw) -> bytes:
+    """A matplotlib figure rendered in memory in the format of ``path``'s suffix (PNG without one)."""
     import io
 
     p = Path(path)
@@ -436,4 +460,9 @@ def save_figure(fig, path: PathLike, **savefig_kw) -> Path:
         fig.savefig(buf, format=p.suffix[1:].lower() or "png", **savefig_kw)
     except ValueError as exc:  # an unknown format
         raise InputError(f"cannot write {p}: {exc}") from None
-    return write_file(p, buf.getvalue(), "figure")
+    return buf.getvalue()
+
+
+def save_figure(fig, path: PathLike, **savefig_kw) -> Path:
+    """Render a matplotlib figure (format from the suffix) and write it atomically to ``path``."""
+    return write_file(path, render_figure(fig, path, **savefig_kw), "figure")

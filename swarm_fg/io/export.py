@@ -1,5 +1,8 @@
 """Trajectory export: one CSV of every robot's poses, and TUM files (one per robot) for evo.
 
+Each file is written atomically (:mod:`swarm_fg.io.atomic`): an existing file is replaced only
+if it is a CSV / TUM file of the kind written here (or with ``--force``).
+
 CSV columns: ``t_s, robot, x_m, y_m, theta_rad`` then the world-frame covariance row-major
 ``cov_xx .. cov_tt`` (empty when the method gives none). TUM: ``t x y z qx qy qz qw`` per line,
 planar (z = 0, rotation about z by theta), which ``evo_traj tum`` reads directly.
@@ -8,14 +11,16 @@ planar (z = 0, rotation about z by theta), which ``evo_traj tum`` reads directly
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 from pathlib import Path
 
 from ..errors import InputError
 from ..estimate import SwarmEstimate
+from .atomic import write_file
 
-__all__ = ["write_csv", "write_tum", "read_tum"]
+__all__ = ["write_csv", "write_tum", "read_tum", "tum_paths"]
 
 _COV_NAMES = ("cov_xx", "cov_xy", "cov_xt", "cov_yx", "cov_yy", "cov_yt", "cov_tx", "cov_ty", "cov_tt")
 
@@ -39,15 +44,12 @@ def write_csv(estimate: SwarmEstimate, folder: str | os.PathLike[str], name: str
             rows.append((float(tr.t[k]), rid, [f"{tr.t[k]:.6f}", str(rid), f"{tr.poses[k, 0]:.6f}",
                                                  f"{tr.poses[k, 1]:.6f}", f"{tr.poses[k, 2]:.6f}", *cov]))
     rows.sort(key=lambda r: (r[0], r[1]))
-    try:
-        with open(path, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(["t_s", "robot", "x_m", "y_m", "theta_rad", *_COV_NAMES])
-            for _, _, row in rows:
-                w.writerow(row)
-    except OSError as exc:
-        raise InputError(f"cannot write {path}: {exc.strerror}") from None
-    return path
+    text = io.StringIO(newline="")
+    w = csv.writer(text)
+    w.writerow(["t_s", "robot", "x_m", "y_m", "theta_rad", *_COV_NAMES])
+    for _, _, row in rows:
+        w.writerow(row)
+    return write_file(path, text.getvalue(), "csv")
 
 
 def write_tum(estimate: SwarmEstimate, folder: str | os.PathLike[str], prefix: str | None = None) -> list[Path]:
@@ -57,15 +59,17 @@ def write_tum(estimate: SwarmEstimate, folder: str | os.PathLike[str], prefix: s
     for rid in sorted(estimate.trajectories):
         tr = estimate.trajectories[rid]
         path = d / f"{prefix or estimate.method}_robot{rid}.tum"
-        try:
-            with open(path, "w") as f:
-                for k in range(len(tr.t)):
-                    x, y, th = tr.poses[k]
-                    f.write(f"{tr.t[k]:.6f} {x:.6f} {y:.6f} 0.0 0.0 0.0 {math.sin(th / 2):.9f} {math.cos(th / 2):.9f}\n")
-        except OSError as exc:
-            raise InputError(f"cannot write {path}: {exc.strerror}") from None
-        out.append(path)
+        lines = []
+        for k in range(len(tr.t)):
+            x, y, th = tr.poses[k]
+            lines.append(f"{tr.t[k]:.6f} {x:.6f} {y:.6f} 0.0 0.0 0.0 {math.sin(th / 2):.9f} {math.cos(th / 2):.9f}\n")
+        out.append(write_file(path, "".join(lines), "tum"))
     return out
+
+
+def tum_paths(folder: str | os.PathLike[str], prefix: str, robot_ids) -> list[Path]:
+    """The files :func:`write_tum` writes into ``folder`` for these robots (to check them before the work)."""
+    return [Path(folder) / f"{prefix}_robot{rid}.tum" for rid in sorted(robot_ids)]
 
 
 def read_tum(path: str | os.PathLike[str]) -> list[tuple[float, float, float, float]]:

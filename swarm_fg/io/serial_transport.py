@@ -246,4 +246,6 @@ def write_registry(config: RunConfig, path: str | Path) -> None:
         lines.append("")
     for lm in config.landmarks:
         lines += ["[[landmarks]]", f"id = {lm.id}", f"x_m = {lm.x_m!r}", f"y_m = {lm.y_m!r}", f"sigma_m = {lm.sigma_m!r}", ""]
-    Path(path).write_text("\n".join(lines))
+    from .atomic import write_file
+
+    write_file(path, "\n".join(lines), "registry")

@@ -325,9 +325,10 @@ def _cmd_byte(name: str) -> int:
 
 def write_raw(path: str, raws: Sequence[RawSerial]) -> int:
     """Write the ``rx`` bytes of ``raws`` (what the host reads from the gateway) to ``path``; returns the byte count."""
+    from ..io.atomic import write_file
+
     data = b"".join(r.data for r in raws if r.direction == "rx")
-    with open(path, "wb") as fh:
-        fh.write(data)
+    write_file(path, data, "raw")
     return len(data)
 
 

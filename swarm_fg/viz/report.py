@@ -23,8 +23,9 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from ..io.atomic import render_figure, write_files
 
-__all__ = ["write_report", "markdown_table", "markdown_report", "FIGURES"]
+__all__ = ["write_report", "report_paths", "REPORT_KINDS", "markdown_table", "markdown_report", "FIGURES"]
 
 #: Figure files written by :func:`write_report`.
 FIGURES = ("error_vs_time.png", "trajectories.png", "error_distribution.png")
@@ -122,7 +123,7 @@ def _scored(comparison: Any) -> list[tuple[str, Any]]:
     return [(n, r) for n, r in comparison.results.items() if r.metrics is not None]
 
 
-def _error_vs_time(comparison: Any, path: Path) -> None:
+def _error_vs_time(comparison: Any, path: Path) -> bytes:
     scored = _scored(comparison)
     absolute = comparison.landmarks
     fig, axes = _new_figure(9, 4.5 if not absolute else 7, 1, 2 if absolute else 1)
@@ -149,10 +150,10 @@ def _error_vs_time(comparison: Any, path: Path) -> None:
         ax2.set_ylim(bottom=0)
         _legend(ax2, fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
+    return render_figure(fig, path)
 
 
-def _trajectories(comparison: Any, path: Path) -> None:
+def _trajectories(comparison: Any, path: Path) -> bytes:
     from ..metrics import interpolate_trajectory, truth_arrays
     from ..metrics.alignment import apply_se2
 
@@ -194,10 +195,10 @@ def _trajectories(comparison: Any, path: Path) -> None:
         axes[idx // ncols, idx % ncols].set_visible(False)
     fig.suptitle("Trajectories: truth (grey) and estimates")
     fig.tight_layout()
-    fig.savefig(path)
+    return render_figure(fig, path)
 
 
-def _error_distribution(comparison: Any, path: Path) -> None:
+def _error_distribution(comparison: Any, path: Path) -> bytes:
     fig, axes = _new_figure(7, 4.5)
     ax = axes[0, 0]
     for name, r in _scored(comparison):
@@ -212,14 +213,16 @@ def _error_distribution(comparison: Any, path: Path) -> None:
     ax.grid(alpha=0.3, which="both")
     _legend(ax, fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
+    return render_figure(fig, path)
 
 
 def write_report(comparison: Any, out_dir: str | Path, title: str | None = None) -> dict[str, Path]:
     """Write summary.json, report.md and the figures of ``comparison`` into ``out_dir``.
 
     Creates the folder if needed; returns ``{"summary": ..., "report": ..., figure name: ...}``
-    paths. Raises InputError when the folder cannot be created or written.
+    paths. The files are written together (:func:`swarm_fg.io.atomic.write_files`): all replaced
+    or, on a failure, none; an existing file that is not the report's own kind is refused unless
+    overwriting is allowed. Raises InputError when the folder cannot be created or written.
     """
     out = Path(out_dir)
     try:
@@ -227,14 +230,21 @@ def write_report(comparison: Any, out_dir: str | Path, title: str | None = None)
     except OSError as exc:
         raise InputError(f"cannot create report folder {out}: {exc.strerror}") from None
     summary = comparison.summary()
-    paths = {"summary": out / "summary.json", "report": out / "report.md"}
+    paths = report_paths(out)
     title = title or f"Comparison: {comparison.config.scenario or comparison.config.source}"
-    try:
-        paths["summary"].write_text(json.dumps(summary, indent=2) + "\n")
-        paths["report"].write_text(markdown_report(summary, title))
-        for fname, fn in zip(FIGURES, (_error_vs_time, _trajectories, _error_distribution)):
-            paths[fname] = out / fname
-            fn(comparison, paths[fname])
-    except OSError as exc:
-        raise InputError(f"cannot write the report into {out}: {exc.strerror}") from None
+    files = [(paths["summary"], json.dumps(summary, indent=2) + "\n", "summary-json"),
+             (paths["report"], markdown_report(summary, title), "report-md")]
+    for fname, fn in zip(FIGURES, (_error_vs_time, _trajectories, _error_distribution)):
+        files.append((paths[fname], fn(comparison, paths[fname]), "figure"))
+    write_files(files)
     return paths
+
+
+def report_paths(out_dir: str | Path) -> dict[str, Path]:
+    """The files :func:`write_report` writes into ``out_dir``: ``{"summary", "report", figure name: path}``."""
+    out = Path(out_dir)
+    return {"summary": out / "summary.json", "report": out / "report.md", **{f: out / f for f in FIGURES}}
+
+
+#: the kind (swarm_fg.io.atomic.KINDS) of each file of :func:`report_paths`
+REPORT_KINDS = {"summary": "summary-json", "report": "report-md", **{f: "figure" for f in FIGURES}}
