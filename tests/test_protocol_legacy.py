@@ -290,3 +290,54 @@ def test_a_manual_robot_keeps_its_drive_command_fresh_with_each_sweep():
     tracker.close()
     counts = tracker.smoother.builder.counts
     assert counts["dropped_after_odometry"] == 0 and counts["used_robot"] > 10
+
+
+def test_alternating_half_sweeps_time_each_detection_at_its_sample():
+    """A simulated 5-robot flock through the legacy protocol: with each robot's first half-sweep
+    direction given (robots 3, 5 and 6 start backward), every later one alternates, and every
+    decoded detection time equals the simulator's sample time to within half a sample period (the
+    list's 2-degree direction row names one sample; a wrong sweep direction is off by up to 89
+    samples, a wrong latency by 2). Direction 270 on a backward half-sweep is left out: the original
+    firmware reads it from row 0, which that half-sweep does not refresh, while the simulator samples
+    it fresh (as the v2 firmware does)."""
+    from swarm_fg.convert import bearing_to_firmware_direction, wrap_angle
+    from swarm_fg.protocol.sweep import SAMPLES_PER_HALF_SWEEP
+    from swarm_fg.sim import SimSettings, simulate
+    from swarm_fg.sim.virtual_gateway import encode_run
+
+    res = simulate(SimSettings("flock", 5, 20.0, seed=1))
+    phase = res.config.params["sweep_phase_s"]
+    sim_scans = [e for e in res.events if isinstance(e, Scan)]
+
+    def forward(s: Scan) -> bool:
+        return (round((s.t_start - phase[str(s.robot)]) / SAMPLE_PERIOD_S) // SAMPLES_PER_HALF_SWEEP) % 2 == 0
+
+    first = {}
+    for s in sim_scans:
+        first.setdefault(s.robot, forward(s))
+    assert sorted(r for r, f in first.items() if not f) == [3, 5, 6]
+    raws = encode_run(res.config, res.events, "legacy")
+    decoded = {}
+    for first_forward in (True, False):
+        conv = StreamConverter(res.config, "legacy", legacy_first_sweep_forward=first_forward)
+        decoded[first_forward] = [e for r in raws for e in conv.feed_raw(r) if isinstance(e, Scan)]
+    errors, off_centre, directions = [], [], set()
+    for robot, f in first.items():
+        mine = [s for s in decoded[f] if s.robot == robot]
+        theirs = [s for s in sim_scans if s.robot == robot]
+        assert len(mine) == len(theirs)
+        directions |= {forward(s) for s in theirs}
+        for a, b in zip(theirs, mine):
+            assert len(b.detections) == len(a.detections)
+            for d in a.detections:
+                fw = bearing_to_firmware_direction(d.bearing_rad)
+                if fw == 270 and not forward(a):
+                    continue
+                gap, got = min((abs(wrap_angle(x.bearing_rad - d.bearing_rad)), x) for x in b.detections if x.bin == d.bin)
+                assert gap < math.radians(0.6)
+                errors.append(abs(got.t - d.t))
+                off_centre.append(abs(sample_index(fw, True) - 44.5))  # samples from the sweep's middle
+    errors = np.array(errors)
+    assert directions == {True, False} and len(errors) > 250
+    assert np.mean(np.array(off_centre) > 20) > 0.3  # most detections are far from where either direction agrees
+    assert errors.max() < SAMPLE_PERIOD_S / 2  # measured: 1.4e-9 s (float rounding)

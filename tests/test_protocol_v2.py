@@ -31,6 +31,8 @@ def test_crc_is_crc32_iso_hdlc():
         (bytes(range(1, 255)), b"\xff" + bytes(range(1, 255))),
         (bytes(range(0, 255)), b"\x01\xff" + bytes(range(1, 255))),
         (bytes(range(1, 256)), b"\xff" + bytes(range(1, 255)) + b"\x02\xff"),
+        # exactly 254 non-zero bytes, then a zero: the full block's code 0xFF carries no zero, so an empty block does
+        (bytes(range(1, 255)) + b"\x00\x01", b"\xff" + bytes(range(1, 255)) + b"\x01\x02\x01"),
     ],
 )
 def test_cobs_reference_vectors(data, enc):

@@ -14,7 +14,8 @@ from typing import Iterable, Optional, Union
 
 from ..errors import InputError
 
-__all__ = ["same_file", "input_file", "output_file", "output_dir", "figure_file", "check_distinct"]
+__all__ = ["same_file", "input_file", "output_file", "output_dir", "figure_file", "check_distinct",
+           "check_kinds", "add_force_argument"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 #: (label, path) pairs; a None path (an option not given) is skipped
@@ -43,10 +44,12 @@ def input_file(path: PathLike, label: str) -> Path:
     return p
 
 
-def output_file(path: PathLike, label: str, make_parents: bool = False) -> Path:
+def output_file(path: PathLike, label: str, make_parents: bool = False, kind: Optional[str] = None) -> Path:
     """``path`` as a file that can be written: not an existing folder, in an existing folder
     (or, with ``make_parents``, the writer creates the missing folders: then no existing
-    ancestor may be a file)."""
+    ancestor may be a file). With ``kind`` (a key of :data:`swarm_fg.io.atomic.KINDS`) also
+    what the writer would refuse: an existing file swarm_fg did not write (without ``--force``),
+    or one another swarm-fg process is writing."""
     p = Path(path)
     if p.is_dir():
         raise InputError(f"{label} {p} is a folder; give a file name")
@@ -58,7 +61,30 @@ def output_file(path: PathLike, label: str, make_parents: bool = False) -> Path:
         raise InputError(f"{label} {p}: {parent} is not a folder")
     if not parent.exists():
         raise InputError(f"{label} {p}: folder {parent} does not exist")
+    if kind is not None:
+        check_kinds([(label, p, kind)])
     return p
+
+
+def check_kinds(outputs: Iterable[tuple[str, Optional[PathLike], str]]) -> None:
+    """Refuse, before any work, outputs ``(label, path, kind)`` their writer would refuse (see
+    :func:`swarm_fg.io.atomic.check_target`); a None path is skipped. The message names the flag."""
+    from ..io.atomic import check_target
+
+    for label, path, kind in outputs:
+        if path is None:
+            continue
+        try:
+            check_target(path, kind)
+        except InputError as exc:
+            raise InputError(f"{label}: {exc}") from None
+
+
+def add_force_argument(p) -> None:
+    """Add ``--force`` (replace existing output files swarm_fg did not write) to parser ``p``."""
+    p.add_argument("--force", action="store_true",
+                   help="replace existing output files even if swarm_fg did not write them (or a partial log "
+                        "left by a killed run)")
 
 
 def output_dir(path: PathLike, label: str) -> Path:

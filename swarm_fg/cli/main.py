@@ -9,13 +9,16 @@ happen inside ``func`` so ``swarm-fg --help`` stays fast. Library errors
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import importlib.util
 import logging
+import os
 import sys
 
 from .. import __version__
 from ..errors import SwarmFGError
+from ..io.atomic import overwrite_allowed
 
 __all__ = ["main", "build_parser", "SUBCOMMAND_MODULES"]
 
@@ -67,7 +70,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        with overwrite_allowed(getattr(args, "force", False)):
+            code = int(args.func(args) or 0)
+        _flush_stdout()
+        return code
     except SwarmFGError as exc:
         print(f"swarm-fg {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code
@@ -76,6 +82,32 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except OSError as exc:
+        if exc.errno not in _STDOUT_ERRORS:
+            raise
+        _silence_stdout()
+        print(f"swarm-fg {args.command}: error: cannot write standard output: {exc.strerror}", file=sys.stderr)
+        return 1
+
+
+#: errors of a full or failing standard output (``--json > /dev/full``): one line, not a traceback
+_STDOUT_ERRORS = (errno.ENOSPC, errno.EIO, errno.EFBIG, errno.EDQUOT)
+
+
+def _flush_stdout() -> None:
+    """Flush standard output now, so a full disk under it is reported (OSError) instead of at exit."""
+    sys.stdout.flush()
+
+
+def _silence_stdout() -> None:
+    """Point the standard output descriptor at /dev/null, so the interpreter's final flush of the
+    unwritable buffer does not print a second error."""
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+        os.close(fd)
+    except (OSError, ValueError, AttributeError):
+        pass
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -10,6 +10,8 @@ image for a camera looking straight down, CCW headings; see swarm_fg.groundtruth
 from __future__ import annotations
 
 import argparse
+
+from . import _paths
 import json
 
 __all__ = ["register", "run"]
@@ -42,6 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="corner refinement (default edges: sub-pixel edge lines)")
     p.add_argument("--frames", type=int, default=None, help="stop after this many frames (video/camera)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (camera)")
+    _paths.add_force_argument(p)
     p.set_defaults(func=run)
 
 
@@ -78,6 +81,7 @@ def _check_args(args: argparse.Namespace) -> None:
         inputs = [("an image", i) for i in args.images]
         inputs += [("--video", args.video), ("--camera-calib", args.camera_calib), ("--markers", args.markers)]
         check_distinct(inputs, [("--out", args.out)])
+        output_file(args.out, "--out", kind="mcap")
 
 
 def run(args: argparse.Namespace) -> int:

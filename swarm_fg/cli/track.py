@@ -22,6 +22,8 @@ __all__ = ["register", "run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from ._paths import add_force_argument
+
     p = sub.add_parser("track", help="live tracking with iSAM2 (replay a log, or a serial port)", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     src = p.add_argument_group("source (one of)")
@@ -41,6 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--realtime", action="store_true", help="replay at the recorded pace instead of as fast as possible")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_estimator_arguments(p)
+    add_force_argument(p)
     p.set_defaults(func=run)
 
 
@@ -62,7 +65,7 @@ def _check_paths(args: argparse.Namespace, replay_port_is_ws: bool) -> None:
     """Refuse --record with --replay, and outputs that cannot be written or would overwrite an
     input or each other (before anything is opened)."""
     from ..errors import InputError
-    from ._paths import check_distinct, output_file
+    from ._paths import check_distinct, check_kinds, output_file
 
     if args.record and args.replay:
         raise InputError("--record is for --port sessions (a replayed run is already recorded)")
@@ -73,6 +76,7 @@ def _check_paths(args: argparse.Namespace, replay_port_is_ws: bool) -> None:
     port = None if replay_port_is_ws else args.port
     check_distinct([("--replay", args.replay), ("--port", port), ("--robots", args.robots), ("--settings", args.settings)],
                    outputs)
+    check_kinds([(label, path, "mcap") for label, path in outputs])
 
 
 def run(args: argparse.Namespace) -> int:
@@ -108,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
     fox_sink = None
     tracker = None
     out_writer = record_writer = serial_source = None
+    failed = False
     try:
         from ..io.log import LogWriter
 
@@ -132,11 +137,11 @@ def run(args: argparse.Namespace) -> int:
 
         sinks = []
         if args.out:
-            out_writer = LogWriter(args.out, config)
+            out_writer = LogWriter(args.out, config, live=True)
             writers.append(out_writer)
             sinks.append(EstimateLogSink(out_writer))
         if args.record:
-            record_writer = LogWriter(args.record, config)
+            record_writer = LogWriter(args.record, config, live=True)
             writers.append(record_writer)
             sinks.append(EstimateLogSink(record_writer))
         if fox_sink is not None:
@@ -157,14 +162,16 @@ def run(args: argparse.Namespace) -> int:
         est = tracker.finish()
         wall = time.perf_counter() - t0
         tracker.close()
+    except BaseException:
+        failed = True
+        raise
     finally:
         if tracker is None:  # setup failed: the views opened so far are not the tracker's to close
             for sink in view_sinks:
                 sink.close()
         if serial_source is not None:
             serial_source.close()
-        for w in writers:
-            w.close()
+        _close_logs(writers, started=tracker is not None, failed=failed)
     lat = np.array(est.info.get("latency_s", []))
     info = est.info
     missing = info.get("robots_not_placed") or []
@@ -178,6 +185,24 @@ def run(args: argparse.Namespace) -> int:
     if serial_source is not None:
         _report_source(serial_source, args)
     return 0
+
+
+def _close_logs(writers: list, started: bool, failed: bool) -> None:
+    """Finish the session's logs: renamed onto their names after a session; thrown away (the old
+    files kept) when setup failed before it started; kept as NAME.partial when it failed midway
+    (a recording cannot be made again). The first error closing one is raised after all are closed."""
+    import sys
+
+    error = None
+    for w in writers:
+        try:
+            w.close(discard=not started, keep_partial=started and failed)
+        except BaseException as exc:  # noqa: BLE001 - re-raised below, once every log is closed
+            error = error or exc
+        if started and failed:
+            print(f"swarm-fg track: the session failed; what it wrote is kept in {w.path}.partial", file=sys.stderr)
+    if error is not None and not failed:
+        raise error
 
 
 def _report_source(source, args: argparse.Namespace) -> None:
