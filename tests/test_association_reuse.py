@@ -127,5 +127,6 @@ def test_gated_association_on_ambiguous_run(reuse_run) -> None:
     assert ok > 500
     assert ok / (ok + wrong) >= 0.98
     assert est.info["robots_not_placed"] == []
-    assert est.info["association"]["mean_confidence"] > 0.9
-    assert evaluate(est, run.ground_truth).mean_position_error_m < 0.05
+    # seeds 1-3 of this run: mean confidence 0.997, 0.995, 0.995; mean error 0.0118, 0.0123, 0.0100 m
+    assert est.info["association"]["mean_confidence"] > 0.99
+    assert evaluate(est, run.ground_truth).mean_position_error_m < 0.0185  # 1.5x the worst of seeds 1-3

@@ -37,7 +37,9 @@ def test_an_invalid_detection_is_dropped_and_counted(bad):
         ref, est = estimate(run), estimate(spoiled)
         assert est.info["counts"]["dropped_invalid"] == 1
         assert all(tr.cov is not None and np.isfinite(tr.poses).all() for tr in est.trajectories.values())
-        assert evaluate(est, run.ground_truth).mean_position_error_m < 2 * evaluate(ref, run.ground_truth).mean_position_error_m + 0.01
+        # one detection fewer of ~200: spoiled / intact error over seeds 2-4 batch 1.04-1.14, live
+        # 1.03-1.47 (a 1-5 mm solution moves by a fraction of a mm); 2.2 = 1.5x the worst ratio
+        assert evaluate(est, run.ground_truth).mean_position_error_m < 2.2 * evaluate(ref, run.ground_truth).mean_position_error_m
     assert estimate_ukf(spoiled).info["dropped"]["invalid"] == 1
 
 
