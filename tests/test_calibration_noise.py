@@ -119,6 +119,7 @@ def test_simulated_noise_test_recovers_simulator_sigmas(tmp_path):
         # simulator: implied range = d * exp(sigma_range_rel * N(0,1)); bearing = jitter + 2-degree quantisation
         expected_range = settings.sigma_range_rel * nc.true_distance_m
         expected_bearing = math.sqrt(jitter**2 + math.radians(2.0) ** 2 / 12.0)
+        # seeds 1-5, both pairs: range sigma within 8.1 %, bearing within 7.4 % (seed 3 is the worst of both)
         assert nc.sigma_range_robust_m == pytest.approx(expected_range, rel=0.10)
         assert nc.sigma_bearing_rad == pytest.approx(expected_bearing, rel=0.10)
         # outliers: the standoff blind spots only occur looking at the rotating robot

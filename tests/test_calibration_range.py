@@ -45,13 +45,13 @@ def test_real_calib_csv_fit_matches_independent_least_squares_and_readme():
     assert fit.b == pytest.approx(slope, rel=1e-9)
     assert fit.a == pytest.approx(math.exp(intercept), rel=1e-9)
     # README: m = 583.9 d_cm^-1.877 on the points >= 30 cm; the automatic region is close to it.
-    assert fit.b == pytest.approx(-1.877, abs=0.02)
-    assert fit.a_cm == pytest.approx(583.9, rel=0.05)
+    assert fit.b == pytest.approx(-1.877, abs=0.01)  # measured -1.8835 (from 31 cm)
+    assert fit.a_cm == pytest.approx(583.9, rel=0.04)  # measured 599.8 (+2.7 %)
     # and on exactly the README's region the plain fit reproduces the README's numbers
     a30, b30 = fit_power_law_points(sweep.distance_m[sweep.distance_m >= 0.30], sweep.magnitude[sweep.distance_m >= 0.30])
     assert b30 == pytest.approx(-1.877, abs=5e-4)
     assert a30 * 100.0 ** (-b30) == pytest.approx(583.9, rel=1e-3)
-    assert fit.rms_range_error_m < 0.02
+    assert fit.rms_range_error_m < 0.019  # measured 0.0124 m
 
 
 def test_exact_power_law_with_plateau_is_recovered_exactly():
@@ -80,8 +80,8 @@ def test_soft_knee_is_excluded_and_noise_fit_is_unbiased():
     fit = fit_power_law(d, m)
     assert fit.saturation.n_plateau + fit.saturation.n_knee > 0
     # beyond the knee the compression is below the noise: the law is recovered
-    assert fit.b == pytest.approx(b, abs=0.05)
-    assert fit.a == pytest.approx(a, rel=0.05)
+    assert fit.b == pytest.approx(b, abs=0.03)  # seeds 0-11: within 0.019
+    assert fit.a == pytest.approx(a, rel=0.012)  # seeds 0-11: within 0.8 %
     assert soft[d >= fit.d_min_m].max() / clean[d >= fit.d_min_m].max() > 0.95
 
 
@@ -129,8 +129,8 @@ def test_cli_range_pairs_json_and_toml(tmp_path, capsys):
     pairs = {(p["receiver"], p["transmitter"]): p for p in res["pairs"]}
     assert set(pairs) == set(laws)
     for key, (a, b) in laws.items():
-        assert pairs[key]["A"] == pytest.approx(a, rel=0.02)
-        assert pairs[key]["B"] == pytest.approx(b, abs=0.01)
+        assert pairs[key]["A"] == pytest.approx(a, rel=0.0025)  # seeds 0-7: within 0.16 %
+        assert pairs[key]["B"] == pytest.approx(b, abs=0.003)  # seeds 0-7: within 0.0019
     cal = load_calibration_file(out)
     assert set(cal.pairs) == set(laws)
     assert set(cal.robots) == {3, 4}
@@ -143,7 +143,7 @@ def test_cli_range_real_data_json_and_plot(tmp_path, capsys):
     assert main(["calibrate", "range", str(CALIB_CSV), "--robot", "3", "--out", str(out), "--plot", str(fig),
                  "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["B"] == pytest.approx(-1.877, abs=0.02) and res["d_max_m"] == pytest.approx(1.0)
+    assert res["B"] == pytest.approx(-1.877, abs=0.01) and res["d_max_m"] == pytest.approx(1.0)
     assert fig.stat().st_size > 10_000
     cal = load_calibration_file(out)
     assert cal.robot_fields(3) == {"range_a": pytest.approx(res["A"]), "range_b": pytest.approx(res["B"])}
