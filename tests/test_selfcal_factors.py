@@ -112,8 +112,9 @@ def test_range_scale_recovered_noise_free() -> None:
     got = est.info["range_scale"]
     assert set(got) == set(truth)
     for rid, (value, sigma) in got.items():
-        assert value == pytest.approx(truth[rid], abs=1e-3)
-        assert 0 < sigma < 0.02
+        # measured on this noise-free run: scale errors up to 2.8e-4, sigmas 0.0063-0.0069
+        assert value == pytest.approx(truth[rid], abs=4.2e-4)
+        assert 0.0063 / 1.5 < sigma < 0.0069 * 1.5
 
 
 def test_odometry_scale_recovered_noise_free() -> None:
@@ -127,6 +128,7 @@ def test_odometry_scale_recovered_noise_free() -> None:
                                                 odom_sigma_rad_per_sqrt_rad=1e-3, odom_sigma_rad_per_sqrt_m=1e-3,
                                                 sigma_range_m=0.01, sigma_bearing_rad=0.01))
     for rid, row in est.info["odometry_scale"].items():
+        # measured: errors up to 4.2e-3 (the bound is 1.2x that)
         assert row[0] == pytest.approx(scale[rid][0], abs=5e-3)
         assert row[2] == pytest.approx(scale[rid][1], abs=5e-3)
 
