@@ -48,6 +48,8 @@ import numpy as np
 
 from .errors import ConfigError, InputError, SwarmFGError
 from .tomlfile import read_toml
+from .validate import (MAX_LIST_ITEMS, MAX_SWEEP_RUNS, check_keyframes, check_sim_work, check_time_bins,
+                       check_ukf_outputs, check_work, positive, seed)
 
 __all__ = [
     "KEY_VERSION",
@@ -126,6 +128,7 @@ def parse_int_list(text: str, what: str = "value") -> tuple[int, ...]:
                 lo, hi = int(part[:i]), int(part[i + 1:])
                 if hi < lo:
                     raise InputError(f"{what} range {part!r} runs backwards")
+                check_work(f"the {what} list {text!r} (items)", len(out) + hi - lo + 1, MAX_LIST_ITEMS)
                 out.extend(range(lo, hi + 1))
             else:
                 out.append(int(part))
@@ -277,6 +280,8 @@ class RunSpec:
         except TypeError as exc:
             raise InputError(f"bad parameter value in {dict(self.params)}: {exc}") from None
         sim.validate()
+        check_keyframes(self.robots, self.duration_s, est.keyframe_interval_s)
+        check_ukf_outputs(self.robots, self.duration_s, ukf.output_interval_s)
         return sim, est, ukf
 
 
@@ -300,6 +305,19 @@ class SweepGrid:
         names = [n for n, _ in self.params]
         return [tuple(sorted(zip(names, combo))) for combo in product(*(v for _, v in self.params))]
 
+    def check_size(self) -> None:
+        """Refuse, before anything is expanded, a grid of more than MAX_SWEEP_RUNS runs, seeds
+        outside 0..MAX_SEED, and runs or evaluations beyond the simulation and time-bin limits."""
+        n_points = math.prod(len(v) for _, v in self.params)
+        n_runs = len(self.scenarios) * len(self.robots) * n_points * len(self.seeds)
+        check_work("the sweep grid (runs)", n_runs, MAX_SWEEP_RUNS, "sweep fewer seeds, robot counts or values")
+        for s in self.seeds:
+            seed(s)
+        for n in self.robots:
+            check_sim_work(n, self.duration_s)
+        positive(self.dt_s, "dt (s)")
+        check_time_bins(self.duration_s, self.dt_s)
+
     def expand(self, validate: bool = True) -> list[RunSpec]:
         """All runs, in grid order (scenario, robots, parameters, seed); settings checked once per cell."""
         from .compare import METHODS
@@ -313,6 +331,7 @@ class SweepGrid:
             resolve_param(name)
             if not values:
                 raise InputError(f"parameter {name!r} has no values")
+        self.check_size()
         specs = []
         for scenario, n, point in product(self.scenarios, self.robots, self.points()):
             for i, seed in enumerate(self.seeds):
@@ -350,10 +369,10 @@ def grid_from_toml(path: str | os.PathLike[str], **overrides: Any) -> SweepGrid:
         "scenarios": parse_names(d.get("scenarios", "flock"), "scenario", SCENARIOS),
         "robots": parse_int_list(",".join(map(str, d["robots"])) if isinstance(d.get("robots"), list) else str(d.get("robots", 5)), "robot count"),
         "seeds": parse_seeds(d.get("seeds", 1)),
-        "duration_s": float(d.get("duration_s", 60.0)),
+        "duration_s": positive(d.get("duration_s", 60.0), f"grid file {p}: duration_s", error=ConfigError),
         "methods": parse_names(d.get("methods", "ukf,isam2,batch"), "method", METHODS),
         "landmarks": bool(d.get("landmarks", False)),
-        "dt_s": float(d.get("dt_s", 1.0)),
+        "dt_s": positive(d.get("dt_s", 1.0), f"grid file {p}: dt_s", error=ConfigError),
         "params": tuple((str(k), tuple(v) if isinstance(v, list) else (v,)) for k, v in params.items()),
     }
     kw.update({k: v for k, v in overrides.items() if v is not None})

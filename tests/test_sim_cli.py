@@ -51,9 +51,9 @@ def test_raw_out_writes_gateway_bytes(tmp_path, protocol):
     "argv, message",
     [
         (["--scenario", "swirl"], "valid scenarios: static, line"),
-        (["--robots", "0"], "robots must be"),
-        (["--duration", "0"], "duration must be > 0"),
-        (["--outlier-rate", "2"], "outlier rate"),
+        (["--robots", "0"], "--robots: must be 1..1000"),
+        (["--duration", "0"], "--duration: must be positive"),
+        (["--outlier-rate", "2"], "--outlier-rate: must be >= 0 and <= 1"),
     ],
 )
 def test_bad_input_is_one_line_and_nonzero(tmp_path, capsys, argv, message):

@@ -62,7 +62,7 @@ def test_a_signal_ends_the_session_at_a_chunk_with_complete_logs(tmp_path, how):
     finally:
         sim.kill()
         sim.wait()
-    assert track.returncode == 0, err
+    assert track.returncode == 130, err  # an interrupted session: the shell's 128 + SIGINT
     name = "interrupted" if how == signal.SIGINT else "SIGTERM"
     assert f"track ({name}):" in out and "Traceback" not in err
     _redecoded_matches_recorded(tmp_path / "rec.mcap", registry, "v2")

@@ -154,6 +154,11 @@ class UKFSettings:
     the last twist. Its filter keeps running and is emitted again when odometry resumes."""
 
     def __post_init__(self) -> None:
+        from ..validate import check_numeric_fields
+
+        check_numeric_fields(self, "UKFSettings.")
+        if self.sigma_range_per_m < 0:
+            raise InputError(f"UKFSettings.sigma_range_per_m must be >= 0, got {self.sigma_range_per_m}")
         for name in ("sigma_range_m", "sigma_bearing_rad", "process_sigma_xy_m", "process_sigma_theta_rad",
                      "step_s", "initial_sigma_xy_m", "initial_sigma_theta_rad", "output_interval_s",
                      "max_extrapolation_s"):

@@ -25,6 +25,7 @@ from __future__ import annotations
 import csv
 import io
 import logging
+import math
 import os
 import re
 from dataclasses import dataclass
@@ -118,6 +119,8 @@ def parse_sweep_csv(text: str, source: str = "<text>", distance_unit: str | None
                 tx.append(int(r[i_tx]))
         except ValueError:
             raise InputError(f"{source}:{lineno}: not a number in {r!r}") from None
+        if not (math.isfinite(d[-1]) and math.isfinite(m[-1]) and d[-1] >= 0 and m[-1] >= 0):
+            raise InputError(f"{source}:{lineno}: distance and magnitude must be finite and >= 0, got {r!r}")
     if not d:
         raise InputError(f"{source}: no data rows")
     return Sweep(

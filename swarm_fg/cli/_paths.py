@@ -14,7 +14,7 @@ from typing import Iterable, Optional, Union
 
 from ..errors import InputError
 
-__all__ = ["same_file", "input_file", "output_file", "output_dir", "figure_file", "check_distinct",
+__all__ = ["same_file", "input_file", "input_files", "output_file", "output_dir", "figure_file", "check_distinct",
            "check_kinds", "add_force_argument"]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -34,14 +34,26 @@ def same_file(a: PathLike, b: PathLike) -> bool:
         return False
 
 
-def input_file(path: PathLike, label: str) -> Path:
-    """``path`` as an existing file (not a folder)."""
+def input_file(path: PathLike, label: str, allow_folder: bool = False) -> Path:
+    """``path`` as an existing regular file (or, with ``allow_folder``, a folder): not a
+    device, FIFO or socket, which may never end (/dev/zero) or block a reader forever."""
     p = Path(path)
     if p.is_dir():
+        if allow_folder:
+            return p
         raise InputError(f"{label} {p} is a folder, not a file")
     if not p.exists():
         raise InputError(f"{label} {p} does not exist")
+    if not p.is_file():
+        raise InputError(f"{label} {p} is not a regular file (a device, pipe or socket); give a file")
     return p
+
+
+def input_files(named: Named) -> None:
+    """:func:`input_file` on each (label, path) pair given (None paths skipped)."""
+    for label, path in named:
+        if path is not None:
+            input_file(path, label)
 
 
 def output_file(path: PathLike, label: str, make_parents: bool = False, kind: Optional[str] = None) -> Path:

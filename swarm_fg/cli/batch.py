@@ -19,19 +19,22 @@ __all__ = ["register", "run", "add_estimator_arguments", "estimator_settings", "
 
 def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
     """Add the estimator-settings flags shared by ``batch`` and ``track``."""
+    from ..validate import MAX_DURATION_S
+    from . import _values as v
+
     g = p.add_argument_group("estimator settings (defaults from the paper)")
     g.add_argument("--settings", metavar="FILE.toml", default=None,
                    help="estimator settings file (TOML [estimator] table) or a noise calibration from "
                         "`swarm-fg calibrate noise` ([noise] table); flags given here override it")
-    g.add_argument("--sigma-range", type=float, default=None, metavar="M",
+    g.add_argument("--sigma-range", type=v.positive_float(100.0), default=None, metavar="M",
                    help="1-sigma range noise in metres (default: 0.15)")
-    g.add_argument("--sigma-bearing", type=float, default=None, metavar="RAD",
+    g.add_argument("--sigma-bearing", type=v.positive_float(10.0), default=None, metavar="RAD",
                    help="1-sigma bearing noise in radians (default: 0.15)")
     g.add_argument("--robust", choices=("huber", "cauchy", "none"), default=None,
                    help="robust kernel on range/bearing factors (default: huber)")
-    g.add_argument("--huber-k", type=float, default=None, metavar="K",
+    g.add_argument("--huber-k", type=v.positive_float(1e6), default=None, metavar="K",
                    help="robust kernel threshold in sigmas (default: 1.345)")
-    g.add_argument("--keyframe-interval", type=float, default=None, metavar="S",
+    g.add_argument("--keyframe-interval", type=v.positive_float(MAX_DURATION_S), default=None, metavar="S",
                    help="seconds between keyframes / live updates (default: 1.0)")
     g.add_argument("--timing", choices=("per_detection", "snap"), default=None,
                    help="evaluate each detection at its own sample time or at the scan's arrival (default: per_detection)")
@@ -39,7 +42,7 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
                    help="how a detection at its own time enters the graph: from the observer's keyframe with a "
                         "pose of the target at that time (default: keyframe); compact: no variable per detection "
                         "(fastest live tracking of large swarms, see EstimatorSettings.detection_factor)")
-    g.add_argument("--target-grid", type=float, default=None, metavar="S",
+    g.add_argument("--target-grid", type=v.non_negative_float(MAX_DURATION_S), default=None, metavar="S",
                    help="keyframe detections: the target's pose variables on an S-second grid, each shared by "
                         "the detections up to the next grid time (S = the keyframe interval: the target's "
                         "keyframe; live tracking of 100 robots 1.4x faster than the exact form at S = 0.5 and 1.6x at "
@@ -173,6 +176,10 @@ def run(args: argparse.Namespace) -> int:
         from ..errors import InputError
 
         raise InputError("--write-calibration needs --self-calibrate range|odometry|both")
+    from ._paths import input_file, input_files
+
+    input_file(args.log, "the run log", allow_folder=True)
+    input_files([("--settings", args.settings)])
     _check_paths(args)
     log = read_run(args.log, show_progress=not args.no_progress)
     _check_tum_paths(args, log.config.robot_ids)
@@ -185,6 +192,9 @@ def run(args: argparse.Namespace) -> int:
         from ..errors import InputError
 
         raise InputError(f"{args.log} has no odometry: nothing to estimate")
+    from ..validate import check_run_work
+
+    check_run_work(log, keyframe_interval_s=settings.keyframe_interval_s)
     n_events = len(log.odometry) + len(log.scans)
     with progress_bar(total=n_events, desc="batch", enabled=not args.no_progress, unit="ev") as bar:
         est = estimate_batch(log, settings, on_progress=bar.update)

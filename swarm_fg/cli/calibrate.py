@@ -23,6 +23,8 @@ DEFAULT_BOARD = "5x7:0.033:0.0165:DICT_6X6_250"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from . import _values as v
+
     p = sub.add_parser("calibrate", help="range power-law fits, noise characterisation, camera calibration",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     csub = p.add_subparsers(dest="calibrate_command", metavar="WHAT", required=True)
@@ -33,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                     "CSV layouts: 'Dist (cm),Return strength' (one sweep) or "
                                     "'receiver,transmitter,distance_cm,magnitude' (per pair).")
     r.add_argument("sweep", help="sweep CSV (distance unit taken from the header: cm, mm or m)")
-    r.add_argument("--robot", type=int, default=None,
+    r.add_argument("--robot", type=v.int_in(2, 254), default=None,
                    help="receiver robot id the sweep belongs to (default: a [default] entry for all robots, "
                         "or the file's receiver column)")
     r.add_argument("--out", default=None, help="write the calibration TOML here (e.g. calibration/robot_3.toml)")
@@ -41,9 +43,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--json", action="store_true", help="print the fit as JSON (A, B, d_min_m, d_max_m, rms_residual, ...)")
     r.add_argument("--units", choices=("cm", "mm", "m"), default=None, help="distance unit if the header has none")
     r.add_argument("--keep-saturated", action="store_true", help="fit all points (no saturation exclusion)")
-    r.add_argument("--plateau-tol", type=float, default=0.02,
+    r.add_argument("--plateau-tol", type=v.float_in(0.0, 1.0, hi_open=True), default=0.02,
                    help="relative distance to the maximum that counts as saturated (default 0.02)")
-    r.add_argument("--knee-sigmas", type=float, default=2.0,
+    r.add_argument("--knee-sigmas", type=v.non_negative_float(1e6), default=2.0,
                    help="drop short-range points whose mean log residual is this many standard errors below the "
                         "line (default 2)")
     r.add_argument("--push", action="store_true",
@@ -59,11 +61,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                                     "distance apart and one rotates in place (the paper's 61 cm test); recommends "
                                     "sigma_range, sigma_bearing and the Huber threshold.")
     n.add_argument("log", help="run log (.mcap) with scans (and ground truth or odometry)")
-    n.add_argument("--distance", type=float, default=None,
+    n.add_argument("--distance", type=v.positive_float(1000.0), default=None,
                    help="true distance between the robots, m (default: from the log's ground truth)")
-    n.add_argument("--observer", type=int, default=None, help="observing robot id (default: the busiest pair)")
-    n.add_argument("--target", type=int, default=None, help="observed robot id (default: the busiest pair)")
-    n.add_argument("--outlier-above", type=float, default=None,
+    n.add_argument("--observer", type=v.non_negative_int(10**6), default=None, help="observing robot id (default: the busiest pair)")
+    n.add_argument("--target", type=v.non_negative_int(10**6), default=None, help="observed robot id (default: the busiest pair)")
+    n.add_argument("--outlier-above", type=v.positive_float(1000.0), default=None,
                    help="count ranges above this (m) as outliers, like the paper's 0.9 m (default: 3-sigma clipping)")
     n.add_argument("--plot", default=None, help="write the range histogram with the Gaussian fits (PNG)")
     n.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -78,7 +80,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--board", default=DEFAULT_BOARD,
                    help=f"ChArUco board spec (default: the original project's {DEFAULT_BOARD})")
     c.add_argument("--out", required=True, help="camera calibration TOML to write (CAM.toml)")
-    c.add_argument("--min-corners", type=int, default=8, help="skip views with fewer board corners (default 8)")
+    c.add_argument("--min-corners", type=v.positive_int(10**6), default=8, help="skip views with fewer board corners (default 8)")
     c.add_argument("--fix-k3", action="store_true", help="fix the k3 distortion term at 0 (few or central views)")
     c.add_argument("--json", action="store_true", help="print the result as JSON")
     _paths.add_force_argument(c)
@@ -91,7 +93,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     i.add_argument("--set", dest="which", default="Controller", choices=("Controller", "ImageTracking"),
                    help="which set of camera_calib.json (default: Controller, the one used at run time; the .npy "
                         "files hold one set and ignore this)")
-    i.add_argument("--size", default="1920x1080", help="image size WxH the calibration belongs to (default 1920x1080)")
+    i.add_argument("--size", type=v.image_size, default=(1920, 1080), metavar="WxH", help="image size WxH the calibration belongs to (default 1920x1080)")
     i.add_argument("--out", required=True, help="CAM.toml to write")
     _paths.add_force_argument(i)
     i.set_defaults(func=run_import_camera)
@@ -131,6 +133,9 @@ def run_range(args: argparse.Namespace) -> int:
 
     if args.push and (args.port is None or args.robot is None):
         raise InputError("--push needs --port DEVICE (the gateway) and --robot ID (the robot to program)")
+    from ._paths import input_file
+
+    input_file(args.sweep, "the sweep")
     plot = _check_outputs(args, [("the sweep", args.sweep)])
     sweep = read_sweep_csv(args.sweep, args.units)
     if sweep.receiver is not None and args.robot is not None:
@@ -238,6 +243,9 @@ def run_noise(args: argparse.Namespace) -> int:
 
     if args.distance is not None and not args.distance > 0:
         raise InputError("--distance must be positive (metres)")
+    from ._paths import input_file
+
+    input_file(args.log, "the run log")
     plot = _check_outputs(args, [("the run log", args.log)])
     run = read_log(args.log)
     ps, nc, cal = calibrate_noise_run(run, args.observer, args.target, args.distance, args.outlier_above,
@@ -279,6 +287,9 @@ def run_camera(args: argparse.Namespace) -> int:
     from ..groundtruth.charuco import calibrate_camera_charuco, parse_board_spec
     from ..progress import progress
 
+    from ._paths import input_files
+
+    input_files([("an image", i) for i in args.images])
     _check_outputs_file(args.out, [("an image", i) for i in args.images])
     spec = parse_board_spec(args.board)
     flags = cv2.CALIB_FIX_K3 if args.fix_k3 else 0
@@ -299,13 +310,12 @@ def run_camera(args: argparse.Namespace) -> int:
 
 
 def run_import_camera(args: argparse.Namespace) -> int:
-    from ..errors import InputError
     from ..groundtruth.camera import import_swarm_thesis_calibration, save_camera_calibration
 
-    try:
-        w, h = (int(v) for v in args.size.lower().split("x"))
-    except ValueError:
-        raise InputError(f"--size must look like 1920x1080, got {args.size!r}") from None
+    w, h = args.size
+    from ._paths import input_file
+
+    input_file(args.source, "the source")
     _check_outputs_file(args.out, [("the source", args.source)])
     cam = import_swarm_thesis_calibration(args.source, args.which, image_size=(w, h))
     save_camera_calibration(args.out, cam)

@@ -17,6 +17,9 @@ __all__ = ["register", "run", "load_estimates", "check_same_run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from ..validate import MAX_DURATION_S
+    from . import _values as v
+
     p = sub.add_parser("compare", help="compare estimators (UKF, iSAM2, batch, direct) on a run against truth",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("log", help="a swarm_fg run log (.mcap) with ground truth, or an MRCLAM run folder (imported in memory)")
@@ -26,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--estimates", nargs="+", default=[], metavar="EST.mcap",
                    help="ready-made estimate logs to score too (their /estimates/<method> channels)")
     p.add_argument("--report", default="report", metavar="DIR", help="report folder (default: ./report)")
-    p.add_argument("--dt", type=float, default=1.0, help="evaluation interval, s (default: 1.0)")
+    p.add_argument("--dt", type=v.positive_float(MAX_DURATION_S), default=1.0, help="evaluation interval, s (default: 1.0)")
     p.add_argument("--settings", metavar="FILE.toml", default=None,
                    help="estimator settings of the factor-graph methods: an [estimator] table, or a noise "
                         "calibration from `swarm-fg calibrate noise` ([noise]: sigma_range_m, huber_k, "
@@ -91,7 +94,6 @@ def _check_report_files(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import math
     import sys
 
     from ..compare import compare_run, parse_methods
@@ -101,8 +103,9 @@ def run(args: argparse.Namespace) -> int:
     from ._paths import input_file, output_dir
 
     methods = () if args.methods.strip() == "none" else parse_methods(args.methods)
-    if not (args.dt > 0 and math.isfinite(args.dt)):
-        raise InputError(f"--dt must be a positive number of seconds, got {args.dt:g}")
+    input_file(args.log, "the run log", allow_folder=True)
+    if args.settings:
+        input_file(args.settings, "--settings")
     for path in args.estimates:
         input_file(path, "--estimates")
     output_dir(args.report, "--report")
@@ -116,6 +119,10 @@ def run(args: argparse.Namespace) -> int:
         from .batch import estimator_settings
 
         est_settings = estimator_settings(args, log.config.params.get("estimator_defaults"), initializer=args.fg_init)
+    from ..validate import check_run_work
+
+    check_run_work(log, dt_s=args.dt, keyframe_interval_s=est_settings.keyframe_interval_s if est_settings else None,
+                   ukf_interval_s=0.1 if "ukf" in methods else None)
     show = not args.no_progress and sys.stderr.isatty()
 
     def on_method(name: str) -> None:

@@ -130,6 +130,9 @@ def run(args: argparse.Namespace) -> int:
     chunks, protocol, config = _chunks_from_file(path, args.protocol)
     if args.registry:
         from ..io.serial_transport import load_registry
+        from ._paths import input_file
+
+        input_file(args.registry, "--registry")
 
         config = load_registry(args.registry)
     if config is not None and not config.robots:

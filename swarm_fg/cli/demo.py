@@ -53,13 +53,16 @@ def calibrate_on_noise_test(out, seed: int):
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from ..validate import MAX_DURATION_S, MAX_ROBOTS
+    from . import _values as v
+
     p = sub.add_parser("demo", help="simulate a 5-robot flock and compare all estimators (start here)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="swarm_fg_demo", metavar="DIR", help="output folder (default: ./swarm_fg_demo)")
     p.add_argument("--scenario", default="flock", help="simulated scenario (default: flock)")
-    p.add_argument("--robots", type=int, default=5, help="number of robots (default: 5)")
-    p.add_argument("--duration", type=float, default=120.0, help="simulated time, s (default: 120)")
-    p.add_argument("--seed", type=int, default=1, help="random seed (default: 1)")
+    p.add_argument("--robots", type=v.positive_int(MAX_ROBOTS), default=5, help="number of robots (default: 5)")
+    p.add_argument("--duration", type=v.positive_float(MAX_DURATION_S), default=120.0, help="simulated time, s (default: 120)")
+    p.add_argument("--seed", type=v.seed, default=1, help="random seed (default: 1)")
     p.add_argument("--methods", default="ukf,isam2,batch,direct", help="methods to compare (default: all)")
     p.add_argument("--no-calibration", action="store_true",
                    help="skip the noise calibration run: the factor graph uses the paper's sigmas")

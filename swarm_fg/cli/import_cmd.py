@@ -13,6 +13,9 @@ __all__ = ["register", "run_mrclam"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from ..validate import MAX_DURATION_S
+    from . import _values as v
+
     p = sub.add_parser("import", help="import a public dataset run as a swarm_fg log (.mcap)",
                        description="Import a run of a public dataset as a swarm_fg log (.mcap).")
     kinds = p.add_subparsers(dest="dataset", metavar="DATASET")
@@ -27,9 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     m.add_argument("folder", help="the run folder holding Barcodes.dat, Landmark_Groundtruth.dat, RobotK_*.dat")
     m.add_argument("--out", "-o", required=True, help="the log to write (.mcap)")
-    m.add_argument("--start", type=float, default=None, metavar="S",
+    m.add_argument("--start", type=v.non_negative_float(MAX_DURATION_S), default=None, metavar="S",
                    help="window start, seconds from the run's first row (default: 0)")
-    m.add_argument("--duration", type=float, default=None, metavar="D",
+    m.add_argument("--duration", type=v.positive_float(MAX_DURATION_S), default=None, metavar="D",
                    help="window length, s (default: to the end of the run)")
     m.add_argument("--json", action="store_true", help="print the import statistics as JSON")
     m.add_argument("--no-progress", action="store_true", help="no progress bar")

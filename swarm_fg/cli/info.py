@@ -45,6 +45,9 @@ def summarise(path: str) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ._paths import input_file
+
+    input_file(args.log, "the log")
     s = summarise(args.log)
     if args.json:
         print(json.dumps(s, indent=2))

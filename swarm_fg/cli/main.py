@@ -15,12 +15,13 @@ import importlib.util
 import logging
 import os
 import sys
+import typing
 
 from .. import __version__
 from ..errors import SwarmFGError
 from ..io.atomic import overwrite_allowed
 
-__all__ = ["main", "build_parser", "SUBCOMMAND_MODULES"]
+__all__ = ["main", "build_parser", "OneLineArgumentParser", "SUBCOMMAND_MODULES"]
 
 #: Subcommand modules, in the order ``--help`` lists them.
 SUBCOMMAND_MODULES = (
@@ -40,9 +41,19 @@ SUBCOMMAND_MODULES = (
 )
 
 
+class OneLineArgumentParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line on stderr with a pointer to ``--help``
+    (exit code 2); subcommand parsers are made of the same class."""
+
+    def error(self, message: str) -> "typing.NoReturn":
+        """Print ``PROG: error: MESSAGE (see PROG --help)`` and exit with code 2."""
+        text = " ".join(str(message).split())
+        self.exit(2, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser with every available subcommand registered."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineArgumentParser(
         prog="swarm-fg",
         description=(
             "Relative localization for low-cost robot swarms: simulate runs, estimate poses with a "
@@ -63,7 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run ``swarm-fg``; returns the process exit code."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, or a usage error already printed in one line
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     if not getattr(args, "func", None):
@@ -75,7 +89,8 @@ def main(argv: list[str] | None = None) -> int:
         _flush_stdout()
         return code
     except SwarmFGError as exc:
-        print(f"swarm-fg {args.command}: error: {exc}", file=sys.stderr)
+        text = "; ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+        print(f"swarm-fg {args.command}: error: {text}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print(f"swarm-fg {args.command}: interrupted", file=sys.stderr)

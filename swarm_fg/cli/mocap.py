@@ -18,11 +18,14 @@ __all__ = ["register", "run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from ..validate import MAX_DURATION_S
+    from . import _values as v
+
     p = sub.add_parser("mocap", help="ArUco motion capture from images, a video or a camera",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("images", nargs="*", help="image files (frames in this order)")
     src = p.add_mutually_exclusive_group()
-    src.add_argument("--camera", type=int, default=None, metavar="N", help="live camera index (cv2.VideoCapture)")
+    src.add_argument("--camera", type=v.non_negative_int(255), default=None, metavar="N", help="live camera index (cv2.VideoCapture)")
     src.add_argument("--video", default=None, metavar="FILE", help="video file")
     p.add_argument("--camera-calib", default=None, metavar="CAM.toml",
                    help="camera calibration (swarm-fg calibrate camera / import-camera)")
@@ -31,19 +34,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, metavar="GT.mcap", help="write GroundTruth events to this log")
     p.add_argument("--json", action="store_true", help="print detections (and poses) per frame as JSON")
     p.add_argument("--dictionary", default=None, help="ArUco dictionary when no marker map is given (default DICT_6X6_250)")
-    p.add_argument("--marker-size", type=float, default=0.071,
+    p.add_argument("--marker-size", type=v.positive_float(100.0), default=0.071,
                    help="marker side (m) for per-marker poses without a map (default 0.071, the original print)")
-    p.add_argument("--fps", type=float, default=None,
+    p.add_argument("--fps", type=v.positive_float(1e6), default=None,
                    help="frame rate for time stamps (images: default 1; video: its own)")
-    p.add_argument("--t0", type=float, default=0.0, help="time of the first image/video frame, s (default 0)")
+    p.add_argument("--t0", type=v.float_in(-1e12, 1e12), default=0.0, help="time of the first image/video frame, s (default 0)")
     p.add_argument("--plane", choices=("fit", "level"), default="fit",
                    help="floor plane: fitted to the boards (default) or perpendicular to the optical axis")
-    p.add_argument("--height-m", type=float, default=None,
+    p.add_argument("--height-m", type=v.positive_float(1000.0), default=None,
                    help="known camera height above the board plane, m (implies --plane level)")
     p.add_argument("--refine", choices=("edges", "subpix", "contour", "none"), default="edges",
                    help="corner refinement (default edges: sub-pixel edge lines)")
-    p.add_argument("--frames", type=int, default=None, help="stop after this many frames (video/camera)")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (camera)")
+    p.add_argument("--frames", type=v.positive_int(10**9), default=None, help="stop after this many frames (video/camera)")
+    p.add_argument("--duration", type=v.positive_float(MAX_DURATION_S), default=None, help="stop after this many seconds (camera)")
     _paths.add_force_argument(p)
     p.set_defaults(func=run)
 
@@ -70,8 +73,10 @@ def _check_args(args: argparse.Namespace) -> None:
     import math
 
     from ..errors import InputError
-    from ._paths import check_distinct, output_file
+    from ._paths import check_distinct, input_files, output_file
 
+    input_files([("an image", i) for i in args.images])
+    input_files([("--video", args.video), ("--camera-calib", args.camera_calib), ("--markers", args.markers)])
     for flag, value in (("--marker-size", args.marker_size), ("--fps", args.fps), ("--height-m", args.height_m),
                         ("--frames", args.frames), ("--duration", args.duration)):
         if value is not None and not (value > 0 and math.isfinite(value)):

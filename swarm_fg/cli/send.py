@@ -17,18 +17,22 @@ import math
 import time
 from typing import Any
 
+from . import _values as _v
+
 __all__ = ["register", "run"]
 
+_U32 = 0xFFFFFFFF
+#: (field, argparse type: the range its EEPROM field holds, help)
 _FIELDS = (
-    ("node_id", int, "new radio node id (2..254)"),
-    ("target_separation_cm", int, "behaviour: desired spacing, cm"),
-    ("attraction", float, "behaviour: AttractionConst"),
-    ("repulsion", float, "behaviour: RepulsionConst"),
-    ("sensor_calib1", float, "range power law A (cm), SensorCalib1"),
-    ("sensor_calib2", float, "range power law 1/B, SensorCalib2"),
-    ("angular_velocity_const", int, "behaviour: speed units per rad"),
-    ("linear_velocity_const", int, "behaviour: speed units per force unit"),
-    ("freq_hz", int, "IR beacon frequency, Hz (733..20000)"),
+    ("node_id", _v.int_in(2, 254), "new radio node id (2..254; not another robot's)"),
+    ("target_separation_cm", _v.int_in(0, _U32), "behaviour: desired spacing, cm"),
+    ("attraction", _v.float32, "behaviour: AttractionConst"),
+    ("repulsion", _v.float32, "behaviour: RepulsionConst"),
+    ("sensor_calib1", _v.float32, "range power law A (cm), SensorCalib1"),
+    ("sensor_calib2", _v.float32, "range power law 1/B, SensorCalib2"),
+    ("angular_velocity_const", _v.int_in(0, _U32), "behaviour: speed units per rad"),
+    ("linear_velocity_const", _v.int_in(0, _U32), "behaviour: speed units per force unit"),
+    ("freq_hz", _v.int_in(733, 20000), "IR beacon frequency, Hz (733..20000)"),
 )
 
 
@@ -36,21 +40,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("send", help="send a command (drive/stop/auto/dump/set-consts) through the gateway", description=__doc__)
     p.add_argument("--port", required=True, help="gateway serial device, e.g. /dev/ttyACM0 or a simulator's /dev/pts/N")
     p.add_argument("--protocol", choices=("legacy", "v2"), default="legacy", help="gateway protocol (default: legacy)")
-    p.add_argument("--baud", type=int, default=115200, help="baud rate (USB CDC ignores it; default 115200)")
-    p.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for replies/acknowledgements (default 1.0)")
+    p.add_argument("--baud", type=_v.positive_int(10**8), default=115200, help="baud rate (USB CDC ignores it; default 115200)")
+    p.add_argument("--timeout", type=_v.positive_float(3600.0), default=1.0, help="seconds to wait for replies/acknowledgements (default 1.0)")
     p.add_argument("--json", action="store_true", help="print replies as JSON")
     acts = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     d = acts.add_parser("drive", help="set both wheel speeds (manual mode)")
-    d.add_argument("robot", type=int, help="robot id (0 = all)")
-    d.add_argument("right", type=int, help="right wheel, speed units (-1024..1024)")
-    d.add_argument("left", type=int, help="left wheel, speed units (-1024..1024)")
+    d.add_argument("robot", type=_v.int_in(0, 254), help="robot id (0 = all)")
+    d.add_argument("right", type=_v.int_in(-2**31, 2**31 - 1), help="right wheel, speed units (-1024..1024)")
+    d.add_argument("left", type=_v.int_in(-2**31, 2**31 - 1), help="left wheel, speed units (-1024..1024)")
     for name, text in (("stop", "stop the wheels (legacy: DRIVE 0 0)"), ("auto", "run the on-board attraction/repulsion behaviour")):
         a = acts.add_parser(name, help=text)
-        a.add_argument("robot", type=int, help="robot id (0 = all)")
+        a.add_argument("robot", type=_v.int_in(0, 254), help="robot id (0 = all)")
     du = acts.add_parser("dump", help="print robots' EEPROM constants")
-    du.add_argument("robot", type=int, nargs="?", default=0, help="robot id (default 0 = all)")
+    du.add_argument("robot", type=_v.int_in(0, 254), nargs="?", default=0, help="robot id (default 0 = all)")
     sc = acts.add_parser("set-consts", help="change EEPROM constants of one robot")
-    sc.add_argument("robot", type=int, help="robot id (not 0)")
+    sc.add_argument("robot", type=_v.int_in(2, 254), help="robot id (not 0)")
     for name, typ, text in _FIELDS:
         sc.add_argument("--" + name.replace("_", "-"), dest=name, type=typ, default=None, help=text)
     sc.add_argument("--verbose", dest="verbose_on", action=argparse.BooleanOptionalAction, default=None,
@@ -77,10 +81,6 @@ def _validate(args: argparse.Namespace) -> Any:
             raise ProtocolError(f"beacon frequency {args.freq_hz} Hz is outside 733..20000 (the beacon timer is 16-bit)")
         if args.node_id is not None and not 2 <= args.node_id <= 254:
             raise ProtocolError(f"node id {args.node_id} must be 2..254")
-        for name, kind, _ in _FIELDS:
-            value = getattr(args, name, None)
-            if kind is float and value is not None and not math.isfinite(value):
-                raise ProtocolError(f"--{name.replace('_', '-')} must be a finite number, got {value}")
         # the firmware computes range = pow(m / SensorCalib1, SensorCalib2): 1, 1 is its "uncalibrated" identity
         if args.sensor_calib1 is not None and not args.sensor_calib1 > 0:
             raise ProtocolError(f"--sensor-calib1 (A, cm) must be > 0, got {args.sensor_calib1}")
@@ -165,6 +165,17 @@ class _Link:
         raise ProtocolError(f"robot {cmd.robot} did not acknowledge {cmd.name} after {retries} retries")
 
 
+def _check_node_id_free(link: "_Link", args: argparse.Namespace) -> None:
+    """Refuse a new --node-id that another robot answering a broadcast DUMP already has (two
+    robots on one radio address could no longer be told apart)."""
+    from ..errors import ProtocolError
+
+    if args.node_id is None or args.node_id == args.robot:
+        return
+    if args.node_id in link.dump(0, args.timeout):
+        raise ProtocolError(f"--node-id {args.node_id} is already robot {args.node_id}'s address; choose a free id")
+
+
 def run(args: argparse.Namespace) -> int:
     from ..errors import ProtocolError
     from ..io.serial_transport import open_serial
@@ -188,6 +199,7 @@ def run(args: argparse.Namespace) -> int:
             current = link.dump(args.robot, args.timeout).get(args.robot)
             if current is None:
                 raise ProtocolError(f"robot {args.robot} did not answer DUMP; cannot build its full EEPROM data")
+            _check_node_id_free(link, args)
             changes = {name: getattr(args, name) for name, _, _ in _FIELDS if getattr(args, name) is not None}
             if args.verbose_on is not None:
                 changes["verbose"] = args.verbose_on

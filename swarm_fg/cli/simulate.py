@@ -19,32 +19,34 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``simulate`` subcommand to ``sub``."""
     from ._paths import add_force_argument
     from ..sim.names import SCENARIOS
+    from ..validate import MAX_DURATION_S, MAX_PLAYBACK_SPEED, MAX_ROBOTS
+    from . import _values as v
 
     p = sub.add_parser("simulate", help="simulate a swarm run and write it as a log (.mcap)", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="flock", help=f"what the robots do: {', '.join(SCENARIOS)} (default: flock)")
-    p.add_argument("--robots", type=int, default=5, help="number of robots (default: 5; ids start at 2)")
-    p.add_argument("--duration", type=float, default=60.0, help="simulated time in seconds (default: 60)")
-    p.add_argument("--seed", type=int, default=0, help="random seed; same options + seed = identical log (default: 0)")
+    p.add_argument("--robots", type=v.positive_int(MAX_ROBOTS), default=5, help="number of robots (default: 5; ids start at 2)")
+    p.add_argument("--duration", type=v.positive_float(MAX_DURATION_S), default=60.0, help="simulated time in seconds (default: 60)")
+    p.add_argument("--seed", type=v.seed, default=0, help="random seed; same options + seed = identical log (default: 0)")
     p.add_argument("--out", required=True, help="output log file (.mcap)")
     p.add_argument("--noise-free", action="store_true",
                    help="exact measurements and motion: no noise, outliers, saturation, quantisation, slip")
-    p.add_argument("--outlier-rate", type=float, default=None,
+    p.add_argument("--outlier-rate", type=v.fraction, default=None,
                    help="share of detections hit by a standoff blind spot (far too long range), each "
                         "independently, 0..1 (default: the hardware's geometry, ~8 %% of line-of-sight angles)")
-    p.add_argument("--range-scale-error", type=float, default=0.0,
+    p.add_argument("--range-scale-error", type=v.float_in(0.0, 1.0, hi_open=True), default=0.0,
                    help="per-robot calibration error of the host: ranges scaled by a factor in [1-e, 1+e] (default: 0)")
-    p.add_argument("--range-scale-bias", type=float, default=0.0,
+    p.add_argument("--range-scale-bias", type=v.float_in(-0.5, 1.0, lo_open=True, hi_open=True), default=0.0,
                    help="common calibration error: every robot reads ranges (1 + bias) x too long, the paper's "
                         "line-formation effect (default: 0)")
-    p.add_argument("--wheel-scale-error", type=float, default=0.0,
+    p.add_argument("--wheel-scale-error", type=v.float_in(0.0, 1.0, hi_open=True), default=0.0,
                    help="per-wheel true/commanded speed ratio drawn in [1-e, 1+e]: odometry drifts from truth (default: 0)")
-    p.add_argument("--servo-lag-error", type=float, default=0.0, metavar="DEG",
+    p.add_argument("--servo-lag-error", type=v.non_negative_float(180.0), default=0.0, metavar="DEG",
                    help="per-robot residual of the servo lag compensation, drawn in [-e, e] degrees: bearings "
                         "off by it, sign flipping with the sweep direction (default: 0)")
-    p.add_argument("--bins", type=int, default=None,
+    p.add_argument("--bins", type=v.positive_int(MAX_ROBOTS), default=None,
                    help="beacon frequency channels; fewer than robots = frequency reuse (default: one per robot)")
-    p.add_argument("--max-targets", type=int, default=10,
+    p.add_argument("--max-targets", type=v.non_negative_int(1000), default=10,
                    help="target-list slots per scan as in the firmware; 0 = unlimited (default: 10)")
     p.add_argument("--raw-out", metavar="RAW.bin", default=None,
                    help="also write the bytes a radio gateway would send to the host")
@@ -52,7 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="gateway protocol for --raw-out/--serial-pty (default: legacy)")
     p.add_argument("--serial-pty", action="store_true",
                    help="after simulating, play the run on a pseudo-terminal (prints its path) until done")
-    p.add_argument("--speed", type=float, default=1.0, help="--serial-pty playback speed, x real time (default: 1)")
+    p.add_argument("--speed", type=v.positive_float(MAX_PLAYBACK_SPEED), default=1.0, help="--serial-pty playback speed, x real time (default: 1)")
     p.add_argument("--registry-out", metavar="ROBOTS.toml", default=None,
                    help="write the robot registry the host needs for `track --port` (with --serial-pty: "
                         "default: OUT with its .mcap suffix replaced by .robots.toml)")

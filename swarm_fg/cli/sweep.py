@@ -36,6 +36,9 @@ __all__ = ["register", "run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from ..validate import MAX_DURATION_S
+    from . import _values as v
+
     p = sub.add_parser("sweep", help="run a grid of simulated runs x methods x parameters (Dask), resumable",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="sweep", metavar="DIR", help="results folder (default: ./sweep)")
@@ -43,15 +46,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenarios", help="comma-separated simulator scenarios (default: flock)")
     p.add_argument("--robots", help="comma-separated robot counts, ranges allowed (default: 5)")
     p.add_argument("--seeds", help="seeds, e.g. 1-10 or 1,3,5 (default: 1)")
-    p.add_argument("--duration", type=float, help="simulated seconds per run (default: 60)")
+    p.add_argument("--duration", type=v.positive_float(MAX_DURATION_S), help="simulated seconds per run (default: 60)")
     p.add_argument("--methods", help="compare methods: ukf,isam2,batch,direct (default: ukf,isam2,batch)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=V1,V2",
                    help="a swept parameter (repeatable; see above)")
     p.add_argument("--landmarks", action="store_true", default=None,
                    help="landmark mode of compare (needs scenarios with anchors)")
-    p.add_argument("--dt", type=float, help="evaluation interval of the metrics, s (default: 1.0)")
+    p.add_argument("--dt", type=v.positive_float(MAX_DURATION_S), help="evaluation interval of the metrics, s (default: 1.0)")
     mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--workers", type=int, default=2, help="worker processes of the local Dask cluster (default: 2)")
+    mode.add_argument("--workers", type=v.positive_int(256), default=2, help="worker processes of the local Dask cluster (default: 2)")
     mode.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask cluster, e.g. tcp://10.0.0.5:8786")
     mode.add_argument("--serial", action="store_true", help="run in this process, without Dask")
     p.add_argument("--dashboard", metavar="ADDRESS", default=None,
@@ -115,6 +118,10 @@ def run(args: argparse.Namespace) -> int:
     from ..io.atomic import write_file
     from ..sweep import ResultStore, aggregate, run_dask, run_serial, write_plots, write_tables
 
+    if args.grid:
+        from ._paths import input_file
+
+        input_file(args.grid, "--grid")
     grid = build_grid(args)
     specs = grid.expand()
     store = ResultStore(args.out)

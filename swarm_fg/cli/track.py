@@ -9,7 +9,8 @@ With a serial port the raw bytes are recorded before decoding. ``--foxglove`` se
 view on a WebSocket (``--host``, ``--foxglove-port``; with ``--replay``, a numeric ``--port`` is
 taken as the Foxglove port). Ctrl-C or SIGTERM ends a session cleanly at the next chunk of bytes
 (replay: the next event), with the logs and the estimate complete up to there; a second Ctrl-C
-stops at once. A gateway that goes away ends the session the same way, and says so.
+stops at once; an interrupted session exits with code 130. A gateway that goes away ends the
+session the same way, and says so (exit code 0).
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ __all__ = ["register", "run"]
 
 def register(sub: argparse._SubParsersAction) -> None:
     from ._paths import add_force_argument
+    from ..validate import MAX_DURATION_S
+    from . import _values as v
 
     p = sub.add_parser("track", help="live tracking with iSAM2 (replay a log, or a serial port)", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -33,11 +36,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--robots", metavar="ROBOTS.toml", default=None, help="robot registry (ids, beacon bins, calibration); needed with --port")
     p.add_argument("--record", metavar="RUN.mcap", default=None, help="with --port: record raw bytes, events and estimates")
     p.add_argument("--out", metavar="EST.mcap", default=None, help="write the config and /estimates/isam2 here as they are made")
-    p.add_argument("--fixed-lag", type=float, default=None, metavar="S",
+    p.add_argument("--fixed-lag", type=v.positive_float(MAX_DURATION_S), default=None, metavar="S",
                    help="fixed-lag smoothing over the last S seconds (bounded memory); default: full smoother")
     p.add_argument("--foxglove", action="store_true", help="serve the live view to Foxglove over a WebSocket")
     p.add_argument("--host", default="127.0.0.1", help="Foxglove server address (default: 127.0.0.1)")
-    p.add_argument("--foxglove-port", type=int, default=None, help="Foxglove server port, 0..65535 (0: any free "
+    p.add_argument("--foxglove-port", type=v.port, default=None, help="Foxglove server port, 0..65535 (0: any free "
                    "port; default: 8765)")
     p.add_argument("--plot", action="store_true", help="show a live matplotlib view")
     p.add_argument("--realtime", action="store_true", help="replay at the recorded pace instead of as fast as possible")
@@ -90,6 +93,9 @@ def run(args: argparse.Namespace) -> int:
     replay_port_is_ws = bool(args.replay and args.port and args.port.isdigit())
     if bool(args.replay) == bool(args.port and not replay_port_is_ws):
         raise InputError("give exactly one source: --replay RUN.mcap or --port DEVICE")
+    from ._paths import input_files
+
+    input_files([("--replay", args.replay), ("--robots", args.robots), ("--settings", args.settings)])
     _check_paths(args, replay_port_is_ws)
     if args.foxglove:
         _foxglove_port(args)  # a bad port is refused before anything opens
@@ -106,6 +112,10 @@ def run(args: argparse.Namespace) -> int:
 
         config = load_registry(args.robots)
     settings = estimator_settings(args, config.params.get("estimator_defaults"), fixed_lag_s=args.fixed_lag)
+    if source_log is not None:
+        from ..validate import check_run_work
+
+        check_run_work(source_log, keyframe_interval_s=settings.keyframe_interval_s)
 
     writers = []
     view_sinks = []
@@ -184,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
           + (f" -> {args.out}" if args.out else "") + (f"; not placed: {missing}" if missing else ""))
     if serial_source is not None:
         _report_source(serial_source, args)
-    return 0
+    return 130 if interrupted else 0
 
 
 def _close_logs(writers: list, started: bool, failed: bool) -> None:

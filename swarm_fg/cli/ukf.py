@@ -14,18 +14,21 @@ __all__ = ["register", "run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from ..validate import MAX_DURATION_S
+    from . import _values as v
+
     p = sub.add_parser("ukf", help="run the paper's UKF baseline on a recorded run", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("log", help="a swarm_fg run log (.mcap) with odometry and scans, or an MRCLAM run folder")
     p.add_argument("--out", required=True, help="output log (.mcap) for the estimates (/estimates/ukf)")
     p.add_argument("--landmarks", action="store_true", help="use the run's landmarks (anchors) as known points")
-    p.add_argument("--sigma-range", type=float, default=None,
+    p.add_argument("--sigma-range", type=v.positive_float(100.0), default=None,
                    help="1-sigma range noise, m (default: the run's sensor model if it has one, else 0.15, the paper's)")
-    p.add_argument("--sigma-range-per-m", type=float, default=None,
+    p.add_argument("--sigma-range-per-m", type=v.non_negative_float(100.0), default=None,
                    help="extra range sigma per metre of range (default: the run's, else 0)")
-    p.add_argument("--sigma-bearing", type=float, default=None,
+    p.add_argument("--sigma-bearing", type=v.positive_float(10.0), default=None,
                    help="1-sigma bearing noise, rad (default: the run's sensor model, else 0.15, the paper's)")
-    p.add_argument("--output-interval", type=float, default=0.1, help="interval of the written estimates, s (default: 0.1)")
+    p.add_argument("--output-interval", type=v.positive_float(MAX_DURATION_S), default=0.1, help="interval of the written estimates, s (default: 0.1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _paths.add_force_argument(p)
     p.set_defaults(func=run)
@@ -38,6 +41,9 @@ def run(args: argparse.Namespace) -> int:
     from ..io.run import read_run
     from ._paths import check_distinct, output_file
 
+    from ._paths import input_file
+
+    input_file(args.log, "the run log", allow_folder=True)
     output_file(args.out, "--out")
     check_distinct([("the run log", args.log)], [("--out", args.out)])
     output_file(args.out, "--out", kind="mcap")
@@ -51,6 +57,9 @@ def run(args: argparse.Namespace) -> int:
         if value is not None:
             sensor[key] = value
     settings = UKFSettings(output_interval_s=args.output_interval, use_landmarks=args.landmarks, **sensor)
+    from ..validate import check_run_work
+
+    check_run_work(log, ukf_interval_s=settings.output_interval_s)
     est = estimate_ukf(log, settings, progress=not args.no_progress)
     events = est.to_pose_events()
     with LogWriter(args.out, log.config) as w:

@@ -58,11 +58,28 @@ def parse_board_spec(spec: str) -> CharucoBoardSpec:
     rest = parts[3:]
     legacy = any(p.lower() == "legacy" for p in rest)
     dicts = [p for p in rest if p.lower() != "legacy"]
-    if cols < 2 or rows < 2 or not 0 < marker < square:
-        raise InputError(f"bad board spec {spec!r}: need at least 2x2 squares and 0 < marker < square")
+    from ..validate import MAX_BOARD_SIDE, positive
+
+    if not (2 <= cols <= MAX_BOARD_SIDE and 2 <= rows <= MAX_BOARD_SIDE):
+        raise InputError(f"bad board spec {spec!r}: need 2..{MAX_BOARD_SIDE} squares a side, got {cols}x{rows}")
+    square = positive(square, f"board spec {spec!r}: the square size (m)", 100.0)
+    marker = positive(marker, f"board spec {spec!r}: the marker size (m)", 100.0)
+    if not marker < square:
+        raise InputError(f"bad board spec {spec!r}: the marker must be smaller than the square")
     spec_obj = CharucoBoardSpec(cols, rows, square, marker, dicts[0] if dicts else "DICT_6X6_250", legacy)
-    dictionary_id(spec_obj.dictionary)  # validate
+    _check_dictionary_holds(spec_obj, spec)
     return spec_obj
+
+
+def _check_dictionary_holds(spec_obj: "CharucoBoardSpec", text: str) -> None:
+    """Refuse a board with more markers (half its squares) than its ArUco dictionary has."""
+    import cv2
+
+    dictionary = cv2.aruco.getPredefinedDictionary(dictionary_id(spec_obj.dictionary))
+    markers = spec_obj.squares_x * spec_obj.squares_y // 2
+    available = int(dictionary.bytesList.shape[0])
+    if markers > available:
+        raise InputError(f"bad board spec {text!r}: {markers} markers, but {spec_obj.dictionary} has only {available}")
 
 
 def detect_charuco(image: np.ndarray, spec: CharucoBoardSpec, board=None) -> tuple[np.ndarray, np.ndarray]:

@@ -22,6 +22,7 @@ from typing import Any, Callable, Iterator
 from ..convert import power_law_cm_to_m
 from ..errors import ConfigError, InputError
 from ..tomlfile import read_toml
+from ..validate import number, positive
 from ..events import Command, Event, Landmark, RawSerial, RobotInfo, RunConfig
 from ..protocol.commands import CommandEncoder, CommandLink, check_protocol
 from ..protocol.legacy import EepromData
@@ -207,24 +208,25 @@ def load_registry(path: str | Path) -> RunConfig:
         b = r.get("bin", None if hz is None else int(round((hz - 1000) / 200)))
         if b is not None and (not isinstance(b, int) or b < 0):
             raise ConfigError(f"{where}: bin {b!r} must be a channel index >= 0")
-        a = float(r.get("range_a", 0.0))
-        expo = float(r.get("range_b", -2.0))
+        a = number(r.get("range_a", 0.0), f"{where}: range_a", error=ConfigError)
+        expo = number(r.get("range_b", -2.0), f"{where}: range_b", error=ConfigError)
         if "sensor_calib1" in r:
-            c2 = float(r.get("sensor_calib2", 0.0))
+            c2 = number(r.get("sensor_calib2", 0.0), f"{where}: sensor_calib2", error=ConfigError)
             if c2 == 0.0:
                 raise ConfigError(f"{where}: sensor_calib2 (1/B) must be nonzero")
             expo = 1.0 / c2
-            a = power_law_cm_to_m(float(r["sensor_calib1"]), expo)
-        wb = float(r.get("wheel_base_m", 0.11))
-        if wb <= 0:
-            raise ConfigError(f"{where}: wheel_base_m must be > 0")
+            a = power_law_cm_to_m(positive(r["sensor_calib1"], f"{where}: sensor_calib1", error=ConfigError), expo)
+        wb = positive(r.get("wheel_base_m", 0.11), f"{where}: wheel_base_m", 100.0, error=ConfigError)
         robots.append(RobotInfo(id=rid, beacon_hz=None if hz is None else float(hz), bin=b, range_a=a, range_b=expo, wheel_base_m=wb))
     if not robots:
         raise ConfigError(f"robot registry {p} lists no [[robots]]")
     landmarks = []
     for i, lm in enumerate(doc.get("landmarks", [])):
         try:
-            landmarks.append(Landmark(int(lm["id"]), float(lm["x_m"]), float(lm["y_m"]), float(lm.get("sigma_m", 1e-3))))
+            where = f"{p}: landmarks[{i}]"
+            landmarks.append(Landmark(int(lm["id"]), number(lm["x_m"], f"{where}: x_m", error=ConfigError),
+                                      number(lm["y_m"], f"{where}: y_m", error=ConfigError),
+                                      positive(lm.get("sigma_m", 1e-3), f"{where}: sigma_m", error=ConfigError)))
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"{p}: landmarks[{i}] is invalid: {exc}") from None
     return RunConfig(robots=tuple(robots), landmarks=tuple(landmarks), source="serial", params={"registry": str(p)})

@@ -59,8 +59,11 @@ class SimSettings:
         """Raise InputError with a one-line message for any value out of range."""
         if self.scenario not in SCENARIOS:
             raise InputError(f"unknown scenario {self.scenario!r}; valid scenarios: {', '.join(SCENARIOS)}")
-        if int(self.robots) != self.robots or self.robots < 1:
-            raise InputError(f"robots must be a whole number >= 1, got {self.robots}")
+        from ..validate import check_numeric_fields, check_sim_work, seed
+
+        check_numeric_fields(self)
+        seed(self.seed)
+        check_sim_work(self.robots, self.duration_s)
         if self.scenario == "noise_test" and self.robots != 2:
             raise InputError("the noise_test scenario has exactly 2 robots (use --robots 2)")
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):

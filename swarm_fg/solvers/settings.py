@@ -246,6 +246,19 @@ class EstimatorSettings:
     """A detection is assigned when its best candidate's posterior probability reaches this."""
 
     def __post_init__(self) -> None:
+        from ..validate import check_numeric_fields
+
+        check_numeric_fields(self, error=ConfigError)
+        for name in ("relinearize_skip", "batch_max_iterations", "placement_min_detections"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        for name in ("sigma_range_per_m", "odom_sigma_per_sqrt_m", "odom_sigma_rad_per_sqrt_rad",
+                     "odom_sigma_rad_per_sqrt_m", "odom_sigma_per_sqrt_s_m", "gap_sigma_m_per_s", "gap_sigma_rad_per_s",
+                     "range_scale_prior_sigma", "odometry_scale_prior_sigma", "placement_window_s",
+                     "placement_max_sigma_m", "placement_max_sigma_rad", "relinearize_threshold",
+                     "compact_heading_sigma_rad", "association_gate_chi2"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if self.robust not in ROBUST_KERNELS:
             raise ConfigError(f"robust must be one of {ROBUST_KERNELS}, got {self.robust!r}")
         if self.odom_robust not in ROBUST_KERNELS:
