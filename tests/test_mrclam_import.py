@@ -175,10 +175,12 @@ def test_sensor_fit_recovers_range_dependent_noise(tmp_path):
     config, events, _ = import_mrclam(folder)
     fit = fit_sensor_model(config, events, 0.0, 200.0)
     assert fit.n > 2000
-    assert fit.sigma_bearing_rad == pytest.approx(0.01, rel=0.15)
+    # noise seeds 0-5 (6,004 detections each): bearing sigma within 1.1 %, range sigma at 2.5 and
+    # 3.5 m within 4.0 %, range bias within 0.0018 m, bearing bias within 0.00014 rad
+    assert fit.sigma_bearing_rad == pytest.approx(0.01, rel=0.02)
     for r in (2.5, 3.5):  # the ranges the synthetic landmarks are seen at
-        assert fit.sigma_range_m + fit.sigma_range_per_m * r == pytest.approx(0.03 + 0.02 * r, rel=0.2)
-    assert abs(fit.range_bias_m) < 0.01 and abs(fit.bearing_bias_rad) < 0.003
+        assert fit.sigma_range_m + fit.sigma_range_per_m * r == pytest.approx(0.03 + 0.02 * r, rel=0.06)
+    assert abs(fit.range_bias_m) < 0.003 and abs(fit.bearing_bias_rad) < 0.00025
     with pytest.raises(InputError, match="need at least 20"):
         fit_sensor_model(config, events, 0.0, 2.1)
 
@@ -213,8 +215,11 @@ def test_dataset6_counts_match_the_readme(dataset6):
                + stats.after_odometry + stats.target_without_odometry)
     assert stats.robot_detections + stats.landmark_detections + dropped == sum(v[2] for v in README_ROWS.values())
     assert stats.landmark_detections == 15383
-    assert 3988 - 20 <= stats.robot_detections <= 3988
-    assert dropped <= 20 and stats.misread_barcodes > 0
+    assert stats.robot_detections == 3981
+    # 6 misread barcodes (43 once, 34 twice, 50 three times), 7 detections of a robot before its first odometry
+    assert stats.misread_by_barcode == {43: 1, 34: 2, 50: 3}
+    assert stats.target_without_odometry == 7 and dropped == 13
+    assert stats.odometry_duplicate_times == 23 and stats.odometry_out_of_order == 0
     assert Counter(type(e) for e in events)[Scan] == stats.scans
 
 
@@ -246,13 +251,22 @@ def test_dataset6_landmarks_barcodes_and_early_truth_end(dataset6):
 
 @needs_data
 def test_dataset6_defaults_match_the_calibration_window(dataset6):
-    """The documented defaults are what fit_sensor_model gives on the calibration window (0-120 s), rounded."""
+    """The documented defaults are what fit_sensor_model gives on the calibration window (0-120 s),
+    rounded, and the fit itself gives docs/mrclam.md's figures (1,696 detections)."""
     config, events, _ = dataset6
     fit = fit_sensor_model(config, events, 0.0, 120.0)
     d = MRCLAM_ESTIMATOR_DEFAULTS
-    for r in (1.5, 3.0, 6.0):
+    for r in (1.5, 3.0, 6.0):  # the rounded defaults are 3.7-4.8 % below the fit at these ranges
         assert d["sigma_range_m"] + d["sigma_range_per_m"] * r == pytest.approx(
-            fit.sigma_range_m + fit.sigma_range_per_m * r, rel=0.35, abs=0.02)
+            fit.sigma_range_m + fit.sigma_range_per_m * r, rel=0.07)
     assert d["sigma_bearing_rad"] >= fit.sigma_bearing_rad
-    assert fit.outlier_fraction > 0.01  # heavy tails: a robust kernel is needed
+    # the maximum-likelihood fit (BFGS; tolerances for the optimiser, not the data): measured
+    # 0.0324 + 0.0309 r, bearing 0.00564 rad, nu 20.3 / 1.83, range bias -0.0253 m, 6.0 % outliers
+    assert fit.n == 1696
+    assert fit.sigma_range_m == pytest.approx(0.0324, rel=0.02)
+    assert fit.sigma_range_per_m == pytest.approx(0.0309, rel=0.02)
+    assert fit.sigma_bearing_rad == pytest.approx(0.00564, rel=0.02)
+    assert fit.nu_bearing == pytest.approx(1.83, rel=0.05)
+    assert fit.range_bias_m == pytest.approx(-0.0253, abs=0.001)
+    assert fit.outlier_fraction == pytest.approx(0.0596, abs=0.003)  # heavy tails: a robust kernel is needed
     assert d["robust"] in ("cauchy", "huber")
