@@ -185,6 +185,28 @@ def test_sensor_fit_recovers_range_dependent_noise(tmp_path):
         fit_sensor_model(config, events, 0.0, 2.1)
 
 
+def test_sensor_fit_leaves_out_detections_inside_a_truth_gap(tmp_path):
+    """Vicon truth of robot 1 missing for 30 s (3 rad of its circle): the fit uses no detection
+    inside the gap, where interpolated truth would be wrong by up to 1 m, and recovers the noise."""
+    folder = write_run(tmp_path / "run", duration_s=120.0, meas_noise=(0.03, 0.02, 0.01), n_meas_per_s=8.0)
+    path = folder / "Robot1_Groundtruth.dat"
+    lines = path.read_bytes().split(b"\r\n")
+    path.write_bytes(b"\r\n".join(ln for ln in lines if ln.startswith(b"#") or not ln.strip()
+                                   or not 40.0 <= float(ln.split()[0]) - EPOCH < 70.0))
+    config, events, _ = import_mrclam(folder)
+    (ga, gb), = config.params["truth_gaps_s"]["1"]
+    assert ga == pytest.approx(39.98) and gb == pytest.approx(70.0)
+    dets = [(s.robot, d.t) for s in events if isinstance(s, Scan) for d in s.detections]
+    inside = sum(1 for r, t in dets if r == 1 and ga < t < gb)
+    assert inside > 50
+    fit = fit_sensor_model(config, events, 0.0, 120.0)
+    assert fit.n == len(dets) - inside
+    # seeds 0-3: bearing sigma 0.0098-0.0100 rad, no outliers (with the gap used: 0.0076-0.0079
+    # rad, the wrong truth taken as a heavy tail, 4 % outliers)
+    assert fit.sigma_bearing_rad == pytest.approx(0.01, rel=0.035)
+    assert fit.outlier_fraction < 0.005
+
+
 # ----------------------------------------------------------------- dataset 6 in place
 
 needs_data = pytest.mark.skipif(not (SHARED_MRCLAM / "Barcodes.dat").is_file(), reason="MRCLAM dataset 6 not present")
