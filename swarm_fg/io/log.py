@@ -47,7 +47,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from ..errors import InputError, LogFormatError
+from ..errors import InputError, LogFormatError, SwarmFGError
 from ..events import (
     Command,
     Detection,
@@ -60,6 +60,7 @@ from ..events import (
     Scan,
     merge_events,
 )
+from .mcap_recovery import DataScan, Gap, Summary, read_summary
 
 __all__ = ["LogWriter", "LazyEvents", "RunLog", "Recovery", "read_log", "write_log", "write_run", "MCAP_MAGIC"]
 
@@ -436,27 +437,66 @@ class LogWriter:
 
 @dataclass
 class Recovery:
-    """How completely a log was read."""
+    """How completely a log was read, and where data was lost (byte offsets, log times in s)."""
 
-    complete: bool  #: True when the file ended with a valid footer
+    complete: bool  #: True when the file ended with a valid footer and nothing in it was damaged
     messages: int  #: messages recovered
-    bytes_read: int  #: bytes up to the end of the last complete record
+    bytes_read: int  #: bytes up to the end of the last record read
     bytes_total: int  #: size of the file
-    reason: str = ""  #: why reading stopped early, or the first damaged chunk's fault
-    damaged_chunks: int = 0  #: chunks skipped whole: checksum, compression or framing inside them failed
-    damaged_bytes: int = 0  #: their size in the file
-    truncated: bool = False  #: reading stopped before the footer (cut short, or damaged framing)
+    reason: str = ""  #: why reading stopped early, or the first damaged record's fault
+    damaged_chunks: int = 0  #: chunks known to be skipped whole: framing, compression or checksum failed
+    damaged_bytes: int = 0  #: bytes of the data section in the gaps
+    truncated: bool = False  #: the data section is cut short (no DataEnd record: the writer died, or the file was cut)
+    gaps: list[Gap] = field(default_factory=list)  #: unreadable stretches of the file, in file order
+    messages_lost: int | None = None  #: messages in the summary's statistics not read; None when unknown
+    summary_damaged: bool = False  #: the summary section or footer is damaged (the data section is read without it)
+    end_s: float | None = None  #: log time of the last message read, s
+
+    @property
+    def data_gaps(self) -> list[Gap]:
+        """The gaps inside the data section (the ones that can hold messages)."""
+        return [g for g in self.gaps if not g.in_summary]
+
+    @property
+    def seconds_lost(self) -> float | None:
+        """Log time spanned by the data gaps, s; None when a gap's span is unknown."""
+        spans = [g.lost_s for g in self.data_gaps]
+        return None if None in spans else float(sum(spans))  # type: ignore[arg-type]
 
     def describe(self) -> str:
         """One line for users."""
         if self.complete:
             return f"{self.messages} messages"
-        damaged = (f"{self.damaged_chunks} damaged chunk{'s' if self.damaged_chunks != 1 else ''} "
-                   f"({self.damaged_bytes} bytes) skipped" if self.damaged_chunks else "")
-        if not self.truncated:
-            return f"damaged log: recovered {self.messages} messages{', ' + damaged if damaged else ''} ({self.reason})"
-        return (f"truncated log: recovered {self.messages} messages from the first {self.bytes_read} of "
-                f"{self.bytes_total} bytes{', ' + damaged if damaged else ''} ({self.reason})")
+        parts = [self._describe_gaps()] if self.data_gaps else []
+        if self.summary_damaged or any(g.in_summary for g in self.gaps):
+            parts.append("summary section damaged" + ("" if parts or self.truncated else ", every chunk read"))
+        lost = f" ({self.messages_lost:,} lost)" if self.messages_lost else ""
+        why = f" ({self.reason})" if self.reason else ""
+        if self.truncated:
+            end = f", up to {self.end_s:.1f} s" if self.end_s is not None else ""
+            also = f"; {'; '.join(parts)}" if parts else ""
+            return (f"truncated log: recovered {self.messages:,} messages{end} from the first {self.bytes_read:,} of "
+                    f"{self.bytes_total:,} bytes{also}{why}")
+        parts = parts or ["every chunk read"]
+        return f"damaged log: {'; '.join(parts)}; {self.messages:,} messages recovered{lost}{why}"
+
+    def _describe_gaps(self) -> str:
+        """"N damaged chunks (bytes at offset, ...) skipped, about T s of data lost (spans)"."""
+        gaps = self.data_gaps
+        where = ", ".join(f"{g.length:,} bytes at {g.start}" for g in gaps[:3]) + (", ..." if len(gaps) > 3 else "")
+        if any(g.chunks is None for g in gaps):
+            what = f"{len(gaps)} damaged region{'s' if len(gaps) != 1 else ''}"
+        else:
+            what = f"{self.damaged_chunks} damaged chunk{'s' if self.damaged_chunks != 1 else ''}"
+        lost = self.seconds_lost
+        if lost == 0.0 and all(g.chunks == 0 for g in gaps):
+            time_lost = "no data lost"
+        else:
+            spans = [f"{g.t_before_s:.1f}-{g.t_after_s:.1f} s" for g in gaps[:3]
+                     if g.t_before_s is not None and g.t_after_s is not None]
+            amount = f"about {lost:.1f} s of data lost" if lost is not None else "an unknown time of data lost"
+            time_lost = amount + (f" ({', '.join(spans)})" if spans else "")
+        return f"{what} ({where}) skipped, {time_lost}"
 
 
 class LazyEvents(Sequence):
@@ -656,186 +696,234 @@ def _block_columns(schema: str, d: dict[str, Any]) -> tuple[str, int, list[np.nd
     return kind, int(d["robot"]), cols, _array_b64(d["seq"], "<i8", n)
 
 
-def _decompression_errors() -> tuple[type[BaseException], ...]:
-    """The exception types the chunk decompressors raise on damaged data."""
-    errors: list[type[BaseException]] = []
-    try:
-        import zstandard
-        errors.append(zstandard.ZstdError)
-    except ImportError:  # pragma: no cover - mcap depends on zstandard
-        pass
-    return tuple(errors)
-
-
-def _fault(exc: BaseException) -> str:
-    """``Type: message`` of a reading fault, for Recovery.reason."""
-    text = f"{type(exc).__name__}: {exc}".strip()
-    return type(exc).__name__ if text.endswith(":") else text
-
-
-def _summary_records(raw: bytes) -> list[Any]:
-    """Schema and Channel records of the file's summary section, in that order; [] when it has none readable."""
-    from mcap.reader import SeekingReader
+def _read_file(p: Path) -> bytes:
+    """The bytes of the log file ``p``. InputError for a missing file or one that is not a
+    regular file (a device or FIFO such as /dev/zero would never end)."""
+    import stat
 
     try:
-        summary = SeekingReader(io.BytesIO(raw), validate_crcs=True).get_summary()
-    except Exception:  # noqa: BLE001 - a missing or damaged summary only means no head start
-        return []
-    if summary is None:
-        return []
-    return [*summary.schemas.values(), *summary.channels.values()]
-
-
-def _is_data_end(raw: bytes, offset: int) -> bool:
-    """Whether the record at ``offset`` is the DataEnd record (the data section's last)."""
-    from mcap.opcode import Opcode
-
-    return offset < len(raw) and raw[offset] == Opcode.DATA_END
-
-
-def _chunk_end(raw: bytes, offset: int) -> int | None:
-    """End offset of the Chunk record starting at ``offset`` if its opcode and length are sane, else None."""
-    from mcap.opcode import Opcode
-
-    if offset + 9 > len(raw) or raw[offset] != Opcode.CHUNK:
-        return None
-    (length,) = struct.unpack_from("<Q", raw, offset + 1)
-    end = offset + 9 + length
-    # the file still needs a footer and its magic after it; a chunk is not allowed to run into them
-    return end if end <= len(raw) - len(MCAP_MAGIC) else None
-
-
-def read_log(path: str | os.PathLike[str]) -> RunLog:
-    """Read a run log; recovers what it can from a truncated file (see ``RunLog.recovery``).
-
-    Per-event and block channels give the same events; each stream is sorted by time (ties in
-    the order they were written). Raises LogFormatError for a file that is not MCAP, has unknown
-    schemas or lacks the ``/config`` message; InputError for a missing file.
-    """
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Chunk, Footer, Message, Schema
-    from mcap.stream_reader import StreamReader, breakup_chunk
-
-    p = Path(path)
-    try:
-        raw = p.read_bytes()
+        mode = p.stat().st_mode
     except FileNotFoundError:
         raise InputError(f"no such log file: {p}") from None
     except OSError as exc:
         raise InputError(f"cannot read log {p}: {exc.strerror}") from None
-    if not raw.startswith(MCAP_MAGIC):
-        raise LogFormatError(f"{p} is not an MCAP log (bad magic bytes)")
+    if not stat.S_ISREG(mode):
+        raise InputError(f"cannot read log {p}: not a regular file")
+    try:
+        return p.read_bytes()
+    except OSError as exc:
+        raise InputError(f"cannot read log {p}: {exc.strerror}") from None
 
-    schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, str]] = {}
-    config: RunConfig | None = None
-    out = RunLog(config=RunConfig(robots=()))
-    streams = {k: _Stream() for k in ("odometry", "scans", "ground_truth", "commands", "raw_serial")}
-    estimates: dict[str, _Stream] = {}
-    kind_of = {Odometry: "odometry", Scan: "scans", GroundTruth: "ground_truth", Command: "commands",
-               RawSerial: "raw_serial"}
-    n_messages = 0
 
-    def take(record: Any) -> None:
-        nonlocal config, n_messages
+def _magic_gap(raw: bytes) -> Gap | None:
+    """None when ``raw`` starts with the MCAP magic; a Gap over it when exactly one of its bytes
+    is wrong and the rest looks like MCAP (a Header record follows, or the file ends with the
+    magic). Raises LogFormatError otherwise."""
+    head = raw[:len(MCAP_MAGIC)]
+    if head == MCAP_MAGIC:
+        return None
+    wrong = sum(a != b for a, b in zip(head, MCAP_MAGIC)) + len(MCAP_MAGIC) - len(head)
+    if wrong == 1 and len(raw) > len(MCAP_MAGIC) and (raw[len(MCAP_MAGIC)] == 0x01 or raw.endswith(MCAP_MAGIC)):
+        return Gap(0, len(MCAP_MAGIC), "damaged magic bytes", chunks=0, messages=0)
+    raise LogFormatError("not an MCAP log (bad magic bytes)")
+
+
+#: what decoding a message's payload raises when its content is not what its schema says
+_PAYLOAD_FAULTS = (ValueError, KeyError, TypeError, IndexError, AttributeError, SwarmFGError)
+
+
+def _guess_schema(data: bytes) -> str | None:
+    """The swarm_fg schema a message payload fits (its keys hold the schema's required ones and
+    no others), when exactly one fits; else None. For messages whose channel definition was lost."""
+    try:
+        payload = json.loads(data)
+    except ValueError:
+        return None
+    if not isinstance(payload, dict):
+        return None
+    keys = set(payload)
+    fits = [name for name, s in SCHEMAS.items() if set(s["required"]) <= keys <= set(s["properties"])]
+    return fits[0] if len(fits) == 1 else None
+
+
+class _Collector:
+    """Gathers a log's records into streams; a chunk's messages are decoded in full before any is kept."""
+
+    _KIND_OF = {Odometry: "odometry", Scan: "scans", GroundTruth: "ground_truth", Command: "commands",
+                RawSerial: "raw_serial"}
+
+    def __init__(self, path: Path, out: RunLog) -> None:
+        self.path = path
+        self.out = out
+        self.schemas: dict[int, str] = {}
+        self.channels: dict[int, tuple[str, str]] = {}
+        self.config: RunConfig | None = None
+        self.streams = {k: _Stream() for k in ("odometry", "scans", "ground_truth", "commands", "raw_serial")}
+        self.estimates: dict[str, _Stream] = {}
+        self.n_messages = 0  #: swarm_fg messages kept
+        self.n_records = 0  #: Message records read (any channel)
+        self.orphans: dict[int, list[Any]] = {}  #: channel id -> messages on a channel never defined
+
+    def define(self, record: Any) -> None:
+        """Take a Schema or Channel record. LogFormatError for a channel of an unknown schema."""
+        from mcap.records import Channel, Schema
+
         if isinstance(record, Schema):
-            schemas[record.id] = record.name
+            self.schemas[record.id] = record.name
         elif isinstance(record, Channel):
-            name = schemas.get(record.schema_id, "")
+            name = self.schemas.get(record.schema_id, "")
             if name not in SCHEMAS and not name.startswith(_PASSTHROUGH_PREFIXES):
-                raise LogFormatError(f"{p}: channel {record.topic!r} has unknown schema {name!r}")
-            channels[record.id] = (record.topic, name)
-        elif isinstance(record, Message):
-            topic, schema = channels.get(record.channel_id, ("?", ""))
+                raise LogFormatError(f"{self.path}: channel {record.topic!r} has unknown schema {name!r}")
+            self.channels[record.id] = (record.topic, name)
+
+    def take(self, records: list[Any]) -> bool:
+        """Take one chunk's records; False (and nothing of its messages kept) when a payload does not decode."""
+        from mcap.records import Message
+
+        decoded = []
+        for record in records:
+            if isinstance(record, Message):
+                try:
+                    decoded.append(self._decode(record))
+                except _PAYLOAD_FAULTS:
+                    return False
+            else:
+                self.define(record)
+        for item in decoded:
+            self._keep(item)
+        return True
+
+    def _decode(self, record: Any, schema: str | None = None) -> tuple:
+        """A message as an item for :meth:`_keep`."""
+        if schema is None:
+            if record.channel_id not in self.channels:
+                return ("orphan", record)
+            topic, schema = self.channels[record.channel_id]
             if schema not in SCHEMAS:
-                out.skipped_channels[topic] = out.skipped_channels.get(topic, 0) + 1
-                return
-            payload = json.loads(record.data)
-            n_messages += 1
-            if schema == "swarm_fg.RunConfig":
-                config = RunConfig.from_dict(payload)
-                return
-            if schema.endswith("Block"):
-                kind, robot, cols, seq = _block_columns(schema, payload)
-                streams[kind].blocks.append((robot, cols, seq))
-                return
-            ev = _decode(schema, payload)
-            st = (estimates.setdefault(ev.method, _Stream()) if isinstance(ev, PoseEstimate)
-                  else streams[kind_of[type(ev)]])
+                return ("skip", topic)
+        payload = json.loads(record.data)
+        if schema == "swarm_fg.RunConfig":
+            return ("config", RunConfig.from_dict(payload))
+        if schema.endswith("Block"):
+            return ("block", _block_columns(schema, payload))
+        return ("event", _decode(schema, payload), record.sequence)
+
+    def _keep(self, item: tuple) -> None:
+        """Add a decoded message to its stream."""
+        what = item[0]
+        self.n_records += 1
+        if what == "orphan":
+            self.orphans.setdefault(item[1].channel_id, []).append(item[1])
+            return
+        if what == "skip":
+            self.out.skipped_channels[item[1]] = self.out.skipped_channels.get(item[1], 0) + 1
+            return
+        self.n_messages += 1
+        if what == "config":
+            self.config = item[1]
+        elif what == "block":
+            kind, robot, cols, seq = item[1]
+            self.streams[kind].blocks.append((robot, cols, seq))
+        else:
+            ev, seq = item[1], item[2]
+            st = (self.estimates.setdefault(ev.method, _Stream()) if isinstance(ev, PoseEstimate)
+                  else self.streams[self._KIND_OF[type(ev)]])
             st.events.append(ev)
-            st.seqs.append(record.sequence)
+            st.seqs.append(seq)
 
-    # channels and schemas from the summary section first, when the file has one: a damaged chunk may hold the only
-    # in-data definition of a channel whose later messages are intact
-    for record in _summary_records(raw):
-        take(record)
-
-    # Chunks are broken up here, one at a time, so that a chunk whose checksum or decompression fails is skipped
-    # whole and the chunks after it are still read (the reader's own breakup would end the file there). Chunk and
-    # data-section CRCs are checked: a flipped bit that decompresses is found too.
-    faults = (McapError, EOFError, struct.error, ValueError, KeyError, TypeError, IndexError, RuntimeError,
-              *_decompression_errors())
-    stream = io.BytesIO(raw)
-    complete = truncated = False
-    reason = ""
-    damaged_chunks = damaged_bytes = 0
-    last_good = len(MCAP_MAGIC)
-    skip_magic = False
-    while True:
-        reader = StreamReader(stream, skip_magic=skip_magic, emit_chunks=True, validate_crcs=True,
-                              record_size_limit=len(raw))
-        try:
-            for record in reader.records:
-                if isinstance(record, Chunk):
+    def adopt_orphans(self) -> None:
+        """Decode messages whose channel definition was lost (in a damaged chunk, with no intact
+        summary) by the schema their payload fits; the rest count as skipped under ``?``."""
+        for records in self.orphans.values():
+            schema = _guess_schema(records[0].data)
+            for record in records:
+                item: tuple = ("skip", "?")
+                if schema is not None:
                     try:
-                        for inner in breakup_chunk(record, validate_crc=True):
-                            take(inner)
-                    except LogFormatError:
-                        raise
-                    except faults as exc:
-                        damaged_chunks += 1
-                        damaged_bytes += stream.tell() - last_good
-                        reason = reason or _fault(exc)
-                else:
-                    take(record)
-                if isinstance(record, Footer):
-                    complete = True
-                last_good = stream.tell()
-            break
-        except LogFormatError:
-            raise
-        except faults as exc:
-            # the record at last_good did not read; a chunk whose header is damaged has intact framing (opcode,
-            # length) more often than not: skip it and go on after it
-            end = _chunk_end(raw, last_good)
-            if end is None:
-                # a data-section checksum that fails at its DataEnd record: every data record was read (what is
-                # damaged was skipped or sits outside the chunks); otherwise the file stops here
-                truncated = not _is_data_end(raw, last_good)
-                reason = reason or _fault(exc)
-                break
-            damaged_chunks += 1
-            damaged_bytes += end - last_good
-            reason = reason or _fault(exc)
-            last_good = end
-            stream.seek(end)
-            skip_magic = True
-    complete = complete and damaged_chunks == 0
-    if config is None:
+                        item = self._decode(record, schema)
+                    except _PAYLOAD_FAULTS:
+                        pass
+                self.n_records -= 1  # counted once already, as an orphan
+                self._keep(item)
+        self.orphans.clear()
+
+    def finish(self) -> None:
+        """Hand the streams to the RunLog (sorted; block streams as lazy events)."""
+        out = self.out
+        out.odometry = self.streams["odometry"].finish(_build_odometry, _BLOCK_FIELDS["odometry"])
+        columns = self.streams["odometry"].odometry_columns()
+        if columns is not None:  # the estimators read these; the events wait until something asks
+            out.set_odometry_columns(columns)
+        out.ground_truth = self.streams["ground_truth"].finish(_build_truth, _BLOCK_FIELDS["ground_truth"])
+        out.scans = self.streams["scans"].finish(None)
+        out.commands = self.streams["commands"].finish(None)
+        out.raw_serial = self.streams["raw_serial"].finish(None)
+        out.estimates = {m: st.finish(None) for m, st in self.estimates.items()}
+
+
+def _recovery(raw: bytes, scan: DataScan, summary: Summary | None, gaps: list[Gap], got: _Collector) -> Recovery:
+    """The Recovery report of a read: ``gaps`` in file order, ``got`` what was kept."""
+    data_gaps = [g for g in gaps if not g.in_summary]
+    footer_claims_summary = bool(raw.endswith(MCAP_MAGIC) and len(raw) >= 45 and raw[-37] == 0x02
+                                 and struct.unpack_from("<Q", raw, len(raw) - 28)[0] != 0)
+    summary_damaged = (summary is None and footer_claims_summary) or (summary is not None and not summary.indexed)
+    summary_damaged = summary_damaged or any(g.in_summary for g in gaps)
+    messages_lost = None
+    if summary is not None and summary.message_count is not None:
+        messages_lost = max(0, summary.message_count - got.n_records)
+    elif data_gaps and all(g.messages is not None for g in data_gaps):
+        messages_lost = sum(g.messages for g in data_gaps)  # type: ignore[misc]
+    elif not data_gaps and not scan.truncated:
+        messages_lost = 0
+    reason = next((g.reason for g in gaps), "") or scan.data_crc_fault
+    if not reason and summary_damaged:
+        reason = "summary section or footer damaged"
+    complete = scan.footer_ok and not gaps and not scan.data_crc_fault and not summary_damaged
+    return Recovery(
+        complete=complete, messages=got.n_messages, bytes_read=len(raw) if complete else scan.bytes_read,
+        bytes_total=len(raw), reason=reason, damaged_chunks=sum(g.chunks or 0 for g in data_gaps),
+        damaged_bytes=sum(g.length for g in data_gaps), truncated=scan.truncated, gaps=gaps,
+        messages_lost=messages_lost, summary_damaged=summary_damaged,
+        end_s=scan.last_time_s)
+
+
+def read_log(path: str | os.PathLike[str]) -> RunLog:
+    """Read a run log; recovers what it can from a damaged or truncated file (see ``RunLog.recovery``).
+
+    Per-event and block channels give the same events; each stream is sorted by time (ties in
+    the order they were written). A damaged chunk is skipped whole and reading goes on at the
+    next chunk (:class:`~swarm_fg.io.mcap_recovery.DataScan`). Raises LogFormatError for a file
+    that is not MCAP, has unknown schemas or lacks the ``/config`` message; InputError for a
+    missing file or one that is not a regular file.
+    """
+    p = Path(path)
+    raw = _read_file(p)
+    try:
+        magic_gap = _magic_gap(raw)
+    except LogFormatError:
+        raise LogFormatError(f"{p} is not an MCAP log (bad magic bytes)") from None
+
+    out = RunLog(config=RunConfig(robots=()))
+    got = _Collector(p, out)
+    # channels and schemas from the summary section first, when the file has an intact one: a damaged chunk may hold
+    # the only in-data definition of a channel whose later messages are intact
+    summary = read_summary(raw)
+    if summary is not None:
+        for record in (*summary.schemas, *summary.channels):
+            got.define(record)
+
+    scan = DataScan(raw, summary)
+    for chunk in scan:
+        if not got.take(chunk.records):
+            scan.reject(chunk, "a message payload does not decode")
+    got.adopt_orphans()
+    if got.config is None:
         raise LogFormatError(f"{p}: no readable /config message; not a swarm_fg log or damaged at its start")
-    out.config = config
-    out.odometry = streams["odometry"].finish(_build_odometry, _BLOCK_FIELDS["odometry"])
-    columns = streams["odometry"].odometry_columns()
-    if columns is not None:  # the estimators read these; the events wait until something asks
-        out.set_odometry_columns(columns)
-    out.ground_truth = streams["ground_truth"].finish(_build_truth, _BLOCK_FIELDS["ground_truth"])
-    out.scans = streams["scans"].finish(None)
-    out.commands = streams["commands"].finish(None)
-    out.raw_serial = streams["raw_serial"].finish(None)
-    out.estimates = {m: st.finish(None) for m, st in estimates.items()}
-    out.recovery = Recovery(complete, n_messages, len(raw) if complete else last_good, len(raw), reason,
-                            damaged_chunks, damaged_bytes, truncated)
-    if not complete:
+    out.config = got.config
+    got.finish()
+    gaps = ([magic_gap] if magic_gap else []) + scan.gaps
+    out.recovery = _recovery(raw, scan, summary, gaps, got)
+    if not out.recovery.complete:
         log.warning("%s: %s", p, out.recovery.describe())
     return out
 
