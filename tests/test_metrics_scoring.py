@@ -200,7 +200,7 @@ def test_gauge_frame_nees_is_two_for_consistent_errors_and_absent_without_gauge(
     m = evaluate(est, _gt_events(tr), dt_s=1.0)
     others = [j for j, r in enumerate(m.robot_ids) if r != 1]
     v = m.gauge_nees[:, others]
-    assert np.mean(v) == pytest.approx(2.0, abs=0.15)  # chi-square(2) mean over 1000 samples
+    assert np.mean(v) == pytest.approx(2.0, abs=0.15)  # chi-square(2) mean of 1000 samples: noise seeds 0-19 within 0.127
     plain = evaluate(SwarmEstimate("m", trajs), _gt_events(tr), dt_s=1.0)
     assert plain.gauge_nees is None and plain.summary()["nees_kind"] == "aligned"
     assert plain.nees_mean == pytest.approx(plain.nees_aligned_mean)
