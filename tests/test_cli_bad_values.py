@@ -9,6 +9,8 @@ set of values and the reported reproductions).
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
 pytest.importorskip("cv2")
@@ -48,3 +50,18 @@ def test_usage_errors_are_one_line_with_a_pointer_to_help(paths, tmp_path):
     for argv in (["simulate", "--no-such-flag"], ["batch"], ["calibrate", "range"], ["no-such-command"]):
         outcome = run_case(" ".join(argv), argv, "", paths, tmp_path, LIMIT_S)
         assert outcome.result == "refused" and "--help" in outcome.stderr, outcome.stderr
+
+
+def test_set_consts_refuses_a_node_id_another_robot_answers_to(capsys):
+    from swarm_fg.cli.main import main
+    from swarm_fg.sim import SimSettings, simulate
+    from swarm_fg.sim.virtual_gateway import PtyGateway
+
+    run = simulate(SimSettings("static", 3, 2.0, seed=1))
+    with PtyGateway(run.config, run.events[:10], "legacy", speed=1.0) as gw:
+        gw.start()
+        assert main(["send", "--port", gw.device_path, "--timeout", "0.5", "set-consts", "2", "--node-id", "3"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "already robot 3's" in err[0]
+        time.sleep(0.1)
+        assert not [c for c in gw.commands_received if c.name == "set_consts"]

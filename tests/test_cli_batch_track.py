@@ -93,4 +93,4 @@ def test_target_grid_flag(run_file, tmp_path, capsys):
     assert main(["track", "--replay", str(path), "--fixed-lag", "3", "--target-grid", "0.5", "--no-progress"]) == 0
     assert "3 robots" in capsys.readouterr().out
     assert main(["batch", str(path), "--out", str(tmp_path / "e.mcap"), "--target-grid", "-1"]) == 2
-    assert "target_pose_grid_s" in capsys.readouterr().err
+    assert "--target-grid: must be >= 0" in capsys.readouterr().err

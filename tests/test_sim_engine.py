@@ -308,7 +308,7 @@ def test_max_targets_truncates_like_the_firmware():
     [
         (dict(scenario="nope"), "valid scenarios: static"),
         (dict(robots=0), "robots must be"),
-        (dict(duration_s=0.0), "duration must be > 0"),
+        (dict(duration_s=0.0), r"duration \(s\) must be positive"),
         (dict(outlier_rate=1.5), "outlier rate"),
         (dict(n_bins=0), "bins"),
         (dict(scenario="noise_test", robots=3), "exactly 2 robots"),

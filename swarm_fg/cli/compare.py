@@ -93,6 +93,13 @@ def _check_report_files(args: argparse.Namespace) -> None:
     _paths.check_kinds([(f"--report {key}", path, REPORT_KINDS[key]) for key, path in files.items()])
 
 
+def _ukf_output_interval() -> float:
+    """The output interval of the UKF compare runs (its settings' default), s."""
+    from ..baseline.ukf import UKFSettings
+
+    return UKFSettings().output_interval_s
+
+
 def run(args: argparse.Namespace) -> int:
     import sys
 
@@ -122,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
     from ..validate import check_run_work
 
     check_run_work(log, dt_s=args.dt, keyframe_interval_s=est_settings.keyframe_interval_s if est_settings else None,
-                   ukf_interval_s=0.1 if "ukf" in methods else None)
+                   ukf_interval_s=_ukf_output_interval() if "ukf" in methods else None)
     show = not args.no_progress and sys.stderr.isatty()
 
     def on_method(name: str) -> None:
