@@ -156,7 +156,7 @@ def test_odometry_reports_become_wheel_speeds_at_robot_time():
     odo = [e for e in out if isinstance(e, Odometry)]
     # unchanged speeds within 0.1 s are not re-sent; a fixed link delay is indistinguishable
     # from the clock offset, so robot times map to "robot time + fixed delay"
-    assert [round(o.t, 6) for o in odo] == [0.004, 1.004]
+    assert [o.t for o in odo] == pytest.approx([0.004, 1.004], abs=1e-6)  # the u32 us clock's resolution
     assert odo[0].v_left_mps == pytest.approx(0.04096, abs=1e-9) and odo[0].v_right_mps == pytest.approx(0.02048, abs=1e-9)
     assert odo[1].omega_radps == pytest.approx(0.02 / 0.11, abs=1e-7)
     assert conv.stats["odometry_count_mismatches"] == 0 and conv.stats["crc_errors"] == 0

@@ -164,13 +164,15 @@ def _range_errors_noise_test(seeds, duration):
 def test_range_noise_matches_the_paper_with_and_without_standoff_outliers():
     # the paper: 61 cm apart, one robot rotating in place; sigma 18.6 cm over all readings,
     # 7.2 cm without the outliers (readings > 90 cm) caused by the LED-board standoffs
+    # seeds 0-7 in pairs give outlier shares 0.042-0.084, sigma without outliers 0.066-0.072 m, with them
+    # 0.157-0.193 m, median offsets -0.017..0.017 m (seeds 0, 1: 0.084, 0.072, 0.193, 0.017)
     x = _range_errors_noise_test((0, 1), 150.0)
     good = x[x <= 0.9]
     assert len(x) > 250
-    assert 0.03 < 1 - len(good) / len(x) < 0.15
-    assert 0.060 < good.std() < 0.085
-    assert 0.14 < x.std() < 0.24
-    assert abs(np.median(x) - 0.61) < 0.05
+    assert 0.03 < 1 - len(good) / len(x) < 0.12
+    assert 0.062 < good.std() < 0.080
+    assert 0.15 < x.std() < 0.22
+    assert abs(np.median(x) - 0.61) < 0.03
 
 
 def test_outlier_rate_setting_controls_the_blind_spots():
@@ -178,12 +180,12 @@ def test_outlier_rate_setting_controls_the_blind_spots():
     r3 = run("rotating", 5, 20.0, 2, outlier_rate=0.3)
     assert r0.stats["outliers"] == 0
     assert 0.25 < r3.stats["outlier_share"] < 0.35  # a set rate is a share of the detections
-    # outliers read far too long
+    # outliers read far too long; the rest are unbiased (seeds 2-4: median ratios 1.75-1.88 and 0.994-1.001)
     t = r3.truth["detections"]
     meas = np.array([d.range_m for s in of_type(r3, Scan) for d in s.detections])
     out = t["outlier"]
-    assert np.median(meas[out] / t["range_m"][out]) > 1.4
-    assert np.median(meas[~out & ~t["self"] & ~t["saturated"]] / t["range_m"][~out & ~t["self"] & ~t["saturated"]]) == pytest.approx(1.0, abs=0.06)
+    assert np.median(meas[out] / t["range_m"][out]) > 1.6
+    assert np.median(meas[~out & ~t["self"] & ~t["saturated"]] / t["range_m"][~out & ~t["self"] & ~t["saturated"]]) == pytest.approx(1.0, abs=0.02)
 
 
 def test_one_metre_detection_limit():
