@@ -113,6 +113,19 @@ def test_a_damaged_chunk_length_is_skipped_and_reported(lay, tmp_path, summary_t
         assert gap.messages == rec.messages_lost
 
 
+def test_garbage_after_the_last_chunk_loses_nothing_and_is_no_truncation(lay, tmp_path):
+    # the file shifts: the summary is found after its DataEnd but its chunk offsets no longer fit
+    pos = lay.regions["message indexes"][-1][0] + 3
+    p = tmp_path / "shifted.mcap"
+    p.write_bytes(lay.raw[:pos] + random.Random(2).randbytes(100) + lay.raw[pos:])
+    run = read_log(p)
+    rec = run.recovery
+    assert bench.run_events(run) == lay.all_events
+    assert not rec.truncated and not rec.complete and rec.messages_lost == 0
+    assert [g.start for g in rec.data_gaps] == [pos - 3] and rec.data_gaps[0].lost_s < 0.1
+    assert rec.describe().startswith("damaged log: 1 damaged region (")
+
+
 def test_a_clean_log_is_read_without_scanning(lay, tmp_path, monkeypatch):
     def no_scan(self, pos, limit):
         raise AssertionError("scanned a clean file")

@@ -19,7 +19,8 @@ Channels (topic -> schema):
 Channels whose schema name starts with ``foxglove.`` or ``swarm_fg.viz.`` (visualisation:
 ``/scene``, ``/status``) are skipped by the reader; any other unknown schema is an error. A
 file whose writer died (no summary, a partial last chunk) is read up to its last complete
-record; :class:`Recovery` says how much.
+record; a damaged chunk is skipped whole and reading goes on at the next intact one;
+:class:`Recovery` says what was lost and where.
 A block writer that is killed also loses its open blocks (at most ``block_span_s`` of odometry
 and ground truth per robot).
 
@@ -60,7 +61,7 @@ from ..events import (
     Scan,
     merge_events,
 )
-from .mcap_recovery import DataScan, Gap, Summary, read_summary
+from .mcap_recovery import DataScan, Gap, Summary, read_summary, summary_expected
 
 __all__ = ["LogWriter", "LazyEvents", "RunLog", "Recovery", "read_log", "write_log", "write_run", "MCAP_MAGIC"]
 
@@ -484,7 +485,7 @@ class Recovery:
         """"N damaged chunks (bytes at offset, ...) skipped, about T s of data lost (spans)"."""
         gaps = self.data_gaps
         where = ", ".join(f"{g.length:,} bytes at {g.start}" for g in gaps[:3]) + (", ..." if len(gaps) > 3 else "")
-        if any(g.chunks is None for g in gaps):
+        if any(g.chunks is None for g in gaps) or not self.damaged_chunks:
             what = f"{len(gaps)} damaged region{'s' if len(gaps) != 1 else ''}"
         else:
             what = f"{self.damaged_chunks} damaged chunk{'s' if self.damaged_chunks != 1 else ''}"
@@ -864,9 +865,7 @@ class _Collector:
 def _recovery(raw: bytes, scan: DataScan, summary: Summary | None, gaps: list[Gap], got: _Collector) -> Recovery:
     """The Recovery report of a read: ``gaps`` in file order, ``got`` what was kept."""
     data_gaps = [g for g in gaps if not g.in_summary]
-    footer_claims_summary = bool(raw.endswith(MCAP_MAGIC) and len(raw) >= 45 and raw[-37] == 0x02
-                                 and struct.unpack_from("<Q", raw, len(raw) - 28)[0] != 0)
-    summary_damaged = (summary is None and footer_claims_summary) or (summary is not None and not summary.indexed)
+    summary_damaged = summary is None and summary_expected(raw)
     summary_damaged = summary_damaged or any(g.in_summary for g in gaps)
     messages_lost = None
     if summary is not None and summary.message_count is not None:
@@ -875,6 +874,9 @@ def _recovery(raw: bytes, scan: DataScan, summary: Summary | None, gaps: list[Ga
         messages_lost = sum(g.messages for g in data_gaps)  # type: ignore[misc]
     elif not data_gaps and not scan.truncated:
         messages_lost = 0
+    if messages_lost == 0:
+        for g in data_gaps:  # the statistics prove that no gap held a message
+            g.chunks, g.messages = g.chunks or 0, 0
     reason = next((g.reason for g in gaps), "") or scan.data_crc_fault
     if not reason and summary_damaged:
         reason = "summary section or footer damaged"

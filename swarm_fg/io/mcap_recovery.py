@@ -22,7 +22,7 @@ from typing import Any, Iterator
 
 from mcap.records import Channel, Message, Schema
 
-__all__ = ["Gap", "GoodChunk", "Summary", "DataScan", "read_summary", "MCAP_MAGIC"]
+__all__ = ["Gap", "GoodChunk", "Summary", "DataScan", "read_summary", "summary_expected", "MCAP_MAGIC"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -76,8 +76,8 @@ class Gap:
 
     @property
     def lost_s(self) -> float | None:
-        """Log time spanned by the gap, s (0 for a gap holding no data); None when unknown."""
-        if self.in_summary:
+        """Log time spanned by the gap, s (0 for a gap known to hold no chunk); None when unknown."""
+        if self.in_summary or self.chunks == 0:
             return 0.0
         if self.t_before_s is None or self.t_after_s is None:
             return None
@@ -288,6 +288,12 @@ def _footer_at(raw: bytes) -> tuple[int, int, int] | None:
     return struct.unpack_from("<QQI", raw, fpos + 9)
 
 
+def summary_expected(raw: bytes) -> bool:
+    """Whether the file ends with a footer that says a summary section exists."""
+    footer = _footer_at(raw)
+    return footer is not None and footer[0] != 0
+
+
 def _summary_crc_ok(raw: bytes, start: int, crc: int) -> bool:
     """Whether the summary starting at byte ``start`` matches the footer's ``crc``."""
     fpos = len(raw) - len(MCAP_MAGIC) - _FOOTER_SIZE
@@ -403,9 +409,11 @@ class DataScan:
         self.bytes_read = len(MCAP_MAGIC)
         self.data_crc_fault = ""  #: set when DataEnd's data-section CRC does not match
         self._starts: list[int] = []
-        self._data_end: int | None = None  # where the summary says DataEnd sits
-        if summary is not None and summary.indexed:
+        self._data_end: int | None = None  # where DataEnd sits, known from an intact summary right after it
+        if summary is not None and raw[summary.start - _DATA_END_SIZE] == OP_DATA_END:
             self._data_end = summary.start - _DATA_END_SIZE
+        self._indexed = summary is not None and summary.indexed and self._data_end is not None
+        if self._indexed:
             self._starts = sorted({c.start for c in summary.chunks if len(MCAP_MAGIC) <= c.start < self._data_end})
         self._chunked = bool(self._starts)
         self._seen_data_end: int | None = None
@@ -589,7 +597,7 @@ class DataScan:
         if gap is None:
             return
         self._open_gap = None
-        if self.summary is not None and self.summary.indexed and not gap.in_summary:
+        if self._indexed and not gap.in_summary:
             lost = [c for c in self.summary.chunks if gap.start <= c.start < gap.end]
             gap.chunks = len(lost)
             counts = [_message_count(self.raw, c) for c in lost]
@@ -620,12 +628,26 @@ class DataScan:
         """Byte offset where reading resumes after a broken record at ``pos``: the next indexed
         chunk (or DataEnd) when the summary's index is usable, else the next chunk found by
         scanning; None when nothing readable follows."""
-        if self._starts or self._data_end is not None:
+        if self._indexed:
             k = bisect.bisect_right(self._starts, pos)
             if k < len(self._starts):
                 return self._starts[k]
-            return self._data_end if self._data_end is not None and self._data_end > pos else None
-        return self._scan(pos + 1, limit)
+        else:
+            found = self._scan(pos + 1, limit)
+            if found is not None:
+                return found
+        if self._data_end is not None:
+            return self._data_end if self._data_end > pos else None
+        return self._find_data_end(pos + 1)
+
+    def _find_data_end(self, pos: int) -> int | None:
+        """The first DataEnd-like record (opcode, length 4) at or after ``pos``, or None: where
+        a walk that found no further chunk goes on (the summary section follows it). Only in a
+        file that ends with the magic: a cut file has no DataEnd to find."""
+        if not self.raw.endswith(MCAP_MAGIC):
+            return None
+        hit = self.raw.find(bytes([OP_DATA_END]) + _U64.pack(4), pos)
+        return None if hit < 0 else hit
 
     def _scan(self, pos: int, limit: int) -> int | None:
         """The first offset at or after ``pos`` holding a Chunk record that frames, decompresses
