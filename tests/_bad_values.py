@@ -64,17 +64,20 @@ EXTRA = {
 #: (name, argv with {v} where the value goes, kind of value). Paths: {run} a 3-robot run log,
 #: {raw} its gateway bytes, {reg} its registry, {sweep} a range sweep CSV, {img} a frame,
 #: {settings} an estimator settings file, {camjson} a camera file, {mrclam} a folder,
-#: {out} a file that exists (must survive a failure), {keep} a folder that exists.
+#: {noise} a noise-test run, {out} a swarm_fg log that exists (must survive a failure), {new} a
+#: file name not taken yet, {keep} a folder that exists.
 SIM = ("simulate", ["simulate", "--robots", "2", "--duration", "2", "--out", "{out}", "--no-progress"])
+DEMO = ("demo", ["demo", "--out", "{keep}/demo", "--no-progress", "--no-calibration", "--robots", "2", "--duration", "10",
+                 "--methods", "ukf"])
 BATCH = ("batch", ["batch", "{run}", "--out", "{out}", "--no-progress", "--no-covariance"])
 TRACK = ("track", ["track", "--replay", "{run}", "--out", "{out}", "--no-progress"])
 UKF = ("ukf", ["ukf", "{run}", "--out", "{out}", "--no-progress"])
 COMPARE = ("compare", ["compare", "{run}", "--methods", "ukf", "--report", "{keep}", "--no-progress"])
 MRCLAM = ("import mrclam", ["import", "mrclam", "{mrclam}", "--out", "{out}", "--no-progress"])
 RANGE = ("calibrate range", ["calibrate", "range", "{sweep}"])
-NOISE = ("calibrate noise", ["calibrate", "noise", "{run}"])
-CAMERA = ("calibrate camera", ["calibrate", "camera", "{img}", "--out", "{out}"])
-IMPORT_CAM = ("calibrate import-camera", ["calibrate", "import-camera", "{camjson}", "--out", "{out}"])
+NOISE = ("calibrate noise", ["calibrate", "noise", "{noise}"])
+CAMERA = ("calibrate camera", ["calibrate", "camera", "{img}", "--out", "{new}"])
+IMPORT_CAM = ("calibrate import-camera", ["calibrate", "import-camera", "{camjson}", "--out", "{new}"])
 MOCAP = ("mocap", ["mocap", "{img}", "--json"])
 SEND = ("send", ["send", "--port", "{tmp}/no-such-tty"])
 SWEEP = ("sweep", ["sweep", "--out", "{keep}", "--dry-run", "--no-progress"])
@@ -108,7 +111,7 @@ def cases() -> list[tuple[str, list[str], str]]:
             ("--range-scale-error", "frac"), ("--range-scale-bias", "float"), ("--wheel-scale-error", "frac"),
             ("--servo-lag-error", "nonneg"), ("--bins", "int_pos"), ("--max-targets", "int_nonneg"),
             ("--speed", "pos"), ("--out", "out"), ("--raw-out", "out"), ("--registry-out", "out"))),
-        *(_flag(("demo", ["demo", "--out", "{keep}/demo", "--no-progress"]), f, k)
+        *(_flag(DEMO, f, k)
           for f, k in (("--robots", "int_pos"), ("--duration", "pos"), ("--seed", "seed"))),
         *(_flag(BATCH, f, k) for f, k in est),
         _positional(BATCH, 1, "LOG", "in"),
@@ -221,13 +224,13 @@ REPRODUCTIONS = [
     ("simulate --serial-pty --speed 0", ["simulate", "--serial-pty", "--speed", "0", "--duration", "2", "--out",
                                          "{out}", "--no-progress"]),
     ("calibrate camera --board 100000x100000", ["calibrate", "camera", "{img}", "--board", "100000x100000:0.03:0.01",
-                                                "--out", "{out}"]),
+                                                "--out", "{new}"]),
     ("info /dev/zero", ["info", "/dev/zero"]),
     ("decode /dev/zero", ["decode", "/dev/zero"]),
     ("info FIFO", ["info", "{fifo}"]),
     ("batch --sigma-range inf", ["batch", "{run}", "--out", "{out}", "--sigma-range", "inf", "--no-progress"]),
     ("ukf --sigma-range-per-m nan", ["ukf", "{run}", "--out", "{out}", "--sigma-range-per-m", "nan", "--no-progress"]),
-    ("calibrate import-camera --size=-1x5", ["calibrate", "import-camera", "{camjson}", "--size=-1x5", "--out", "{out}"]),
+    ("calibrate import-camera --size=-1x5", ["calibrate", "import-camera", "{camjson}", "--size=-1x5", "--out", "{new}"]),
     ("calibrate range nan row", ["calibrate", "range", "{badsweep}"]),
     ("unknown flag", ["simulate", "--no-such-flag"]),
     ("missing argument", ["batch"]),
@@ -263,11 +266,16 @@ def make_fixtures(root: Path) -> dict[str, str]:
     paths = {k: str(root / n) for k, n in (("run", "run.mcap"), ("raw", "run.bin"), ("reg", "run.robots.toml"),
                                            ("sweep", "sweep.csv"), ("badsweep", "bad_sweep.csv"), ("img", "frame.png"),
                                            ("settings", "settings.toml"), ("camjson", "camera_calib.json"),
-                                           ("mrclam", "mrclam"), ("fifo", "fifo"))}
+                                           ("mrclam", "mrclam"), ("fifo", "fifo"), ("noise", "noise.mcap"))}
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         rc = main(["simulate", "--robots", "3", "--duration", "5", "--out", paths["run"], "--raw-out", paths["raw"],
                    "--registry-out", paths["reg"], "--no-progress"])
+        rc += main(["simulate", "--scenario", "noise_test", "--robots", "2", "--duration", "30", "--out",
+                    paths["noise"], "--no-progress"])
     assert rc == 0
+    from _mrclam_synth import write_run
+
+    write_run(Path(paths["mrclam"]), duration_s=10.0)
     d = np.linspace(0.1, 1.0, 30)
     Path(paths["sweep"]).write_text("Dist (cm),Return strength\n" + "".join(f"{x * 100:.1f},{0.3 * x ** -1.9:.5f}\n" for x in d))
     Path(paths["badsweep"]).write_text("Dist (cm),Return strength\n10,30\n20,nan\n30,-1\n")
@@ -275,9 +283,8 @@ def make_fixtures(root: Path) -> dict[str, str]:
 
     cv2.imwrite(paths["img"], np.full((48, 64), 255, np.uint8))
     Path(paths["settings"]).write_text("[estimator]\nsigma_range_m = 0.1\n")
-    Path(paths["camjson"]).write_text('{"Controller": {"mtx": [[1000, 0, 960], [0, 1000, 540], [0, 0, 1]], '
-                                      '"dist": [[0, 0, 0, 0, 0]]}}\n')
-    Path(paths["mrclam"]).mkdir(exist_ok=True)
+    Path(paths["camjson"]).write_text('{"Controller": {"camera_matrix": [[1000, 0, 960], [0, 1000, 540], [0, 0, 1]], '
+                                      '"dist_coeffs_k1_k2_p1_p2_k3": [[0, 0, 0, 0, 0]]}}\n')
     if not os.path.exists(paths["fifo"]):
         os.mkfifo(paths["fifo"])
     return paths
@@ -287,15 +294,15 @@ def expand(argv: list[str], value: str, paths: dict[str, str], case_dir: Path) -
     """``argv`` with the value and the placeholders filled in (value placeholders too)."""
     value = value.format(tmp=str(case_dir), keep=str(case_dir / "keep"), fifo=paths["fifo"])
     fill = dict(paths, tmp=str(case_dir), keep=str(case_dir / "keep"), out=str(case_dir / "out.mcap"),
-                file=str(case_dir / "file.toml"))
+                new=str(case_dir / "new.toml"), file=str(case_dir / "file.toml"))
     return [a.replace("{v}", value).format(**fill) if "{" in a else a for a in argv]
 
 
-def prepare_case_dir(case_dir: Path, file_text: Optional[str] = None) -> None:
-    """A fresh folder with the files a failing command must leave alone: ``out.mcap`` and a
-    ``keep/`` folder holding ``keep/note.txt``."""
+def prepare_case_dir(case_dir: Path, paths: dict[str, str], file_text: Optional[str] = None) -> None:
+    """A fresh folder with the files a failing command must leave alone: ``out.mcap`` (a copy
+    of the run log: an output swarm_fg may replace) and a ``keep/`` folder holding ``keep/note.txt``."""
     (case_dir / "keep").mkdir(parents=True, exist_ok=True)
-    (case_dir / "out.mcap").write_bytes(b"existing output: must survive a refused command\n")
+    (case_dir / "out.mcap").write_bytes(Path(paths["run"]).read_bytes())
     (case_dir / "keep" / "note.txt").write_text("existing file\n")
     if file_text is not None:
         (case_dir / "file.toml").write_text(file_text)
@@ -384,10 +391,10 @@ def run_case(name: str, argv: list[str], value: str, paths: dict[str, str], case
              file_text: Optional[str] = None, subprocess_mode: bool = False) -> Outcome:
     """Run one case in a fresh ``case_dir`` and classify it (a failing command must leave the
     existing output, the ``keep/`` folder and every input file as they were)."""
-    prepare_case_dir(case_dir, file_text)
+    prepare_case_dir(case_dir, paths, file_text)
     full = expand(argv, value, paths, case_dir)
-    watched = [case_dir / "out.mcap", case_dir / "keep"] + [Path(paths[k]) for k in ("run", "raw", "reg", "sweep",
-                                                                                       "img", "settings", "camjson")]
+    watched = [case_dir / "out.mcap", case_dir / "keep"] + [Path(paths[k]) for k in (
+        "run", "raw", "reg", "sweep", "img", "settings", "camjson", "noise", "mrclam")]
     before = snapshot(watched)
     t0 = time.perf_counter()
     if subprocess_mode:

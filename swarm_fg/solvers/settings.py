@@ -250,8 +250,8 @@ class EstimatorSettings:
 
         check_numeric_fields(self, error=ConfigError)
         for name in ("relinearize_skip", "batch_max_iterations", "placement_min_detections"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+            if not 1 <= getattr(self, name) <= 1_000_000:
+                raise ConfigError(f"{name} must be 1..1000000, got {getattr(self, name)!r}")
         for name in ("sigma_range_per_m", "odom_sigma_per_sqrt_m", "odom_sigma_rad_per_sqrt_rad",
                      "odom_sigma_rad_per_sqrt_m", "odom_sigma_per_sqrt_s_m", "gap_sigma_m_per_s", "gap_sigma_rad_per_s",
                      "range_scale_prior_sigma", "odometry_scale_prior_sigma", "placement_window_s",
