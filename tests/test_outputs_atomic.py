@@ -77,8 +77,9 @@ def _check_after_signal(target: Path, old: bytes, sig: int, rc: int, err: str) -
         return
     assert target.read_bytes() == old
     if sig == signal.SIGINT:
-        assert rc == 130 and _one_line_error(err).endswith("interrupted")
         assert not _leftovers(folder)
+        if rc != -signal.SIGINT:  # (-SIGINT: Ctrl-C while Python was still starting up, before the command)
+            assert rc == 130 and _one_line_error(err).endswith("interrupted")
     else:
         assert rc == -signal.SIGKILL
         assert set(os.listdir(folder)) <= {target.name, partial_path(target).name}

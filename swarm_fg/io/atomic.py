@@ -209,10 +209,10 @@ def check_target(path: PathLike, kind: str) -> None:
     target = Path(path)
     if not _is_regular_or_missing(target):
         return
-    target = Path(os.path.realpath(target))
-    if target.exists() and not _FORCE.get() and not _written_by_us(target, kind):
+    real = Path(os.path.realpath(target))
+    if real.exists() and not _FORCE.get() and not _written_by_us(real, kind):
         raise _foreign_error(target, kind)
-    part = partial_path(target)
+    part = partial_path(real)
     try:
         fd = os.open(part, os.O_RDONLY)
     except OSError:
@@ -256,9 +256,9 @@ class AtomicOutput:
         self.target = Path(path)
         self.kind = kind
         self._direct = not _is_regular_or_missing(self.target)
-        if not self._direct:
-            self.target = Path(os.path.realpath(self.target))
-        self.partial = None if self._direct else partial_path(self.target)
+        #: the file written: the target with symlinks resolved (a link's file is replaced, not the link)
+        self.real = self.target if self._direct else Path(os.path.realpath(self.target))
+        self.partial = None if self._direct else partial_path(self.real)
         self._file = None
         self._open()
 
@@ -275,7 +275,7 @@ class AtomicOutput:
             size = os.fstat(fd).st_size
             if self.kind == "mcap" and size and not _FORCE.get():
                 raise _stale_partial_error(self.target, self.partial, size)
-            if self.target.exists() and not _FORCE.get() and not _written_by_us(self.target, self.kind):
+            if self.real.exists() and not _FORCE.get() and not _written_by_us(self.real, self.kind):
                 raise _foreign_error(self.target, self.kind)
             os.ftruncate(fd, 0)
             self._copy_mode(fd)
@@ -312,7 +312,7 @@ class AtomicOutput:
     def _copy_mode(self, fd: int) -> None:
         """Give the partial file the permission bits of the target it replaces."""
         try:
-            os.fchmod(fd, stat.S_IMODE(os.stat(self.target).st_mode))
+            os.fchmod(fd, stat.S_IMODE(os.stat(self.real).st_mode))
         except OSError:
             pass
 
@@ -348,8 +348,8 @@ class AtomicOutput:
             f.flush()
             if not self._direct:
                 os.fsync(f.fileno())
-                os.replace(self.partial, self.target)
-                _fsync_dir(self.target.parent)
+                os.replace(self.partial, self.real)
+                _fsync_dir(self.real.parent)
         except OSError as exc:
             self.discard()
             raise _write_error(self.target, exc) from None
