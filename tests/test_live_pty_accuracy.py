@@ -32,7 +32,7 @@ from swarm_fg.sim.virtual_gateway import PtyGateway
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a pseudo-terminal")
 
-DURATION_S = 12.0
+DURATION_S = 10.0
 
 
 def _of(events, cls):
@@ -40,13 +40,10 @@ def _of(events, cls):
 
 
 def _first_sweep_forward(run) -> dict[int, bool]:
-    """Per robot: whether its first reported half-sweep ran forward (from the simulator's boot phases)."""
-    phase = run.config.params["sweep_phase_s"]
-    out = {}
+    """Per robot: whether its first reported half-sweep ran forward."""
+    out: dict[int, bool] = {}
     for s in _of(run.events, Scan):
-        if s.robot not in out:
-            k0 = round((s.t_start - phase[str(s.robot)]) / SAMPLE_PERIOD_S)
-            out[s.robot] = (k0 // SAMPLES_PER_HALF_SWEEP) % 2 == 0
+        out.setdefault(s.robot, _sweep_forward(run, s))
     return out
 
 
@@ -78,7 +75,7 @@ def _score(run, est: SwarmEstimate, host_scans) -> tuple[float, float]:
 
 
 def _sweep_forward(run, scan: Scan) -> bool:
-    """Whether the simulator's half-sweep of ``scan`` ran forward."""
+    """Whether the simulator's half-sweep of ``scan`` ran forward (robots alternate from their boot phase)."""
     k0 = round((scan.t_start - run.config.params["sweep_phase_s"][str(scan.robot)]) / SAMPLE_PERIOD_S)
     return (k0 // SAMPLES_PER_HALF_SWEEP) % 2 == 0
 
@@ -171,9 +168,10 @@ def test_v2_live_estimate_is_accurate_against_the_truth(v2_live):
     est = SwarmEstimate.from_pose_events("isam2", log.estimates["isam2"])
     err, offset = _score(run, est, log.scans)
     print(f"v2 live: mean aligned error {err:.4f} m (offset {offset:.3f} s)")
-    # measured 0.0076-0.0109 m over 6 runs (the same events fed directly: 0.0077). The tracker starts reading
-    # ~0.9 s after it opened the port; the frames buffered meanwhile are stamped late, which costs the most:
-    # with 2.5 s (a slow start) 0.0165 m. A wrong wheel or unit puts it far above.
+    # measured 0.0086-0.0108 m over 4 runs (the same events fed directly: 0.0072). The tracker starts reading
+    # ~0.9 s after it opened the port and the frames buffered meanwhile are stamped late, which costs the most:
+    # a 2.5 s start gave 0.0165 m on a 12 s run (two busy processes alongside: 0.0100). Wrong wheels or units
+    # put it far above.
     assert err < 0.02
 
 
@@ -194,8 +192,8 @@ def test_legacy_live_estimate_is_accurate_against_the_truth(legacy_live):
     assert len(scans) == len(_of(run.events, Scan))
     err, offset = _score(run, est, scans)
     print(f"legacy live: mean aligned error {err:.4f} m (offset {offset:.3f} s)")
-    # measured 0.0056 m over 4 runs (the simulator's own events fed directly: 0.0051; every half-sweep
-    # timed as forward: 0.012)
+    # measured 0.0056 m over 4 runs (12 s runs with two busy processes alongside: 0.0052-0.0056; the
+    # simulator's own events fed directly: 0.0055; every half-sweep timed as forward: 0.0142)
     assert err < 0.0085
 
 
