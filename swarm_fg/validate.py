@@ -19,7 +19,7 @@ from .errors import InputError
 
 __all__ = [
     "MAX_ROBOTS", "MAX_SEED", "MAX_DURATION_S", "MAX_SIM_ROBOT_SECONDS", "MAX_KEYFRAMES", "MAX_TIME_BINS",
-    "MAX_UKF_OUTPUTS", "MAX_SWEEP_RUNS", "MAX_LIST_ITEMS", "MAX_BOARD_SIDE", "MAX_PLAYBACK_SPEED",
+    "MAX_UKF_OUTPUTS", "MAX_SWEEP_RUNS", "MIN_SIGMA", "MAX_LIST_ITEMS", "MAX_BOARD_SIDE", "MAX_PLAYBACK_SPEED",
     "number", "positive", "non_negative", "fraction", "integer", "seed", "port", "float32",
     "check_work", "check_sim_work", "check_keyframes", "check_time_bins", "check_ukf_outputs",
     "check_numeric_fields", "log_extent", "check_run_work",
@@ -47,6 +47,8 @@ MAX_LIST_ITEMS = 100_000
 MAX_BOARD_SIDE = 100
 #: pseudo-terminal playback speed, x real time
 MAX_PLAYBACK_SPEED = 1e6
+#: smallest measurement or prior sigma of an estimator (m or rad; 1/sigma^2 must stay finite)
+MIN_SIGMA = 1e-6
 
 
 def _as_float(value: Any, name: str, error: type[Exception]) -> float:

@@ -189,7 +189,7 @@ EXTRA.update({
 FILE_CASES = [
     (f"batch --settings {name}", [*BATCH[1], "--settings", "{file}"], "s.toml", f"[estimator]\n{text}\n")
     for name, text in (("sigma inf", "sigma_range_m = inf"), ("sigma nan", "sigma_range_m = nan"),
-                       ("huber -inf", "huber_k = -inf"), ("keyframe 1e-6", "keyframe_interval_s = 1e-6"),
+                       ("huber -inf", "huber_k = -inf"), ("sigma 1e-300", "sigma_bearing_rad = 1e-300"), ("keyframe 1e-6", "keyframe_interval_s = 1e-6"),
                        ("text sigma", 'sigma_range_m = "abc"'), ("bool sigma", "sigma_range_m = true"),
                        ("huge int", "batch_max_iterations = 9223372036854775807"),
                        ("zero iterations", "batch_max_iterations = 0"),

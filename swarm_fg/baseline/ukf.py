@@ -156,7 +156,12 @@ class UKFSettings:
     def __post_init__(self) -> None:
         from ..validate import check_numeric_fields
 
+        from ..validate import MIN_SIGMA
+
         check_numeric_fields(self, "UKFSettings.")
+        for name in ("sigma_range_m", "sigma_bearing_rad"):
+            if not getattr(self, name) >= MIN_SIGMA:
+                raise InputError(f"UKFSettings.{name} must be >= {MIN_SIGMA:g}, got {getattr(self, name)}")
         if self.sigma_range_per_m < 0:
             raise InputError(f"UKFSettings.sigma_range_per_m must be >= 0, got {self.sigma_range_per_m}")
         for name in ("sigma_range_m", "sigma_bearing_rad", "process_sigma_xy_m", "process_sigma_theta_rad",

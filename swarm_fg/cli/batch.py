@@ -19,16 +19,16 @@ __all__ = ["register", "run", "add_estimator_arguments", "estimator_settings", "
 
 def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
     """Add the estimator-settings flags shared by ``batch`` and ``track``."""
-    from ..validate import MAX_DURATION_S
+    from ..validate import MAX_DURATION_S, MIN_SIGMA
     from . import _values as v
 
     g = p.add_argument_group("estimator settings (defaults from the paper)")
     g.add_argument("--settings", metavar="FILE.toml", default=None,
                    help="estimator settings file (TOML [estimator] table) or a noise calibration from "
                         "`swarm-fg calibrate noise` ([noise] table); flags given here override it")
-    g.add_argument("--sigma-range", type=v.positive_float(100.0), default=None, metavar="M",
+    g.add_argument("--sigma-range", type=v.float_in(MIN_SIGMA, 100.0), default=None, metavar="M",
                    help="1-sigma range noise in metres (default: 0.15)")
-    g.add_argument("--sigma-bearing", type=v.positive_float(10.0), default=None, metavar="RAD",
+    g.add_argument("--sigma-bearing", type=v.float_in(MIN_SIGMA, 10.0), default=None, metavar="RAD",
                    help="1-sigma bearing noise in radians (default: 0.15)")
     g.add_argument("--robust", choices=("huber", "cauchy", "none"), default=None,
                    help="robust kernel on range/bearing factors (default: huber)")

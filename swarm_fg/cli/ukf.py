@@ -14,7 +14,7 @@ __all__ = ["register", "run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..validate import MAX_DURATION_S
+    from ..validate import MAX_DURATION_S, MIN_SIGMA
     from . import _values as v
 
     p = sub.add_parser("ukf", help="run the paper's UKF baseline on a recorded run", description=__doc__,
@@ -22,11 +22,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("log", help="a swarm_fg run log (.mcap) with odometry and scans, or an MRCLAM run folder")
     p.add_argument("--out", required=True, help="output log (.mcap) for the estimates (/estimates/ukf)")
     p.add_argument("--landmarks", action="store_true", help="use the run's landmarks (anchors) as known points")
-    p.add_argument("--sigma-range", type=v.positive_float(100.0), default=None,
+    p.add_argument("--sigma-range", type=v.float_in(MIN_SIGMA, 100.0), default=None,
                    help="1-sigma range noise, m (default: the run's sensor model if it has one, else 0.15, the paper's)")
     p.add_argument("--sigma-range-per-m", type=v.non_negative_float(100.0), default=None,
                    help="extra range sigma per metre of range (default: the run's, else 0)")
-    p.add_argument("--sigma-bearing", type=v.positive_float(10.0), default=None,
+    p.add_argument("--sigma-bearing", type=v.float_in(MIN_SIGMA, 10.0), default=None,
                    help="1-sigma bearing noise, rad (default: the run's sensor model, else 0.15, the paper's)")
     p.add_argument("--output-interval", type=v.positive_float(MAX_DURATION_S), default=0.1, help="interval of the written estimates, s (default: 0.1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

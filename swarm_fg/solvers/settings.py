@@ -249,6 +249,12 @@ class EstimatorSettings:
         from ..validate import check_numeric_fields
 
         check_numeric_fields(self, error=ConfigError)
+        from ..validate import MIN_SIGMA
+
+        for name in ("sigma_range_m", "sigma_bearing_rad", "odom_sigma_floor_m", "odom_sigma_floor_rad",
+                     "gauge_sigma_m", "gauge_sigma_rad", "landmark_sigma_floor_m"):
+            if not getattr(self, name) >= MIN_SIGMA:
+                raise ConfigError(f"{name} must be >= {MIN_SIGMA:g}, got {getattr(self, name)!r}")
         for name in ("relinearize_skip", "batch_max_iterations", "placement_min_detections"):
             if not 1 <= getattr(self, name) <= 1_000_000:
                 raise ConfigError(f"{name} must be 1..1000000, got {getattr(self, name)!r}")
