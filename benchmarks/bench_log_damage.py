@@ -233,6 +233,7 @@ def summarise(outcomes: list[Outcome]) -> dict:
             "config_chunk_lost": len(outcomes) - len(read),
             "worst_messages_lost": read[-1] if read else None,
             "median_messages_lost": read[len(read) // 2] if read else None,
+            "median_read_s": round(sorted(o.seconds for o in outcomes)[len(outcomes) // 2], 4) if outcomes else None,
             "slowest_read_s": round(max((o.seconds for o in outcomes), default=0.0), 4),
             "failures": [{"where": o.where, "exception": o.exception, "describe": o.describe}
                          for o in outcomes if o.excess or o.exception][:10]}
@@ -317,17 +318,18 @@ def _markdown(report: dict) -> str:
              "touched (the read then fails as a one-line error: counted under \"/config chunk lost\"). Messages "
              "lost are over the reads that returned.", "",
              "| damage | attempts | lost more than the damaged chunks | exceptions | /config chunk lost "
-             "| worst messages lost | median messages lost | slowest read, s |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+             "| worst messages lost | median messages lost | median read, s | slowest read, s |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for kind, r in report["kinds"].items():
         lines.append(f"| {kind} | {r['attempts']} | {r['lost_more_than_damaged_chunk']} | {r['exceptions']} | "
                      f"{r['config_chunk_lost']} | {r['worst_messages_lost']} | {r['median_messages_lost']} | "
-                     f"{r['slowest_read_s']} |")
+                     f"{r['median_read_s']} | {r['slowest_read_s']} |")
     sp = report["clean_read_cpu_s"]
     lines += ["", "Clean log read (best CPU time of interleaved runs): "
               + ", ".join(f"{k} {v} s" for k, v in sp.items())
               + f" (before = reader of commit {report['baseline_commit']}); "
-              f"reference loop {report['reference_loop_s']} s.", ""]
+              f"reference loop {report['reference_loop_s']} s. Read times in the table are wall clock on the "
+              "shared 2-core machine (a read that fails counts too).", ""]
     for kind, r in report["kinds"].items():
         for f in r["failures"]:
             lines.append(f"- {kind} {f['where']}: {f['exception'] or f['describe']}")

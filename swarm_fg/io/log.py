@@ -730,7 +730,7 @@ def _magic_gap(raw: bytes) -> Gap | None:
 
 
 #: what decoding a message's payload raises when its content is not what its schema says
-_PAYLOAD_FAULTS = (ValueError, KeyError, TypeError, IndexError, AttributeError, SwarmFGError)
+_PAYLOAD_FAULTS = (ValueError, KeyError, TypeError, IndexError, AttributeError, RecursionError, SwarmFGError)
 
 
 def _guess_schema(data: bytes) -> str | None:
@@ -738,7 +738,7 @@ def _guess_schema(data: bytes) -> str | None:
     no others), when exactly one fits; else None. For messages whose channel definition was lost."""
     try:
         payload = json.loads(data)
-    except ValueError:
+    except (ValueError, RecursionError):
         return None
     if not isinstance(payload, dict):
         return None
