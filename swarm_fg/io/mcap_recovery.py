@@ -338,6 +338,13 @@ def _parse_summary(raw: bytes, start: int, end: int) -> Summary:
     return out
 
 
+def _data_end_before(raw: bytes, start: int) -> bool:
+    """Whether the DataEnd record's opcode sits where a DataEnd ending at byte ``start`` (where a
+    summary section begins) would start."""
+    pos = start - _DATA_END_SIZE
+    return len(MCAP_MAGIC) <= pos < len(raw) and raw[pos] == OP_DATA_END
+
+
 def read_summary(raw: bytes) -> Summary | None:
     """The file's summary section when it is intact, else None.
 
@@ -372,7 +379,7 @@ def read_summary(raw: bytes) -> Summary | None:
             summary = _parse_summary(raw, s, fpos)
         except RecordError:
             continue
-        summary.indexed = at_footer and raw[s - _DATA_END_SIZE] == OP_DATA_END
+        summary.indexed = at_footer and _data_end_before(raw, s)
         return summary
     return None
 
@@ -396,7 +403,9 @@ class DataScan:
 
     Iterate once for :class:`GoodChunk` items; afterwards :attr:`gaps` lists what was lost,
     :attr:`truncated` says whether the data section was cut short (no DataEnd record reached),
-    :attr:`bytes_read` is the end of the last record read and :attr:`faults` the first reasons.
+    :attr:`bytes_read` is the end of the last record read, :attr:`footer_ok` whether the walk
+    ended at the file's footer (or at the DataEnd an intact summary follows) and
+    :attr:`data_crc_fault` a data-section CRC mismatch.
     Top-level Schema/Channel/Message records (a file without chunks) come as one-record items.
     """
 
@@ -410,7 +419,7 @@ class DataScan:
         self.data_crc_fault = ""  #: set when DataEnd's data-section CRC does not match
         self._starts: list[int] = []
         self._data_end: int | None = None  # where DataEnd sits, known from an intact summary right after it
-        if summary is not None and raw[summary.start - _DATA_END_SIZE] == OP_DATA_END:
+        if summary is not None and _data_end_before(raw, summary.start):
             self._data_end = summary.start - _DATA_END_SIZE
         self._indexed = summary is not None and summary.indexed and self._data_end is not None
         if self._indexed:
