@@ -168,11 +168,10 @@ def test_v2_live_estimate_is_accurate_against_the_truth(v2_live):
     est = SwarmEstimate.from_pose_events("isam2", log.estimates["isam2"])
     err, offset = _score(run, est, log.scans)
     print(f"v2 live: mean aligned error {err:.4f} m (offset {offset:.3f} s)")
-    # measured 0.0086-0.0108 m over 4 runs (the same events fed directly: 0.0072). The tracker starts reading
-    # ~0.9 s after it opened the port and the frames buffered meanwhile are stamped late, which costs the most:
-    # a 2.5 s start gave 0.0165 m on a 12 s run (two busy processes alongside: 0.0100). Wrong wheels or units
-    # put it far above.
-    assert err < 0.02
+    # measured 0.0068 m over 3 runs (the same events fed directly: 0.0072); before the port opened after the
+    # tracker's set-up, frames buffered during it were stamped late and gave 0.0086-0.0108. Wrong wheels or
+    # units put it far above.
+    assert err < 0.011
 
 
 def test_v2_live_detections_keep_their_own_sample_times(v2_live):

@@ -122,22 +122,18 @@ def run(args: argparse.Namespace) -> int:
     fox_sink = None
     tracker = None
     out_writer = record_writer = serial_source = None
-    failed = False
+    started = failed = False
     try:
         from ..io.log import LogWriter
 
-        # what can fail to open (serial port, Foxglove server, a window without a display) opens
-        # before the output logs, so a failure leaves no config-only log behind
-        if args.port and source_log is None:
-            from ..io.serial_transport import SerialSource
-
-            serial_source = SerialSource(args.port, config, args.protocol)
+        # Everything slow to set up (the views, the logs, the tracker with its gtsam import) comes
+        # before the serial port opens: bytes the gateway sends while the port is open but unread
+        # are stamped when they are read, so the port opens last, right before the first read.
+        # Logs are written to NAME.partial and thrown away if setup fails.
         if args.foxglove:
             from ..viz.foxglove_stream import FoxgloveSink
 
-            # the decoder's error counts reach the operator's status panel
-            status_source = (lambda: serial_source.stats) if serial_source is not None else None
-            fox_sink = FoxgloveSink(config, args.host, _foxglove_port(args), status_source=status_source)
+            fox_sink = FoxgloveSink(config, args.host, _foxglove_port(args))
             view_sinks.append(fox_sink)
             print(f"foxglove: {fox_sink.url} (open it in Foxglove: Open connection, Foxglove WebSocket)", flush=True)
         if args.plot:
@@ -157,9 +153,16 @@ def run(args: argparse.Namespace) -> int:
         if fox_sink is not None:
             fox_sink.log_writer = out_writer or record_writer  # the scene goes into whichever log this session writes
         tracker = LiveTracker(config, settings, sinks + view_sinks)
+        if args.port and source_log is None:
+            from ..io.serial_transport import SerialSource
+
+            serial_source = SerialSource(args.port, config, args.protocol)
+            if fox_sink is not None:  # the decoder's error counts reach the operator's status panel
+                fox_sink.status_source = lambda: serial_source.stats
         t0 = time.perf_counter()
         interrupted = False
         stop = _StopRequest(serial_source.request_stop if serial_source is not None else None)
+        started = True
         with stop:
             try:
                 if source_log is not None:
@@ -176,12 +179,12 @@ def run(args: argparse.Namespace) -> int:
         failed = True
         raise
     finally:
-        if tracker is None:  # setup failed: the views opened so far are not the tracker's to close
+        if not started:  # setup failed: the views opened so far are not a running tracker's to close
             for sink in view_sinks:
                 sink.close()
         if serial_source is not None:
             serial_source.close()
-        _close_logs(writers, started=tracker is not None, failed=failed)
+        _close_logs(writers, started=started, failed=failed)
     lat = np.array(est.info.get("latency_s", []))
     info = est.info
     missing = info.get("robots_not_placed") or []
