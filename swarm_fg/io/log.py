@@ -32,12 +32,10 @@ from __future__ import annotations
 
 import base64
 import dataclasses
-import io
 import json
 import logging
 import math
 import os
-import struct
 import sys
 import time
 from collections.abc import Sequence
