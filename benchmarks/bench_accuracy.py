@@ -47,7 +47,7 @@ CAL_SEED_ODOMETRY = 101
 
 
 def _run(settings):
-    from swarm_fg.events import GroundTruth, Odometry, Scan
+    from swarm_fg.core.events import GroundTruth, Odometry, Scan
     from swarm_fg.io.log import RunLog
     from swarm_fg.sim import simulate
 
@@ -72,7 +72,7 @@ def calibrate_sensor(seed: int, outlier_rate: float | None) -> dict:
 
 def calibrate_odometry(seed: int, robots: int = 5, duration_s: float = 300.0, interval_s: float = 1.0) -> dict:
     """Odometry error growth of a flock run (see the module docstring)."""
-    from swarm_fg.events import GroundTruth, Odometry
+    from swarm_fg.core.events import GroundTruth, Odometry
     from swarm_fg.graph.odometry import OdometryTrack, compose_delta, invert_delta, wrap
     from swarm_fg.sim import SimSettings, simulate
 
@@ -131,7 +131,7 @@ def main() -> None:
 
     from dataclasses import asdict, replace
 
-    from swarm_fg.compare import compare_run
+    from swarm_fg.app.compare import compare_run
     from swarm_fg.sim import SimSettings
     from swarm_fg.solvers import EstimatorSettings
 

@@ -26,7 +26,7 @@ MRCLAM = ROOT.parent / "shared" / "data" / "mrclam" / "MRCLAM_Dataset6"
 
 def _run(sim):
     from swarm_fg.io.log import RunLog
-    from swarm_fg.events import GroundTruth, Odometry, Scan
+    from swarm_fg.core.events import GroundTruth, Odometry, Scan
 
     ev = sim.events
     return RunLog(config=sim.config, odometry=[e for e in ev if isinstance(e, Odometry)],
@@ -55,7 +55,7 @@ def _range_truth(sim) -> dict[str, Any]:
     """What the simulator knows about its ranges: per receiver the host calibration error, per
     (receiver, beacon) pair the effective scale ``s_i * tx_j**(1/b_i)`` (beacon brightness
     spread), its good-reading count, outlier share; the odometry's length error from slip."""
-    from swarm_fg.events import GroundTruth, Odometry
+    from swarm_fg.core.events import GroundTruth, Odometry
 
     hw, tr, ids = sim.truth["hardware"], sim.truth["detections"], list(sim.config.robot_ids)
     good = ~tr["outlier"] & ~tr["saturated"] & ~tr["self"]
@@ -297,7 +297,7 @@ def bench_selfcal(quick: bool) -> dict[str, Any]:
 
 # ------------------------------------------------------------------ 2 frequency reuse
 def bench_reuse(quick: bool, modes: tuple[str, ...] = ("gated", "max_mixture")) -> dict[str, Any]:
-    from swarm_fg.events import Scan
+    from swarm_fg.core.events import Scan
     from swarm_fg.sim import SimSettings, simulate
     from swarm_fg.solvers import EstimatorSettings, estimate_live
     from swarm_fg.solvers.live import IncrementalSmoother
@@ -383,7 +383,7 @@ def bench_timing(quick: bool) -> dict[str, Any]:
 def _gnc(run, settings, loss: str) -> tuple[Any, float]:
     import gtsam
 
-    from swarm_fg.estimate import RobotTrajectory, SwarmEstimate
+    from swarm_fg.core.estimate import RobotTrajectory, SwarmEstimate
     from swarm_fg.solvers.batch import build_graph
 
     t0 = time.perf_counter()
@@ -434,7 +434,7 @@ def bench_outliers(quick: bool) -> dict[str, Any]:
 def bench_mrclam(quick: bool) -> dict[str, Any]:
     from swarm_fg.io.log import RunLog
     from swarm_fg.io.mrclam import import_mrclam
-    from swarm_fg.events import GroundTruth, Odometry, Scan
+    from swarm_fg.core.events import GroundTruth, Odometry, Scan
     from swarm_fg.solvers import EstimatorSettings, estimate_live
 
     if not MRCLAM.exists():

@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _run(settings):
-    from swarm_fg.events import GroundTruth, Odometry, Scan
+    from swarm_fg.core.events import GroundTruth, Odometry, Scan
     from swarm_fg.io.log import RunLog
     from swarm_fg.sim import simulate
 
@@ -44,7 +44,7 @@ def main() -> None:
     ap.add_argument("--paper-sigmas", action="store_true", help="the factor graph with the paper's sigmas (no calibration run)")
     args = ap.parse_args()
 
-    from swarm_fg.compare import compare_run
+    from swarm_fg.app.compare import compare_run
     from swarm_fg.sim import SimSettings
     from swarm_fg.solvers import EstimatorSettings
 

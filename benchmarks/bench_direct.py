@@ -13,7 +13,7 @@ Two parts (issue 3's done-means, issue 10's targets):
    ``--repeats`` runs of fg and of the paper's method, alternating (targets: >= 25x faster at
    20 robots, 200 robots in < 1 s), plus fg with a limited range.
 
-Both methods run with BLAS on one thread (see swarm_fg/_blas.py). The machine is shared:
+Both methods run with BLAS on one thread (see swarm_fg/core/blas.py). The machine is shared:
 CPU time is reported next to wall time.
 
 Writes ``benchmarks/results/direct.json`` and ``direct.md``.

@@ -54,9 +54,9 @@ def one_case(robots: int, duration_s: float, lag: float | None, seed: int, facto
     """Simulate and replay one case in this process; returns its figures."""
     import numpy as np
 
-    from swarm_fg.events import GroundTruth, Odometry, Scan
+    from swarm_fg.core.events import GroundTruth, Odometry, Scan
     from swarm_fg.metrics import evaluate
-    from swarm_fg.pipeline import LiveTracker
+    from swarm_fg.app.pipeline import LiveTracker
     from swarm_fg.sim import SimSettings, simulate
     from swarm_fg.solvers import EstimatorSettings
 

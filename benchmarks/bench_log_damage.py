@@ -40,8 +40,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from swarm_fg.errors import LogFormatError, SwarmFGError
-from swarm_fg.events import RunConfig
+from swarm_fg.core.errors import LogFormatError, SwarmFGError
+from swarm_fg.core.events import RunConfig
 from swarm_fg.io import log as logmod
 from swarm_fg.io.log import LogWriter, RunLog, read_log
 from swarm_fg.io.mcap_recovery import DataScan, read_summary

@@ -28,7 +28,7 @@ run's MRCLAM defaults and with the online odometry-scale loop (``odometry_scale_
 (robot-to-robot only, aligned error) and landmark mode (anchors, absolute error), the whole run
 and its first 600 s (the causal estimate up to 600 s is that of a 600 s import; the batch
 figure for 600 s is the whole-run batch restricted to it), with the CPU time of each. The
-comparison's own settings are used (``swarm_fg.compare``: direct initialisation). Writes
+comparison's own settings are used (``swarm_fg.app.compare``: direct initialisation). Writes
 ``mrclam_accuracy.json`` and ``mrclam_accuracy.md``.
 
 ``--windows W`` (instead of the rest) imports windows of W seconds (starting every W/2 s) as separate runs, each
@@ -198,7 +198,7 @@ def _accuracy(run) -> list[dict]:
     from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live
 
     base = EstimatorSettings().with_overrides(**run.config.params["estimator_defaults"])
-    base = replace(base, initializer="direct", live_covariance=False)  # as swarm_fg.compare; covariances cost time only
+    base = replace(base, initializer="direct", live_covariance=False)  # as swarm_fg.app.compare; covariances cost time only
     out = []
     for mode in ("relative", "landmark"):
         for method, fn in (("isam2", estimate_live), ("batch", estimate_batch)):
@@ -228,7 +228,7 @@ def _windows(args) -> None:
     for start in starts.tolist():
         run, _ = import_mrclam_run(args.data, start, width)
         base = EstimatorSettings().with_overrides(**run.config.params["estimator_defaults"])
-        base = replace(base, initializer="direct", live_covariance=False)  # as swarm_fg.compare
+        base = replace(base, initializer="direct", live_covariance=False)  # as swarm_fg.app.compare
         row: dict = {"start_s": start, "duration_s": width}
         for mode in ("relative", "landmark"):
             for method, fn in (("isam2", estimate_live), ("batch", estimate_batch)):

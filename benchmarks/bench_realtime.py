@@ -43,7 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _run_log(res):
-    from swarm_fg.events import GroundTruth, Odometry, Scan
+    from swarm_fg.core.events import GroundTruth, Odometry, Scan
     from swarm_fg.io.log import RunLog
 
     ev = res.events
@@ -67,7 +67,7 @@ def _methods(lag: float):
 
 
 def _measure(fn, run, duration_s: float) -> dict:
-    from swarm_fg.errors import SwarmFGError
+    from swarm_fg.core.errors import SwarmFGError
     from swarm_fg.metrics import evaluate
 
     c0, w0 = time.process_time(), time.perf_counter()

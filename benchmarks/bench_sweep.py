@@ -5,7 +5,7 @@ seconds, each compared with ukf, isam2 and batch) is run three times through the
 (``python -m swarm_fg.cli.main sweep``), each into its own fresh folder: ``--serial``, then
 ``--workers 4``; then the cluster command again on its folder, which must redo nothing. Checks
 that every run finished on both and that the two give the same summaries (every metric of
-every method, timings excepted: :func:`swarm_fg.sweep.comparable`), and records the wall times
+every method, timings excepted: :func:`swarm_fg.app.sweep.comparable`), and records the wall times
 (the whole command, and the execution part the command reports) and the speed-up. This machine
 has 2 cores, so 4 workers cannot give more than ~2x, less when other jobs share it.
 
@@ -55,7 +55,7 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"), help="results folder")
     args = ap.parse_args()
 
-    from swarm_fg.sweep import ResultStore, SweepGrid, comparable, parse_int_list, parse_seeds
+    from swarm_fg.app.sweep import ResultStore, SweepGrid, comparable, parse_int_list, parse_seeds
 
     grid_args = ["--scenarios", args.scenarios, "--robots", args.robots, "--seeds", args.seeds,
                  "--duration", f"{args.duration:g}", "--methods", args.methods]

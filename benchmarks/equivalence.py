@@ -31,7 +31,7 @@ SIM_CASES = (("flock", 5, 60.0, 1), ("flock", 5, 60.0, 2), ("circle", 4, 40.0, 3
 
 
 def _sim_run(scenario: str, robots: int, duration_s: float, seed: int) -> Any:
-    from swarm_fg.events import GroundTruth, Odometry, Scan
+    from swarm_fg.core.events import GroundTruth, Odometry, Scan
     from swarm_fg.io.log import RunLog
     from swarm_fg.sim import SimSettings, simulate
 
@@ -57,7 +57,7 @@ def _runs() -> Iterator[tuple[str, Any, bool]]:
 def _estimates(run: Any, landmarks: bool) -> dict[str, Any]:
     from dataclasses import replace
 
-    from swarm_fg.compare import compare_run
+    from swarm_fg.app.compare import compare_run
     from swarm_fg.solvers import EstimatorSettings, estimate_live
 
     comparison = compare_run(run, landmarks=landmarks)

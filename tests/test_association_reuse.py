@@ -9,7 +9,7 @@ import gtsam
 import numpy as np
 import pytest
 
-from swarm_fg.events import Detection, Scan
+from swarm_fg.core.events import Detection, Scan
 from swarm_fg.graph.association import Associator, AmbiguousDetection, max_mixture_error, max_mixture_factor, score_candidates
 from swarm_fg.solvers import EstimatorSettings
 
@@ -81,7 +81,7 @@ def test_max_mixture_picks_best_component_with_exact_jacobians() -> None:
 @pytest.fixture(scope="module")
 def reuse_run():
     from swarm_fg.sim import SimSettings, simulate
-    from swarm_fg.sweep import _run_log
+    from swarm_fg.app.sweep import _run_log
 
     sim = simulate(SimSettings("waypoints", 6, 40.0, seed=1, n_bins=3))
     truth = {}

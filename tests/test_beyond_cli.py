@@ -8,7 +8,7 @@ import pytest
 
 from swarm_fg.calibration.files import load_calibration_file
 from swarm_fg.cli.main import main
-from swarm_fg.events import RobotInfo, RunConfig
+from swarm_fg.core.events import RobotInfo, RunConfig
 from swarm_fg.graph.selfcal import updated_calibration
 
 

@@ -12,9 +12,9 @@ from swarm_fg.calibration.files import (
     range_law_for,
     save_calibration,
 )
-from swarm_fg.convert import magnitude_to_range_m
-from swarm_fg.errors import ConfigError, InputError
-from swarm_fg.events import RobotInfo, RunConfig
+from swarm_fg.core.convert import magnitude_to_range_m
+from swarm_fg.core.errors import ConfigError, InputError
+from swarm_fg.core.events import RobotInfo, RunConfig
 
 
 def _config() -> RunConfig:

@@ -10,8 +10,8 @@ import pytest
 
 from swarm_fg.calibration.noise import characterise_noise, huber_minimax_k, pair_samples, robust_sigma
 from swarm_fg.cli.main import main
-from swarm_fg.convert import wrap_angle
-from swarm_fg.events import Detection, GroundTruth, Odometry, RobotInfo, RunConfig, Scan
+from swarm_fg.core.convert import wrap_angle
+from swarm_fg.core.events import Detection, GroundTruth, Odometry, RobotInfo, RunConfig, Scan
 from swarm_fg.io.log import RunLog, read_log, write_log
 
 
@@ -174,7 +174,7 @@ def test_ranges_that_do_not_vary_are_refused_and_non_finite_ones_left_out():
     import numpy as np
 
     from swarm_fg.calibration.noise import characterise_noise
-    from swarm_fg.errors import CalibrationError
+    from swarm_fg.core.errors import CalibrationError
 
     with pytest.raises(CalibrationError, match="do not vary"):
         characterise_noise(np.full(50, 0.61), 0.61)

@@ -11,9 +11,9 @@ import pytest
 
 from swarm_fg.calibration.files import load_calibration_file
 from swarm_fg.calibration.range_fit import detect_plateau, fit_power_law, fit_power_law_points
-from swarm_fg.calibration.sweep import parse_sweep_csv, read_sweep_csv
+from swarm_fg.calibration.range_sweep import parse_sweep_csv, read_sweep_csv
 from swarm_fg.cli.main import main
-from swarm_fg.errors import CalibrationError, InputError
+from swarm_fg.core.errors import CalibrationError, InputError
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "swarm-thesis"
 CALIB_CSV = DATA / "calib.csv"
@@ -169,7 +169,7 @@ def test_cli_range_push_writes_set_consts_through_a_pty_gateway(tmp_path, capsys
     import time
 
     vg = pytest.importorskip("swarm_fg.sim.virtual_gateway")
-    from swarm_fg.events import Odometry, RobotInfo, RunConfig
+    from swarm_fg.core.events import Odometry, RobotInfo, RunConfig
 
     cfg = RunConfig(robots=(RobotInfo(2, beacon_hz=1000.0, bin=0), RobotInfo(3, beacon_hz=1200.0, bin=1)))
     events = [Odometry(0.0, 2, 0.0, 0.0), Odometry(0.0, 3, 0.0, 0.0), Odometry(5.0, 2, 0.0, 0.0)]
@@ -186,7 +186,7 @@ def test_a_sweep_at_one_distance_or_with_a_flat_law_is_refused():
     import numpy as np
 
     from swarm_fg.calibration.range_fit import fit_power_law
-    from swarm_fg.errors import CalibrationError
+    from swarm_fg.core.errors import CalibrationError
 
     with pytest.raises(CalibrationError, match="two or more distances"):
         fit_power_law(np.full(6, 1.2), np.array([0.5, 0.52, 0.49, 0.51, 0.5, 0.5]))

@@ -6,7 +6,7 @@ import subprocess
 import sys
 
 from swarm_fg.cli.main import SUBCOMMAND_MODULES, build_parser, main
-from swarm_fg.events import Odometry, RobotInfo, RunConfig
+from swarm_fg.core.events import Odometry, RobotInfo, RunConfig
 from swarm_fg.io.log import write_log
 
 

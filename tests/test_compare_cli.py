@@ -38,7 +38,7 @@ def test_ukf_writes_causal_estimates(run_path, est_path):
 
 
 def test_compare_scores_methods_and_ready_made_estimates(run_path, est_path, tmp_path, capsys):
-    from swarm_fg.estimate import SwarmEstimate
+    from swarm_fg.core.estimate import SwarmEstimate
     from swarm_fg.metrics import evaluate
 
     rep = tmp_path / "rep"

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from swarm_fg.compare import METHODS, compare_run, detection_census, estimate_direct_rounds, parse_methods
-from swarm_fg.errors import InputError
-from swarm_fg.estimate import RobotTrajectory, SwarmEstimate
+from swarm_fg.app.compare import METHODS, compare_run, detection_census, estimate_direct_rounds, parse_methods
+from swarm_fg.core.errors import InputError
+from swarm_fg.core.estimate import RobotTrajectory, SwarmEstimate
 from swarm_fg.io.log import RunLog, read_log, write_log
 
 pytest.importorskip("swarm_fg.sim")

@@ -9,9 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from swarm_fg import convert
-from swarm_fg.errors import ConfigError
-from swarm_fg.events import Landmark, Odometry, RobotInfo, RunConfig, merge_events
+from swarm_fg.core import convert
+from swarm_fg.core.errors import ConfigError
+from swarm_fg.core.events import Landmark, Odometry, RobotInfo, RunConfig, merge_events
 from swarm_fg.models import diffdrive, sensor
 
 
@@ -133,10 +133,10 @@ def test_merge_events_is_time_ordered_and_stable():
 def test_core_does_not_load_plotting_vision_or_serial():
     code = (
         "import sys\n"
-        "import swarm_fg, swarm_fg.events, swarm_fg.convert, swarm_fg.estimate, swarm_fg.io.log\n"
+        "import swarm_fg, swarm_fg.core.events, swarm_fg.core.convert, swarm_fg.core.estimate, swarm_fg.io.log\n"
         "import swarm_fg.models.diffdrive, swarm_fg.models.sensor, swarm_fg.metrics.alignment\n"
         "import importlib.util\n"
-        "for m in ('swarm_fg.solvers', 'swarm_fg.pipeline', 'swarm_fg.init', 'swarm_fg.baseline.ukf', 'swarm_fg.sim'):\n"
+        "for m in ('swarm_fg.solvers', 'swarm_fg.app.pipeline', 'swarm_fg.init', 'swarm_fg.baseline.ukf', 'swarm_fg.sim'):\n"
         "    if importlib.util.find_spec(m) is not None:\n"
         "        __import__(m)\n"
         "bad = [m for m in ('matplotlib', 'cv2', 'serial') if m in sys.modules]\n"

@@ -16,8 +16,8 @@ import pytest
 
 pytest.importorskip("swarm_fg.sim")
 
-from swarm_fg.compare import compare_run  # noqa: E402
-from swarm_fg.events import GroundTruth, Odometry, Scan  # noqa: E402
+from swarm_fg.app.compare import compare_run  # noqa: E402
+from swarm_fg.core.events import GroundTruth, Odometry, Scan  # noqa: E402
 from swarm_fg.io.log import RunLog  # noqa: E402
 from swarm_fg.metrics import evaluate  # noqa: E402
 from swarm_fg.sim import SimSettings, simulate  # noqa: E402

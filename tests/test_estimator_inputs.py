@@ -10,7 +10,7 @@ import pytest
 
 from _core_synth import make_run
 from swarm_fg.baseline.ukf import estimate_ukf
-from swarm_fg.errors import InputError
+from swarm_fg.core.errors import InputError
 from swarm_fg.metrics import evaluate
 from swarm_fg.solvers import estimate_batch, estimate_live
 

@@ -8,7 +8,7 @@ import gtsam
 import numpy as np
 import pytest
 
-from swarm_fg.errors import InputError
+from swarm_fg.core.errors import InputError
 
 from swarm_fg.graph.factors import (
     between_factor,

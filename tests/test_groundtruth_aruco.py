@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from swarm_fg.cli.main import main
-from swarm_fg.errors import ConfigError
+from swarm_fg.core.errors import ConfigError
 from swarm_fg.groundtruth.aruco import ArucoMarkerDetector, detect_markers, load_image_gray
 from swarm_fg.groundtruth.camera import (
     CameraCalibration,

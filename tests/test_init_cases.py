@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from swarm_fg.errors import InputError
+from swarm_fg.core.errors import InputError
 from swarm_fg.init import direct_estimate
 from swarm_fg.init.cases import PAPER_CASES, paper_case
 from swarm_fg.init.rigidity import paper_count_ok

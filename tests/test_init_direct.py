@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from swarm_fg.errors import InputError
+from swarm_fg.core.errors import InputError
 from swarm_fg.init import DirectResult, RelObservation, direct_estimate
 from swarm_fg.init.cases import observe, random_poses, random_rigid_cases
 from swarm_fg.init.direct import _residuals_and_jacobian, _weights

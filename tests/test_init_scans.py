@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarm_fg.errors import InputError
-from swarm_fg.events import Detection, GroundTruth, Landmark, RobotInfo, RunConfig, Scan
+from swarm_fg.core.errors import InputError
+from swarm_fg.core.events import Detection, GroundTruth, Landmark, RobotInfo, RunConfig, Scan
 from swarm_fg.init import initialize_from_scans, observations_from_scans
 from swarm_fg.init.cases import observe, random_poses
 from swarm_fg.init.se2 import compose, inverse

@@ -19,14 +19,14 @@ import time
 import numpy as np
 import pytest
 
-from swarm_fg.convert import bearing_to_firmware_direction, wrap_angle
-from swarm_fg.estimate import RobotTrajectory, SwarmEstimate
-from swarm_fg.events import Command, GroundTruth, Scan
+from swarm_fg.core.convert import bearing_to_firmware_direction, wrap_angle
+from swarm_fg.core.estimate import RobotTrajectory, SwarmEstimate
+from swarm_fg.core.events import Command, GroundTruth, Scan
 from swarm_fg.io.log import read_log
 from swarm_fg.io.serial_transport import SerialSource, write_registry
 from swarm_fg.metrics import evaluate
-from swarm_fg.pipeline import LiveTracker, run_source
-from swarm_fg.protocol.sweep import SAMPLE_PERIOD_S, SAMPLES_PER_HALF_SWEEP
+from swarm_fg.app.pipeline import LiveTracker, run_source
+from swarm_fg.protocol.servo_sweep import SAMPLE_PERIOD_S, SAMPLES_PER_HALF_SWEEP
 from swarm_fg.sim import SimSettings, simulate
 from swarm_fg.sim.virtual_gateway import PtyGateway
 

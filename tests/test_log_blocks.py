@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from swarm_fg.events import Detection, GroundTruth, Odometry, PoseEstimate, RobotInfo, RunConfig, Scan
+from swarm_fg.core.events import Detection, GroundTruth, Odometry, PoseEstimate, RobotInfo, RunConfig, Scan
 from swarm_fg.io.log import LogWriter, read_log, write_log
 
 
@@ -150,7 +150,7 @@ def test_odometry_with_one_wheel_speed_keeps_it_in_a_block_log(tmp_path):
 
 
 def test_event_times_must_be_finite_and_huge_ones_round_trip(tmp_path):
-    from swarm_fg.errors import InputError
+    from swarm_fg.core.errors import InputError
 
     for blocks in (False, True):
         p = tmp_path / f"t{blocks}.mcap"

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm_fg.errors import InputError, LogFormatError
+from swarm_fg.core.errors import InputError, LogFormatError
 from swarm_fg.io import mcap_recovery
 from swarm_fg.io.log import read_log
 

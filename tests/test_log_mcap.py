@@ -12,8 +12,8 @@ import time
 
 import pytest
 
-from swarm_fg.errors import InputError, LogFormatError
-from swarm_fg.events import (
+from swarm_fg.core.errors import InputError, LogFormatError
+from swarm_fg.core.events import (
     Command,
     Detection,
     GroundTruth,
@@ -82,7 +82,7 @@ def test_mcap_reader_opens_our_files_with_json_schemas(tmp_path):
 _KILLED_WRITER = textwrap.dedent(
     """
     import sys, time
-    from swarm_fg.events import Odometry, RobotInfo, RunConfig
+    from swarm_fg.core.events import Odometry, RobotInfo, RunConfig
     from swarm_fg.io.log import LogWriter
     w = LogWriter(sys.argv[1], RunConfig(robots=(RobotInfo(1),)), chunk_size=4096)
     i = 0
@@ -129,7 +129,7 @@ def test_log_of_a_killed_writer_is_recovered(tmp_path):
 _SLOW_WRITER = textwrap.dedent(
     """
     import sys, time
-    from swarm_fg.events import PoseEstimate, RobotInfo, RunConfig
+    from swarm_fg.core.events import PoseEstimate, RobotInfo, RunConfig
     from swarm_fg.io.log import LogWriter
     w = LogWriter(sys.argv[1], RunConfig(robots=(RobotInfo(1),)), flush_interval_s=0.2)
     for i in range(10**6):

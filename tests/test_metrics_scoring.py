@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from swarm_fg.errors import InputError
-from swarm_fg.estimate import RobotTrajectory, SwarmEstimate
-from swarm_fg.events import GroundTruth
+from swarm_fg.core.errors import InputError
+from swarm_fg.core.estimate import RobotTrajectory, SwarmEstimate
+from swarm_fg.core.events import GroundTruth
 from swarm_fg.metrics import evaluate, interpolate_trajectory
 
 

@@ -8,7 +8,7 @@ import pytest
 
 from _mrclam_synth import SHARED_MRCLAM, write_run
 from swarm_fg.cli.main import main
-from swarm_fg.events import GroundTruth, Odometry, Scan
+from swarm_fg.core.events import GroundTruth, Odometry, Scan
 from swarm_fg.io.log import read_log
 from swarm_fg.io.mrclam import import_mrclam
 

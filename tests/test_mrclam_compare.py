@@ -48,7 +48,7 @@ def test_factor_graph_errors_stay_at_the_measured_level_and_beat_the_ukf(run, mo
     """iSAM2 and batch place all five robots within ~10 % of the error measured on this window,
     batch below live and live below the paper's UKF (in landmark mode the UKF, too, stays near
     its measured error)."""
-    from swarm_fg.compare import compare_run
+    from swarm_fg.app.compare import compare_run
 
     cmp = compare_run(run, ("ukf", "isam2", "batch"), landmarks=(mode == "landmark"), estimator_settings=_settings(run))
     res = cmp.results
@@ -99,7 +99,7 @@ def test_compact_detections_wait_for_joined_robots_to_settle():
     which the compact form (target heading frozen) cannot tie down; compact detections start a
     few seconds (compact_settle_s) after both robots joined, so the live tracker runs through and agrees with
     the exact keyframe form."""
-    from swarm_fg.events import Odometry, Scan
+    from swarm_fg.core.events import Odometry, Scan
     from swarm_fg.io.log import RunLog
     from swarm_fg.metrics import evaluate
     from swarm_fg.solvers import EstimatorSettings, estimate_live
@@ -109,7 +109,7 @@ def test_compact_detections_wait_for_joined_robots_to_settle():
                  scans=[e for e in events if isinstance(e, Scan)])
     base = EstimatorSettings().with_overrides(**config.params["estimator_defaults"]).with_overrides(
         use_landmarks=False, initializer="direct", odometry_scale_online=False)
-    from swarm_fg.events import GroundTruth
+    from swarm_fg.core.events import GroundTruth
 
     truth = [e for e in events if isinstance(e, GroundTruth)]
     err = {}

@@ -1,5 +1,5 @@
 """Outputs are never lost: Ctrl-C and kills while writing, overwrites of inputs and foreign files,
-two writers of one output, a full disk (swarm_fg.io.atomic and every writer using it)."""
+two writers of one output, a full disk (swarm_fg.core.atomic and every writer using it)."""
 
 from __future__ import annotations
 
@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 
 from swarm_fg.cli.main import main
-from swarm_fg.io import atomic
-from swarm_fg.io.atomic import partial_path
+from swarm_fg.core import atomic
+from swarm_fg.core.atomic import partial_path
 from swarm_fg.io.log import read_log
 
 sys.path.insert(0, str(Path(__file__).parent))

@@ -141,7 +141,7 @@ def test_v2_an_overlong_garbage_run_is_one_length_error_however_it_is_fed():
 
 
 def test_encoders_raise_protocol_error_for_values_that_are_not_bytes():
-    from swarm_fg.errors import ProtocolError
+    from swarm_fg.core.errors import ProtocolError
     from swarm_fg.protocol import legacy
 
     for msg in (v2.CommandMsg(256), v2.CommandMsg(-1), v2.CommandMsg(0x16, [300])):

@@ -9,14 +9,14 @@ import struct
 import numpy as np
 import pytest
 
-from swarm_fg.convert import speed_units_to_wheel_mps
-from swarm_fg.errors import ProtocolError
-from swarm_fg.events import Command, Odometry, RobotInfo, RunConfig, Scan
+from swarm_fg.core.convert import speed_units_to_wheel_mps
+from swarm_fg.core.errors import ProtocolError
+from swarm_fg.core.events import Command, Odometry, RobotInfo, RunConfig, Scan
 from swarm_fg.models.behaviour import attraction_repulsion
 from swarm_fg.protocol import legacy
 from swarm_fg.protocol.legacy import Cmd, EepromData, LegacyTarget
 from swarm_fg.protocol.stream import StreamConverter
-from swarm_fg.protocol.sweep import HALF_SWEEP_S, SAMPLE_PERIOD_S, SweepTracker, sample_index, sample_time
+from swarm_fg.protocol.servo_sweep import HALF_SWEEP_S, SAMPLE_PERIOD_S, SweepTracker, sample_index, sample_time
 
 
 def _config(n: int = 3) -> RunConfig:
@@ -272,7 +272,7 @@ def test_legacy_stream_reproduces_the_simulators_odometry_in_auto_and_manual():
 def test_a_manual_robot_keeps_its_drive_command_fresh_with_each_sweep():
     """One DRIVE, then target lists for 8 s: each sweep restates the held twist, so the live
     tracker still uses the robot's detections after max_extrapolation_s (1.5 s)."""
-    from swarm_fg.pipeline import LiveTracker
+    from swarm_fg.app.pipeline import LiveTracker
 
     cfg = _config()
     conv = StreamConverter(cfg, "legacy", legacy_latency_s=0.0)
@@ -300,8 +300,8 @@ def test_alternating_half_sweeps_time_each_detection_at_its_sample():
     samples, a wrong latency by 2). Direction 270 on a backward half-sweep is left out: the original
     firmware reads it from row 0, which that half-sweep does not refresh, while the simulator samples
     it fresh (as the v2 firmware does)."""
-    from swarm_fg.convert import bearing_to_firmware_direction, wrap_angle
-    from swarm_fg.protocol.sweep import SAMPLES_PER_HALF_SWEEP
+    from swarm_fg.core.convert import bearing_to_firmware_direction, wrap_angle
+    from swarm_fg.protocol.servo_sweep import SAMPLES_PER_HALF_SWEEP
     from swarm_fg.sim import SimSettings, simulate
     from swarm_fg.sim.virtual_gateway import encode_run
 

@@ -9,7 +9,7 @@ import time
 import pytest
 
 from swarm_fg.cli.main import main
-from swarm_fg.events import Command, Odometry, Scan
+from swarm_fg.core.events import Command, Odometry, Scan
 from swarm_fg.io.serial_transport import SerialSource, load_registry
 from swarm_fg.protocol import cobs, v2
 from swarm_fg.sim.virtual_gateway import PtyGateway, encode_run, write_raw
@@ -154,7 +154,7 @@ def test_registry_toml(tmp_path):
     assert load_registry(again).robots == cfg.robots and load_registry(again).landmarks == cfg.landmarks
     bad = tmp_path / "bad.toml"
     bad.write_text("[[robots]]\nid = 1\n")
-    from swarm_fg.errors import ConfigError
+    from swarm_fg.core.errors import ConfigError
 
     with pytest.raises(ConfigError, match="2..254"):
         load_registry(bad)

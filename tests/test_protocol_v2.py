@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from swarm_fg.errors import ProtocolError
-from swarm_fg.events import Command, Odometry, RawSerial, RobotInfo, RunConfig, Scan
+from swarm_fg.core.errors import ProtocolError
+from swarm_fg.core.events import Command, Odometry, RawSerial, RobotInfo, RunConfig, Scan
 from swarm_fg.protocol import cobs, v2
 from swarm_fg.protocol.commands import CommandEncoder, CommandLink
 from swarm_fg.protocol.legacy import Cmd, EepromData
@@ -230,7 +230,7 @@ def test_scan_fragments_of_one_sweep_are_joined():
 
 
 def test_large_scans_are_sent_as_fragments_and_joined():
-    from swarm_fg.events import Detection
+    from swarm_fg.core.events import Detection
 
     cfg = RunConfig(robots=tuple(RobotInfo(id=2 + i, beacon_hz=1000 + 200 * i, bin=i) for i in range(3)))
     dets = tuple(Detection(1.0 + 0.01 * i, 0.3 + 0.01 * i, 0.0, 3, 1) for i in range(40))

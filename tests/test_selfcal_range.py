@@ -11,7 +11,7 @@ import gtsam
 import numpy as np
 import pytest
 
-from swarm_fg.events import Detection
+from swarm_fg.core.events import Detection
 from swarm_fg.graph.factors import offset_range_bearing_error
 from swarm_fg.graph.selfcal import (
     LOG_RANGE_REFERENCE_M,
@@ -177,7 +177,7 @@ def _sim(scenario: str, noise: bool, duration_s: float = 40.0, robots: int = 3):
 
 
 def _true_distances(sim) -> np.ndarray:
-    from swarm_fg.events import GroundTruth
+    from swarm_fg.core.events import GroundTruth
 
     gt = [e for e in sim.events if isinstance(e, GroundTruth)]
     ids = sim.config.robot_ids
@@ -202,7 +202,7 @@ def test_accordion_changes_neighbour_distances_line_does_not() -> None:
 
 
 def test_accordion_range_scales_recovered_noise_free() -> None:
-    from swarm_fg.sweep import _run_log
+    from swarm_fg.app.sweep import _run_log
     from swarm_fg.solvers import estimate_batch
 
     sim = _sim("accordion", noise=False, duration_s=30.0)
@@ -219,7 +219,7 @@ def test_accordion_range_scales_recovered_noise_free() -> None:
 
 
 def test_updated_calibration_writes_pair_laws_for_beacons() -> None:
-    from swarm_fg.events import RobotInfo, RunConfig
+    from swarm_fg.core.events import RobotInfo, RunConfig
     from swarm_fg.graph.selfcal import updated_calibration
 
     cfg = RunConfig(robots=(RobotInfo(2, range_a=0.1, range_b=-1.9), RobotInfo(3, range_a=0.12, range_b=-1.95)))

@@ -108,7 +108,7 @@ def test_shipped_demo_log_is_what_the_simulator_makes():
     import sys
     from pathlib import Path
 
-    from swarm_fg.events import GroundTruth, Odometry, Scan
+    from swarm_fg.core.events import GroundTruth, Odometry, Scan
 
     data = Path(__file__).resolve().parents[1] / "data"
     sys.path.insert(0, str(data))

@@ -8,15 +8,15 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from swarm_fg.convert import (
+from swarm_fg.core.convert import (
     bearing_to_firmware_direction,
     m_to_cm,
     magnitude_to_range_m,
     speed_units_to_wheel_mps,
     wrap_angle,
 )
-from swarm_fg.errors import InputError
-from swarm_fg.events import Command, GroundTruth, Odometry, Scan
+from swarm_fg.core.errors import InputError
+from swarm_fg.core.events import Command, GroundTruth, Odometry, Scan
 from swarm_fg.io.log import read_log, write_log
 from swarm_fg.models.behaviour import attraction_repulsion
 from swarm_fg.models.diffdrive import integrate_twist

@@ -10,8 +10,8 @@ import pytest
 
 import swarm_fg.solvers.live as live_mod
 from _core_synth import make_run
-from swarm_fg.events import Scan
-from swarm_fg.pipeline import LiveTracker
+from swarm_fg.core.events import Scan
+from swarm_fg.app.pipeline import LiveTracker
 from swarm_fg.solvers import EstimatorSettings
 from swarm_fg.solvers.live import IncrementalSmoother
 
@@ -27,7 +27,7 @@ def _gappy_run(landmarks=()):
 def _sim_run():
     """A simulated 8-robot flock (turning, varying speeds, sweeps with per-detection times)."""
     from swarm_fg.io.log import RunLog
-    from swarm_fg.events import GroundTruth, Odometry
+    from swarm_fg.core.events import GroundTruth, Odometry
     from swarm_fg.sim import SimSettings, simulate
 
     res = simulate(SimSettings("flock", 8, 30.0, seed=4))

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from _core_synth import aligned_errors, make_run
-from swarm_fg.errors import ConfigError
-from swarm_fg.pipeline import LiveTracker
+from swarm_fg.core.errors import ConfigError
+from swarm_fg.app.pipeline import LiveTracker
 from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live
 from swarm_fg.solvers.live import IncrementalSmoother, world_covariance
 
@@ -218,7 +218,7 @@ def test_fixed_lag_uses_every_detection_younger_than_the_lag(lag):
     that the full smoother does, a 2 s lag (the shortest allowed) all but a few, and both place every
     robot. (Before 2026-12-14 22:30 UTC the builder kept one keyframe interval in hand: a 3 s lag
     left out the detections older than 2 s, and a 2 s lag placed no robot at all.)"""
-    from swarm_fg.events import GroundTruth, Odometry, Scan
+    from swarm_fg.core.events import GroundTruth, Odometry, Scan
     from swarm_fg.metrics import evaluate
     from swarm_fg.sim import SimSettings, simulate
 

@@ -12,9 +12,9 @@ import pytest
 from _core_synth import make_run
 from _mrclam_synth import write_run
 from swarm_fg.cli.main import main
-from swarm_fg.errors import InputError
-from swarm_fg.events import Odometry
-from swarm_fg.graph.estimates import EstimateCache
+from swarm_fg.core.errors import InputError
+from swarm_fg.core.events import Odometry
+from swarm_fg.graph.estimate_cache import EstimateCache
 from swarm_fg.graph.odometry import OdometryTrack
 from swarm_fg.io.log import RunLog, read_log
 from swarm_fg.io.run import read_run
@@ -212,7 +212,7 @@ def test_batch_reads_an_mrclam_folder_directly(tmp_path, capsys) -> None:
 
 
 def test_mrclam_run_import_equals_the_event_import(tmp_path) -> None:
-    from swarm_fg.events import GroundTruth, Scan
+    from swarm_fg.core.events import GroundTruth, Scan
     from swarm_fg.io.mrclam import import_mrclam, import_mrclam_run
 
     folder = write_run(tmp_path / "run", duration_s=15.0, meas_noise=(0.02, 0.01, 0.0), seed=2)

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from swarm_fg.events import GroundTruth, Odometry, Scan
+from swarm_fg.core.events import GroundTruth, Odometry, Scan
 from swarm_fg.solvers import EstimatorSettings
 from swarm_fg.solvers.odomcal import OdometryScaleSettings, OnlineOdometryScale, from_settings
 
@@ -97,7 +97,7 @@ def test_settings_switch_it_on_and_validate():
     cal = from_settings(EstimatorSettings(odometry_scale_online=True, odometry_scale_online_gain=0.2,
                                           odometry_scale_online_window_s=90.0))
     assert cal.settings.gain == 0.2 and cal.settings.window_s == 90.0
-    from swarm_fg.errors import ConfigError
+    from swarm_fg.core.errors import ConfigError
 
     with pytest.raises(ConfigError):
         EstimatorSettings(odometry_scale_online_gain=1.5)

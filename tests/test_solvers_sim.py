@@ -6,7 +6,7 @@ import pytest
 
 sim = pytest.importorskip("swarm_fg.sim")
 
-from swarm_fg.events import GroundTruth, Odometry, Scan  # noqa: E402
+from swarm_fg.core.events import GroundTruth, Odometry, Scan  # noqa: E402
 from swarm_fg.io.log import RunLog  # noqa: E402
 from swarm_fg.metrics import evaluate  # noqa: E402
 from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live  # noqa: E402

@@ -9,7 +9,7 @@ import pytest
 pytest.importorskip("distributed")
 
 from swarm_fg.cli.main import main  # noqa: E402
-from swarm_fg.sweep import ResultStore, RunSpec, SweepGrid, comparable, run_dask, run_serial, run_task  # noqa: E402
+from swarm_fg.app.sweep import ResultStore, RunSpec, SweepGrid, comparable, run_dask, run_serial, run_task  # noqa: E402
 
 GRID = SweepGrid(("flock",), (3,), (1, 2), 8.0, ("isam2", "batch"), (("sigma_range_m", (0.1, 0.15)),))
 CLI_GRID = ["--scenarios", "flock", "--robots", "3", "--seeds", "1-2", "--duration", "8",

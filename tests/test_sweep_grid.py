@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from swarm_fg.errors import InputError
-from swarm_fg.sweep import (
+from swarm_fg.core.errors import InputError
+from swarm_fg.app.sweep import (
     ResultStore,
     RunSpec,
     SweepGrid,

@@ -12,7 +12,7 @@ import time
 import pytest
 
 from swarm_fg.cli.main import main
-from swarm_fg.events import Odometry, Scan
+from swarm_fg.core.events import Odometry, Scan
 from swarm_fg.io.log import read_log
 from swarm_fg.io.serial_transport import load_registry
 from swarm_fg.protocol.stream import StreamConverter

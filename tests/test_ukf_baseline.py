@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from swarm_fg.baseline.ukf import UKFSettings, estimate_ukf
-from swarm_fg.errors import EstimationError, InputError
-from swarm_fg.events import Detection, GroundTruth, Landmark, Odometry, RobotInfo, RunConfig, Scan
+from swarm_fg.core.errors import EstimationError, InputError
+from swarm_fg.core.events import Detection, GroundTruth, Landmark, Odometry, RobotInfo, RunConfig, Scan
 from swarm_fg.io.log import RunLog
 from swarm_fg.metrics import evaluate
 from swarm_fg.metrics.alignment import apply_se2
@@ -177,7 +177,7 @@ def test_no_initialisation_is_an_estimation_error():
 
 def test_tracks_the_simulated_flock_with_direct_estimation_start():
     pytest.importorskip("swarm_fg.sim")
-    from swarm_fg.events import Scan as ScanT
+    from swarm_fg.core.events import Scan as ScanT
     from swarm_fg.sim import SimSettings, simulate
 
     sim = simulate(SimSettings("flock", 3, 25.0, seed=3))

@@ -10,7 +10,7 @@ from filterpy.kalman import KalmanFilter
 
 from swarm_fg.baseline.angle_ukf import AngleAwareUKF, FilterFault, angle_residual, circular_weighted_mean, wrap_scalar
 from swarm_fg.baseline.twist_history import TwistHistory, compose_fast
-from swarm_fg.convert import wrap_angle
+from swarm_fg.core.convert import wrap_angle
 from swarm_fg.models.diffdrive import between, compose, integrate_twist
 
 F = np.array([[1.0, 0.0, 0.1], [0.0, 1.0, -0.05], [0.0, 0.0, 1.0]])

@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm_fg.errors import InputError
-from swarm_fg.events import Detection, GroundTruth, RobotInfo, RunConfig, Scan
+from swarm_fg.core.errors import InputError
+from swarm_fg.core.events import Detection, GroundTruth, RobotInfo, RunConfig, Scan
 from swarm_fg.io.log import LogWriter, read_log
-from swarm_fg.live import LiveUpdate
+from swarm_fg.core.live_update import LiveUpdate
 
 pytest.importorskip("foxglove")
 websockets = pytest.importorskip("websockets")
@@ -272,7 +272,7 @@ def _check_against_estimate(scenes, estimates, robot_ids) -> None:
 def test_live_tracker_streams_its_estimate_to_a_foxglove_client(tmp_path):
     pytest.importorskip("gtsam")
     sim = pytest.importorskip("swarm_fg.sim")
-    from swarm_fg.pipeline import LiveTracker
+    from swarm_fg.app.pipeline import LiveTracker
 
     run = sim.simulate(sim.SimSettings(scenario="circle", robots=3, duration_s=12.0, seed=3))
     sink = FoxgloveSink(run.config, port=0, wait_for_client_s=20.0, close_grace_s=0.3)

@@ -11,9 +11,9 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-from swarm_fg.errors import InputError  # noqa: E402
-from swarm_fg.events import Detection, RobotInfo, RunConfig  # noqa: E402
-from swarm_fg.live import LiveUpdate  # noqa: E402
+from swarm_fg.core.errors import InputError  # noqa: E402
+from swarm_fg.core.events import Detection, RobotInfo, RunConfig  # noqa: E402
+from swarm_fg.core.live_update import LiveUpdate  # noqa: E402
 from swarm_fg.viz.live_plot import LivePlotSink, render_png  # noqa: E402
 from swarm_fg.viz.scene import OUTLIER_COLOR, ROBOT_PALETTE  # noqa: E402
 
@@ -115,7 +115,7 @@ def test_live_plot_window_on_a_virtual_display(tmp_path, monkeypatch):
 def test_snapshot_packing_round_trips_what_the_window_draws():
     import pickle
 
-    from swarm_fg.events import GroundTruth
+    from swarm_fg.core.events import GroundTruth
     from swarm_fg.viz.live_plot import _pack, _unpack
 
     u = _update()

@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from swarm_fg.events import Detection, GroundTruth, Landmark, RobotInfo, RunConfig
-from swarm_fg.live import LiveUpdate
+from swarm_fg.core.events import Detection, GroundTruth, Landmark, RobotInfo, RunConfig
+from swarm_fg.core.live_update import LiveUpdate
 from swarm_fg.viz.scene import OUTLIER_COLOR, ROBOT_PALETTE, UNKNOWN_TARGET_COLOR, build_scene, covariance_ellipse
 
 CONFIG = RunConfig(robots=tuple(RobotInfo(i, wheel_base_m=0.1) for i in (3, 5, 7)))

@@ -39,7 +39,7 @@ _TWO_PI = 2.0 * math.pi
 
 
 def wrap_scalar(angle_rad: float) -> float:
-    """Fast scalar form of :func:`swarm_fg.convert.wrap_angle`: wrap to (-pi, pi] (rad)."""
+    """Fast scalar form of :func:`swarm_fg.core.convert.wrap_angle`: wrap to (-pi, pi] (rad)."""
     r = math.remainder(angle_rad, _TWO_PI)
     return math.pi if r <= -math.pi else r
 

@@ -1,6 +1,6 @@
 """Per-robot history of zero-order-hold odometry twists, and the exact motion between two times.
 
-An :class:`~swarm_fg.events.Odometry` event holds its twist from ``t`` until the robot's next
+An :class:`~swarm_fg.core.events.Odometry` event holds its twist from ``t`` until the robot's next
 Odometry. Before a robot's first Odometry it is taken to stand still. The motion between two
 times is the exact arc composition of the twist pieces in between (models.diffdrive), so the
 UKF predicts with the same kinematics as the factor graph.

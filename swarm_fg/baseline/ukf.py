@@ -74,10 +74,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..convert import wrap_angle
-from ..errors import EstimationError, InputError, SwarmFGError
-from ..estimate import RobotTrajectory, SwarmEstimate
-from ..events import Odometry, RunConfig, Scan
+from ..core.convert import wrap_angle
+from ..core.errors import EstimationError, InputError, SwarmFGError
+from ..core.estimate import RobotTrajectory, SwarmEstimate
+from ..core.events import Odometry, RunConfig, Scan
 from ..metrics.alignment import align_se2
 from ..models.sensor import predict_range_bearing
 from .angle_ukf import AngleAwareUKF, FilterFault
@@ -154,9 +154,9 @@ class UKFSettings:
     the last twist. Its filter keeps running and is emitted again when odometry resumes."""
 
     def __post_init__(self) -> None:
-        from ..validate import check_numeric_fields
+        from ..core.validate import check_numeric_fields
 
-        from ..validate import MIN_SIGMA
+        from ..core.validate import MIN_SIGMA
 
         check_numeric_fields(self, "UKFSettings.")
         for name in ("sigma_range_m", "sigma_bearing_rad"):
@@ -323,7 +323,7 @@ def estimate_ukf(run: Any, settings: UKFSettings | None = None, *, initial: Any 
     next_out = t_ref + settings.output_interval_s
     iterator = events
     if progress:
-        from ..progress import progress as bar
+        from ..core.progress import progress as bar
 
         iterator = bar(events, total=len(events), desc="ukf", unit="ev")
     for ev in iterator:

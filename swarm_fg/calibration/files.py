@@ -32,7 +32,7 @@ Layout (``format = "swarm_fg.calibration/1"``)::
     range_a = 0.095
     range_b = -1.9
 
-Only :class:`swarm_fg.events.RobotInfo` fields (``range_a``, ``range_b``, ``wheel_base_m``,
+Only :class:`swarm_fg.core.events.RobotInfo` fields (``range_a``, ``range_b``, ``wheel_base_m``,
 ``beacon_hz``, ``bin``) are applied to a run; the rest documents the fit. Pair calibrations go
 into ``RunConfig.params["range_pairs"]`` (a list of ``{receiver, transmitter, range_a,
 range_b}``) so that a converter that knows the transmitter can use them, see
@@ -50,10 +50,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from ..errors import ConfigError, InputError
-from ..tomlfile import read_toml
+from ..core.errors import ConfigError, InputError
+from ..core.tomlfile import read_toml
 from .range_fit import RANGE_EXPONENT_MAX
-from ..events import RobotInfo, RunConfig
+from ..core.events import RobotInfo, RunConfig
 
 __all__ = [
     "FORMAT",
@@ -190,7 +190,7 @@ def save_calibration(path: str | os.PathLike[str], cal: CalibrationFile) -> Path
     if cal.pairs:
         doc["pairs"] = [_clean_value({"receiver": k[0], "transmitter": k[1], **e}) for k, e in sorted(cal.pairs.items())]
     text = "# swarm_fg calibration file: SI units; magnitude = range_a * d_m ** range_b\n" + tomlkit.dumps(doc)
-    from ..io.atomic import write_file
+    from ..core.atomic import write_file
 
     return write_file(path, text, "calibration", make_parents=True)
 

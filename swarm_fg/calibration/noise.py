@@ -33,11 +33,11 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
-from ..convert import wrap_angle
-from ..errors import CalibrationError, InputError
+from ..core.convert import wrap_angle
+from ..core.errors import CalibrationError, InputError
 
 if TYPE_CHECKING:
-    from ..events import GroundTruth, Odometry
+    from ..core.events import GroundTruth, Odometry
     from ..io.log import RunLog
 
 __all__ = [

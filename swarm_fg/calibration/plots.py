@@ -34,7 +34,7 @@ def figure_path(path: str | os.PathLike[str]) -> Path:
 def _save(fig, path: str | os.PathLike[str]) -> Path:
     """Write ``fig`` to :func:`figure_path` of ``path`` and close it; returns that file.
     InputError if it cannot be written."""
-    from ..io.atomic import save_figure
+    from ..core.atomic import save_figure
 
     plt = _pyplot()
     try:

@@ -2,7 +2,7 @@
 
 Pure functions: arrays in, a :class:`PowerLawFit` out. Distances are metres, magnitudes the
 firmware's dimensionless peak strength. Reading sweep files lives in
-:mod:`swarm_fg.calibration.sweep`, writing calibration files in :mod:`swarm_fg.calibration.files`.
+:mod:`swarm_fg.calibration.range_sweep`, writing calibration files in :mod:`swarm_fg.calibration.files`.
 
 How the valid region is chosen (no hard-coded distance):
 
@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..convert import power_law_m_to_cm
-from ..errors import CalibrationError
+from ..core.convert import power_law_m_to_cm
+from ..core.errors import CalibrationError
 
 __all__ = ["PowerLawFit", "SaturationRegion", "detect_plateau", "fit_power_law", "fit_power_law_points"]
 

@@ -2,7 +2,7 @@
 any output file is opened (an output opened for writing is truncated at once, so a clash found
 later would already have destroyed the file).
 
-Every check raises :class:`swarm_fg.errors.InputError`, one line naming the flag. ``label`` is
+Every check raises :class:`swarm_fg.core.errors.InputError`, one line naming the flag. ``label`` is
 what the message calls the argument: a flag (``--out``) or a positional's role (``the run log``).
 """
 
@@ -12,7 +12,7 @@ import os
 from pathlib import Path
 from typing import Iterable, Optional, Union
 
-from ..errors import InputError
+from ..core.errors import InputError
 
 __all__ = ["same_file", "input_file", "input_files", "output_file", "output_dir", "figure_file", "check_distinct",
            "check_kinds", "add_force_argument"]
@@ -59,7 +59,7 @@ def input_files(named: Named) -> None:
 def output_file(path: PathLike, label: str, make_parents: bool = False, kind: Optional[str] = None) -> Path:
     """``path`` as a file that can be written: not an existing folder, in an existing folder
     (or, with ``make_parents``, the writer creates the missing folders: then no existing
-    ancestor may be a file). With ``kind`` (a key of :data:`swarm_fg.io.atomic.KINDS`) also
+    ancestor may be a file). With ``kind`` (a key of :data:`swarm_fg.core.atomic.KINDS`) also
     what the writer would refuse: an existing file swarm_fg did not write (without ``--force``),
     or one another swarm-fg process is writing."""
     p = Path(path)
@@ -80,8 +80,8 @@ def output_file(path: PathLike, label: str, make_parents: bool = False, kind: Op
 
 def check_kinds(outputs: Iterable[tuple[str, Optional[PathLike], str]]) -> None:
     """Refuse, before any work, outputs ``(label, path, kind)`` their writer would refuse (see
-    :func:`swarm_fg.io.atomic.check_target`); a None path is skipped. The message names the flag."""
-    from ..io.atomic import check_target
+    :func:`swarm_fg.core.atomic.check_target`); a None path is skipped. The message names the flag."""
+    from ..core.atomic import check_target
 
     for label, path, kind in outputs:
         if path is None:

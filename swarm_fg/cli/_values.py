@@ -1,6 +1,6 @@
 """argparse ``type=`` functions for the numeric flags of ``swarm-fg`` commands.
 
-Each is a thin wrapper over a check of :mod:`swarm_fg.validate` (the same checks the settings
+Each is a thin wrapper over a check of :mod:`swarm_fg.core.validate` (the same checks the settings
 and TOML files go through): a bad value becomes argparse's one-line "argument --flag: ..."
 error before the command starts.
 """
@@ -10,8 +10,8 @@ from __future__ import annotations
 import argparse
 from typing import Any, Callable, Optional
 
-from .. import validate
-from ..errors import InputError
+from ..core import validate
+from ..core.errors import InputError
 
 __all__ = [
     "finite_float", "positive_float", "non_negative_float", "fraction", "float_in", "int_in", "positive_int",

@@ -19,7 +19,7 @@ __all__ = ["register", "run", "add_estimator_arguments", "estimator_settings", "
 
 def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
     """Add the estimator-settings flags shared by ``batch`` and ``track``."""
-    from ..validate import MAX_DURATION_S, MIN_SIGMA
+    from ..core.validate import MAX_DURATION_S, MIN_SIGMA
     from . import _values as v
 
     g = p.add_argument_group("estimator settings (defaults from the paper)")
@@ -56,7 +56,7 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
 def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = None, **extra):
     """EstimatorSettings: defaults, then the run's own ``params["estimator_defaults"]`` (e.g. the
     MRCLAM camera model), then ``--settings``, then the flags; ConfigError on bad values."""
-    from ..errors import ConfigError
+    from ..core.errors import ConfigError
     from ..solvers import EstimatorSettings
 
     base = EstimatorSettings()
@@ -80,9 +80,9 @@ def settings_file_overrides(path: str) -> dict:
     (``swarm-fg calibrate noise``: sigma_range_m, huber_k, sigma_bearing_rad), then an
     ``[estimator]`` table (or, without either, the top level) of settings field names."""
     from ..calibration.files import noise_estimator_overrides
-    from ..errors import ConfigError
+    from ..core.errors import ConfigError
     from ..solvers import EstimatorSettings
-    from ..tomlfile import read_toml
+    from ..core.tomlfile import read_toml
 
     doc = read_toml(path, "settings file")
     out: dict = {}
@@ -169,11 +169,11 @@ def run(args: argparse.Namespace) -> int:
     from ..io.export import write_csv, write_tum
     from ..io.log import LogWriter
     from ..io.run import read_run
-    from ..progress import progress_bar
+    from ..core.progress import progress_bar
     from ..solvers import estimate_batch
 
     if getattr(args, "write_calibration", None) and not getattr(args, "self_calibrate", None):
-        from ..errors import InputError
+        from ..core.errors import InputError
 
         raise InputError("--write-calibration needs --self-calibrate range|odometry|both")
     from ._paths import input_file, input_files
@@ -189,10 +189,10 @@ def run(args: argparse.Namespace) -> int:
                                   self_calibrate_range=True if getattr(args, "self_calibrate", None) in ("range", "both") else None,
                                   self_calibrate_odometry=True if getattr(args, "self_calibrate", None) in ("odometry", "both") else None)
     if not log.odometry:
-        from ..errors import InputError
+        from ..core.errors import InputError
 
         raise InputError(f"{args.log} has no odometry: nothing to estimate")
-    from ..validate import check_run_work
+    from ..core.validate import check_run_work
 
     check_run_work(log, keyframe_interval_s=settings.keyframe_interval_s)
     n_events = len(log.odometry) + len(log.scans)

@@ -128,8 +128,8 @@ def _fmt(v: float | None, scale: float = 1.0, digits: int = 3) -> str:
 def run_range(args: argparse.Namespace) -> int:
     from ..calibration.files import CalibrationFile, save_calibration
     from ..calibration.range_fit import fit_power_law
-    from ..calibration.sweep import read_sweep_csv
-    from ..errors import InputError
+    from ..calibration.range_sweep import read_sweep_csv
+    from ..core.errors import InputError
 
     if args.push and (args.port is None or args.robot is None):
         raise InputError("--push needs --port DEVICE (the gateway) and --robot ID (the robot to program)")
@@ -220,7 +220,7 @@ def _push(args: argparse.Namespace, fit) -> None:
     import contextlib
     import io
 
-    from ..errors import SwarmFGError
+    from ..core.errors import SwarmFGError
     from .main import main as cli_main
 
     calib1, calib2 = fit.firmware_constants
@@ -238,7 +238,7 @@ def _push(args: argparse.Namespace, fit) -> None:
 def run_noise(args: argparse.Namespace) -> int:
     from ..calibration.files import save_calibration
     from ..calibration.noise import calibrate_noise_run
-    from ..errors import InputError
+    from ..core.errors import InputError
     from ..io.log import read_log
 
     if args.distance is not None and not args.distance > 0:
@@ -285,7 +285,7 @@ def run_camera(args: argparse.Namespace) -> int:
     from ..groundtruth.aruco import load_image_gray
     from ..groundtruth.camera import save_camera_calibration
     from ..groundtruth.charuco import calibrate_camera_charuco, parse_board_spec
-    from ..progress import progress
+    from ..core.progress import progress
 
     from ._paths import input_files
 

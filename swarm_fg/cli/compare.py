@@ -17,7 +17,7 @@ __all__ = ["register", "run", "load_estimates", "check_same_run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..validate import MAX_DURATION_S
+    from ..core.validate import MAX_DURATION_S
     from . import _values as v
 
     p = sub.add_parser("compare", help="compare estimators (UKF, iSAM2, batch, direct) on a run against truth",
@@ -47,7 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def check_same_run(path: str, config, run_config) -> None:
     """InputError when the estimate log's stored run configuration ``config`` is not of the run
     scored (``run_config``): other robots, or a different source, scenario or seed where both say."""
-    from ..errors import InputError
+    from ..core.errors import InputError
 
     ids, run_ids = sorted(config.robot_ids), sorted(run_config.robot_ids)
     if ids != run_ids:
@@ -62,8 +62,8 @@ def check_same_run(path: str, config, run_config) -> None:
 def load_estimates(paths: list[str], taken: set[str], run_config=None) -> dict:
     """Read every ``/estimates/<method>`` of the given logs as SwarmEstimates, named uniquely;
     with ``run_config``, refuse a log whose stored configuration is of another run."""
-    from ..errors import InputError
-    from ..estimate import SwarmEstimate
+    from ..core.errors import InputError
+    from ..core.estimate import SwarmEstimate
     from ..io.log import read_log
 
     out = {}
@@ -103,8 +103,8 @@ def _ukf_output_interval() -> float:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from ..compare import compare_run, parse_methods
-    from ..errors import EstimationError, InputError
+    from ..app.compare import compare_run, parse_methods
+    from ..core.errors import EstimationError, InputError
     from ..io.run import read_run
     from ..viz.report import markdown_table, write_report
     from ._paths import input_file, output_dir
@@ -126,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
         from .batch import estimator_settings
 
         est_settings = estimator_settings(args, log.config.params.get("estimator_defaults"), initializer=args.fg_init)
-    from ..validate import check_run_work
+    from ..core.validate import check_run_work
 
     check_run_work(log, dt_s=args.dt, keyframe_interval_s=est_settings.keyframe_interval_s if est_settings else None,
                    ukf_interval_s=_ukf_output_interval() if "ukf" in methods else None)

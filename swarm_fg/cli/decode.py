@@ -55,7 +55,7 @@ def _frame_line(f: Any, protocol: str) -> tuple[str, int, str]:
 
 def decode_bytes(chunks: list[tuple[float, bytes]], protocol: str, config: Any = None, listing: bool = False) -> dict[str, Any]:
     """Counts for a stream given as (host time s, bytes) chunks; ``config`` adds conversion counts."""
-    from ..progress import progress
+    from ..core.progress import progress
     from ..protocol import legacy, v2
     from ..protocol.stream import StreamConverter
 
@@ -90,7 +90,7 @@ def decode_bytes(chunks: list[tuple[float, bytes]], protocol: str, config: Any =
 
 
 def _chunks_from_file(path: Path, protocol: str | None) -> tuple[list[tuple[float, bytes]], str, Any]:
-    from ..errors import InputError
+    from ..core.errors import InputError
 
     from ._paths import input_file
 

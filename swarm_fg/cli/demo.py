@@ -53,7 +53,7 @@ def calibrate_on_noise_test(out, seed: int):
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..validate import MAX_DURATION_S, MAX_ROBOTS
+    from ..core.validate import MAX_DURATION_S, MAX_ROBOTS
     from . import _values as v
 
     p = sub.add_parser("demo", help="simulate a 5-robot flock and compare all estimators (start here)",
@@ -89,8 +89,8 @@ def run(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
-    from ..compare import compare_run, parse_methods
-    from ..errors import InputError
+    from ..app.compare import compare_run, parse_methods
+    from ..core.errors import InputError
     from ..io.log import read_log, write_log
     from ..sim import SimSettings, simulate
     from ..viz.report import FIGURES, markdown_table, write_report

@@ -13,7 +13,7 @@ __all__ = ["register", "run_mrclam"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..validate import MAX_DURATION_S
+    from ..core.validate import MAX_DURATION_S
     from . import _values as v
 
     p = sub.add_parser("import", help="import a public dataset run as a swarm_fg log (.mcap)",
@@ -47,7 +47,7 @@ def run_mrclam(args: argparse.Namespace) -> int:
 
     from ..io.log import write_run
     from ..io.mrclam import import_mrclam_run, required_files
-    from ..progress import progress_bar
+    from ..core.progress import progress_bar
     from ._paths import check_distinct, output_file
 
     output_file(args.out, "--out")

@@ -3,7 +3,7 @@
 Each subcommand lives in its own module ``swarm_fg.cli.<name>`` exposing
 ``register(subparsers)``, which adds its parser and sets ``func(args) -> int``. Heavy imports
 happen inside ``func`` so ``swarm-fg --help`` stays fast. Library errors
-(:class:`swarm_fg.errors.SwarmFGError`) become one line on stderr and a non-zero exit code.
+(:class:`swarm_fg.core.errors.SwarmFGError`) become one line on stderr and a non-zero exit code.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ import sys
 import typing
 
 from .. import __version__
-from ..errors import SwarmFGError
-from ..io.atomic import overwrite_allowed
+from ..core.errors import SwarmFGError
+from ..core.atomic import overwrite_allowed
 
 __all__ = ["main", "build_parser", "OneLineArgumentParser", "SUBCOMMAND_MODULES"]
 

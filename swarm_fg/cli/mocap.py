@@ -18,7 +18,7 @@ __all__ = ["register", "run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..validate import MAX_DURATION_S
+    from ..core.validate import MAX_DURATION_S
     from . import _values as v
 
     p = sub.add_parser("mocap", help="ArUco motion capture from images, a video or a camera",
@@ -52,7 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _frames(args):
-    from ..errors import InputError
+    from ..core.errors import InputError
     from ..groundtruth.mocap import camera_frames, image_frames, video_frames
 
     if args.camera is not None:
@@ -72,7 +72,7 @@ def _check_args(args: argparse.Namespace) -> None:
     """Refuse non-positive sizes, rates and limits, and an --out that names an input."""
     import math
 
-    from ..errors import InputError
+    from ..core.errors import InputError
     from ._paths import check_distinct, input_files, output_file
 
     input_files([("an image", i) for i in args.images])
@@ -90,8 +90,8 @@ def _check_args(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..errors import InputError
-    from ..events import RobotInfo, RunConfig
+    from ..core.errors import InputError
+    from ..core.events import RobotInfo, RunConfig
     from ..groundtruth.aruco import ArucoMarkerDetector
     from ..groundtruth.camera import load_camera_calibration
     from ..groundtruth.markers import load_marker_map

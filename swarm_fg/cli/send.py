@@ -63,8 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _validate(args: argparse.Namespace) -> Any:
-    from ..errors import ProtocolError
-    from ..events import Command
+    from ..core.errors import ProtocolError
+    from ..core.events import Command
     from ..protocol.legacy import validate_speed
 
     if not (args.timeout > 0 and math.isfinite(args.timeout)):
@@ -121,7 +121,7 @@ class _Link:
         return out
 
     def dump(self, robot: int, timeout_s: float) -> dict[int, Any]:
-        from ..events import Command
+        from ..core.events import Command
         from ..protocol import legacy, v2
 
         data, _ = self.encoder.encode(Command(0.0, robot, "dump"))
@@ -141,7 +141,7 @@ class _Link:
         return found
 
     def command(self, cmd: Any, eeprom: Any, timeout_s: float, retries: int = 3) -> str:
-        from ..errors import ProtocolError
+        from ..core.errors import ProtocolError
         from ..protocol import v2
         from ..protocol.commands import CommandLink
 
@@ -168,7 +168,7 @@ class _Link:
 def _check_node_id_free(link: "_Link", args: argparse.Namespace) -> None:
     """Refuse a new --node-id that another robot answering a broadcast DUMP already has (two
     robots on one radio address could no longer be told apart)."""
-    from ..errors import ProtocolError
+    from ..core.errors import ProtocolError
 
     if args.node_id is None or args.node_id == args.robot:
         return
@@ -177,7 +177,7 @@ def _check_node_id_free(link: "_Link", args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..errors import ProtocolError
+    from ..core.errors import ProtocolError
     from ..io.serial_transport import open_serial
 
     cmd = _validate(args)

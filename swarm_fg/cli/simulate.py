@@ -19,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``simulate`` subcommand to ``sub``."""
     from ._paths import add_force_argument
     from ..sim.names import SCENARIOS
-    from ..validate import MAX_DURATION_S, MAX_PLAYBACK_SPEED, MAX_ROBOTS
+    from ..core.validate import MAX_DURATION_S, MAX_PLAYBACK_SPEED, MAX_ROBOTS
     from . import _values as v
 
     p = sub.add_parser("simulate", help="simulate a swarm run and write it as a log (.mcap)", description=__doc__,
@@ -87,8 +87,8 @@ def _check_paths(args: argparse.Namespace, registry: str | None) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Simulate, write the log (and raw bytes / registry / pty playback if asked); exit code 0."""
-    from ..errors import InputError
-    from ..events import RawSerial
+    from ..core.errors import InputError
+    from ..core.events import RawSerial
     from ..io.log import write_log
     from ..sim import SimSettings, simulate
 

@@ -36,7 +36,7 @@ __all__ = ["register", "run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..validate import MAX_DURATION_S
+    from ..core.validate import MAX_DURATION_S
     from . import _values as v
 
     p = sub.add_parser("sweep", help="run a grid of simulated runs x methods x parameters (Dask), resumable",
@@ -69,9 +69,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def build_grid(args: argparse.Namespace):
     """The SweepGrid of the grid file and/or options (options win)."""
-    from ..compare import METHODS
+    from ..app.compare import METHODS
     from ..sim import SCENARIOS
-    from ..sweep import SweepGrid, grid_from_toml, parse_int_list, parse_names, parse_param, parse_seeds
+    from ..app.sweep import SweepGrid, grid_from_toml, parse_int_list, parse_names, parse_param, parse_seeds
 
     over = {
         "scenarios": parse_names(args.scenarios, "scenario", SCENARIOS) if args.scenarios else None,
@@ -115,8 +115,8 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from ..io.atomic import write_file
-    from ..sweep import ResultStore, aggregate, run_dask, run_serial, write_plots, write_tables
+    from ..core.atomic import write_file
+    from ..app.sweep import ResultStore, aggregate, run_dask, run_serial, write_plots, write_tables
 
     if args.grid:
         from ._paths import input_file

@@ -24,7 +24,7 @@ __all__ = ["register", "run"]
 
 def register(sub: argparse._SubParsersAction) -> None:
     from ._paths import add_force_argument
-    from ..validate import MAX_DURATION_S
+    from ..core.validate import MAX_DURATION_S
     from . import _values as v
 
     p = sub.add_parser("track", help="live tracking with iSAM2 (replay a log, or a serial port)", description=__doc__,
@@ -52,7 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _foxglove_port(args: argparse.Namespace) -> int:
     """The Foxglove server port: --foxglove-port, or with --replay a numeric --port; InputError outside 0..65535."""
-    from ..errors import InputError
+    from ..core.errors import InputError
 
     port = 8765
     if args.foxglove_port is not None:
@@ -67,7 +67,7 @@ def _foxglove_port(args: argparse.Namespace) -> int:
 def _check_paths(args: argparse.Namespace, replay_port_is_ws: bool) -> None:
     """Refuse --record with --replay, and outputs that cannot be written or would overwrite an
     input or each other (before anything is opened)."""
-    from ..errors import InputError
+    from ..core.errors import InputError
     from ._paths import check_distinct, check_kinds, output_file
 
     if args.record and args.replay:
@@ -87,8 +87,8 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from ..errors import InputError
-    from ..pipeline import EstimateLogSink, LiveTracker, run_source
+    from ..core.errors import InputError
+    from ..app.pipeline import EstimateLogSink, LiveTracker, run_source
 
     replay_port_is_ws = bool(args.replay and args.port and args.port.isdigit())
     if bool(args.replay) == bool(args.port and not replay_port_is_ws):
@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         config = load_registry(args.robots)
     settings = estimator_settings(args, config.params.get("estimator_defaults"), fixed_lag_s=args.fixed_lag)
     if source_log is not None:
-        from ..validate import check_run_work
+        from ..core.validate import check_run_work
 
         check_run_work(source_log, keyframe_interval_s=settings.keyframe_interval_s)
 
@@ -276,8 +276,8 @@ class _StopRequest:
 def _replay(log, tracker, args: argparse.Namespace, should_stop=lambda: False) -> None:
     import time
 
-    from ..events import merge_events
-    from ..progress import progress
+    from ..core.events import merge_events
+    from ..core.progress import progress
 
     events = list(merge_events(log.odometry, log.scans, log.ground_truth))
     t_wall0 = time.perf_counter()

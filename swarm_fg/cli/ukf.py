@@ -14,7 +14,7 @@ __all__ = ["register", "run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..validate import MAX_DURATION_S, MIN_SIGMA
+    from ..core.validate import MAX_DURATION_S, MIN_SIGMA
     from . import _values as v
 
     p = sub.add_parser("ukf", help="run the paper's UKF baseline on a recorded run", description=__doc__,
@@ -36,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..baseline.ukf import UKFSettings, estimate_ukf
-    from ..errors import InputError
+    from ..core.errors import InputError
     from ..io.log import LogWriter
     from ..io.run import read_run
     from ._paths import check_distinct, output_file
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         if value is not None:
             sensor[key] = value
     settings = UKFSettings(output_interval_s=args.output_interval, use_landmarks=args.landmarks, **sensor)
-    from ..validate import check_run_work
+    from ..core.validate import check_run_work
 
     check_run_work(log, ukf_interval_s=settings.output_interval_s)
     est = estimate_ukf(log, settings, progress=not args.no_progress)

@@ -33,7 +33,7 @@ from typing import Callable, Sequence
 import gtsam
 import numpy as np
 
-from ..events import Detection
+from ..core.events import Detection
 from .factors import offset_range_bearing_error, robust_model
 from .odometry import wrap as wrap_angle
 

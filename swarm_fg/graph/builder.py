@@ -41,7 +41,7 @@ import gtsam
 import numpy as np
 
 from .odometry import wrap as wrap_angle
-from ..events import Detection, Event, Odometry, RunConfig, Scan
+from ..core.events import Detection, Event, Odometry, RunConfig, Scan
 from ..solvers.settings import EstimatorSettings
 from .factors import (
     MAX_KEYFRAMES_PER_ROBOT,
@@ -56,7 +56,7 @@ from .factors import (
     pose_prior,
     range_bearing_factor,
 )
-from .estimates import EstimateCache
+from .estimate_cache import EstimateCache
 from .odometry import OdometryNoiseParams, OdometryTrack, compose_delta, deltas_with_cov, invert_delta
 from .placement import PlacementObservation, place_robot
 from . import selfcal as _selfcal
@@ -745,7 +745,7 @@ class GraphBuilder:
 
     def _direct_init(self, t: float, inc: GraphIncrement) -> bool:
         """Place the first robots all at once with the direct estimator (swarm_fg.init)."""
-        from ..errors import SwarmFGError
+        from ..core.errors import SwarmFGError
         from ..init import direct_estimate, initialize_from_scans
         from ..init.scans import observations_from_scans
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError
+from ..core.errors import InputError
 
 
 __all__ = ["OdometryNoiseParams", "OdometryTrack", "compose_delta", "invert_delta", "adjoint_inverse", "wrap"]
@@ -72,7 +72,7 @@ def adjoint_inverse(d: tuple[float, float, float] | np.ndarray) -> np.ndarray:
 
 
 def wrap(angle_rad: float) -> float:
-    """Scalar angle wrap to (-pi, pi] (fast path of :func:`swarm_fg.convert.wrap_angle`)."""
+    """Scalar angle wrap to (-pi, pi] (fast path of :func:`swarm_fg.core.convert.wrap_angle`)."""
     r = math.remainder(angle_rad, _TWO_PI)
     return r + _TWO_PI if r <= -math.pi else r
 

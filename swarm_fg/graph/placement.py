@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..convert import wrap_angle as wrap_angles
+from ..core.convert import wrap_angle as wrap_angles
 from .odometry import wrap as wrap_angle
 from .odometry import compose_delta, invert_delta
 

@@ -6,7 +6,7 @@
 * :mod:`.charuco` — camera calibration from ChArUco views;
 * :mod:`.markers` — which markers each robot carries (MAP.toml);
 * :mod:`.pose` — board PnP, the floor plane and the world frame (image y-down -> x right,
-  y up, CCW), :class:`~swarm_fg.events.GroundTruth` poses;
+  y up, CCW), :class:`~swarm_fg.core.events.GroundTruth` poses;
 * :mod:`.mocap` — frame sources (images, video, camera) and the tracking loop;
 * :mod:`.synthetic` — rendered test images of boards at known poses.
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError, InputError
+from ..core.errors import ConfigError, InputError
 
 __all__ = ["MarkerDetection", "ArucoMarkerDetector", "detect_markers", "dictionary_id", "load_image_gray",
            "refine_corners_edges", "quiet_opencv"]

@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError, InputError
-from ..tomlfile import read_toml
+from ..core.errors import ConfigError, InputError
+from ..core.tomlfile import read_toml
 
 __all__ = ["CameraCalibration", "load_camera_calibration", "save_camera_calibration", "import_swarm_thesis_calibration"]
 
@@ -108,7 +108,7 @@ def save_camera_calibration(path: str | os.PathLike[str], cam: CameraCalibration
     meta = {k: v for k, v in cam.meta.items() if v is not None}
     meta.setdefault("date", utc_now_iso())
     doc["meta"] = meta
-    from ..io.atomic import write_file
+    from ..core.atomic import write_file
 
     return write_file(path, "# swarm_fg camera calibration: pixels, OpenCV distortion model\n" + tomlkit.dumps(doc),
                       "camera")

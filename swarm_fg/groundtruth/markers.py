@@ -40,8 +40,8 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from ..errors import ConfigError, InputError
-from ..tomlfile import read_toml
+from ..core.errors import ConfigError, InputError
+from ..core.tomlfile import read_toml
 
 __all__ = ["MarkerPlacement", "RobotBoard", "MarkerMap", "load_marker_map", "marker_map_from_dict",
            "swarm_thesis_marker_map", "marker_map_to_toml"]

@@ -1,4 +1,4 @@
-"""ArUco motion capture: frames in, :class:`~swarm_fg.events.GroundTruth` poses out.
+"""ArUco motion capture: frames in, :class:`~swarm_fg.core.events.GroundTruth` poses out.
 
 Frame sources yield ``(t, frame_index, image)``: image files in the order given (``t = i /
 fps`` + ``t0``), a video file (``t`` from its fps) or a live camera (``t`` = host clock,
@@ -19,8 +19,8 @@ from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
-from ..errors import InputError
-from ..events import GroundTruth
+from ..core.errors import InputError
+from ..core.events import GroundTruth
 from .aruco import ArucoMarkerDetector, MarkerDetection, quiet_opencv
 from .camera import CameraCalibration
 from .markers import MarkerMap

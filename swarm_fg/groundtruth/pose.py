@@ -36,9 +36,9 @@ from typing import Sequence
 
 import numpy as np
 
-from ..convert import wrap_angle
-from ..errors import ConfigError
-from ..events import GroundTruth
+from ..core.convert import wrap_angle
+from ..core.errors import ConfigError
+from ..core.events import GroundTruth
 from .aruco import MarkerDetection
 from .camera import CameraCalibration
 from .markers import MarkerMap, RobotBoard

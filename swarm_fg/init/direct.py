@@ -30,9 +30,9 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
-from ..convert import wrap_angle
-from ..errors import InputError
-from .._blas import single_thread_blas
+from ..core.convert import wrap_angle
+from ..core.errors import InputError
+from ..core.blas import single_thread_blas
 from .lm import LOSSES, levenberg_marquardt
 from .rigidity import BodyDecomposition, analyse_pins, paper_count_ok, rigid_bodies
 from .se2 import compose, inverse, transform_points

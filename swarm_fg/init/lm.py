@@ -19,7 +19,7 @@ import numpy as np
 import scipy.linalg
 from scipy.sparse import csr_matrix
 
-from ..errors import InputError
+from ..core.errors import InputError
 
 __all__ = ["levenberg_marquardt", "robust_cost", "LOSSES"]
 

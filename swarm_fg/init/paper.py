@@ -31,7 +31,7 @@ from typing import Sequence
 import numpy as np
 from scipy.optimize import minimize
 
-from .._blas import single_thread_blas
+from ..core.blas import single_thread_blas
 from .rigidity import paper_count_ok
 from .se2 import compose, inverse
 from .types import DirectResult, RelObservation, observation_arrays

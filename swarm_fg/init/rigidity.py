@@ -35,7 +35,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 
-from ..convert import wrap_angle
+from ..core.convert import wrap_angle
 from ..metrics.alignment import align_se2
 from .se2 import compose, inverse, transform_points
 from .types import ObservationArrays

@@ -20,8 +20,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Sequence
 
-from ..errors import InputError
-from ..events import RunConfig, Scan
+from ..core.errors import InputError
+from ..core.events import RunConfig, Scan
 from .direct import direct_estimate
 from .rigidity import paper_count_ok
 from .types import DirectResult, RelObservation

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..convert import wrap_angle
+from ..core.convert import wrap_angle
 
 __all__ = ["compose", "inverse", "transform_points", "rot"]
 

@@ -12,7 +12,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..errors import InputError
+from ..core.errors import InputError
 
 __all__ = ["RelObservation", "DirectResult", "ObservationArrays", "observation_arrays"]
 

@@ -1,6 +1,6 @@
 """Trajectory export: one CSV of every robot's poses, and TUM files (one per robot) for evo.
 
-Each file is written atomically (:mod:`swarm_fg.io.atomic`): an existing file is replaced only
+Each file is written atomically (:mod:`swarm_fg.core.atomic`): an existing file is replaced only
 if it is a CSV / TUM file of the kind written here (or with ``--force``).
 
 CSV columns: ``t_s, robot, x_m, y_m, theta_rad`` then the world-frame covariance row-major
@@ -16,9 +16,9 @@ import math
 import os
 from pathlib import Path
 
-from ..errors import InputError
-from ..estimate import SwarmEstimate
-from .atomic import write_file
+from ..core.errors import InputError
+from ..core.estimate import SwarmEstimate
+from ..core.atomic import write_file
 
 __all__ = ["write_csv", "write_tum", "read_tum", "tum_paths"]
 

@@ -46,8 +46,8 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from ..errors import InputError, LogFormatError, SwarmFGError
-from ..events import (
+from ..core.errors import InputError, LogFormatError, SwarmFGError
+from ..core.events import (
     Command,
     Detection,
     Event,
@@ -239,7 +239,7 @@ class LogWriter:
     open blocks. Other events are written one per message either way.
 
     The log is written to ``PATH.partial`` and renamed onto ``path`` by :meth:`close`
-    (:class:`swarm_fg.io.atomic.AtomicOutput`: locked against a second writer, an existing file
+    (:class:`swarm_fg.core.atomic.AtomicOutput`: locked against a second writer, an existing file
     that is not a swarm_fg log refused); a killed writer leaves ``PATH.partial``, which
     :func:`read_log` reads. Leaving the ``with`` block by an exception throws the file away (the
     old ``path`` is kept), or, with ``live=True`` (a recording that cannot be made again), keeps
@@ -251,7 +251,7 @@ class LogWriter:
                  flush_interval_s: float = 2.0, live: bool = False) -> None:
         from mcap.writer import CompressionType, Writer
 
-        from .atomic import AtomicOutput
+        from ..core.atomic import AtomicOutput
 
         self.path = Path(path)
         self.live = live
@@ -313,7 +313,7 @@ class LogWriter:
         self._last_flush = time.monotonic()
 
     def write(self, event: Event) -> None:
-        """Append one event (any :data:`~swarm_fg.events.Event`)."""
+        """Append one event (any :data:`~swarm_fg.core.events.Event`)."""
         self.events_written += 1
         if isinstance(event, PoseEstimate):
             self._write_json(f"/estimates/{event.method}", "swarm_fg.PoseEstimate", _encode(event), event.t)

@@ -7,19 +7,19 @@ starts with ``#`` comment lines; lines end in CRLF; times are Unix seconds with 
 
 What :func:`import_mrclam` makes of it:
 
-* robots 1..5 (subjects 1..5) become :class:`~swarm_fg.events.RobotInfo` with ids 1..5,
+* robots 1..5 (subjects 1..5) become :class:`~swarm_fg.core.events.RobotInfo` with ids 1..5,
   ``bin=None`` (identity comes from the barcodes), wheel base 0.26 m (iRobot Create; only
   informational, the odometry is already v/omega);
 * landmarks (subjects 6..20, ids = subject ids) with their Vicon positions become
-  :class:`~swarm_fg.events.Landmark` anchors (sigma = the larger of the two listed std-devs);
-* odometry rows become :class:`~swarm_fg.events.Odometry` (zero-order hold); rows with equal
+  :class:`~swarm_fg.core.events.Landmark` anchors (sigma = the larger of the two listed std-devs);
+* odometry rows become :class:`~swarm_fg.core.events.Odometry` (zero-order hold); rows with equal
   times keep the last one (the others would hold for zero seconds), out-of-order rows are sorted;
 * measurements are mapped through the run's own ``Barcodes.dat`` (a barcode not listed there is
   a misread: dropped and counted); the measurements of one robot with the same timestamp form one
-  :class:`~swarm_fg.events.Scan` whose detections carry that time. A measurement taken while the
+  :class:`~swarm_fg.core.events.Scan` whose detections carry that time. A measurement taken while the
   observer (or the robot it sees) has no odometry -- before its first or after its last sample --
   references a pose that does not exist: dropped and counted;
-* Vicon rows become :class:`~swarm_fg.events.GroundTruth`. A truth stream that ends early (robot
+* Vicon rows become :class:`~swarm_fg.core.events.GroundTruth`. A truth stream that ends early (robot
   1 of dataset 6 stops at ~772 s) simply ends: ``config.params["truth_span_s"]`` and
   ``["truth_gaps_s"]`` tell evaluators where truth exists, so they mask rather than extrapolate;
 * times are shifted so the imported window starts at 0; ``config.params["epoch_unix_s"]`` is the
@@ -28,7 +28,7 @@ What :func:`import_mrclam` makes of it:
 
 Lines that cannot be parsed (wrong column count, not numbers, non-finite values) are skipped and
 counted in :class:`ImportStats` with their ``file:line``; a missing file or a folder that is not an
-MRCLAM run is an :class:`~swarm_fg.errors.InputError` naming what is missing.
+MRCLAM run is an :class:`~swarm_fg.core.errors.InputError` naming what is missing.
 
 Sensor model (``MRCLAM_ESTIMATOR_DEFAULTS``, also stored in ``config.params["estimator_defaults"]``):
 the monocular camera sees +-0.6 rad, ranges 0.9..8.6 m, and its range error grows with range.
@@ -54,8 +54,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from ..errors import InputError
-from ..events import Detection, Event, GroundTruth, Landmark, Odometry, RobotInfo, RunConfig, Scan
+from ..core.errors import InputError
+from ..core.events import Detection, Event, GroundTruth, Landmark, Odometry, RobotInfo, RunConfig, Scan
 from .log import LazyEvents
 
 __all__ = [

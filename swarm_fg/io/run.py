@@ -21,7 +21,7 @@ def read_run(path: str | os.PathLike[str], show_progress: bool = False) -> RunLo
     p = Path(path)
     if not p.is_dir():
         return read_log(p)
-    from ..progress import progress_bar
+    from ..core.progress import progress_bar
     from .mrclam import import_mrclam_run, required_files
 
     with progress_bar(total=len(required_files()), desc="reading MRCLAM", enabled=show_progress, unit="file") as bar:

@@ -1,14 +1,14 @@
 """The gateway's USB serial port (pyserial): raw bytes in, SI events out, commands back.
 
 :class:`SerialSource` is what ``swarm-fg track --port`` reads: iterating it yields
-``(raw, events)`` pairs where ``raw`` is the :class:`~swarm_fg.events.RawSerial` chunk exactly
+``(raw, events)`` pairs where ``raw`` is the :class:`~swarm_fg.core.events.RawSerial` chunk exactly
 as it crossed the link (record it **before** using the events) and ``events`` what the
 :class:`~swarm_fg.protocol.stream.StreamConverter` made of it. Host writes (commands and v2
 retransmissions) are yielded too, as ``direction="tx"`` chunks with the Command events (and,
 for legacy robots, the Odometry they imply).
 
 Times are host seconds on ``time.monotonic()`` since the port was opened (or since ``t0``).
-:func:`load_registry` reads a robots TOML file into a :class:`~swarm_fg.events.RunConfig`.
+:func:`load_registry` reads a robots TOML file into a :class:`~swarm_fg.core.events.RunConfig`.
 """
 
 from __future__ import annotations
@@ -19,11 +19,11 @@ from collections import deque
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-from ..convert import power_law_cm_to_m
-from ..errors import ConfigError, InputError
-from ..tomlfile import read_toml
-from ..validate import number, positive
-from ..events import Command, Event, Landmark, RawSerial, RobotInfo, RunConfig
+from ..core.convert import power_law_cm_to_m
+from ..core.errors import ConfigError, InputError
+from ..core.tomlfile import read_toml
+from ..core.validate import number, positive
+from ..core.events import Command, Event, Landmark, RawSerial, RobotInfo, RunConfig
 from ..protocol.commands import CommandEncoder, CommandLink, check_protocol
 from ..protocol.legacy import EepromData
 from ..protocol.stream import StreamConverter
@@ -248,6 +248,6 @@ def write_registry(config: RunConfig, path: str | Path) -> None:
         lines.append("")
     for lm in config.landmarks:
         lines += ["[[landmarks]]", f"id = {lm.id}", f"x_m = {lm.x_m!r}", f"y_m = {lm.y_m!r}", f"sigma_m = {lm.sigma_m!r}", ""]
-    from .atomic import write_file
+    from ..core.atomic import write_file
 
     write_file(path, "\n".join(lines), "registry")

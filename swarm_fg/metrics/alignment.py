@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from ..convert import wrap_angle
+from ..core.convert import wrap_angle
 
 __all__ = ["align_se2", "apply_se2", "aligned_position_errors"]
 

@@ -48,10 +48,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..convert import wrap_angle
-from ..errors import InputError
-from ..estimate import RobotTrajectory, SwarmEstimate
-from ..events import GroundTruth
+from ..core.convert import wrap_angle
+from ..core.errors import InputError
+from ..core.estimate import RobotTrajectory, SwarmEstimate
+from ..core.events import GroundTruth
 from .alignment import align_se2, apply_se2
 
 __all__ = ["MethodMetrics", "ErrorStats", "evaluate", "gauge_transform", "interpolate_trajectory", "truth_arrays"]

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from ..convert import wrap_angle
+from ..core.convert import wrap_angle
 
 __all__ = ["arc_delta", "compose", "between", "integrate_twist", "OdometryNoise"]
 

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from ..convert import wrap_angle
+from ..core.convert import wrap_angle
 
 __all__ = ["predict_range_bearing", "range_bearing_jacobian"]
 

@@ -1,6 +1,6 @@
 """Host commands for either protocol: validation, encoding, and v2's acknowledged delivery.
 
-A :class:`swarm_fg.events.Command` (``drive``/``stop``/``auto``/``dump``/``set_consts``) becomes
+A :class:`swarm_fg.core.events.Command` (``drive``/``stop``/``auto``/``dump``/``set_consts``) becomes
 the bytes the host writes to the gateway. Speeds outside what the firmware executes
 (``|s| > 1024``) and invalid robot ids are refused with a :class:`ProtocolError`.
 
@@ -17,8 +17,8 @@ import logging
 import struct
 from dataclasses import dataclass
 
-from ..errors import ProtocolError
-from ..events import Command
+from ..core.errors import ProtocolError
+from ..core.events import Command
 from . import legacy, v2
 from .legacy import Cmd, EepromData
 

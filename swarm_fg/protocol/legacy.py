@@ -26,8 +26,8 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Sequence, Union
 
-from ..convert import FIRMWARE_MAX_SPEED_UNITS
-from ..errors import ProtocolError
+from ..core.convert import FIRMWARE_MAX_SPEED_UNITS
+from ..core.errors import ProtocolError
 
 __all__ = [
     "REPLY_SIGNAL",

@@ -1,8 +1,8 @@
 """Gateway bytes -> SI events: decode either protocol and convert with the run's registry.
 
 :class:`StreamConverter` is the one object live tracking, log re-decoding and the tests use:
-``feed(bytes, t_host)`` returns :class:`~swarm_fg.events.Scan` and
-:class:`~swarm_fg.events.Odometry` events; ``on_command(command)`` tells it what the host sent.
+``feed(bytes, t_host)`` returns :class:`~swarm_fg.core.events.Scan` and
+:class:`~swarm_fg.core.events.Odometry` events; ``on_command(command)`` tells it what the host sent.
 
 **Legacy** robots report no odometry. It is derived here from the commands the host sent
 (until the host commands a robot, it is assumed stopped, as the firmware boots):
@@ -10,7 +10,7 @@ DRIVE sets both wheel speeds (executed speeds after the stepper quantisation); A
 robot and, from its next target list on, the robot's own behaviour is emulated on that list
 with its DUMPed constants (``models.behaviour.attraction_repulsion``, firmware clipping,
 truncation and speed quantisation), as the original controller did. Target lists carry no
-sample times; :mod:`swarm_fg.protocol.sweep` estimates them from the sweep timing. The
+sample times; :mod:`swarm_fg.protocol.servo_sweep` estimates them from the sweep timing. The
 firmware's "magnitude" holds cm after ``magToCm``; if a robot's DUMP shows the identity
 calibration (1, 1) and the registry has a power law for it, the value is a raw magnitude and
 is converted with the registry's calibration instead.
@@ -32,19 +32,19 @@ import math
 from collections import deque
 from typing import Any
 
-from ..convert import (
+from ..core.convert import (
     cm_to_m,
     firmware_direction_to_bearing,
     magnitude_to_range_m,
     speed_units_to_wheel_mps,
     step_rate_to_wheel_mps,
 )
-from ..events import Command, Detection, Event, Odometry, RawSerial, RunConfig, Scan
+from ..core.events import Command, Detection, Event, Odometry, RawSerial, RunConfig, Scan
 from ..models.behaviour import BehaviourConstants, attraction_repulsion
 from . import legacy, v2
 from .commands import check_protocol, command_from_legacy, command_from_v2
 from .legacy import EepromData
-from .sweep import SAMPLE_PERIOD_S, SAMPLES_PER_HALF_SWEEP, SweepTracker, sample_time
+from .servo_sweep import SAMPLE_PERIOD_S, SAMPLES_PER_HALF_SWEEP, SweepTracker, sample_time
 
 __all__ = ["StreamConverter", "behaviour_constants"]
 

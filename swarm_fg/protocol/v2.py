@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Union
 
-from ..errors import ProtocolError
+from ..core.errors import ProtocolError
 from . import cobs
 from .legacy import EepromData
 

@@ -21,16 +21,16 @@ from typing import Any
 
 import numpy as np
 
-from ..convert import (
+from ..core.convert import (
     firmware_direction_to_bearing,
     m_to_cm,
     magnitude_to_range_m,
     speed_units_to_wheel_mps,
     wrap_angle,
 )
-from ..events import Command, Detection, Event, GroundTruth, Odometry, RobotInfo, RunConfig, Scan
+from ..core.events import Command, Detection, Event, GroundTruth, Odometry, RobotInfo, RunConfig, Scan
 from ..models.behaviour import attraction_repulsion
-from ..progress import progress
+from ..core.progress import progress
 from .hardware import (
     HALF_SWEEP_S,
     MIN_PEAK_SEPARATION_DEG,

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..convert import power_law_cm_to_m
+from ..core.convert import power_law_cm_to_m
 
 __all__ = [
     "SAMPLE_PERIOD_S",

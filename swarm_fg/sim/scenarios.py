@@ -15,8 +15,8 @@ import math
 
 import numpy as np
 
-from ..convert import wrap_angle
-from ..errors import InputError
+from ..core.convert import wrap_angle
+from ..core.errors import InputError
 
 __all__ = ["Scenario", "make_scenario", "spawn_formation", "TURN_UNITS", "FORWARD_UNITS"]
 

@@ -6,8 +6,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..errors import InputError
-from ..events import Event, RunConfig
+from ..core.errors import InputError
+from ..core.events import Event, RunConfig
 from ..models.behaviour import BehaviourConstants
 from .names import SCENARIOS
 
@@ -59,7 +59,7 @@ class SimSettings:
         """Raise InputError with a one-line message for any value out of range."""
         if self.scenario not in SCENARIOS:
             raise InputError(f"unknown scenario {self.scenario!r}; valid scenarios: {', '.join(SCENARIOS)}")
-        from ..validate import check_numeric_fields, check_sim_work, seed
+        from ..core.validate import check_numeric_fields, check_sim_work, seed
 
         check_numeric_fields(self)
         seed(self.seed)

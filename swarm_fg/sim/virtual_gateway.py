@@ -1,6 +1,6 @@
 """Virtual gateway: the bytes a real radio gateway would put on USB for a simulated run.
 
-:func:`encode_run` turns a run's events into :class:`~swarm_fg.events.RawSerial` chunks in
+:func:`encode_run` turns a run's events into :class:`~swarm_fg.core.events.RawSerial` chunks in
 either protocol; :class:`PtyGateway` plays them on a pseudo-terminal in real time (or faster),
 so ``swarm-fg track --port /dev/pts/N`` cannot tell it from hardware. It also answers what the
 host writes: DUMP replies (both protocols) and v2 ACKs. The run itself is precomputed, so
@@ -35,7 +35,7 @@ import tty
 from dataclasses import dataclass
 from typing import Sequence
 
-from ..convert import (
+from ..core.convert import (
     FIRMWARE_MAX_SPEED_UNITS,
     bearing_to_firmware_direction,
     m_to_cm,
@@ -43,8 +43,8 @@ from ..convert import (
     twist_to_wheel_speeds,
     wheel_mps_to_step_rate,
 )
-from ..errors import ProtocolError
-from ..events import Command, Event, Odometry, RawSerial, RunConfig, Scan
+from ..core.errors import ProtocolError
+from ..core.events import Command, Event, Odometry, RawSerial, RunConfig, Scan
 from ..protocol import legacy, v2
 from ..protocol.cobs import decode as _cobs_decode
 from ..protocol.commands import CommandEncoder, check_protocol, command_from_legacy, command_from_v2
@@ -325,7 +325,7 @@ def _cmd_byte(name: str) -> int:
 
 def write_raw(path: str, raws: Sequence[RawSerial]) -> int:
     """Write the ``rx`` bytes of ``raws`` (what the host reads from the gateway) to ``path``; returns the byte count."""
-    from ..io.atomic import write_file
+    from ..core.atomic import write_file
 
     data = b"".join(r.data for r in raws if r.direction == "rx")
     write_file(path, data, "raw")

@@ -11,9 +11,9 @@ from typing import TYPE_CHECKING, Sequence
 from .settings import EstimatorSettings
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ..estimate import SwarmEstimate
+    from ..core.estimate import SwarmEstimate
     from ..io.log import RunLog
-    from ..live import LiveSink
+    from ..core.live_update import LiveSink
 
 __all__ = ["EstimatorSettings", "estimate_batch", "estimate_live"]
 
@@ -28,9 +28,9 @@ def estimate_batch(run: "RunLog", settings: EstimatorSettings | None = None, **k
 def estimate_live(run: "RunLog", settings: EstimatorSettings | None = None, sinks: Sequence["LiveSink"] = ()) -> "SwarmEstimate":
     """Replay a run through the live tracker (iSAM2, causal); returns each robot's live pose as
     known at each update time (method "isam2"); ``info["latency_s"]`` per update."""
-    from ..pipeline import LiveTracker
+    from ..app.pipeline import LiveTracker
 
-    from ..events import merge_events
+    from ..core.events import merge_events
 
     tracker = LiveTracker(run.config, settings, sinks)
     if not sinks:  # nothing to show between updates: the whole log at once (same updates, numpy odometry)

@@ -16,8 +16,8 @@ from typing import Any, Callable
 import gtsam
 import numpy as np
 
-from ..errors import EstimationError
-from ..estimate import RobotTrajectory, SwarmEstimate
+from ..core.errors import EstimationError
+from ..core.estimate import RobotTrajectory, SwarmEstimate
 from ..io.log import RunLog
 from ..graph.builder import GraphBuilder
 from .live import IncrementalSmoother, world_covariance

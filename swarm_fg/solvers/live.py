@@ -17,7 +17,7 @@ factors of a scan's detections are built as the scan arrives (``settings.build_o
 tick) wherever the tick cannot change them, and each robot's keyframe of the next tick at its
 last odometry sample before it (``GraphBuilder.prepare_ahead``): the same factors, with that
 work (``arrival_build_cpu_s``) done between ticks. Outlier flags are computed for views only
-(a :class:`swarm_fg.pipeline.LiveTracker` without sinks skips them).
+(a :class:`swarm_fg.app.pipeline.LiveTracker` without sinks skips them).
 
 Cost notes (measured, benchmarks/bench_live.py and bench_realtime.py): the live covariances of
 one update come from one computation for all robots, optionally rate-limited per robot
@@ -45,9 +45,9 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import gtsam
 import numpy as np
 
-from ..errors import EstimationError, InputError
-from ..estimate import RobotTrajectory, SwarmEstimate
-from ..events import Detection, Event, Odometry, RunConfig, Scan
+from ..core.errors import EstimationError, InputError
+from ..core.estimate import RobotTrajectory, SwarmEstimate
+from ..core.events import Detection, Event, Odometry, RunConfig, Scan
 from ..graph.builder import ARRIVAL_BATCH_DETECTIONS, ARRIVAL_FLUSH_S, TIME_TOLERANCE_S, GraphBuilder, GraphIncrement
 from ..graph.factors import landmark_key
 from .marginals import window_marginals

@@ -17,7 +17,7 @@ import gtsam
 import numpy as np
 import scipy.linalg
 
-from .._blas import single_thread_blas
+from ..core.blas import single_thread_blas
 
 __all__ = ["window_marginals"]
 

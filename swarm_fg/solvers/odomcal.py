@@ -33,7 +33,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..events import Odometry
+from ..core.events import Odometry
 
 __all__ = ["OdometryScaleSettings", "OnlineOdometryScale", "from_settings", "smoother_inputs"]
 

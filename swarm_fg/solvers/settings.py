@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from ..errors import ConfigError
+from ..core.errors import ConfigError
 
 __all__ = ["EstimatorSettings", "ROBUST_KERNELS", "TIMING_MODES", "BATCH_INITS", "DETECTION_FACTORS", "INITIALIZERS", "LANDMARK_MODELS", "RANGE_SCALE_MODELS"]
 
@@ -246,10 +246,10 @@ class EstimatorSettings:
     """A detection is assigned when its best candidate's posterior probability reaches this."""
 
     def __post_init__(self) -> None:
-        from ..validate import check_numeric_fields
+        from ..core.validate import check_numeric_fields
 
         check_numeric_fields(self, error=ConfigError)
-        from ..validate import MIN_SIGMA
+        from ..core.validate import MIN_SIGMA
 
         for name in ("sigma_range_m", "sigma_bearing_rad", "odom_sigma_floor_m", "odom_sigma_floor_rad",
                      "gauge_sigma_m", "gauge_sigma_rad", "landmark_sigma_floor_m"):

@@ -30,10 +30,10 @@ import time
 from collections import deque
 from typing import Any, Callable, Mapping
 
-from ..errors import InputError
-from ..events import RunConfig
+from ..core.errors import InputError
+from ..core.events import RunConfig
 from ..io.log import LogWriter
-from ..live import LiveUpdate
+from ..core.live_update import LiveUpdate
 from .scene import RGBA, RobotGlyph, Scene, build_scene
 
 __all__ = ["FoxgloveSink", "scene_to_foxglove", "status_message", "foxglove_layout", "STATUS_SCHEMA", "SCENE_TOPIC",
@@ -256,7 +256,7 @@ class _Subscriptions:
 
 
 class FoxgloveSink:
-    """A :class:`swarm_fg.live.LiveSink` serving the live scene to Foxglove over WebSocket.
+    """A :class:`swarm_fg.core.live_update.LiveSink` serving the live scene to Foxglove over WebSocket.
 
     ``host``/``port``: where the server listens (loopback by default; port 0 picks a free port,
     read it back from :attr:`port`). ``log_writer``: when given, every ``/scene`` and ``/status``

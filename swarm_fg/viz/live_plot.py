@@ -30,9 +30,9 @@ from pathlib import Path
 import numpy as np
 from typing import Any, Callable, Mapping, Sequence
 
-from ..errors import InputError
-from ..events import Detection, GroundTruth, RunConfig
-from ..live import LiveUpdate
+from ..core.errors import InputError
+from ..core.events import Detection, GroundTruth, RunConfig
+from ..core.live_update import LiveUpdate
 from .scene import Scene, build_scene
 
 __all__ = ["SceneDrawing", "draw_scene", "render_png", "LivePlotSink"]
@@ -344,7 +344,7 @@ def _window_main() -> None:
 
 
 class LivePlotSink:
-    """A :class:`swarm_fg.live.LiveSink` showing the swarm in a matplotlib window (own process).
+    """A :class:`swarm_fg.core.live_update.LiveSink` showing the swarm in a matplotlib window (own process).
 
     ``window``: open an interactive window (needs a display; False draws off-screen with Agg).
     ``png_path``: also (or, without a window, only) keep this PNG up to date with the newest

@@ -2,7 +2,7 @@
 
 Files written into the report folder:
 
-* ``summary.json``: :meth:`swarm_fg.compare.Comparison.summary` (per method: the headline
+* ``summary.json``: :meth:`swarm_fg.app.compare.Comparison.summary` (per method: the headline
   errors, NEES, runtime, status and the method's own figures);
 * ``report.md``: a markdown table of the methods plus notes (initialisation, divergence,
   failures, dropped detections);
@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InputError
-from ..io.atomic import render_figure, write_files
+from ..core.errors import InputError
+from ..core.atomic import render_figure, write_files
 
 __all__ = ["write_report", "report_paths", "REPORT_KINDS", "markdown_table", "markdown_report", "FIGURES"]
 
@@ -220,7 +220,7 @@ def write_report(comparison: Any, out_dir: str | Path, title: str | None = None)
     """Write summary.json, report.md and the figures of ``comparison`` into ``out_dir``.
 
     Creates the folder if needed; returns ``{"summary": ..., "report": ..., figure name: ...}``
-    paths. The files are written together (:func:`swarm_fg.io.atomic.write_files`): all replaced
+    paths. The files are written together (:func:`swarm_fg.core.atomic.write_files`): all replaced
     or, on a failure, none; an existing file that is not the report's own kind is refused unless
     overwriting is allowed. Raises InputError when the folder cannot be created or written.
     """
@@ -246,5 +246,5 @@ def report_paths(out_dir: str | Path) -> dict[str, Path]:
     return {"summary": out / "summary.json", "report": out / "report.md", **{f: out / f for f in FIGURES}}
 
 
-#: the kind (swarm_fg.io.atomic.KINDS) of each file of :func:`report_paths`
+#: the kind (swarm_fg.core.atomic.KINDS) of each file of :func:`report_paths`
 REPORT_KINDS = {"summary": "summary-json", "report": "report-md", **{f: "figure" for f in FIGURES}}

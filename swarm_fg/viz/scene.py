@@ -29,8 +29,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..events import RunConfig
-from ..live import LiveUpdate
+from ..core.events import RunConfig
+from ..core.live_update import LiveUpdate
 from ..metrics.alignment import align_se2
 
 __all__ = [

@@ -12,7 +12,7 @@ Every file swarm_fg writes goes through :class:`AtomicOutput` (streamed: MCAP lo
 * an existing target that swarm_fg did not write (judged from its contents, per ``kind``) is not
   overwritten unless overwriting is allowed (:func:`overwrite_allowed`, the CLI's ``--force``);
   an empty file is always replaced;
-* ``ENOSPC``, ``EIO`` and the like become one-line :class:`~swarm_fg.errors.InputError` naming
+* ``ENOSPC``, ``EIO`` and the like become one-line :class:`~swarm_fg.core.errors.InputError` naming
   the target ("cannot write X: No space left on device").
 
 A target that exists and is not a regular file (``/dev/null``, ``/dev/full``, a FIFO) is
@@ -31,7 +31,7 @@ import stat
 from pathlib import Path
 from typing import Callable, Iterator, Optional, Union
 
-from ..errors import InputError
+from .errors import InputError
 
 __all__ = ["AtomicOutput", "write_file", "write_files", "check_target", "overwrite_allowed", "partial_path",
            "KINDS", "PARTIAL_SUFFIX", "render_figure", "save_figure"]

@@ -5,7 +5,7 @@ positive, wrapped to (-pi, pi]. A bearing is measured from the observer's forwar
 Times are seconds on one clock per run (the host clock, or the simulator's clock from 0).
 
 Every estimator consumes the same time-ordered stream of these events (see
-:func:`merge_events`) and returns a :class:`swarm_fg.estimate.SwarmEstimate`.
+:func:`merge_events`) and returns a :class:`swarm_fg.core.estimate.SwarmEstimate`.
 """
 
 from __future__ import annotations

@@ -33,8 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from ..tomlfile import read_text
+from ..core.errors import InputError
+from ..core.tomlfile import read_text
 
 __all__ = ["Sweep", "read_sweep_csv", "parse_sweep_csv"]
 

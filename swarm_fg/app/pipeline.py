@@ -2,7 +2,7 @@
 
 :class:`LiveTracker` is the one live pipeline used by ``swarm-fg track`` for a replayed log and
 for a serial port alike: events go in in time order with :meth:`LiveTracker.feed`, each keyframe
-tick runs one iSAM2 update, and every sink receives a :class:`swarm_fg.live.LiveUpdate`.
+tick runs one iSAM2 update, and every sink receives a :class:`swarm_fg.core.live_update.LiveUpdate`.
 Ground truth, when the source has it, is passed to sinks for display only; the estimator never
 sees it. No gtsam here (it lives in :mod:`swarm_fg.solvers`).
 """
@@ -14,10 +14,10 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
-from .estimate import SwarmEstimate
-from .events import Event, GroundTruth, Odometry, PoseEstimate, RawSerial, RunConfig, Scan
-from .live import LiveSink, LiveUpdate
-from .solvers.settings import EstimatorSettings
+from ..core.estimate import SwarmEstimate
+from ..core.events import Event, GroundTruth, Odometry, PoseEstimate, RawSerial, RunConfig, Scan
+from ..core.live_update import LiveSink, LiveUpdate
+from ..solvers.settings import EstimatorSettings
 
 __all__ = ["LiveTracker", "EstimateLogSink", "run_source"]
 
@@ -48,11 +48,11 @@ class LiveTracker:
     """The live estimation pipeline: feed events, get causal estimates, notify sinks.
 
     ``config``: the run's robots and anchors; ``settings``: estimator settings (defaults from the
-    paper); ``sinks``: :class:`swarm_fg.live.LiveSink` objects called after every update.
+    paper); ``sinks``: :class:`swarm_fg.core.live_update.LiveSink` objects called after every update.
     """
 
     def __init__(self, config: RunConfig, settings: EstimatorSettings | None = None, sinks: Sequence[LiveSink] = ()) -> None:
-        from .solvers.live import IncrementalSmoother
+        from ..solvers.live import IncrementalSmoother
 
         self.config = config
         self.settings = settings or EstimatorSettings()

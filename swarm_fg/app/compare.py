@@ -29,10 +29,10 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from .errors import InputError, SwarmFGError
-from .estimate import RobotTrajectory, SwarmEstimate
-from .events import GroundTruth, RunConfig, Scan
-from .metrics import MethodMetrics, evaluate
+from ..core.errors import InputError, SwarmFGError
+from ..core.estimate import RobotTrajectory, SwarmEstimate
+from ..core.events import GroundTruth, RunConfig, Scan
+from ..metrics import MethodMetrics, evaluate
 
 __all__ = [
     "METHODS",
@@ -189,7 +189,7 @@ def estimate_direct_rounds(run: Any, round_s: float | None = None) -> SwarmEstim
     frame with the gauge robot at (0, 0, 0). No covariance. ``info`` counts solved,
     under-determined and failed rounds.
     """
-    from .init import RelObservation, direct_estimate
+    from ..init import RelObservation, direct_estimate
 
     t_start = time.perf_counter()
     scans = sorted(run.scans, key=lambda s: s.t)
@@ -282,7 +282,7 @@ def compare_run(
     initial: Any = None
     init_info: dict[str, Any] = {}
     if "ukf" in methods:
-        from .baseline.ukf import UKFSettings
+        from ..baseline.ukf import UKFSettings
 
         if ukf_settings is None:
             # the run's own sensor model (e.g. MRCLAM's camera), as the factor graph gets it
@@ -291,7 +291,7 @@ def compare_run(
             ukf_settings = UKFSettings(**sensor)
         ukf_settings = replace(ukf_settings, use_landmarks=landmarks)
         try:
-            from .init import initialize_from_scans
+            from ..init import initialize_from_scans
 
             t_init = time.perf_counter()
             initial = initialize_from_scans(run.config, run.scans, max_window_s=ukf_settings.init_max_window_s)
@@ -301,7 +301,7 @@ def compare_run(
         except SwarmFGError as exc:
             init_info = {"status": "failed", "message": str(exc)}
     if any(m in methods for m in ("isam2", "batch")):
-        from .solvers import EstimatorSettings
+        from ..solvers import EstimatorSettings
 
         if estimator_settings is None:
             # the run's own defaults (e.g. MRCLAM's sensor model), and the same initialisation as
@@ -318,17 +318,17 @@ def compare_run(
         t0 = time.perf_counter()
         try:
             if name == "ukf":
-                from .baseline.ukf import estimate_ukf
+                from ..baseline.ukf import estimate_ukf
 
                 if initial is None and not landmarks:  # landmark mode starts from the anchors
                     raise SwarmFGError(f"no initialisation: {init_info.get('message', 'direct estimation unavailable')}")
                 est = estimate_ukf(run, ukf_settings, initial=initial)
             elif name == "isam2":
-                from .solvers import estimate_live
+                from ..solvers import estimate_live
 
                 est = estimate_live(run, estimator_settings)
             elif name == "batch":
-                from .solvers import estimate_batch
+                from ..solvers import estimate_batch
 
                 est = estimate_batch(run, estimator_settings)
             else:

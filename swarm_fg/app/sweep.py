@@ -1,8 +1,8 @@
-"""Parameter sweeps: a grid of simulated runs, each scored by :mod:`swarm_fg.compare`, resumably.
+"""Parameter sweeps: a grid of simulated runs, each scored by :mod:`swarm_fg.app.compare`, resumably.
 
 A :class:`SweepGrid` (scenarios x robot counts x seeds x parameter values, one duration, one set
 of methods) expands to :class:`RunSpec` s, one per simulated run. :func:`run_task` is the task
-function (simulate with :func:`swarm_fg.sim.simulate`, then :func:`swarm_fg.compare.compare_run`
+function (simulate with :func:`swarm_fg.sim.simulate`, then :func:`swarm_fg.app.compare.compare_run`
 on all the methods at once, so they share the simulation and the UKF's initialisation); it never
 raises: a failure becomes a record with ``status == "error"`` and its message.
 
@@ -46,9 +46,9 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .errors import ConfigError, InputError, SwarmFGError
-from .tomlfile import read_toml
-from .validate import (MAX_LIST_ITEMS, MAX_SWEEP_RUNS, check_keyframes, check_sim_work, check_time_bins,
+from ..core.errors import ConfigError, InputError, SwarmFGError
+from ..core.tomlfile import read_toml
+from ..core.validate import (MAX_LIST_ITEMS, MAX_SWEEP_RUNS, check_keyframes, check_sim_work, check_time_bins,
                        check_ukf_outputs, check_work, positive, seed)
 
 __all__ = [
@@ -171,9 +171,9 @@ def parse_param(text: str) -> tuple[str, tuple[Any, ...]]:
 
 def _settings_fields() -> dict[str, set[str]]:
     """Field names of each settings class a parameter may go to."""
-    from .baseline.ukf import UKFSettings
-    from .sim import SimSettings
-    from .solvers import EstimatorSettings
+    from ..baseline.ukf import UKFSettings
+    from ..sim import SimSettings
+    from ..solvers import EstimatorSettings
 
     return {
         "sim": {f.name for f in dataclasses.fields(SimSettings)} - set(_AXES),
@@ -263,9 +263,9 @@ class RunSpec:
 
     def settings(self) -> tuple[Any, Any, Any]:
         """(SimSettings, EstimatorSettings, UKFSettings) of this run; InputError/ConfigError on bad values."""
-        from .baseline.ukf import UKFSettings
-        from .sim import SimSettings
-        from .solvers import EstimatorSettings
+        from ..baseline.ukf import UKFSettings
+        from ..sim import SimSettings
+        from ..solvers import EstimatorSettings
 
         kw: dict[str, dict[str, Any]] = {t: {} for t in _TARGETS}
         for name, value in self.params:
@@ -354,7 +354,7 @@ def grid_from_toml(path: str | os.PathLike[str], **overrides: Any) -> SweepGrid:
     ``name = [values]`` (or one value); dotted names must be quoted (``"sim.outlier_rate" = [0.1]``).
     """
     from .compare import METHODS
-    from .sim import SCENARIOS
+    from ..sim import SCENARIOS
 
     p = Path(path)
     d = read_toml(p, "grid file")
@@ -384,8 +384,8 @@ def grid_from_toml(path: str | os.PathLike[str], **overrides: Any) -> SweepGrid:
 
 def _run_log(result: Any) -> Any:
     """A RunLog (what compare consumes) of a SimResult's events."""
-    from .events import Command, GroundTruth, Odometry, Scan
-    from .io.log import RunLog
+    from ..core.events import Command, GroundTruth, Odometry, Scan
+    from ..io.log import RunLog
 
     odo, scans, truth, cmds = [], [], [], []
     for e in result.events:
@@ -421,14 +421,14 @@ def run_task(spec: RunSpec) -> dict[str, Any]:
     """Simulate one run, compare its methods, and return its record (JSON-able; never raises).
 
     Record: ``key``, ``spec`` (:meth:`RunSpec.to_dict`), ``status`` ("ok" or "error"),
-    ``error`` (message, "" when ok), ``summary`` (:meth:`swarm_fg.compare.Comparison.summary`),
+    ``error`` (message, "" when ok), ``summary`` (:meth:`swarm_fg.app.compare.Comparison.summary`),
     ``sim_time_s`` / ``compare_time_s`` / ``wall_time_s`` (s), ``events``, ``host``, ``pid``.
     The methods' modules are imported before anything is timed, so a method's ``runtime_s``
     does not depend on whether it is the first run in its process.
     """
-    from . import __version__
+    from .. import __version__
     from .compare import compare_run
-    from .sim import simulate
+    from ..sim import simulate
 
     t0 = time.perf_counter()
     try:
@@ -476,8 +476,8 @@ class ResultStore:
         return rec if isinstance(rec, dict) and rec.get("key") == key else None
 
     def save(self, record: Mapping[str, Any]) -> Path:
-        """Write ``record`` (its ``key`` names the file) atomically (:func:`swarm_fg.io.atomic.write_file`)."""
-        from .io.atomic import write_file
+        """Write ``record`` (its ``key`` names the file) atomically (:func:`swarm_fg.core.atomic.write_file`)."""
+        from ..core.atomic import write_file
 
         return write_file(self.path(record["key"]), json.dumps(record, indent=1, allow_nan=False, default=str),
                           "run-json", make_parents=True)
@@ -523,7 +523,7 @@ def _prepare(specs: Sequence[RunSpec], store: ResultStore, retry_failed: bool) -
 def run_serial(specs: Sequence[RunSpec], store: ResultStore, *, retry_failed: bool = True, show_progress: bool = True,
                task: Callable[[RunSpec], dict[str, Any]] = run_task) -> SweepOutcome:
     """Run the pending ``specs`` one after the other in this process, storing each record."""
-    from .progress import progress
+    from ..core.progress import progress
 
     todo = _prepare(specs, store, retry_failed)
     t0 = time.perf_counter()
@@ -548,7 +548,7 @@ def run_dask(specs: Sequence[RunSpec], store: ResultStore, *, workers: int = 2, 
     whose workers must have swarm_fg installed. A task lost with its worker (e.g. killed for
     memory) is recorded as failed.
     """
-    from .progress import progress
+    from ..core.progress import progress
 
     try:
         from distributed import Client, LocalCluster, as_completed
@@ -684,7 +684,7 @@ def write_tables(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[s
     """Write ``sweep.csv`` (every column) and ``sweep.md`` (headline columns) into ``out_dir``."""
     import io
 
-    from .io.atomic import write_files
+    from ..core.atomic import write_files
 
     out = _made_dir(out_dir)
     csv_path, md_path = out / "sweep.csv", out / "sweep.md"
@@ -739,7 +739,7 @@ def write_plots(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[st
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .io.atomic import save_figure
+    from ..core.atomic import save_figure
 
     out = _made_dir(out_dir)
     paths: list[Path] = []
