@@ -81,7 +81,7 @@ def test_max_mixture_picks_best_component_with_exact_jacobians() -> None:
 @pytest.fixture(scope="module")
 def reuse_run():
     from swarm_fg.sim import SimSettings, simulate
-    from swarm_fg.app.sweep import _run_log
+    from swarm_fg.app.sweep.task import _run_log
 
     sim = simulate(SimSettings("waypoints", 6, 40.0, seed=1, n_bins=3))
     truth = {}

@@ -96,7 +96,7 @@ def test_odometry_scale_linear_model_close_to_exact() -> None:
 
 def _moving_run(range_scale_error: float = 0.0, robots: int = 3, duration_s: float = 30.0):
     from swarm_fg.sim import SimSettings, simulate
-    from swarm_fg.app.sweep import _run_log
+    from swarm_fg.app.sweep.task import _run_log
 
     sim = simulate(SimSettings("waypoints", robots, duration_s, seed=5, noise=False, range_scale_error=range_scale_error))
     return sim, _run_log(sim)

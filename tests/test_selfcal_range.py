@@ -202,7 +202,7 @@ def test_accordion_changes_neighbour_distances_line_does_not() -> None:
 
 
 def test_accordion_range_scales_recovered_noise_free() -> None:
-    from swarm_fg.app.sweep import _run_log
+    from swarm_fg.app.sweep.task import _run_log
     from swarm_fg.solvers import estimate_batch
 
     sim = _sim("accordion", noise=False, duration_s=30.0)

@@ -111,12 +111,10 @@ def _quiet_dask_logs() -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
     import sys
     from pathlib import Path
 
-    from ..core.atomic import write_file
-    from ..app.sweep import ResultStore, aggregate, run_dask, run_serial, write_plots, write_tables
+    from ..app.sweep import ResultStore, plan, run_sweep
 
     if args.grid:
         from ._paths import input_file
@@ -129,43 +127,18 @@ def run(args: argparse.Namespace) -> int:
     _paths.check_kinds([("--out", Path(args.out) / name, kind) for name, kind in
                         (("sweep.csv", "sweep-csv"), ("sweep.md", "sweep-md"), ("sweep.json", "sweep-json"))])
     if args.dry_run:
-        todo = {s.key for s in store.pending(specs, retry_failed=not args.keep_failed)}
-        for s in specs:
-            print(f"{'todo' if s.key in todo else 'done'}  {s.key}  {s.scenario} x{s.robots} seed {s.seed} {dict(s.params) or ''}")
-        print(f"{len(specs)} runs, {len(todo)} to do")
+        runs = plan(specs, store, retry_failed=not args.keep_failed)
+        for s, todo in runs:
+            print(f"{'todo' if todo else 'done'}  {s.key}  {s.scenario} x{s.robots} seed {s.seed} {dict(s.params) or ''}")
+        print(f"{len(specs)} runs, {sum(todo for _, todo in runs)} to do")
         return 0
-    show = not args.no_progress
-    retry = not args.keep_failed
     if not args.serial and not getattr(args, "verbose", 0):
         _quiet_dask_logs()
-    if args.serial:
-        outcome = run_serial(specs, store, retry_failed=retry, show_progress=show)
-    else:
-        outcome = run_dask(specs, store, workers=args.workers, scheduler=args.scheduler, retry_failed=retry,
-                           show_progress=show, dashboard_address=args.dashboard)
-    records = store.records(specs)
-    rows = aggregate(records)
-    if outcome.executor == "serial":
-        where = "serial"
-    elif not outcome.ran:
-        where = "nothing to run"
-    else:
-        where = args.scheduler or f"local cluster, {outcome.workers} workers"
-    header = (f"{len(specs)} runs ({len(grid.scenarios)} scenarios x {len(grid.robots)} robot counts x "
-              f"{len(grid.points())} parameter points x {len(grid.seeds)} seeds), {grid.duration_s:g} s each; "
-              f"methods {', '.join(grid.methods)}.")
-    paths = write_tables(rows, args.out, header=header)
-    plots = [] if args.no_plots else write_plots(rows, args.out)
-    errors = [r for r in records if r.get("status") != "ok"]
-    write_file(Path(args.out) / "sweep.json", json.dumps({
-        "grid": {"scenarios": grid.scenarios, "robots": grid.robots, "seeds": grid.seeds, "duration_s": grid.duration_s,
-                 "methods": grid.methods, "params": {k: list(v) for k, v in grid.params}, "landmarks": grid.landmarks,
-                 "dt_s": grid.dt_s},
-        "last_invocation": {"executor": outcome.executor, "where": where, "ran": outcome.ran, "skipped": outcome.skipped,
-                            "failed": outcome.failed, "wall_time_s": outcome.wall_time_s},
-        "runs": len(records), "errors": {r["key"]: r.get("error", "") for r in errors},
-    }, indent=1, default=str), "sweep-json")
-    print(f"sweep: {outcome.total} runs: {outcome.ran} run now ({where}, {outcome.wall_time_s:.1f} s), "
+    report = run_sweep(grid, specs, args.out, serial=args.serial, workers=args.workers, scheduler=args.scheduler,
+                       dashboard_address=args.dashboard, retry_failed=not args.keep_failed, plots=not args.no_plots,
+                       show_progress=not args.no_progress)
+    outcome, errors, paths, plots = report.outcome, report.errors, report.tables, report.plots
+    print(f"sweep: {outcome.total} runs: {outcome.ran} run now ({report.where}, {outcome.wall_time_s:.1f} s), "
           f"{outcome.skipped} already stored, {outcome.failed} failed now; {len(errors)} stored runs have errors")
     for r in errors[:10]:
         print(f"  {r['key']}: {r.get('error', '')}", file=sys.stderr)
