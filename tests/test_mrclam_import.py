@@ -10,7 +10,8 @@ import pytest
 from _mrclam_synth import EPOCH, LANDMARK_BARCODES, LANDMARKS, ROBOT_BARCODES, SHARED_MRCLAM, append_lines, truth_pose, write_run
 from swarm_fg.core.errors import InputError
 from swarm_fg.core.events import GroundTruth, Odometry, Scan
-from swarm_fg.io.mrclam import MRCLAM_ESTIMATOR_DEFAULTS, fit_sensor_model, import_mrclam
+from swarm_fg.calibration.sensor_fit import fit_sensor_model
+from swarm_fg.io.mrclam import MRCLAM_ESTIMATOR_DEFAULTS, import_mrclam
 
 
 def _split(events):
