@@ -216,23 +216,15 @@ def run_range(args: argparse.Namespace) -> int:
 
 def _push(args: argparse.Namespace, fit) -> None:
     """Write the fitted law into the robot's EEPROM (SensorCalib1 = A for cm, SensorCalib2 = 1/B)
-    with ``swarm-fg send set-consts`` (dump, change the two fields, SET_CONSTS)."""
-    import contextlib
-    import io
-
+    through the gateway (dump, change the two fields, SET_CONSTS)."""
+    from ..app.gateway import push_sensor_calibration
     from ..core.errors import SwarmFGError
-    from .main import main as cli_main
 
     calib1, calib2 = fit.firmware_constants
-    argv = ["send", "--port", args.port, "--protocol", args.protocol, "set-consts", str(args.robot),
-            "--sensor-calib1", repr(float(calib1)), "--sensor-calib2", repr(float(calib2))]
-    err = io.StringIO()
-    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
-        code = cli_main(argv)
-    if code != 0:
-        msg = err.getvalue().strip().splitlines()
-        raise SwarmFGError(f"pushing the constants to robot {args.robot} failed: "
-                           f"{msg[-1] if msg else f'exit code {code}'}")
+    try:
+        push_sensor_calibration(args.port, args.protocol, args.robot, float(calib1), float(calib2))
+    except SwarmFGError as exc:
+        raise SwarmFGError(f"pushing the constants to robot {args.robot} failed: {exc}") from None
 
 
 def run_noise(args: argparse.Namespace) -> int:

@@ -13,8 +13,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
-import time
 from typing import Any
 
 from . import _values as _v
@@ -62,128 +60,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _validate(args: argparse.Namespace) -> Any:
-    from ..core.errors import ProtocolError
-    from ..core.events import Command
-    from ..protocol.legacy import validate_speed
-
-    if not (args.timeout > 0 and math.isfinite(args.timeout)):
-        raise ProtocolError(f"--timeout must be a positive number of seconds, got {args.timeout}")
-    robot = args.robot
-    if robot == 1 or not 0 <= robot <= 254:
-        raise ProtocolError(f"robot id {robot} is not a robot address (0 = broadcast, 2..254)")
-    if args.action == "drive":
-        return Command(0.0, robot, "drive", validate_speed(args.right, "right speed"), validate_speed(args.left, "left speed"))
-    if args.action == "set-consts":
-        if robot == 0:
-            raise ProtocolError("set-consts goes to one robot (its id, not 0)")
-        if args.freq_hz is not None and not 733 <= args.freq_hz <= 20000:
-            raise ProtocolError(f"beacon frequency {args.freq_hz} Hz is outside 733..20000 (the beacon timer is 16-bit)")
-        if args.node_id is not None and not 2 <= args.node_id <= 254:
-            raise ProtocolError(f"node id {args.node_id} must be 2..254")
-        # the firmware computes range = pow(m / SensorCalib1, SensorCalib2): 1, 1 is its "uncalibrated" identity
-        if args.sensor_calib1 is not None and not args.sensor_calib1 > 0:
-            raise ProtocolError(f"--sensor-calib1 (A, cm) must be > 0, got {args.sensor_calib1}")
-        if args.sensor_calib2 is not None and args.sensor_calib2 == 0:
-            raise ProtocolError("--sensor-calib2 (1/B) must be nonzero (0 makes every range 1 cm)")
-        for name in ("angular_velocity_const", "linear_velocity_const"):
-            value = getattr(args, name, None)
-            if value is not None and value <= 0:
-                raise ProtocolError(f"--{name.replace('_', '-')} must be > 0 (the behaviour would not move), got {value}")
-        return Command(0.0, robot, "set_consts")
-    return Command(0.0, robot, args.action)
-
-
-class _Link:
-    """Minimal request/reply helper over an open port (no registry needed)."""
-
-    def __init__(self, ser: Any, protocol: str) -> None:
-        from ..protocol import legacy, v2
-        from ..protocol.commands import CommandEncoder
-
-        self.ser = ser
-        self.protocol = protocol
-        self.encoder = CommandEncoder(protocol, first_seq=int(time.monotonic() * 1000) & 0xFFFF)
-        self.dec: Any = v2.V2Decoder() if protocol == "v2" else legacy.LegacyDecoder()
-
-    def write(self, data: bytes) -> None:
-        self.ser.write(data)
-        self.ser.flush()
-
-    def read_frames(self, until: float) -> list[Any]:
-        out: list[Any] = []
-        while time.monotonic() < until:
-            data = self.ser.read(max(1, self.ser.in_waiting))
-            if data:
-                out += self.dec.feed(data)
-                if out:
-                    return out
-        return out
-
-    def dump(self, robot: int, timeout_s: float) -> dict[int, Any]:
-        from ..core.events import Command
-        from ..protocol import legacy, v2
-
-        data, _ = self.encoder.encode(Command(0.0, robot, "dump"))
-        self.write(data)
-        found: dict[int, Any] = {}
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            for f in self.read_frames(end):
-                if self.protocol == "legacy" and isinstance(f, legacy.ReplyFrame) and f.cmd == legacy.Cmd.DUMP:
-                    found[f.sender] = legacy.EepromData.unpack(f.payload)
-                elif self.protocol == "v2":
-                    msg = v2.parse_message(f)
-                    if isinstance(msg, v2.Config):
-                        found[f.src] = msg.data
-            if robot != 0 and robot in found:
-                break
-        return found
-
-    def command(self, cmd: Any, eeprom: Any, timeout_s: float, retries: int = 3) -> str:
-        from ..core.errors import ProtocolError
-        from ..protocol import v2
-        from ..protocol.commands import CommandLink
-
-        data, seq = self.encoder.encode(cmd, eeprom)
-        self.write(data)
-        if self.protocol == "legacy":
-            return "sent (legacy robots do not acknowledge)"
-        if cmd.robot == 0:
-            return "broadcast sent (broadcasts are not retried)"
-        link = CommandLink(timeout_s=max(0.05, timeout_s / (retries + 1)), max_retries=retries)
-        t0 = time.monotonic()
-        link.sent(seq, cmd.robot, data, 0.0)
-        while link.pending:
-            for again in link.poll(time.monotonic() - t0):
-                self.write(again)
-            for f in self.read_frames(time.monotonic() + 0.02):
-                msg = v2.parse_message(f)
-                if isinstance(msg, v2.Ack) and link.on_ack(f.src, msg):
-                    status = v2.AckStatus(msg.status).name if msg.status in (0, 1, 2) else str(msg.status)
-                    return f"acknowledged by robot {f.src} ({status}, {link.counts['command_retries']} retries)"
-        raise ProtocolError(f"robot {cmd.robot} did not acknowledge {cmd.name} after {retries} retries")
-
-
-def _check_node_id_free(link: "_Link", args: argparse.Namespace) -> None:
-    """Refuse a new --node-id that another robot answering a broadcast DUMP already has (two
-    robots on one radio address could no longer be told apart)."""
-    from ..core.errors import ProtocolError
-
-    if args.node_id is None or args.node_id == args.robot:
-        return
-    if args.node_id in link.dump(0, args.timeout):
-        raise ProtocolError(f"--node-id {args.node_id} is already robot {args.node_id}'s address; choose a free id")
+def _changes(args: argparse.Namespace) -> dict[str, Any]:
+    """The EEPROM fields ``set-consts`` was asked to change."""
+    changes = {name: getattr(args, name) for name, _, _ in _FIELDS if getattr(args, name, None) is not None}
+    if getattr(args, "verbose_on", None) is not None:
+        changes["verbose"] = args.verbose_on
+    return changes
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..core.errors import ProtocolError
-    from ..io.serial_transport import open_serial
+    from ..app.gateway import check_command, open_link, set_constants
 
-    cmd = _validate(args)
-    ser = open_serial(args.port, args.baud, timeout_s=0.02)
+    changes = _changes(args) if args.action == "set-consts" else {}
+    cmd = check_command(args.action, args.robot, args.timeout, getattr(args, "right", None),
+                        getattr(args, "left", None), changes)
+    ser, link = open_link(args.port, args.protocol, args.baud)
     try:
-        link = _Link(ser, args.protocol)
         if args.action == "dump":
             found = link.dump(args.robot, args.timeout)
             if args.json:
@@ -194,18 +86,10 @@ def run(args: argparse.Namespace) -> int:
                 if not found:
                     print("no robot answered")
             return 0 if found else 1
-        eeprom = None
         if args.action == "set-consts":
-            current = link.dump(args.robot, args.timeout).get(args.robot)
-            if current is None:
-                raise ProtocolError(f"robot {args.robot} did not answer DUMP; cannot build its full EEPROM data")
-            _check_node_id_free(link, args)
-            changes = {name: getattr(args, name) for name, _, _ in _FIELDS if getattr(args, name) is not None}
-            if args.verbose_on is not None:
-                changes["verbose"] = args.verbose_on
-            eeprom = dataclasses.replace(current, **changes)
-            eeprom.pack()  # validates every field before sending
-        result = link.command(cmd, eeprom, args.timeout)
+            result = set_constants(link, cmd, changes, args.timeout)
+        else:
+            result = link.command(cmd, None, args.timeout)
         print(f"{cmd.name} -> robot {cmd.robot}: {result}")
         return 0
     finally:
