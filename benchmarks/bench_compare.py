@@ -54,7 +54,7 @@ def main() -> None:
     if not args.paper_sigmas:
         import tempfile
 
-        from swarm_fg.cli.demo import CALIBRATION_SEED_OFFSET, calibrate_on_noise_test
+        from swarm_fg.app.demo import CALIBRATION_SEED_OFFSET, calibrate_on_noise_test
 
         with tempfile.TemporaryDirectory() as tmp:
             _, fg = calibrate_on_noise_test(tmp, args.seed + CALIBRATION_SEED_OFFSET)

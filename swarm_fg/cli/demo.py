@@ -21,35 +21,7 @@ import argparse
 
 from . import _paths
 
-__all__ = ["register", "run", "calibrate_on_noise_test", "CALIBRATION_SEED_OFFSET", "CALIBRATION_DURATION_S"]
-
-#: the calibration run's seed is the demo's plus this (a different run, never scored)
-CALIBRATION_SEED_OFFSET = 1000
-#: length of the simulated noise test, s (the paper's characterisation ran several minutes)
-CALIBRATION_DURATION_S = 300.0
-
-
-def calibrate_on_noise_test(out, seed: int):
-    """Simulate the paper's noise test (2 robots 0.61 m apart, one rotating) with ``seed``, write
-    it to ``out/noise_calibration_run.mcap``, characterise it and write
-    ``out/noise_calibration.toml``. Returns (calibration path, compare's default
-    EstimatorSettings with the calibrated sigma_range_m, huber_k and sigma_bearing_rad)."""
-    from pathlib import Path
-
-    from ..calibration.files import noise_estimator_overrides, save_calibration
-    from ..calibration.noise import calibrate_noise_run
-    from ..io.log import read_log, write_log
-    from ..sim import SimSettings, simulate
-    from ..solvers import EstimatorSettings
-
-    out = Path(out)
-    sim = simulate(SimSettings("noise_test", 2, CALIBRATION_DURATION_S, seed=seed))
-    run_path = out / "noise_calibration_run.mcap"
-    write_log(run_path, sim.config, sim.events)
-    _, _, cal = calibrate_noise_run(read_log(run_path), source=str(run_path))
-    path = save_calibration(out / "noise_calibration.toml", cal)
-    settings = EstimatorSettings(initializer="direct").with_overrides(**noise_estimator_overrides(cal.noise))
-    return path, settings
+__all__ = ["register", "run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -89,11 +61,10 @@ def run(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
-    from ..app.compare import compare_run, parse_methods
+    from ..app.compare import parse_methods
+    from ..app.demo import run_demo
     from ..core.errors import InputError
-    from ..io.log import read_log, write_log
-    from ..sim import SimSettings, simulate
-    from ..viz.report import FIGURES, markdown_table, write_report
+    from ..viz.report import FIGURES, markdown_table
 
     methods = parse_methods(args.methods)
     out = Path(args.out)
@@ -109,22 +80,9 @@ def run(args: argparse.Namespace) -> int:
         if show:
             print(f"demo [{time.perf_counter() - t0:5.1f} s] {msg}", file=sys.stderr, flush=True)
 
-    est_settings = None
-    cal_path = None
-    if not args.no_calibration:
-        cal_seed = args.seed + CALIBRATION_SEED_OFFSET
-        say(f"noise calibration: simulating the paper's noise test ({CALIBRATION_DURATION_S:g} s, seed {cal_seed}) ...")
-        cal_path, est_settings = calibrate_on_noise_test(out, cal_seed)
-    say(f"simulating {args.robots} robots, scenario {args.scenario}, {args.duration:g} s, seed {args.seed} ...")
-    settings = SimSettings(args.scenario, args.robots, args.duration, seed=args.seed)
-    sim = simulate(settings)
-    log_path = out / "run.mcap"
-    write_log(log_path, sim.config, sim.events)
-    run_log = read_log(log_path)
-    comparison = compare_run(run_log, methods, estimator_settings=est_settings,
-                             on_method=lambda name: say(f"running {name} ..."))
-    report_dir = out / "report"
-    paths = write_report(comparison, report_dir, title=f"Demo: {args.robots}-robot {args.scenario}, {args.duration:g} s, seed {args.seed}")
+    demo = run_demo(out, args.scenario, args.robots, args.duration, args.seed, methods,
+                    calibration=not args.no_calibration, say=say)
+    comparison, report_dir = demo.comparison, demo.report_dir
     print(f"swarm-fg demo: {args.robots} robots, scenario {args.scenario}, {args.duration:g} s simulated, seed {args.seed} "
           f"({time.perf_counter() - t0:.0f} s)")
     print()
@@ -133,11 +91,11 @@ def run(args: argparse.Namespace) -> int:
     for r in comparison.results.values():
         if r.status != "ok":
             print(f"{r.name} {r.status}: {r.message}")
-    if cal_path is not None:
-        o = est_settings
-        print(f"noise calibration: {cal_path} (factor graph: sigma_range {o.sigma_range_m:.3f} m, huber_k "
+    if demo.calibration_path is not None:
+        o = demo.estimator_settings
+        print(f"noise calibration: {demo.calibration_path} (factor graph: sigma_range {o.sigma_range_m:.3f} m, huber_k "
               f"{o.huber_k:.2f}, sigma_bearing {o.sigma_bearing_rad:.4f} rad; the UKF keeps the paper's)")
-    print(f"run log:  {log_path}")
-    print(f"report:   {paths['report']}")
+    print(f"run log:  {demo.log_path}")
+    print(f"report:   {demo.paths['report']}")
     print(f"figures:  " + ", ".join(str(report_dir / f) for f in FIGURES))
     return 0

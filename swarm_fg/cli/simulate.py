@@ -87,10 +87,9 @@ def _check_paths(args: argparse.Namespace, registry: str | None) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Simulate, write the log (and raw bytes / registry / pty playback if asked); exit code 0."""
+    from ..app.simulate import simulate_to_log
     from ..core.errors import InputError
-    from ..core.events import RawSerial
-    from ..io.log import write_log
-    from ..sim import SimSettings, simulate
+    from ..sim import SimSettings
 
     if args.max_targets is not None and args.max_targets < 0:
         raise InputError(f"--max-targets must be >= 0, got {args.max_targets}")
@@ -113,18 +112,9 @@ def run(args: argparse.Namespace) -> int:
         n_bins=args.bins,
         max_targets=args.max_targets or None,
     )
-    settings.validate()
-    result = simulate(settings, progress_bar=not args.no_progress)
-    events = list(result.events)
-    raws: list[RawSerial] = []
-    if args.raw_out or args.serial_pty:
-        from ..sim import virtual_gateway
-
-        raws = virtual_gateway.encode_run(result.config, events, args.protocol)
-    if args.raw_out:
-        virtual_gateway.write_raw(args.raw_out, raws)
-        events = sorted(events + raws, key=lambda e: e.t)
-    write_log(args.out, result.config, events)
+    made = simulate_to_log(settings, args.out, raw_out=args.raw_out, protocol=args.protocol,
+                           encode_raw=args.serial_pty, progress_bar=not args.no_progress)
+    result, events, raws = made.result, made.events, made.raws
     s = result.stats
     print(f"{args.out}: {s['robots']} robots, {settings.scenario}, {settings.duration_s:g} s, "
           f"{len(events)} events, {s['scans']} scans, {s['detections']} detections, "
@@ -141,6 +131,8 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"cannot write {registry}: {exc.strerror}") from None
         print(f"{registry}: robot registry for the host")
     if args.serial_pty:
+        from ..sim import virtual_gateway
+
         gw = virtual_gateway.PtyGateway(result.config, result.events, args.protocol, speed=args.speed)
         print(f"serial pty: {gw.device_path} ({args.protocol}, {args.speed:g}x real time); playback starts when a "
               f"reader opens it, e.g. swarm-fg track --port {gw.device_path} --protocol {args.protocol} "
