@@ -43,34 +43,24 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_mrclam(args: argparse.Namespace) -> int:
     """Import, write the log, print a summary."""
-    import time
-
-    from ..io.log import write_run
-    from ..io.mrclam import import_mrclam_run, required_files
-    from ..core.progress import progress_bar
+    from ..app.import_run import import_mrclam_to_log
+    from ..io.mrclam import required_files
     from ._paths import check_distinct, output_file
 
     output_file(args.out, "--out")
     check_distinct([("a file of the run folder", Path(args.folder) / name) for name in required_files()],
                    [("--out", args.out)])
     output_file(args.out, "--out", kind="mcap")
-    t0 = time.perf_counter()
-    with progress_bar(total=len(required_files()), desc="reading MRCLAM", enabled=not args.no_progress, unit="file") as bar:
-        run, stats = import_mrclam_run(args.folder, args.start, args.duration, progress=lambda _s: bar.update(1))
-    config = run.config
-    t_read = time.perf_counter() - t0
-    n_events = len(run.odometry) + len(run.scans) + len(run.ground_truth)
-    with progress_bar(total=n_events, desc="writing log", enabled=not args.no_progress, unit="ev") as bar:
-        n_messages = write_run(args.out, run, progress=bar.update)
-    t_total = time.perf_counter() - t0
+    done = import_mrclam_to_log(args.folder, args.out, args.start, args.duration, show_progress=not args.no_progress)
+    stats, config = done.stats, done.run.config
     if args.json:
         d = stats.to_dict()
-        d.update(out=args.out, messages=n_messages, events=n_events, read_s=t_read, total_s=t_total)
+        d.update(out=args.out, messages=done.messages, events=done.events, read_s=done.read_s, total_s=done.total_s)
         print(json.dumps(d, indent=2))
         return 0
     print(stats.describe())
-    print(f"wrote {args.out}: {n_events} events in {n_messages} messages, "
-          f"{config.duration_s:.1f} s of data, {len(config.landmarks)} landmarks ({t_total:.1f} s)")
+    print(f"wrote {args.out}: {done.events} events in {done.messages} messages, "
+          f"{config.duration_s:.1f} s of data, {len(config.landmarks)} landmarks ({done.total_s:.1f} s)")
     if stats.bad_lines:
         print("unparsable lines (skipped): " + "; ".join(stats.bad_lines[:5]), file=sys.stderr)
     return 0

@@ -1,5 +1,8 @@
 """Virtual gateway: the bytes a real radio gateway would put on USB for a simulated run.
 
+(Just over 500 lines for a reason: one job, the gateway's side of the wire -- encoding and the
+pty that plays it and answers the host -- which share the framing state.)
+
 :func:`encode_run` turns a run's events into :class:`~swarm_fg.core.events.RawSerial` chunks in
 either protocol; :class:`PtyGateway` plays them on a pseudo-terminal in real time (or faster),
 so ``swarm-fg track --port /dev/pts/N`` cannot tell it from hardware. It also answers what the
