@@ -47,14 +47,12 @@ CAL_SEED_ODOMETRY = 101
 
 
 def _run(settings):
-    from swarm_fg.core.events import GroundTruth, Odometry, Scan
-    from swarm_fg.io.log import RunLog
+    from swarm_fg.core.run import RunLog
     from swarm_fg.sim import simulate
 
     sim = simulate(settings)
     ev = sim.events
-    return RunLog(sim.config, [e for e in ev if isinstance(e, Odometry)], [e for e in ev if isinstance(e, Scan)],
-                  [e for e in ev if isinstance(e, GroundTruth)])
+    return RunLog.from_events(sim.config, ev)
 
 
 def calibrate_sensor(seed: int, outlier_rate: float | None) -> dict:

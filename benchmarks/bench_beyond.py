@@ -25,12 +25,10 @@ MRCLAM = ROOT.parent / "shared" / "data" / "mrclam" / "MRCLAM_Dataset6"
 
 
 def _run(sim):
-    from swarm_fg.io.log import RunLog
-    from swarm_fg.core.events import GroundTruth, Odometry, Scan
+    from swarm_fg.core.run import RunLog
 
     ev = sim.events
-    return RunLog(config=sim.config, odometry=[e for e in ev if isinstance(e, Odometry)],
-                  scans=[e for e in ev if isinstance(e, Scan)], ground_truth=[e for e in ev if isinstance(e, GroundTruth)])
+    return RunLog.from_events(sim.config, ev)
 
 
 def _err(est, run) -> float:
@@ -432,9 +430,8 @@ def bench_outliers(quick: bool) -> dict[str, Any]:
 
 # ------------------------------------------------------------------ 5 MRCLAM odometry scale
 def bench_mrclam(quick: bool) -> dict[str, Any]:
-    from swarm_fg.io.log import RunLog
+    from swarm_fg.core.run import RunLog
     from swarm_fg.io.mrclam import import_mrclam
-    from swarm_fg.core.events import GroundTruth, Odometry, Scan
     from swarm_fg.solvers import EstimatorSettings, estimate_live
 
     if not MRCLAM.exists():
@@ -442,9 +439,7 @@ def bench_mrclam(quick: bool) -> dict[str, Any]:
     dur = 120.0 if quick else 300.0
     out = {"dataset": "MRCLAM_Dataset6", "window_s": [0.0, dur], "mode": "relative (use_landmarks=False), live iSAM2"}
     config, events, _ = import_mrclam(MRCLAM, start_s=0.0, duration_s=dur)
-    run = RunLog(config=config, odometry=[e for e in events if isinstance(e, Odometry)],
-                 scans=[e for e in events if isinstance(e, Scan)],
-                 ground_truth=[e for e in events if isinstance(e, GroundTruth)])
+    run = RunLog.from_events(config, events)
     base = EstimatorSettings().with_overrides(**config.params.get("estimator_defaults", {}), use_landmarks=False)
     for name, s in (("without", base), ("with", base.with_overrides(self_calibrate_odometry=True))):
         t0 = time.perf_counter()

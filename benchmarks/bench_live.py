@@ -56,7 +56,7 @@ def one_case(robots: int, duration_s: float, lag: float | None, seed: int, facto
 
     from swarm_fg.core.events import GroundTruth, Odometry, Scan
     from swarm_fg.metrics import evaluate
-    from swarm_fg.app.pipeline import LiveTracker
+    from swarm_fg.solvers.tracker import LiveTracker
     from swarm_fg.sim import SimSettings, simulate
     from swarm_fg.solvers import EstimatorSettings
 

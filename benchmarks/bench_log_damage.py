@@ -42,8 +42,9 @@ from typing import Callable
 
 from swarm_fg.core.errors import LogFormatError, SwarmFGError
 from swarm_fg.core.events import RunConfig
-from swarm_fg.io import log as logmod
-from swarm_fg.io.log import LogWriter, RunLog, read_log
+from swarm_fg.core.run import RunLog
+from swarm_fg.io.log import LogWriter, read_log
+from swarm_fg.io.log.reader import Collector
 from swarm_fg.io.mcap_recovery import DataScan, read_summary
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -92,7 +93,7 @@ def layout(raw: bytes, path: Path) -> Layout:
     summary = read_summary(raw)
     chunks, chunk_events, config_chunk = [], [], -1
     for good in DataScan(raw, summary):
-        got = logmod._Collector(path, RunLog(config=RunConfig(robots=())))
+        got = Collector(path, RunLog(config=RunConfig(robots=())))
         for record in (*summary.schemas, *summary.channels):
             got.define(record)
         assert got.take(good.records)

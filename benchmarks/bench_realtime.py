@@ -43,12 +43,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _run_log(res):
-    from swarm_fg.core.events import GroundTruth, Odometry, Scan
-    from swarm_fg.io.log import RunLog
+    from swarm_fg.core.run import RunLog
 
     ev = res.events
-    return RunLog(config=res.config, odometry=[e for e in ev if isinstance(e, Odometry)],
-                  scans=[e for e in ev if isinstance(e, Scan)], ground_truth=[e for e in ev if isinstance(e, GroundTruth)])
+    return RunLog.from_events(res.config, ev)
 
 
 def _methods(lag: float):

@@ -58,7 +58,7 @@ asyncio.run(main(int(sys.argv[1])))
 
 def run_once(mode: str, config, events, tmp: Path) -> dict:
     from swarm_fg.io.log import LogWriter
-    from swarm_fg.app.pipeline import LiveTracker
+    from swarm_fg.solvers.tracker import LiveTracker
     from swarm_fg.viz.foxglove_stream import FoxgloveSink
     from swarm_fg.viz.live_plot import LivePlotSink
 

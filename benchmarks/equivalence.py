@@ -31,15 +31,12 @@ SIM_CASES = (("flock", 5, 60.0, 1), ("flock", 5, 60.0, 2), ("circle", 4, 40.0, 3
 
 
 def _sim_run(scenario: str, robots: int, duration_s: float, seed: int) -> Any:
-    from swarm_fg.core.events import GroundTruth, Odometry, Scan
-    from swarm_fg.io.log import RunLog
+    from swarm_fg.core.run import RunLog
     from swarm_fg.sim import SimSettings, simulate
 
     res = simulate(SimSettings(scenario, robots, duration_s, seed=seed))
     ev = res.events
-    return RunLog(config=res.config, odometry=[e for e in ev if isinstance(e, Odometry)],
-                  scans=[e for e in ev if isinstance(e, Scan)],
-                  ground_truth=[e for e in ev if isinstance(e, GroundTruth)])
+    return RunLog.from_events(res.config, ev)
 
 
 def _runs() -> Iterator[tuple[str, Any, bool]]:

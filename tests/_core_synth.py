@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from swarm_fg.core.events import Detection, GroundTruth, Landmark, Odometry, RobotInfo, RunConfig, Scan, merge_events
-from swarm_fg.io.log import RunLog
+from swarm_fg.core.run import RunLog
 from swarm_fg.models.diffdrive import integrate_twist
 from swarm_fg.models.sensor import predict_range_bearing
 

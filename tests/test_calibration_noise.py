@@ -12,7 +12,8 @@ from swarm_fg.calibration.noise import characterise_noise, huber_minimax_k, pair
 from swarm_fg.cli.main import main
 from swarm_fg.core.convert import wrap_angle
 from swarm_fg.core.events import Detection, GroundTruth, Odometry, RobotInfo, RunConfig, Scan
-from swarm_fg.io.log import RunLog, read_log, write_log
+from swarm_fg.io.log import read_log, write_log
+from swarm_fg.core.run import RunLog
 
 
 def test_robust_sigma_is_unbiased_on_gaussian_and_ignores_outliers():

@@ -11,7 +11,8 @@ import pytest
 from swarm_fg.app.compare import METHODS, compare_run, detection_census, estimate_direct_rounds, parse_methods
 from swarm_fg.core.errors import InputError
 from swarm_fg.core.estimate import RobotTrajectory, SwarmEstimate
-from swarm_fg.io.log import RunLog, read_log, write_log
+from swarm_fg.io.log import read_log, write_log
+from swarm_fg.core.run import RunLog
 
 pytest.importorskip("swarm_fg.sim")
 from swarm_fg.sim import SimSettings, simulate  # noqa: E402
@@ -64,12 +65,12 @@ def test_every_method_is_scored_below_thresholds(comparison):
 
 
 def test_failed_and_diverged_methods_are_shown_not_hidden(short_log, monkeypatch):
-    import swarm_fg.solvers as solvers
+    import swarm_fg.app.compare as compare
 
     def broken(run, settings=None):
         raise RuntimeError("Indeterminant linear system detected")
 
-    monkeypatch.setattr(solvers, "estimate_batch", broken)
+    monkeypatch.setattr(compare, "estimate_batch", broken)
     truth_t = np.array([g.t for g in short_log.ground_truth if g.robot == short_log.config.robot_ids[0]])
     wild = {rid: RobotTrajectory(rid, truth_t, np.column_stack([np.random.default_rng(rid).normal(0, 5, (len(truth_t), 2)), np.zeros(len(truth_t))]))
             for rid in short_log.config.robot_ids}

@@ -17,8 +17,7 @@ import pytest
 pytest.importorskip("swarm_fg.sim")
 
 from swarm_fg.app.compare import compare_run  # noqa: E402
-from swarm_fg.core.events import GroundTruth, Odometry, Scan  # noqa: E402
-from swarm_fg.io.log import RunLog  # noqa: E402
+from swarm_fg.core.run import RunLog  # noqa: E402
 from swarm_fg.metrics import evaluate  # noqa: E402
 from swarm_fg.sim import SimSettings, simulate  # noqa: E402
 from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live  # noqa: E402
@@ -38,8 +37,7 @@ VARIANTS = {
 def _run(seed: int) -> RunLog:
     res = simulate(SimSettings("flock", 5, 60.0, seed=seed))
     ev = res.events
-    return RunLog(config=res.config, odometry=[e for e in ev if isinstance(e, Odometry)],
-                  scans=[e for e in ev if isinstance(e, Scan)], ground_truth=[e for e in ev if isinstance(e, GroundTruth)])
+    return RunLog.from_events(res.config, ev)
 
 
 @pytest.fixture(scope="module")

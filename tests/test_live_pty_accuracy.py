@@ -25,7 +25,8 @@ from swarm_fg.core.events import Command, GroundTruth, Scan
 from swarm_fg.io.log import read_log
 from swarm_fg.io.serial_transport import SerialSource, write_registry
 from swarm_fg.metrics import evaluate
-from swarm_fg.app.pipeline import LiveTracker, run_source
+from swarm_fg.app.pipeline import run_source
+from swarm_fg.solvers.tracker import LiveTracker
 from swarm_fg.protocol.servo_sweep import SAMPLE_PERIOD_S, SAMPLES_PER_HALF_SWEEP
 from swarm_fg.sim import SimSettings, simulate
 from swarm_fg.sim.virtual_gateway import PtyGateway

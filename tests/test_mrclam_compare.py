@@ -99,14 +99,12 @@ def test_compact_detections_wait_for_joined_robots_to_settle():
     which the compact form (target heading frozen) cannot tie down; compact detections start a
     few seconds (compact_settle_s) after both robots joined, so the live tracker runs through and agrees with
     the exact keyframe form."""
-    from swarm_fg.core.events import Odometry, Scan
-    from swarm_fg.io.log import RunLog
+    from swarm_fg.core.run import RunLog
     from swarm_fg.metrics import evaluate
     from swarm_fg.solvers import EstimatorSettings, estimate_live
 
     config, events, _ = import_mrclam(SHARED_MRCLAM, 0.0, 40.0)
-    run = RunLog(config=config, odometry=[e for e in events if isinstance(e, Odometry)],
-                 scans=[e for e in events if isinstance(e, Scan)])
+    run = RunLog.from_events(config, events)
     base = EstimatorSettings().with_overrides(**config.params["estimator_defaults"]).with_overrides(
         use_landmarks=False, initializer="direct", odometry_scale_online=False)
     from swarm_fg.core.events import GroundTruth

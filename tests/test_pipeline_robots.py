@@ -9,9 +9,10 @@ import pytest
 
 from _core_synth import aligned_errors, make_run
 from swarm_fg.core.events import Detection, Scan
-from swarm_fg.io.log import RunLog
+from swarm_fg.core.run import RunLog
 from swarm_fg.core.live_update import LiveUpdate
-from swarm_fg.app.pipeline import EstimateLogSink, LiveTracker
+from swarm_fg.app.pipeline import EstimateLogSink
+from swarm_fg.solvers.tracker import LiveTracker
 from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live
 
 

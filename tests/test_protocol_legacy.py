@@ -272,7 +272,7 @@ def test_legacy_stream_reproduces_the_simulators_odometry_in_auto_and_manual():
 def test_a_manual_robot_keeps_its_drive_command_fresh_with_each_sweep():
     """One DRIVE, then target lists for 8 s: each sweep restates the held twist, so the live
     tracker still uses the robot's detections after max_extrapolation_s (1.5 s)."""
-    from swarm_fg.app.pipeline import LiveTracker
+    from swarm_fg.solvers.tracker import LiveTracker
 
     cfg = _config()
     conv = StreamConverter(cfg, "legacy", legacy_latency_s=0.0)

@@ -11,7 +11,7 @@ import pytest
 import swarm_fg.solvers.live as live_mod
 from _core_synth import make_run
 from swarm_fg.core.events import Scan
-from swarm_fg.app.pipeline import LiveTracker
+from swarm_fg.solvers.tracker import LiveTracker
 from swarm_fg.solvers import EstimatorSettings
 from swarm_fg.solvers.live import IncrementalSmoother
 
@@ -26,14 +26,11 @@ def _gappy_run(landmarks=()):
 
 def _sim_run():
     """A simulated 8-robot flock (turning, varying speeds, sweeps with per-detection times)."""
-    from swarm_fg.io.log import RunLog
-    from swarm_fg.core.events import GroundTruth, Odometry
+    from swarm_fg.core.run import RunLog
     from swarm_fg.sim import SimSettings, simulate
 
     res = simulate(SimSettings("flock", 8, 30.0, seed=4))
-    return RunLog(res.config, odometry=[e for e in res.events if isinstance(e, Odometry)],
-                  scans=[e for e in res.events if isinstance(e, Scan)],
-                  ground_truth=[e for e in res.events if isinstance(e, GroundTruth)])
+    return RunLog.from_events(res.config, res.events)
 
 
 def _run_both(run, settings):

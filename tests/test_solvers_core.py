@@ -10,7 +10,7 @@ import pytest
 
 from _core_synth import aligned_errors, make_run
 from swarm_fg.core.errors import ConfigError
-from swarm_fg.app.pipeline import LiveTracker
+from swarm_fg.solvers.tracker import LiveTracker
 from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live
 from swarm_fg.solvers.live import IncrementalSmoother, world_covariance
 
@@ -247,7 +247,7 @@ def test_fixed_lag_robot_returning_after_a_long_gap_joins_again():
     run, truth = make_run(3, 30.0, seed=9, end_times={2: 8.0})
     late, _ = make_run(3, 30.0, seed=9, start_times={2: 20.0})
     odo = sorted([o for o in run.odometry] + [o for o in late.odometry if o.robot == 2 and o.t >= 20.0], key=lambda o: o.t)
-    from swarm_fg.io.log import RunLog
+    from swarm_fg.core.run import RunLog
     gap_run = RunLog(config=run.config, odometry=odo, scans=run.scans)
     est = estimate_live(gap_run, EstimatorSettings(fixed_lag_s=4.0, max_extrapolation_s=0.5))
     t2 = est.trajectories[2].t

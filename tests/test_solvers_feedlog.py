@@ -16,7 +16,8 @@ from swarm_fg.core.errors import InputError
 from swarm_fg.core.events import Odometry
 from swarm_fg.graph.estimate_cache import EstimateCache
 from swarm_fg.graph.odometry import OdometryTrack
-from swarm_fg.io.log import RunLog, read_log
+from swarm_fg.io.log import read_log
+from swarm_fg.core.run import RunLog
 from swarm_fg.io.run import read_run
 from swarm_fg.metrics import evaluate
 from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live
@@ -167,7 +168,7 @@ def test_batch_initialisation_with_fewer_larger_updates(lag) -> None:
 
 
 def test_lazy_events_are_built_once_on_first_use() -> None:
-    from swarm_fg.io.log import LazyEvents
+    from swarm_fg.core.run import LazyEvents
 
     built = []
 

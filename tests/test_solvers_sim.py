@@ -6,8 +6,7 @@ import pytest
 
 sim = pytest.importorskip("swarm_fg.sim")
 
-from swarm_fg.core.events import GroundTruth, Odometry, Scan  # noqa: E402
-from swarm_fg.io.log import RunLog  # noqa: E402
+from swarm_fg.core.run import RunLog  # noqa: E402
 from swarm_fg.metrics import evaluate  # noqa: E402
 from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live  # noqa: E402
 
@@ -15,8 +14,7 @@ from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live  #
 def _run(scenario: str, robots: int, duration_s: float, seed: int, noise: bool) -> RunLog:
     res = sim.simulate(sim.SimSettings(scenario, robots, duration_s, seed=seed, noise=noise))
     ev = res.events
-    return RunLog(config=res.config, odometry=[e for e in ev if isinstance(e, Odometry)],
-                  scans=[e for e in ev if isinstance(e, Scan)], ground_truth=[e for e in ev if isinstance(e, GroundTruth)])
+    return RunLog.from_events(res.config, ev)
 
 
 @pytest.mark.parametrize("scenario", ["flock", "rotating"])

@@ -10,7 +10,7 @@ import pytest
 from swarm_fg.baseline.ukf import UKFSettings, estimate_ukf
 from swarm_fg.core.errors import EstimationError, InputError
 from swarm_fg.core.events import Detection, GroundTruth, Landmark, Odometry, RobotInfo, RunConfig, Scan
-from swarm_fg.io.log import RunLog
+from swarm_fg.core.run import RunLog
 from swarm_fg.metrics import evaluate
 from swarm_fg.metrics.alignment import apply_se2
 from swarm_fg.models.diffdrive import integrate_twist
@@ -177,12 +177,10 @@ def test_no_initialisation_is_an_estimation_error():
 
 def test_tracks_the_simulated_flock_with_direct_estimation_start():
     pytest.importorskip("swarm_fg.sim")
-    from swarm_fg.core.events import Scan as ScanT
     from swarm_fg.sim import SimSettings, simulate
 
     sim = simulate(SimSettings("flock", 3, 25.0, seed=3))
-    run = RunLog(sim.config, [e for e in sim.events if isinstance(e, Odometry)],
-                 [e for e in sim.events if isinstance(e, ScanT)], [e for e in sim.events if isinstance(e, GroundTruth)])
+    run = RunLog.from_events(sim.config, sim.events)
     est = estimate_ukf(run)
     m = evaluate(est, run.ground_truth)
     assert est.info["init_status"] == "ok"

@@ -22,7 +22,7 @@ from swarm_fg.baseline.angle_ukf import AngleAwareUKF
 from swarm_fg.baseline.twist_history import TwistHistory
 from swarm_fg.baseline.ukf import UKFSettings, _process_scan, _Run, estimate_ukf
 from swarm_fg.core.events import Detection, Odometry, RobotInfo, RunConfig, Scan
-from swarm_fg.io.log import RunLog
+from swarm_fg.core.run import RunLog
 from swarm_fg.models.diffdrive import arc_delta
 
 # the paper's numbers, in SI

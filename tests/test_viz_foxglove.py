@@ -272,7 +272,7 @@ def _check_against_estimate(scenes, estimates, robot_ids) -> None:
 def test_live_tracker_streams_its_estimate_to_a_foxglove_client(tmp_path):
     pytest.importorskip("gtsam")
     sim = pytest.importorskip("swarm_fg.sim")
-    from swarm_fg.app.pipeline import LiveTracker
+    from swarm_fg.solvers.tracker import LiveTracker
 
     run = sim.simulate(sim.SimSettings(scenario="circle", robots=3, duration_s=12.0, seed=3))
     sink = FoxgloveSink(run.config, port=0, wait_for_client_s=20.0, close_grace_s=0.3)

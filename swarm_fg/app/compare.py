@@ -24,15 +24,19 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from ..baseline.ukf import UKFSettings, estimate_ukf
 from ..core.errors import InputError, SwarmFGError
 from ..core.estimate import RobotTrajectory, SwarmEstimate
 from ..core.events import GroundTruth, RunConfig, Scan
+from ..core.run import RunLog
+from ..init import RelObservation, direct_estimate, initialize_from_scans
 from ..metrics import MethodMetrics, evaluate
+from ..solvers import EstimatorSettings, estimate_batch, estimate_live
 
 __all__ = [
     "METHODS",
@@ -148,7 +152,7 @@ def parse_methods(text: str) -> tuple[str, ...]:
     return names
 
 
-def detection_census(run: Any, use_landmarks: bool) -> dict[str, int]:
+def detection_census(run: RunLog, use_landmarks: bool) -> dict[str, int]:
     """Count the run's detections by kind: robot-to-robot, landmark, self, ambiguous, unknown."""
     robots = set(run.config.robot_ids)
     landmarks = {lm.id for lm in run.config.landmarks}
@@ -180,7 +184,7 @@ def _scan_period(scans: Sequence[Scan]) -> float:
     return float(np.median(gaps)) if gaps else 1.05
 
 
-def estimate_direct_rounds(run: Any, round_s: float | None = None) -> SwarmEstimate:
+def estimate_direct_rounds(run: RunLog, round_s: float | None = None) -> SwarmEstimate:
     """Direct estimation (``swarm_fg.init.direct_estimate``, method "fg") on every round of scans.
 
     Rounds are consecutive windows of ``round_s`` seconds (default: the median scan period)
@@ -189,7 +193,6 @@ def estimate_direct_rounds(run: Any, round_s: float | None = None) -> SwarmEstim
     frame with the gauge robot at (0, 0, 0). No covariance. ``info`` counts solved,
     under-determined and failed rounds.
     """
-    from ..init import RelObservation, direct_estimate
 
     t_start = time.perf_counter()
     scans = sorted(run.scans, key=lambda s: s.t)
@@ -245,7 +248,7 @@ def _diverged(est: SwarmEstimate, metrics: MethodMetrics | None, divergence_erro
 
 
 def compare_run(
-    run: Any,
+    run: RunLog,
     methods: Sequence[str] = METHODS,
     landmarks: bool = False,
     estimates: Mapping[str, SwarmEstimate] | None = None,
@@ -267,7 +270,6 @@ def compare_run(
     method starts (progress display). Raises InputError for a run without ground truth or an
     unknown method; a failing method is reported, not raised.
     """
-    from dataclasses import replace
 
     for m in methods:
         if m not in METHODS:
@@ -282,8 +284,6 @@ def compare_run(
     initial: Any = None
     init_info: dict[str, Any] = {}
     if "ukf" in methods:
-        from ..baseline.ukf import UKFSettings
-
         if ukf_settings is None:
             # the run's own sensor model (e.g. MRCLAM's camera), as the factor graph gets it
             sensor = {k: v for k, v in (run.config.params.get("estimator_defaults") or {}).items()
@@ -291,8 +291,6 @@ def compare_run(
             ukf_settings = UKFSettings(**sensor)
         ukf_settings = replace(ukf_settings, use_landmarks=landmarks)
         try:
-            from ..init import initialize_from_scans
-
             t_init = time.perf_counter()
             initial = initialize_from_scans(run.config, run.scans, max_window_s=ukf_settings.init_max_window_s)
             res = initial[1]
@@ -301,8 +299,6 @@ def compare_run(
         except SwarmFGError as exc:
             init_info = {"status": "failed", "message": str(exc)}
     if any(m in methods for m in ("isam2", "batch")):
-        from ..solvers import EstimatorSettings
-
         if estimator_settings is None:
             # the run's own defaults (e.g. MRCLAM's sensor model), and the same initialisation as
             # the UKF: direct estimation on the first scans
@@ -318,18 +314,12 @@ def compare_run(
         t0 = time.perf_counter()
         try:
             if name == "ukf":
-                from ..baseline.ukf import estimate_ukf
-
                 if initial is None and not landmarks:  # landmark mode starts from the anchors
                     raise SwarmFGError(f"no initialisation: {init_info.get('message', 'direct estimation unavailable')}")
                 est = estimate_ukf(run, ukf_settings, initial=initial)
             elif name == "isam2":
-                from ..solvers import estimate_live
-
                 est = estimate_live(run, estimator_settings)
             elif name == "batch":
-                from ..solvers import estimate_batch
-
                 est = estimate_batch(run, estimator_settings)
             else:
                 est = estimate_direct_rounds(run)

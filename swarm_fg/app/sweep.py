@@ -385,7 +385,7 @@ def grid_from_toml(path: str | os.PathLike[str], **overrides: Any) -> SweepGrid:
 def _run_log(result: Any) -> Any:
     """A RunLog (what compare consumes) of a SimResult's events."""
     from ..core.events import Command, GroundTruth, Odometry, Scan
-    from ..io.log import RunLog
+    from ..core.run import RunLog
 
     odo, scans, truth, cmds = [], [], [], []
     for e in result.events:

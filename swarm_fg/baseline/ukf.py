@@ -78,6 +78,10 @@ from ..core.convert import wrap_angle
 from ..core.errors import EstimationError, InputError, SwarmFGError
 from ..core.estimate import RobotTrajectory, SwarmEstimate
 from ..core.events import Odometry, RunConfig, Scan
+from ..core.progress import progress as progress_bar
+from ..core.run import RunLog
+from ..core.validate import MIN_SIGMA, check_numeric_fields
+from ..init import initialize_from_scans
 from ..metrics.alignment import align_se2
 from ..models.sensor import predict_range_bearing
 from .angle_ukf import AngleAwareUKF, FilterFault
@@ -154,10 +158,6 @@ class UKFSettings:
     the last twist. Its filter keeps running and is emitted again when odometry resumes."""
 
     def __post_init__(self) -> None:
-        from ..core.validate import check_numeric_fields
-
-        from ..core.validate import MIN_SIGMA
-
         check_numeric_fields(self, "UKFSettings.")
         for name in ("sigma_range_m", "sigma_bearing_rad"):
             if not getattr(self, name) >= MIN_SIGMA:
@@ -237,13 +237,8 @@ class _Run:
 def _initial_poses(config: RunConfig, scans: Sequence[Scan], settings: UKFSettings, initial: Any) -> tuple[float, dict[int, np.ndarray], str, str]:
     """(t_ref, poses, status, message) from direct estimation (or the ``initial`` given)."""
     if initial is None:
-        from .. import init as init_pkg
-
-        initialise = getattr(init_pkg, "initialize_from_scans", None)
-        if initialise is None:
-            raise EstimationError("the direct-estimation initialiser (swarm_fg.init.initialize_from_scans) is not available")
         try:
-            initial = initialise(config, scans, max_window_s=settings.init_max_window_s)
+            initial = initialize_from_scans(config, scans, max_window_s=settings.init_max_window_s)
         except SwarmFGError as exc:
             raise EstimationError(f"direct estimation could not initialise the UKF: {exc}") from None
     t_ref, result = initial
@@ -256,10 +251,10 @@ def _initial_poses(config: RunConfig, scans: Sequence[Scan], settings: UKFSettin
     return float(t_ref), poses, status, message
 
 
-def estimate_ukf(run: Any, settings: UKFSettings | None = None, *, initial: Any = None, progress: bool = False) -> SwarmEstimate:
+def estimate_ukf(run: RunLog, settings: UKFSettings | None = None, *, initial: Any = None, progress: bool = False) -> SwarmEstimate:
     """Run the paper's per-robot UKFs causally over a run; returns method ``"ukf"``.
 
-    ``run`` is a :class:`swarm_fg.io.log.RunLog` (config, odometry, scans). ``initial`` is an
+    ``run`` is a :class:`swarm_fg.core.run.RunLog` (config, odometry, scans). ``initial`` is an
     optional ``(t_ref_s, DirectResult)`` as returned by ``swarm_fg.init.initialize_from_scans``
     (computed here when omitted; not used in landmark mode, where each robot starts from two
     landmark sightings in the anchors' frame). The returned trajectories hold, every
@@ -323,9 +318,7 @@ def estimate_ukf(run: Any, settings: UKFSettings | None = None, *, initial: Any 
     next_out = t_ref + settings.output_interval_s
     iterator = events
     if progress:
-        from ..core.progress import progress as bar
-
-        iterator = bar(events, total=len(events), desc="ukf", unit="ev")
+        iterator = progress_bar(events, total=len(events), desc="ukf", unit="ev")
     for ev in iterator:
         if isinstance(ev, Odometry):
             if not ev.is_finite():

@@ -54,6 +54,7 @@ from ..core.errors import ConfigError, InputError
 from ..core.tomlfile import read_toml
 from .range_fit import RANGE_EXPONENT_MAX
 from ..core.events import RobotInfo, RunConfig
+from ..core.atomic import write_file
 
 __all__ = [
     "FORMAT",
@@ -190,7 +191,6 @@ def save_calibration(path: str | os.PathLike[str], cal: CalibrationFile) -> Path
     if cal.pairs:
         doc["pairs"] = [_clean_value({"receiver": k[0], "transmitter": k[1], **e}) for k, e in sorted(cal.pairs.items())]
     text = "# swarm_fg calibration file: SI units; magnitude = range_a * d_m ** range_b\n" + tomlkit.dumps(doc)
-    from ..core.atomic import write_file
 
     return write_file(path, text, "calibration", make_parents=True)
 

@@ -19,7 +19,7 @@ gives one range sample (true range known) and one bearing sample. From them:
   ``2 phi(k)/k - 2 (1 - Phi(k)) = eps / (1 - eps)`` (Huber 1964).
 
 Pure functions: arrays in, a :class:`NoiseCharacterisation` out; :func:`pair_samples` pulls
-the samples of one observer/target pair out of a :class:`~swarm_fg.io.log.RunLog`.
+the samples of one observer/target pair out of a :class:`~swarm_fg.core.run.RunLog`.
 """
 
 from __future__ import annotations
@@ -29,16 +29,15 @@ import logging
 import math
 from collections import Counter
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Sequence
+from typing import Sequence
 
 import numpy as np
 
 from ..core.convert import wrap_angle
 from ..core.errors import CalibrationError, InputError
-
-if TYPE_CHECKING:
-    from ..core.events import GroundTruth, Odometry
-    from ..io.log import RunLog
+from ..core.events import GroundTruth, Odometry
+from ..core.run import RunLog
+from .files import CalibrationFile
 
 __all__ = [
     "RobustStats",
@@ -156,7 +155,7 @@ class PairSamples:
     bearing_reference: str  #: "ground_truth", "odometry" or "none"
 
 
-def _interp_truth(truth: Sequence["GroundTruth"], robot: int, t: np.ndarray) -> np.ndarray | None:
+def _interp_truth(truth: Sequence[GroundTruth], robot: int, t: np.ndarray) -> np.ndarray | None:
     g = [e for e in truth if e.robot == robot]
     if len(g) < 2:
         return None
@@ -167,7 +166,7 @@ def _interp_truth(truth: Sequence["GroundTruth"], robot: int, t: np.ndarray) -> 
     return np.column_stack([x, y, th])
 
 
-def _odometry_heading(odometry: Sequence["Odometry"], robot: int, t: np.ndarray) -> np.ndarray | None:
+def _odometry_heading(odometry: Sequence[Odometry], robot: int, t: np.ndarray) -> np.ndarray | None:
     """Heading change (rad) of ``robot`` since its first odometry message, at times ``t``."""
     o = [e for e in odometry if e.robot == robot]
     if not o:
@@ -179,7 +178,7 @@ def _odometry_heading(odometry: Sequence["Odometry"], robot: int, t: np.ndarray)
     return heading_at[idx] + w[idx] * np.maximum(t - to[idx], 0.0)
 
 
-def pair_samples(run: "RunLog", observer: int | None = None, target: int | None = None) -> PairSamples:
+def pair_samples(run: RunLog, observer: int | None = None, target: int | None = None) -> PairSamples:
     """Collect the detections of ``target`` by ``observer`` from a run log.
 
     Without ``observer``/``target`` the pair with the most detections is used (self-detections
@@ -382,7 +381,7 @@ def characterise_noise(
 
 
 def calibrate_noise_run(
-    run: "RunLog",
+    run: RunLog,
     observer: int | None = None,
     target: int | None = None,
     distance_m: float | None = None,
@@ -396,7 +395,6 @@ def calibrate_noise_run(
     separation, m (default: from the log's ground truth; CalibrationError without either).
     Returns (PairSamples, NoiseCharacterisation, CalibrationFile).
     """
-    from .files import CalibrationFile
 
     ps = pair_samples(run, observer, target)
     if distance_m is not None:

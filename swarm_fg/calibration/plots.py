@@ -9,6 +9,7 @@ import numpy as np
 
 from .noise import NoiseCharacterisation
 from .range_fit import PowerLawFit
+from ..core.atomic import save_figure
 
 __all__ = ["plot_range_fit", "plot_noise_histogram"]
 
@@ -34,7 +35,6 @@ def figure_path(path: str | os.PathLike[str]) -> Path:
 def _save(fig, path: str | os.PathLike[str]) -> Path:
     """Write ``fig`` to :func:`figure_path` of ``path`` and close it; returns that file.
     InputError if it cannot be written."""
-    from ..core.atomic import save_figure
 
     plt = _pyplot()
     try:

@@ -12,6 +12,7 @@ import os
 from pathlib import Path
 from typing import Iterable, Optional, Union
 
+from ..core.atomic import Kind, check_target
 from ..core.errors import InputError
 
 __all__ = ["same_file", "input_file", "input_files", "output_file", "output_dir", "figure_file", "check_distinct",
@@ -56,10 +57,10 @@ def input_files(named: Named) -> None:
             input_file(path, label)
 
 
-def output_file(path: PathLike, label: str, make_parents: bool = False, kind: Optional[str] = None) -> Path:
+def output_file(path: PathLike, label: str, make_parents: bool = False, kind: Optional[Kind] = None) -> Path:
     """``path`` as a file that can be written: not an existing folder, in an existing folder
     (or, with ``make_parents``, the writer creates the missing folders: then no existing
-    ancestor may be a file). With ``kind`` (a key of :data:`swarm_fg.core.atomic.KINDS`) also
+    ancestor may be a file). With ``kind`` (a :data:`swarm_fg.core.atomic.Kind`) also
     what the writer would refuse: an existing file swarm_fg did not write (without ``--force``),
     or one another swarm-fg process is writing."""
     p = Path(path)
@@ -78,11 +79,9 @@ def output_file(path: PathLike, label: str, make_parents: bool = False, kind: Op
     return p
 
 
-def check_kinds(outputs: Iterable[tuple[str, Optional[PathLike], str]]) -> None:
+def check_kinds(outputs: Iterable[tuple[str, Optional[PathLike], Kind]]) -> None:
     """Refuse, before any work, outputs ``(label, path, kind)`` their writer would refuse (see
     :func:`swarm_fg.core.atomic.check_target`); a None path is skipped. The message names the flag."""
-    from ..core.atomic import check_target
-
     for label, path, kind in outputs:
         if path is None:
             continue

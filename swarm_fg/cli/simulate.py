@@ -72,10 +72,11 @@ def _registry_path(args: argparse.Namespace) -> str | None:
 
 def _check_paths(args: argparse.Namespace, registry: str | None) -> None:
     """Refuse outputs that cannot be written or name the same file, before simulating."""
+    from ..protocol.stream import GATEWAY_BYTES
     from ._paths import check_distinct, output_file
 
     outputs = [("--out", args.out), ("--raw-out", args.raw_out), ("--registry-out", registry)]
-    kinds = {"--out": "mcap", "--raw-out": "raw", "--registry-out": "registry"}
+    kinds = {"--out": "mcap", "--raw-out": GATEWAY_BYTES, "--registry-out": "registry"}
     for label, path in outputs:
         if path:
             output_file(path, label)

@@ -88,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..core.errors import InputError
-    from ..app.pipeline import EstimateLogSink, LiveTracker, run_source
+    from ..app.pipeline import EstimateLogSink, run_source
+    from ..solvers.tracker import LiveTracker
 
     replay_port_is_ws = bool(args.replay and args.port and args.port.isdigit())
     if bool(args.replay) == bool(args.port and not replay_port_is_ws):

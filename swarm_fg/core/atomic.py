@@ -28,13 +28,14 @@ import fcntl
 import json
 import os
 import stat
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator, Optional, Union
 
 from .errors import InputError
 
 __all__ = ["AtomicOutput", "write_file", "write_files", "check_target", "overwrite_allowed", "partial_path",
-           "KINDS", "PARTIAL_SUFFIX", "render_figure", "save_figure"]
+           "KINDS", "FileKind", "Kind", "PARTIAL_SUFFIX", "render_figure", "save_figure"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 PARTIAL_SUFFIX = ".partial"
@@ -115,17 +116,6 @@ def _figure_ours(head: bytes, tail: bytes) -> bool:
     return b"Matplotlib" in head or b"Matplotlib" in tail
 
 
-def _raw_ours(head: bytes, tail: bytes) -> bool:
-    """Gateway bytes (``simulate --raw-out``): frames of either protocol from the first byte, nothing skipped."""
-    from ..protocol import legacy, v2
-
-    for dec in (v2.V2Decoder(), legacy.LegacyDecoder()):
-        frames = dec.feed(head)
-        if frames and not dec.stats.get("bytes_skipped", 0) and not dec.stats.get("crc_errors", 0):
-            return True
-    return False
-
-
 #: kind -> (what the message calls it, recogniser(head bytes, tail bytes))
 KINDS: dict[str, tuple[str, Callable[[bytes, bytes], bool]]] = {
     "mcap": ("an MCAP log", _mcap_ours),
@@ -141,8 +131,24 @@ KINDS: dict[str, tuple[str, Callable[[bytes, bytes], bool]]] = {
     "calibration": ("a calibration file", _starts(b"# swarm_fg calibration file")),
     "camera": ("a camera calibration", _starts(b"# swarm_fg camera calibration")),
     "registry": ("a robot registry", _starts(b"# robot registry written by swarm_fg")),
-    "raw": ("a gateway byte stream", _raw_ours),
 }
+
+
+@dataclass(frozen=True)
+class FileKind:
+    """An output kind defined by a layer above this one (gateway bytes: :data:`swarm_fg.protocol.stream.GATEWAY_BYTES`):
+    what messages call it, and its recogniser(head bytes, tail bytes). A ``kind`` argument is a
+    key of :data:`KINDS` or one of these."""
+
+    description: str
+    recognise: Callable[[bytes, bytes], bool]
+
+
+Kind = Union[str, FileKind]
+
+
+def _kind(kind: Kind) -> tuple[str, Callable[[bytes, bytes], bool]]:
+    return (kind.description, kind.recognise) if isinstance(kind, FileKind) else KINDS[kind]
 
 
 def _is_regular_or_missing(path: Path) -> bool:
@@ -153,7 +159,7 @@ def _is_regular_or_missing(path: Path) -> bool:
         return True
 
 
-def _written_by_us(path: Path, kind: str) -> bool:
+def _written_by_us(path: Path, kind: Kind) -> bool:
     """Whether the existing regular file ``path`` is empty or recognisably a ``kind`` swarm_fg wrote."""
     try:
         with open(path, "rb") as f:
@@ -165,7 +171,7 @@ def _written_by_us(path: Path, kind: str) -> bool:
                 tail = f.read(_TAIL)
     except OSError as exc:
         raise InputError(f"cannot read {path}: {exc.strerror}") from None
-    return size == 0 or KINDS[kind][1](head, tail)
+    return size == 0 or _kind(kind)[1](head, tail)
 
 
 def _locker_pid(fd: int) -> Optional[int]:
@@ -202,7 +208,7 @@ def _stale_partial_error(target: Path, part: Path, size: int) -> InputError:
                       "move it away (it is readable as a log) or give --force to replace it")
 
 
-def check_target(path: PathLike, kind: str) -> None:
+def check_target(path: PathLike, kind: Kind) -> None:
     """Refuse, before any work, an output ``path`` that :class:`AtomicOutput` would refuse: an
     existing file that is not a ``kind`` swarm_fg wrote (unless overwriting is allowed), one
     being written by another process, or (logs) a partial log left by a killed writer."""
@@ -229,9 +235,9 @@ def check_target(path: PathLike, kind: str) -> None:
         os.close(fd)
 
 
-def _foreign_error(target: Path, kind: str) -> InputError:
+def _foreign_error(target: Path, kind: Kind) -> InputError:
     """The refusal to overwrite a file swarm_fg did not write."""
-    return InputError(f"{target} exists and is not {KINDS[kind][0]} written by swarm_fg: refusing to overwrite "
+    return InputError(f"{target} exists and is not {_kind(kind)[0]} written by swarm_fg: refusing to overwrite "
                       "it (give --force to replace it)")
 
 
@@ -252,7 +258,7 @@ class AtomicOutput:
     checks the target; every failure is an InputError naming the target.
     """
 
-    def __init__(self, path: PathLike, kind: str) -> None:
+    def __init__(self, path: PathLike, kind: Kind) -> None:
         self.target = Path(path)
         self.kind = kind
         self._direct = not _is_regular_or_missing(self.target)
@@ -410,7 +416,7 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
-def write_file(path: PathLike, data: Union[bytes, str], kind: str, make_parents: bool = False) -> Path:
+def write_file(path: PathLike, data: Union[bytes, str], kind: Kind, make_parents: bool = False) -> Path:
     """Write ``data`` (str: UTF-8) to ``path`` atomically as a ``kind`` output; returns the path.
 
     With ``make_parents`` missing folders are created. InputError for every failure."""
@@ -426,7 +432,7 @@ def write_file(path: PathLike, data: Union[bytes, str], kind: str, make_parents:
     return p
 
 
-def write_files(items: list[tuple[PathLike, Union[bytes, str], str]]) -> list[Path]:
+def write_files(items: list[tuple[PathLike, Union[bytes, str], Kind]]) -> list[Path]:
     """Write several ``(path, data, kind)`` outputs as one: every partial file is written before
     any is renamed into place, so a refusal or a write error (a full disk) changes none of the
     targets. Returns the paths."""

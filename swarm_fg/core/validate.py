@@ -16,6 +16,7 @@ import numbers
 from typing import Any, Optional
 
 from .errors import InputError
+from .run import RunLog
 
 __all__ = [
     "MAX_ROBOTS", "MAX_SEED", "MAX_DURATION_S", "MAX_SIM_ROBOT_SECONDS", "MAX_KEYFRAMES", "MAX_TIME_BINS",
@@ -190,7 +191,7 @@ def check_ukf_outputs(robots: int, duration_s: float, interval_s: float, *, erro
                robots * duration_s / interval_s, MAX_UKF_OUTPUTS, "use a longer output interval", error=error)
 
 
-def log_extent(log: Any) -> tuple[int, float]:
+def log_extent(log: RunLog) -> tuple[int, float]:
     """(robots, time span s) of a run log: its configured robots and the span of its streams."""
     ends = [t for stream in (log.odometry, log.scans, log.ground_truth) if len(stream)
             for t in (stream[0].t, stream[-1].t)]
@@ -198,7 +199,7 @@ def log_extent(log: Any) -> tuple[int, float]:
     return max(1, len(log.config.robot_ids)), span
 
 
-def check_run_work(log: Any, *, keyframe_interval_s: Optional[float] = None, dt_s: Optional[float] = None,
+def check_run_work(log: RunLog, *, keyframe_interval_s: Optional[float] = None, dt_s: Optional[float] = None,
                    ukf_interval_s: Optional[float] = None, error: type[Exception] = InputError) -> None:
     """Refuse estimating or scoring ``log`` when the keyframes, evaluation times or UKF outputs
     the given intervals ask for exceed their limits."""

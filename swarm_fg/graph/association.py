@@ -36,6 +36,8 @@ import numpy as np
 from ..core.events import Detection
 from .factors import offset_range_bearing_error, robust_model
 from .odometry import wrap as wrap_angle
+from .odometry import compose_delta
+from .placement import place_robot
 
 __all__ = ["AmbiguousDetection", "Decision", "Associator", "score_candidates", "max_mixture_factor",
            "max_mixture_error", "place_with_alternatives"]
@@ -304,7 +306,6 @@ def max_mixture_factor(observer_key: int, target_keys: Sequence[int], range_m: f
 def _obs_d2(pose: np.ndarray, o) -> float:
     """Whitened squared (range, bearing) residual of PlacementObservation ``o`` for the placed
     robot at reference pose ``pose`` (3,)."""
-    from .odometry import compose_delta
 
     p = compose_delta(pose, o.offset)
     if o.kind == "seen_by":
@@ -334,8 +335,6 @@ def place_with_alternatives(groups: Sequence[Sequence], huber_k: float, max_sigm
     fit an alternative within the gate.
     """
     from dataclasses import replace as _replace
-
-    from .placement import place_robot
 
     flat = [o for g in groups for o in g]
     res = place_robot(flat, huber_k, max_sigma_m, max_sigma_rad, min_observations)

@@ -39,6 +39,7 @@ import numpy as np
 from .factors import offset_range_bearing_error, robust_model
 from .odometry import OdometryTrack, compose_delta
 from .odometry import wrap as _wrap
+from ..calibration.files import CalibrationFile
 
 __all__ = [
     "range_scale_key",
@@ -372,7 +373,6 @@ def updated_calibration(config, scales: dict, source: str = "self-calibration"):
     has no RobotInfo field and is recorded as ``odometry_forward_scale``. Sigmas are kept. With
     ``"beacon_scale": {id: (g, sigma)}`` (receiver x beacon model) every (receiver, transmitter)
     pair also gets its own law ``range_a = A * (s * g)**B`` (the file's ``[[pairs]]``)."""
-    from ..calibration.files import CalibrationFile
 
     robots: dict[int, dict] = {}
     rs = scales.get("range_scale", {}) or {}

@@ -30,6 +30,8 @@ import numpy as np
 
 from ..core.errors import ConfigError, InputError
 from ..core.tomlfile import read_toml
+from ..calibration.files import utc_now_iso
+from ..core.atomic import write_file
 
 __all__ = ["CameraCalibration", "load_camera_calibration", "save_camera_calibration", "import_swarm_thesis_calibration"]
 
@@ -95,8 +97,6 @@ def save_camera_calibration(path: str | os.PathLike[str], cam: CameraCalibration
     """Write ``cam`` as CAM.toml (full float precision); a missing date is set to now."""
     import tomlkit
 
-    from ..calibration.files import utc_now_iso
-
     doc: dict[str, Any] = {"format": FORMAT}
     if cam.image_width is not None and cam.image_height is not None:
         doc["image_width"] = int(cam.image_width)
@@ -108,7 +108,6 @@ def save_camera_calibration(path: str | os.PathLike[str], cam: CameraCalibration
     meta = {k: v for k, v in cam.meta.items() if v is not None}
     meta.setdefault("date", utc_now_iso())
     doc["meta"] = meta
-    from ..core.atomic import write_file
 
     return write_file(path, "# swarm_fg camera calibration: pixels, OpenCV distortion model\n" + tomlkit.dumps(doc),
                       "camera")

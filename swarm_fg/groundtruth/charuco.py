@@ -18,6 +18,7 @@ import numpy as np
 from ..core.errors import CalibrationError, InputError
 from .aruco import dictionary_id
 from .camera import CameraCalibration
+from ..core.validate import MAX_BOARD_SIDE, positive
 
 __all__ = ["CharucoBoardSpec", "parse_board_spec", "detect_charuco", "calibrate_camera_charuco", "render_charuco_views"]
 
@@ -58,7 +59,6 @@ def parse_board_spec(spec: str) -> CharucoBoardSpec:
     rest = parts[3:]
     legacy = any(p.lower() == "legacy" for p in rest)
     dicts = [p for p in rest if p.lower() != "legacy"]
-    from ..core.validate import MAX_BOARD_SIDE, positive
 
     if not (2 <= cols <= MAX_BOARD_SIDE and 2 <= rows <= MAX_BOARD_SIDE):
         raise InputError(f"bad board spec {spec!r}: need 2..{MAX_BOARD_SIDE} squares a side, got {cols}x{rows}")

@@ -26,6 +26,7 @@ from .camera import CameraCalibration
 from .markers import MarkerMap
 from .pose import (BoardObservation, GroundPlane, estimate_board_poses, fit_ground_plane, observations_to_ground_truth,
                    refine_plane_height)
+from .aruco import load_image_gray
 
 __all__ = ["Frame", "image_frames", "video_frames", "camera_frames", "MocapSettings", "MocapTracker", "MocapResult",
            "run_mocap"]
@@ -45,7 +46,6 @@ class Frame:
 
 def image_frames(paths: Sequence[str | os.PathLike[str]], fps: float = 1.0, t0: float = 0.0) -> Iterator[Frame]:
     """Frames from image files in the given order, ``t = t0 + i / fps``."""
-    from .aruco import load_image_gray
 
     if fps <= 0:
         raise InputError("--fps must be positive")

@@ -42,6 +42,7 @@ from ..core.events import GroundTruth
 from .aruco import MarkerDetection
 from .camera import CameraCalibration
 from .markers import MarkerMap, RobotBoard
+from .markers import MarkerPlacement
 
 __all__ = ["BoardObservation", "GroundPlane", "estimate_board_poses", "fit_ground_plane", "refine_plane_height",
            "board_plane_fit", "board_to_ground_truth", "observations_to_ground_truth", "marker_pose"]
@@ -316,8 +317,6 @@ def marker_pose(detection: MarkerDetection, size_m: float, camera: CameraCalibra
     """Pose of one square marker of side ``size_m`` (m): ``(rvec (3,), tvec (3,) m, reprojection RMS px)``
     in the camera frame (``cv2.SOLVEPNP_IPPE_SQUARE``, then LM refinement)."""
     import cv2
-
-    from .markers import MarkerPlacement
 
     obj = MarkerPlacement(detection.id, 0.0, 0.0, size_m).object_points()
     img = np.asarray(detection.corners_px, float).reshape(4, 2)

@@ -37,6 +37,7 @@ from .lm import LOSSES, levenberg_marquardt
 from .rigidity import BodyDecomposition, analyse_pins, paper_count_ok, rigid_bodies
 from .se2 import compose, inverse, transform_points
 from .types import DirectResult, ObservationArrays, RelObservation, observation_arrays
+from .paper import paper_estimate
 
 __all__ = ["direct_estimate", "DEFAULT_SIGMA_RANGE_M", "DEFAULT_SIGMA_BEARING_RAD"]
 
@@ -75,8 +76,6 @@ def direct_estimate(
     joined only by single pins.
     """
     if method == "paper":
-        from .paper import paper_estimate
-
         return paper_estimate(robot_ids, observations)
     if method != "fg":
         raise InputError(f"unknown direct-estimation method {method!r}; use 'fg' or 'paper'")

@@ -22,7 +22,9 @@ from typing import Any, Iterator
 
 from mcap.records import Channel, Message, Schema
 
-__all__ = ["Gap", "GoodChunk", "Summary", "DataScan", "read_summary", "summary_expected", "MCAP_MAGIC"]
+from ..core.run import Gap
+
+__all__ = ["GoodChunk", "Summary", "DataScan", "read_summary", "summary_expected", "MCAP_MAGIC"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -46,42 +48,6 @@ _MSG_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish ti
 
 class RecordError(ValueError):
     """A record that does not parse or whose checks fail; the message says which."""
-
-
-@dataclass
-class Gap:
-    """A stretch of the file whose data could not be read.
-
-    ``start``/``end`` are byte offsets (end exclusive: where readable data resumes).
-    ``chunks`` counts the chunks known to lie in it (from the summary's chunk index, or chunk
-    headers found intact while scanning), None when unknown; ``messages`` the messages they
-    held (from their message indexes), None when unknown. ``t_before_s``/``t_after_s`` are the
-    log times (s) of the last message read before the gap and the first after it (or the lost
-    chunks' own time bounds at the start or end of the log); None when unknown.
-    """
-
-    start: int
-    end: int
-    reason: str
-    chunks: int | None = None
-    messages: int | None = None
-    t_before_s: float | None = None
-    t_after_s: float | None = None
-    in_summary: bool = False  #: after the data section (summary or footer): no data in it
-
-    @property
-    def length(self) -> int:
-        """Bytes in the gap."""
-        return self.end - self.start
-
-    @property
-    def lost_s(self) -> float | None:
-        """Log time spanned by the gap, s (0 for a gap known to hold no chunk); None when unknown."""
-        if self.in_summary or self.chunks == 0:
-            return 0.0
-        if self.t_before_s is None or self.t_after_s is None:
-            return None
-        return max(0.0, self.t_after_s - self.t_before_s)
 
 
 @dataclass

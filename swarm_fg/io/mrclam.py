@@ -56,7 +56,7 @@ import numpy as np
 
 from ..core.errors import InputError
 from ..core.events import Detection, Event, GroundTruth, Landmark, Odometry, RobotInfo, RunConfig, Scan
-from .log import LazyEvents
+from ..core.run import LazyEvents, RunLog
 
 __all__ = [
     "import_mrclam",
@@ -321,7 +321,6 @@ def import_mrclam_run(folder: str | os.PathLike[str], start_s: float | None = No
     kept apart, each time-ordered; the odometry's per-robot columns kept for
     :meth:`RunLog.odometry_by_robot`): what the estimators read, without merging and splitting
     ~600k events."""
-    from .log import RunLog
 
     config, (odo, scans, truth, columns), stats = _import_streams(folder, start_s, duration_s, progress)
     run = RunLog(config=config, odometry=odo, scans=scans, ground_truth=truth)

@@ -9,7 +9,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .log import RunLog, read_log
+from ..core.run import RunLog
+from .log import read_log
+from ..core.progress import progress_bar
+from .mrclam import import_mrclam_run, required_files
 
 __all__ = ["read_run"]
 
@@ -21,8 +24,6 @@ def read_run(path: str | os.PathLike[str], show_progress: bool = False) -> RunLo
     p = Path(path)
     if not p.is_dir():
         return read_log(p)
-    from ..core.progress import progress_bar
-    from .mrclam import import_mrclam_run, required_files
 
     with progress_bar(total=len(required_files()), desc="reading MRCLAM", enabled=show_progress, unit="file") as bar:
         run, _ = import_mrclam_run(p, progress=lambda _step: bar.update(1))

@@ -27,6 +27,7 @@ from ..core.events import Command, Event, Landmark, RawSerial, RobotInfo, RunCon
 from ..protocol.commands import CommandEncoder, CommandLink, check_protocol
 from ..protocol.legacy import EepromData
 from ..protocol.stream import StreamConverter
+from ..core.atomic import write_file
 
 __all__ = ["SerialSource", "open_serial", "load_registry", "write_registry"]
 
@@ -248,6 +249,5 @@ def write_registry(config: RunConfig, path: str | Path) -> None:
         lines.append("")
     for lm in config.landmarks:
         lines += ["[[landmarks]]", f"id = {lm.id}", f"x_m = {lm.x_m!r}", f"y_m = {lm.y_m!r}", f"sigma_m = {lm.sigma_m!r}", ""]
-    from ..core.atomic import write_file
 
     write_file(path, "\n".join(lines), "registry")

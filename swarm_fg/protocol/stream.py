@@ -32,6 +32,7 @@ import math
 from collections import deque
 from typing import Any
 
+from ..core.atomic import FileKind
 from ..core.convert import (
     cm_to_m,
     firmware_direction_to_bearing,
@@ -46,9 +47,22 @@ from .commands import check_protocol, command_from_legacy, command_from_v2
 from .legacy import EepromData
 from .servo_sweep import SAMPLE_PERIOD_S, SAMPLES_PER_HALF_SWEEP, SweepTracker, sample_time
 
-__all__ = ["StreamConverter", "behaviour_constants"]
+__all__ = ["StreamConverter", "behaviour_constants", "GATEWAY_BYTES"]
 
 log = logging.getLogger(__name__)
+
+
+def _gateway_bytes(head: bytes, tail: bytes) -> bool:
+    """Gateway bytes (``simulate --raw-out``): frames of either protocol from the first byte, nothing skipped."""
+    for dec in (v2.V2Decoder(), legacy.LegacyDecoder()):
+        frames = dec.feed(head)
+        if frames and not dec.stats.get("bytes_skipped", 0) and not dec.stats.get("crc_errors", 0):
+            return True
+    return False
+
+
+#: the output kind of a gateway byte stream, for :mod:`swarm_fg.core.atomic` (which existing files it may replace)
+GATEWAY_BYTES = FileKind("a gateway byte stream", _gateway_bytes)
 
 #: tolerated disagreement between reported step counts and the integral of reported rates
 _COUNT_TOLERANCE_STEPS = 3

@@ -10,6 +10,7 @@ from ..core.errors import InputError
 from ..core.events import Event, RunConfig
 from ..models.behaviour import BehaviourConstants
 from .names import SCENARIOS
+from ..core.validate import check_numeric_fields, check_sim_work, seed
 
 __all__ = ["SimSettings", "SimResult", "SCENARIOS"]
 
@@ -59,7 +60,6 @@ class SimSettings:
         """Raise InputError with a one-line message for any value out of range."""
         if self.scenario not in SCENARIOS:
             raise InputError(f"unknown scenario {self.scenario!r}; valid scenarios: {', '.join(SCENARIOS)}")
-        from ..core.validate import check_numeric_fields, check_sim_work, seed
 
         check_numeric_fields(self)
         seed(self.seed)

@@ -35,6 +35,7 @@ import tty
 from dataclasses import dataclass
 from typing import Sequence
 
+from ..core.atomic import write_file
 from ..core.convert import (
     FIRMWARE_MAX_SPEED_UNITS,
     bearing_to_firmware_direction,
@@ -49,6 +50,7 @@ from ..protocol import legacy, v2
 from ..protocol.cobs import decode as _cobs_decode
 from ..protocol.commands import CommandEncoder, check_protocol, command_from_legacy, command_from_v2
 from ..protocol.legacy import EepromData, LegacyTarget
+from ..protocol.stream import GATEWAY_BYTES
 from .hardware import SAMPLE_PERIOD_S, SAMPLES_PER_HALF_SWEEP
 
 __all__ = ["encode_run", "write_raw", "robot_eeprom", "PtyGateway", "ODOMETRY_PERIOD_S", "HEARTBEAT_PERIOD_S"]
@@ -325,10 +327,8 @@ def _cmd_byte(name: str) -> int:
 
 def write_raw(path: str, raws: Sequence[RawSerial]) -> int:
     """Write the ``rx`` bytes of ``raws`` (what the host reads from the gateway) to ``path``; returns the byte count."""
-    from ..core.atomic import write_file
-
     data = b"".join(r.data for r in raws if r.direction == "rx")
-    write_file(path, data, "raw")
+    write_file(path, data, GATEWAY_BYTES)
     return len(data)
 
 

@@ -18,10 +18,11 @@ import numpy as np
 
 from ..core.errors import EstimationError
 from ..core.estimate import RobotTrajectory, SwarmEstimate
-from ..io.log import RunLog
+from ..core.run import RunLog
 from ..graph.builder import GraphBuilder
 from .live import IncrementalSmoother, world_covariance
 from .settings import EstimatorSettings
+from ..graph.selfcal import read_scales
 
 __all__ = ["estimate_batch", "build_graph", "solve_lm"]
 
@@ -113,7 +114,6 @@ def estimate_batch(run: RunLog, settings: EstimatorSettings | None = None, *,
         except RuntimeError as exc:
             log.warning("batch: marginal covariances unavailable: %s", exc)
     if builder.scale_keys:  # self-calibration variables (swarm_fg.graph.selfcal)
-        from ..graph.selfcal import read_scales
 
         def _cov(key):
             try:

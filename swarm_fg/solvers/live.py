@@ -17,7 +17,7 @@ factors of a scan's detections are built as the scan arrives (``settings.build_o
 tick) wherever the tick cannot change them, and each robot's keyframe of the next tick at its
 last odometry sample before it (``GraphBuilder.prepare_ahead``): the same factors, with that
 work (``arrival_build_cpu_s``) done between ticks. Outlier flags are computed for views only
-(a :class:`swarm_fg.app.pipeline.LiveTracker` without sinks skips them).
+(a :class:`swarm_fg.solvers.tracker.LiveTracker` without sinks skips them).
 
 Cost notes (measured, benchmarks/bench_live.py and bench_realtime.py): the live covariances of
 one update come from one computation for all robots, optionally rate-limited per robot
@@ -53,6 +53,7 @@ from ..graph.factors import landmark_key
 from .marginals import window_marginals
 from .settings import EstimatorSettings
 from . import odomcal as _odomcal
+from ..graph.selfcal import read_scales
 
 _LANDMARK_CHR = ord("l")
 
@@ -507,7 +508,6 @@ class IncrementalSmoother:
         lat = [r.latency_s for r in self.results]
         info = self.info()
         if self.builder.scale_keys and self._any_update:  # self-calibration (swarm_fg.graph.selfcal)
-            from ..graph.selfcal import read_scales
 
             values = self.current_values()
             src = self._smoother.getISAM2() if self.fixed_lag else self._isam

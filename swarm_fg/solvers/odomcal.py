@@ -34,6 +34,7 @@ from typing import Callable
 import numpy as np
 
 from ..core.events import Odometry
+from ..graph.factors import pose_key
 
 __all__ = ["OdometryScaleSettings", "OnlineOdometryScale", "from_settings", "smoother_inputs"]
 
@@ -226,7 +227,6 @@ def smoother_inputs(smoother) -> dict[int, tuple[list[float], Callable[[int], np
     times, its smoothed keyframe poses (None for keyframes not in the graph; with a fixed lag,
     keyframes that left the window keep their last estimate) and the odometry motion the graph
     was given (the builder's track)."""
-    from ..graph.factors import pose_key
 
     b = smoother.builder
     out = {}

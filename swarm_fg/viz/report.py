@@ -24,6 +24,8 @@ import numpy as np
 
 from ..core.errors import InputError
 from ..core.atomic import render_figure, write_files
+from ..metrics import interpolate_trajectory, truth_arrays
+from ..metrics.alignment import apply_se2
 
 __all__ = ["write_report", "report_paths", "REPORT_KINDS", "markdown_table", "markdown_report", "FIGURES"]
 
@@ -154,9 +156,6 @@ def _error_vs_time(comparison: Any, path: Path) -> bytes:
 
 
 def _trajectories(comparison: Any, path: Path) -> bytes:
-    from ..metrics import interpolate_trajectory, truth_arrays
-    from ..metrics.alignment import apply_se2
-
     scored = _scored(comparison)
     n = max(len(scored), 1)
     ncols = min(n, 3)
