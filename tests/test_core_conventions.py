@@ -133,12 +133,10 @@ def test_merge_events_is_time_ordered_and_stable():
 def test_core_does_not_load_plotting_vision_or_serial():
     code = (
         "import sys\n"
-        "import swarm_fg, swarm_fg.core.events, swarm_fg.core.convert, swarm_fg.core.estimate, swarm_fg.io.log\n"
+        "import swarm_fg, swarm_fg.core.events, swarm_fg.core.convert, swarm_fg.core.estimate, swarm_fg.core.run, swarm_fg.io.log\n"
         "import swarm_fg.models.diffdrive, swarm_fg.models.sensor, swarm_fg.metrics.alignment\n"
-        "import importlib.util\n"
-        "for m in ('swarm_fg.solvers', 'swarm_fg.app.pipeline', 'swarm_fg.init', 'swarm_fg.baseline.ukf', 'swarm_fg.sim'):\n"
-        "    if importlib.util.find_spec(m) is not None:\n"
-        "        __import__(m)\n"
+        "for m in ('swarm_fg.solvers', 'swarm_fg.solvers.tracker', 'swarm_fg.app.pipeline', 'swarm_fg.init', 'swarm_fg.baseline.ukf', 'swarm_fg.sim'):\n"
+        "    __import__(m)\n"
         "bad = [m for m in ('matplotlib', 'cv2', 'serial') if m in sys.modules]\n"
         "print(','.join(bad))\n"
     )

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import errno
 import importlib
-import importlib.util
 import logging
 import os
 import sys
@@ -52,7 +51,7 @@ class OneLineArgumentParser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The full argument parser with every available subcommand registered."""
+    """The full argument parser with every subcommand registered."""
     parser = OneLineArgumentParser(
         prog="swarm-fg",
         description=(
@@ -64,10 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMAND_MODULES:
-        module_name = f"{__package__}.{name}"
-        if importlib.util.find_spec(module_name) is None:
-            continue  # not built yet in this checkout
-        importlib.import_module(module_name).register(sub)
+        importlib.import_module(f"{__package__}.{name}").register(sub)
     return parser
 
 
