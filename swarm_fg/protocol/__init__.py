@@ -4,7 +4,7 @@
 * :mod:`.v2` (+ :mod:`.cobs`) — COBS framing, CRC-32, sequence numbers, robot clocks;
 * :mod:`.stream` — :class:`~swarm_fg.protocol.stream.StreamConverter`: bytes -> SI events;
 * :mod:`.commands` — host commands, validation, v2 acknowledged delivery;
-* :mod:`.sweep` — sample times of the legacy servo sweep.
+* :mod:`.servo_sweep` — sample times of the legacy servo sweep.
 
 The wire formats are specified in ``firmware/PROTOCOL.md``.
 """
