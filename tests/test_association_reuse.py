@@ -81,7 +81,7 @@ def test_max_mixture_picks_best_component_with_exact_jacobians() -> None:
 @pytest.fixture(scope="module")
 def reuse_run():
     from swarm_fg.sim import SimSettings, simulate
-    from swarm_fg.app.sweep.task import _run_log
+    from swarm_fg.core.run import RunLog
 
     sim = simulate(SimSettings("waypoints", 6, 40.0, seed=1, n_bins=3))
     truth = {}
@@ -90,7 +90,7 @@ def reuse_run():
         if isinstance(e, Scan):
             for d in e.detections:
                 truth[id(d)] = next(rows)
-    return sim, _run_log(sim), truth
+    return sim, RunLog.from_events(sim.config, sim.events), truth
 
 
 def test_given_mode_drops_ambiguous_detections(reuse_run) -> None:

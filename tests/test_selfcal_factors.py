@@ -96,10 +96,10 @@ def test_odometry_scale_linear_model_close_to_exact() -> None:
 
 def _moving_run(range_scale_error: float = 0.0, robots: int = 3, duration_s: float = 30.0):
     from swarm_fg.sim import SimSettings, simulate
-    from swarm_fg.app.sweep.task import _run_log
+    from swarm_fg.core.run import RunLog
 
     sim = simulate(SimSettings("waypoints", robots, duration_s, seed=5, noise=False, range_scale_error=range_scale_error))
-    return sim, _run_log(sim)
+    return sim, RunLog.from_events(sim.config, sim.events)
 
 
 def test_range_scale_recovered_noise_free() -> None:

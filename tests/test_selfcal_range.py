@@ -202,11 +202,11 @@ def test_accordion_changes_neighbour_distances_line_does_not() -> None:
 
 
 def test_accordion_range_scales_recovered_noise_free() -> None:
-    from swarm_fg.app.sweep.task import _run_log
+    from swarm_fg.core.run import RunLog
     from swarm_fg.solvers import estimate_batch
 
     sim = _sim("accordion", noise=False, duration_s=30.0)
-    est = estimate_batch(_run_log(sim), EstimatorSettings(
+    est = estimate_batch(RunLog.from_events(sim.config, sim.events), EstimatorSettings(
         self_calibrate_range=True, range_scale_log=True, odom_sigma_per_sqrt_m=1e-3, odom_sigma_rad_per_sqrt_rad=1e-3,
         odom_sigma_rad_per_sqrt_m=1e-3, sigma_range_m=0.01, sigma_bearing_rad=0.01))
     truth = dict(zip(sim.config.robot_ids, sim.truth["hardware"].range_scale))

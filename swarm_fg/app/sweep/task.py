@@ -10,29 +10,12 @@ import traceback
 from typing import Any, Sequence
 
 from ...core.errors import SwarmFGError
+from ...core.run import RunLog
 from .spec import KEY_VERSION, RunSpec
 
 __all__ = ["run_task", "error_record"]
 
 log = logging.getLogger(__name__)
-
-
-def _run_log(result: Any) -> Any:
-    """A RunLog (what compare consumes) of a SimResult's events."""
-    from ...core.events import Command, GroundTruth, Odometry, Scan
-    from ...io.log import RunLog
-
-    odo, scans, truth, cmds = [], [], [], []
-    for e in result.events:
-        if isinstance(e, Odometry):
-            odo.append(e)
-        elif isinstance(e, Scan):
-            scans.append(e)
-        elif isinstance(e, GroundTruth):
-            truth.append(e)
-        elif isinstance(e, Command):
-            cmds.append(e)
-    return RunLog(config=result.config, odometry=odo, scans=scans, ground_truth=truth, commands=cmds)
 
 
 def error_record(spec: RunSpec, message: str, tb: str = "", wall_time_s: float | None = None) -> dict[str, Any]:
@@ -72,7 +55,7 @@ def run_task(spec: RunSpec) -> dict[str, Any]:
         sim_settings, est, ukf = spec.settings()
         result = simulate(sim_settings)
         t1 = time.perf_counter()
-        comparison = compare_run(_run_log(result), spec.methods, landmarks=spec.landmarks, dt_s=spec.dt_s,
+        comparison = compare_run(RunLog.from_events(result.config, result.events), spec.methods, landmarks=spec.landmarks, dt_s=spec.dt_s,
                                  estimator_settings=est, ukf_settings=ukf)
         summary = comparison.summary()
         t2 = time.perf_counter()
