@@ -129,7 +129,7 @@ def main() -> None:
                          "instead of the defaults; writes accuracy_calibrated.json/.md")
     args = ap.parse_args()
 
-    from dataclasses import asdict, replace
+    from dataclasses import replace
 
     from swarm_fg.app.compare import compare_run
     from swarm_fg.sim import SimSettings
@@ -185,7 +185,7 @@ def main() -> None:
             "cauchy_gain_isam2_calibrated", "cauchy_gain_batch_calibrated")
     out = {"scenario": "flock", "overrides": overrides, "robots": args.robots, "duration_s": args.duration, "seeds": seeds,
            "outlier_rate": args.outlier_rate, "calibration": cal,
-           "estimator_settings": {k: v for k, v in asdict(base).items() if isinstance(v, (int, float, str, bool)) or v is None},
+           "estimator_settings": {k: v for k, v in base.to_flat().items() if isinstance(v, (int, float, str, bool)) or v is None},
            "gaussian_sigma_range_m": gauss_sigma, "per_seed": per_seed, "over_seeds": {k: stat(k) for k in keys},
            "targets": {"ratio_isam2_over_ukf": "<= 0.5", "ratio_batch_over_ukf": "<= 0.35", "huber_gain": ">= 3",
                        "batch_nees": "in [1, 4] (dimension 2)"},

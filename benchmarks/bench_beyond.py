@@ -122,12 +122,12 @@ def _err_halves(est, run) -> tuple[float, float]:
 
 def _builder_hands_detections_to_selfcal() -> bool:
     # the receiver x beacon model and the saturation test need the target id and the magnitude,
-    # which the graph builder passes only through selfcal.range_detection_factor
+    # which the graph builder passes only through selfcal.range_detection_factor (its detection forms)
     import inspect
 
-    from swarm_fg.graph.builder import GraphBuilder
+    from swarm_fg.graph import detection_forms
 
-    return "range_detection_factor" in inspect.getsource(GraphBuilder)
+    return "range_detection_factor" in inspect.getsource(detection_forms)
 
 
 def bench_selfcal_range(quick: bool) -> dict[str, Any]:
@@ -349,7 +349,7 @@ def _bearing_residuals(run, settings) -> tuple[np.ndarray, float]:
     from swarm_fg.solvers.batch import build_graph, solve_lm
 
     _, graph, initial = build_graph(run, settings)
-    result, _ = solve_lm(graph, initial, settings.batch_max_iterations)
+    result, _ = solve_lm(graph, initial, settings.batch.batch_max_iterations)
     res = []
     for i in range(graph.size()):
         f = graph.at(i)

@@ -58,7 +58,8 @@ def main() -> None:
 
         with tempfile.TemporaryDirectory() as tmp:
             _, fg = calibrate_on_noise_test(tmp, args.seed + CALIBRATION_SEED_OFFSET)
-    out["estimator"] = {k: getattr(fg, k) for k in ("sigma_range_m", "huber_k", "sigma_bearing_rad", "robust", "detection_factor")}
+    flat = fg.to_flat()
+    out["estimator"] = {k: flat[k] for k in ("sigma_range_m", "huber_k", "sigma_bearing_rad", "robust", "detection_factor")}
     run = _run(SimSettings("flock", args.robots, args.duration, seed=args.seed))
     c = compare_run(run, estimator_settings=fg)
     s = c.summary()["methods"]

@@ -87,8 +87,8 @@ def test_target_grid_flag(run_file, tmp_path, capsys):
 
     from swarm_fg.cli.batch import estimator_settings
 
-    assert estimator_settings(argparse.Namespace(target_grid=0.5)).target_pose_grid_s == 0.5
-    assert estimator_settings(argparse.Namespace()).target_pose_grid_s is None  # auto: 0.5 s live, 0 in batch
+    assert estimator_settings(argparse.Namespace(target_grid=0.5)).detections.target_pose_grid_s == 0.5
+    assert estimator_settings(argparse.Namespace()).detections.target_pose_grid_s is None  # auto: 0.5 s live, 0 in batch
     path, _ = run_file
     assert main(["track", "--replay", str(path), "--fixed-lag", "3", "--target-grid", "0.5", "--no-progress"]) == 0
     assert "3 robots" in capsys.readouterr().out

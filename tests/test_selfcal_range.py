@@ -145,19 +145,19 @@ def test_range_detection_factor_variables(model: str) -> None:
     inc, keys = _Inc(), set()
     det = Detection(t=1.0, range_m=0.6, bearing_rad=0.2, target=3, magnitude=1.0)
     ka, kb = gtsam.symbol("x", 0), gtsam.symbol("x", 1)
-    f1 = range_detection_factor(s, keys, None, inc, 1.0, 2, 3, ka, kb, det, 0.15, 0.15)
-    f2 = range_detection_factor(s, keys, None, inc, 2.0, 2, 3, ka, kb, det, 0.15, 0.15)
+    f1 = range_detection_factor(s.selfcal, s.noise, keys, None, inc, 1.0, 2, 3, ka, kb, det, 0.15, 0.15)
+    f2 = range_detection_factor(s.selfcal, s.noise, keys, None, inc, 2.0, 2, 3, ka, kb, det, 0.15, 0.15)
     expected = [range_scale_key(2)] + ([beacon_scale_key(3)] if model == "receiver_beacon" else [])
     assert list(f1.keys()) == [ka, kb, *expected] and list(f2.keys()) == list(f1.keys())
     assert sorted(keys) == sorted(expected)
     assert inc.factors.size() == len(expected)  # one prior per variable, however many detections
     assert all(inc.key_times[k] == 2.0 for k in expected)
     # a landmark's "beacon" has no factor
-    lm = range_detection_factor(s, keys, None, inc, 3.0, 2, None, ka, gtsam.symbol("l", 1), det, 0.15, 0.15)
+    lm = range_detection_factor(s.selfcal, s.noise, keys, None, inc, 3.0, 2, None, ka, gtsam.symbol("l", 1), det, 0.15, 0.15)
     assert list(lm.keys())[2:] == [range_scale_key(2)]
     # a saturated reading: bearing only
     sat = Detection(t=1.0, range_m=0.4, bearing_rad=0.2, target=3, magnitude=2.9)
-    assert isinstance(range_detection_factor(s, keys, None, inc, 4.0, 2, 3, ka, kb, sat, 0.15, 0.15), gtsam.BearingFactorPose2)
+    assert isinstance(range_detection_factor(s.selfcal, s.noise, keys, None, inc, 4.0, 2, 3, ka, kb, sat, 0.15, 0.15), gtsam.BearingFactorPose2)
 
 
 def test_read_scales_reports_beacons_only_when_estimated() -> None:

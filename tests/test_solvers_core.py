@@ -163,7 +163,7 @@ def test_batch_covariances_are_world_frame_and_positive():
     s = EstimatorSettings()
     est = estimate_batch(run, s)
     builder, graph, initial = build_graph(run, s)
-    result, _ = solve_lm(graph, initial, s.batch_max_iterations, s.batch_relative_tolerance)
+    result, _ = solve_lm(graph, initial, s.batch.batch_max_iterations, s.batch.batch_relative_tolerance)
     marginals = gtsam.Marginals(graph, result)
     headings = []
     for rid, tr in est.trajectories.items():
@@ -272,7 +272,7 @@ def test_settings_reject_bad_values():
         EstimatorSettings(fixed_lag_s=0.5)
     with pytest.raises(ConfigError):
         EstimatorSettings().with_overrides(sigma_rang_m=1.0)
-    assert EstimatorSettings().with_overrides(huber_k=2.0, sigma_range_m=None).huber_k == 2.0
+    assert EstimatorSettings().with_overrides(huber_k=2.0, sigma_range_m=None).noise.huber_k == 2.0
 
 
 def test_direct_initializer_starts_the_graph_and_the_solution_is_still_exact():

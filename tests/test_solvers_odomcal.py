@@ -93,9 +93,9 @@ def test_omega_bias_is_recovered_beside_the_scale():
 
 
 def test_settings_switch_it_on_and_validate():
-    assert from_settings(EstimatorSettings()) is None
+    assert from_settings(EstimatorSettings().selfcal) is None
     cal = from_settings(EstimatorSettings(odometry_scale_online=True, odometry_scale_online_gain=0.2,
-                                          odometry_scale_online_window_s=90.0))
+                                          odometry_scale_online_window_s=90.0).selfcal)
     assert cal.settings.gain == 0.2 and cal.settings.window_s == 90.0
     from swarm_fg.core.errors import ConfigError
 

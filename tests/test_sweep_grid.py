@@ -54,8 +54,8 @@ def test_parameters_go_to_the_settings_that_have_them():
                    (("estimator.huber_k", 2.0), ("outlier_rate", 0.2), ("sigma_range_m", 0.1)))
     sim, est, ukf = spec.settings()
     assert (sim.scenario, sim.robots, sim.seed, sim.duration_s, sim.outlier_rate) == ("flock", 3, 1, 10.0, 0.2)
-    assert est.sigma_range_m == 0.1 and ukf.sigma_range_m == 0.1 and est.huber_k == 2.0
-    assert est.sigma_bearing_rad == 0.15  # untouched default
+    assert est.noise.sigma_range_m == 0.1 and ukf.sigma_range_m == 0.1 and est.noise.huber_k == 2.0
+    assert est.noise.sigma_bearing_rad == 0.15  # untouched default
 
 
 def test_expand_is_the_full_product_in_grid_order():

@@ -307,8 +307,7 @@ def compare_run(
             # the run's own defaults (e.g. MRCLAM's sensor model), and the same initialisation as
             # the UKF: direct estimation on the first scans
             estimator_settings = EstimatorSettings().with_overrides(**(run.config.params.get("estimator_defaults") or {}))
-            if "initializer" in EstimatorSettings.__dataclass_fields__:
-                estimator_settings = replace(estimator_settings, initializer="direct")
+            estimator_settings = replace(estimator_settings, initializer="direct")
         estimator_settings = replace(estimator_settings, use_landmarks=landmarks)
 
     results: dict[str, MethodResult] = {}
@@ -362,7 +361,8 @@ def compare_run(
 
     settings_info: dict[str, Any] = {}
     if estimator_settings is not None:
-        settings_info["estimator"] = {k: getattr(estimator_settings, k) for k in ("robust", "huber_k", "sigma_range_m", "sigma_bearing_rad", "sigma_range_per_m", "use_landmarks", "initializer", "detection_factor") if hasattr(estimator_settings, k)}
+        flat = estimator_settings.to_flat()
+        settings_info["estimator"] = {k: flat[k] for k in ("robust", "huber_k", "sigma_range_m", "sigma_bearing_rad", "sigma_range_per_m", "use_landmarks", "initializer", "detection_factor")}
     if ukf_settings is not None:
         settings_info["ukf"] = {k: getattr(ukf_settings, k) for k in ("sigma_range_m", "sigma_bearing_rad", "sigma_range_per_m", "process_sigma_xy_m", "process_sigma_theta_rad", "use_landmarks")}
     return Comparison(

@@ -17,7 +17,7 @@ import numpy as np
 from ..core.estimate import SwarmEstimate
 from ..core.events import Event, GroundTruth, Odometry, PoseEstimate, RawSerial, RunConfig, Scan
 from ..core.live_update import LiveSink, LiveUpdate
-from ..solvers.settings import EstimatorSettings
+from ..graph.settings import EstimatorSettings
 
 __all__ = ["LiveTracker", "EstimateLogSink", "run_source"]
 

@@ -177,7 +177,7 @@ def _settings_fields() -> dict[str, set[str]]:
 
     return {
         "sim": {f.name for f in dataclasses.fields(SimSettings)} - set(_AXES),
-        "estimator": {f.name for f in dataclasses.fields(EstimatorSettings)},
+        "estimator": set(EstimatorSettings.flat_names()),
         "ukf": {f.name for f in dataclasses.fields(UKFSettings)},
     }
 
@@ -280,7 +280,7 @@ class RunSpec:
         except TypeError as exc:
             raise InputError(f"bad parameter value in {dict(self.params)}: {exc}") from None
         sim.validate()
-        check_keyframes(self.robots, self.duration_s, est.keyframe_interval_s)
+        check_keyframes(self.robots, self.duration_s, est.odometry.keyframe_interval_s)
         check_ukf_outputs(self.robots, self.duration_s, ukf.output_interval_s)
         return sim, est, ukf
 

@@ -5,9 +5,9 @@ The output log holds the run's configuration and the estimate on ``/estimates/ba
 ``--csv DIR`` and ``--tum DIR`` also export it (TUM: one file per robot, readable by evo).
 Estimator settings: the paper's defaults, then the run's own ``estimator_defaults`` (an MRCLAM
 import stores its camera model there), then a TOML file (``--settings``: table ``[estimator]``
-or top level, field names of ``swarm_fg.solvers.EstimatorSettings``; or a calibration file from
-``swarm-fg calibrate noise``, whose ``[noise]`` table sets sigma_range_m, huber_k and
-sigma_bearing_rad), then the flags below.
+or top level, flat setting names of ``swarm_fg.graph.settings.EstimatorSettings``, or grouped
+tables such as ``[estimator.noise]``; or a calibration file from ``swarm-fg calibrate noise``,
+whose ``[noise]`` table sets sigma_range_m, huber_k and sigma_bearing_rad), then the flags below.
 """
 
 from __future__ import annotations
@@ -24,7 +24,8 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
 
     g = p.add_argument_group("estimator settings (defaults from the paper)")
     g.add_argument("--settings", metavar="FILE.toml", default=None,
-                   help="estimator settings file (TOML [estimator] table) or a noise calibration from "
+                   help="estimator settings file (TOML [estimator] table of setting names, or grouped "
+                        "tables such as [estimator.noise]) or a noise calibration from "
                         "`swarm-fg calibrate noise` ([noise] table); flags given here override it")
     g.add_argument("--sigma-range", type=v.float_in(MIN_SIGMA, 100.0), default=None, metavar="M",
                    help="1-sigma range noise in metres (default: 0.15)")
@@ -39,16 +40,16 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--timing", choices=("per_detection", "snap"), default=None,
                    help="evaluate each detection at its own sample time or at the scan's arrival (default: per_detection)")
     g.add_argument("--detections", choices=("keyframe", "compact", "auxiliary", "custom"), default=None,
-                   help="how a detection at its own time enters the graph: from the observer's keyframe with a "
-                        "pose of the target at that time (default: keyframe); compact: no variable per detection "
-                        "(fastest live tracking of large swarms, see EstimatorSettings.detection_factor)")
+                   help="how a detection at its own time enters the graph: keyframe (from the observer's keyframe, "
+                        "a pose of the target at that time or on --target-grid; the default), compact (also the "
+                        "target's motion since its keyframe folded in: no variable per detection), auxiliary (a pose "
+                        "variable per robot and detection time) or custom (one exact custom factor; slow)")
     g.add_argument("--target-grid", type=v.non_negative_float(MAX_DURATION_S), default=None, metavar="S",
                    help="keyframe detections: the target's pose variables on an S-second grid, each shared by "
-                        "the detections up to the next grid time (S = the keyframe interval: the target's "
-                        "keyframe; live tracking of 100 robots 1.4x faster than the exact form at S = 0.5 and 1.6x at "
-                        "the default, with the same error; see EstimatorSettings.target_pose_grid_s); 0 = a pose at each detection's own "
-                        "time (default: the keyframe interval in live tracking and in batch started from it, 0 in "
-                        "batch from dead reckoning)")
+                        "the detections up to the next grid time, the rest of its motion folded in (S = the "
+                        "keyframe interval: the target's keyframe); 0 = a pose at each detection's own time, exact "
+                        "(default: the keyframe interval in live tracking and in batch started from it, 0 in batch "
+                        "from dead reckoning)")
     g.add_argument("--no-landmarks", action="store_true",
                    help="ignore the run's landmarks/anchors (relative mode)")
 
@@ -56,8 +57,7 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
 def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = None, **extra):
     """EstimatorSettings: defaults, then the run's own ``params["estimator_defaults"]`` (e.g. the
     MRCLAM camera model), then ``--settings``, then the flags; ConfigError on bad values."""
-    from ..core.errors import ConfigError
-    from ..solvers import EstimatorSettings
+    from ..graph.settings import EstimatorSettings
 
     base = EstimatorSettings()
     if run_defaults:
@@ -78,11 +78,12 @@ def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = Non
 def settings_file_overrides(path: str) -> dict:
     """EstimatorSettings overrides from a TOML file: a calibration file's ``[noise]`` table
     (``swarm-fg calibrate noise``: sigma_range_m, huber_k, sigma_bearing_rad), then an
-    ``[estimator]`` table (or, without either, the top level) of settings field names."""
+    ``[estimator]`` table (or, without either, the top level) of flat setting names or group tables
+    (``[estimator.noise]``, see :func:`swarm_fg.graph.settings.flatten_groups`); returns flat names."""
     from ..calibration.files import noise_estimator_overrides
     from ..core.errors import ConfigError
-    from ..solvers import EstimatorSettings
     from ..core.tomlfile import read_toml
+    from ..graph.settings import EstimatorSettings, flatten_groups
 
     doc = read_toml(path, "settings file")
     out: dict = {}
@@ -93,7 +94,10 @@ def settings_file_overrides(path: str) -> dict:
     table = doc.get("estimator", {} if "noise" in doc else doc)
     if not isinstance(table, dict):
         raise ConfigError(f"{path}: [estimator] must be a table")
-    out.update(table)
+    try:
+        out.update(flatten_groups(table, path))
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
     try:
         EstimatorSettings().with_overrides(**out)  # unknown names or bad values
     except ConfigError as exc:
@@ -194,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{args.log} has no odometry: nothing to estimate")
     from ..core.validate import check_run_work
 
-    check_run_work(log, keyframe_interval_s=settings.keyframe_interval_s)
+    check_run_work(log, keyframe_interval_s=settings.odometry.keyframe_interval_s)
     n_events = len(log.odometry) + len(log.scans)
     with progress_bar(total=n_events, desc="batch", enabled=not args.no_progress, unit="ev") as bar:
         est = estimate_batch(log, settings, on_progress=bar.update)

@@ -128,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         est_settings = estimator_settings(args, log.config.params.get("estimator_defaults"), initializer=args.fg_init)
     from ..core.validate import check_run_work
 
-    check_run_work(log, dt_s=args.dt, keyframe_interval_s=est_settings.keyframe_interval_s if est_settings else None,
+    check_run_work(log, dt_s=args.dt, keyframe_interval_s=est_settings.odometry.keyframe_interval_s if est_settings else None,
                    ukf_interval_s=_ukf_output_interval() if "ukf" in methods else None)
     show = not args.no_progress and sys.stderr.isatty()
 

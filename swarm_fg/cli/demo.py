@@ -134,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
         if r.status != "ok":
             print(f"{r.name} {r.status}: {r.message}")
     if cal_path is not None:
-        o = est_settings
+        o = est_settings.noise
         print(f"noise calibration: {cal_path} (factor graph: sigma_range {o.sigma_range_m:.3f} m, huber_k "
               f"{o.huber_k:.2f}, sigma_bearing {o.sigma_bearing_rad:.4f} rad; the UKF keeps the paper's)")
     print(f"run log:  {log_path}")

@@ -115,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     if source_log is not None:
         from ..core.validate import check_run_work
 
-        check_run_work(source_log, keyframe_interval_s=settings.keyframe_interval_s)
+        check_run_work(source_log, keyframe_interval_s=settings.odometry.keyframe_interval_s)
 
     writers = []
     view_sinks = []

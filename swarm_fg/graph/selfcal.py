@@ -213,25 +213,27 @@ def scaled_range_bearing_factor(observer_key: int, target_key: int, scale_key: i
     return gtsam.CustomFactor(model, keys, func)
 
 
-def range_detection_factor(settings, scale_keys: set[int], key_exists, inc, t: float, observer: int,
+def range_detection_factor(selfcal, noise, scale_keys: set[int], key_exists, inc, t: float, observer: int,
                            target: int | None, observer_key: int, target_key: int, det,
                            sigma_range_m: float, sigma_bearing_rad: float) -> gtsam.NonlinearFactor:
     """The self-calibrating factor of one detection, as the graph builder adds it.
 
-    Hands out the observer's receiver scale (and, with ``settings.range_scale_model ==
+    Hands out the observer's receiver scale (and, with ``selfcal.range_scale_model ==
     "receiver_beacon"``, the target robot's beacon factor; ``target`` None = a landmark, whose
     beacon has no factor) through :func:`ensure_scale_variable` into increment ``inc`` at time
     ``t`` (s), then builds :func:`scaled_range_bearing_factor` for ``det`` (a Detection) between
-    ``observer_key`` and ``target_key`` with the builder's sigmas (m, rad) and the settings'
-    kernel, residual form (``range_scale_log``) and saturation level."""
-    s = settings
+    ``observer_key`` and ``target_key`` with the builder's sigmas (m, rad), the kernel of
+    ``noise`` (a :class:`~swarm_fg.graph.settings.NoiseSettings`) and the residual form
+    (``range_scale_log``) and saturation level of ``selfcal`` (a
+    :class:`~swarm_fg.graph.settings.SelfCalSettings`)."""
+    s = selfcal
     skey = ensure_scale_variable(scale_keys, range_scale_key(observer), 1, s.range_scale_prior_sigma, t, inc, key_exists)
     bkey = None
     if target is not None and s.range_scale_model == "receiver_beacon":
         bkey = ensure_scale_variable(scale_keys, beacon_scale_key(target), 1, s.beacon_scale_prior_sigma, t, inc,
                                      key_exists)
     return scaled_range_bearing_factor(observer_key, target_key, skey, det.range_m, det.bearing_rad, sigma_range_m,
-                                       sigma_bearing_rad, s.robust, s.huber_k, is_landmark=target is None,
+                                       sigma_bearing_rad, noise.robust, noise.huber_k, is_landmark=target is None,
                                        beacon_key=bkey, log_range=s.range_scale_log, magnitude=det.magnitude,
                                        saturation_magnitude=s.saturation_magnitude)
 

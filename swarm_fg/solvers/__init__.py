@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Sequence
 
-from .settings import EstimatorSettings
+from ..graph.settings import EstimatorSettings
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..core.estimate import SwarmEstimate

@@ -21,7 +21,7 @@ from ..core.estimate import RobotTrajectory, SwarmEstimate
 from ..io.log import RunLog
 from ..graph.builder import GraphBuilder
 from .live import IncrementalSmoother, world_covariance
-from .settings import EstimatorSettings
+from ..graph.settings import EstimatorSettings
 
 __all__ = ["estimate_batch", "build_graph", "solve_lm"]
 
@@ -81,20 +81,22 @@ def estimate_batch(run: RunLog, settings: EstimatorSettings | None = None, *,
     ``on_progress(n)`` is told how many events were consumed since its last call (a progress bar)."""
     s = settings or EstimatorSettings()
     t_start = time.perf_counter()
-    if s.batch_init == "live":
-        interval = s.batch_init_update_interval_s
-        if s.batch_init_lag_s is not None:
-            interval = min(interval, 0.5 * s.batch_init_lag_s)
-        live = IncrementalSmoother(run.config, replace(s, fixed_lag_s=s.batch_init_lag_s, live_covariance=False),
+    b = s.batch
+    if b.batch_init == "live":
+        interval = b.batch_init_update_interval_s
+        if b.batch_init_lag_s is not None:
+            interval = min(interval, 0.5 * b.batch_init_lag_s)
+        causal = replace(s, isam2=replace(s.isam2, fixed_lag_s=b.batch_init_lag_s, live_covariance=False))
+        live = IncrementalSmoother(run.config, causal,
                                    keep_graph=True, update_interval_s=interval)
         live.feed_log(run.odometry_by_robot(), run.scans, on_progress)
         live.finish()
         builder, graph = live.builder, live.all_factors
         initial = live.current_values() if live.updates else gtsam.Values()
         info: dict[str, Any] = live.info()
-        if s.batch_init_lag_s is not None and info["counts"].get("dropped_outside_lag"):
+        if b.batch_init_lag_s is not None and info["counts"].get("dropped_outside_lag"):
             log.warning("batch: %d detections arrived more than batch_init_lag_s (%.1f s) late and are left out; "
-                        "raise batch_init_lag_s to keep them", info["counts"]["dropped_outside_lag"], s.batch_init_lag_s)
+                        "raise batch_init_lag_s to keep them", info["counts"]["dropped_outside_lag"], b.batch_init_lag_s)
     else:
         builder, graph, initial = build_graph(run, replace(s, fixed_lag_s=None), on_progress)
         joined = builder.connected_robots()
@@ -104,10 +106,10 @@ def estimate_batch(run: RunLog, settings: EstimatorSettings | None = None, *,
     if graph.size() == 0:
         log.warning("batch: no robot could be placed; empty estimate")
         return SwarmEstimate("batch", {}, time.perf_counter() - t_start, info)
-    result, lm_info = solve_lm(graph, initial, s.batch_max_iterations, s.batch_relative_tolerance)
+    result, lm_info = solve_lm(graph, initial, b.batch_max_iterations, b.batch_relative_tolerance)
     info.update(lm_info)
     marginals = None
-    if s.batch_covariance:
+    if b.batch_covariance:
         try:
             marginals = gtsam.Marginals(graph, result)
         except RuntimeError as exc:

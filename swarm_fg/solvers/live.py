@@ -2,7 +2,7 @@
 
 :class:`IncrementalSmoother` feeds events to a :class:`swarm_fg.graph.builder.GraphBuilder` and
 hands each tick's increment (fresh factors and values only, never a factor twice) to
-``gtsam.ISAM2`` or, with ``settings.fixed_lag_s``, to ``gtsam.IncrementalFixedLagSmoother``
+``gtsam.ISAM2`` or, with ``settings.isam2.fixed_lag_s``, to ``gtsam.IncrementalFixedLagSmoother``
 (bounded memory). After each update it records every robot's live pose (the keyframe just
 created, i.e. the latest smoothed keyframe composed with the odometry since) with its
 world-frame covariance, and the update's wall-clock latency. The sequence of these live poses
@@ -11,7 +11,7 @@ final keyframe trajectories (equal to the batch solution in full-smoother mode).
 
 A tick's latency covers what the tick must do: its keyframes and their odometry factors, the
 detections that could not be built before it, the update and reading the estimates. The
-factors of a scan's detections are built as the scan arrives (``settings.build_on_arrival``,
+factors of a scan's detections are built as the scan arrives (``settings.isam2.build_on_arrival``,
 :meth:`swarm_fg.graph.builder.GraphBuilder.build_arrived`, in batches of
 ``ARRIVAL_BATCH_DETECTIONS``, each as it comes in the last ``ARRIVAL_FLUSH_S`` before the
 tick) wherever the tick cannot change them, and each robot's keyframe of the next tick at its
@@ -19,19 +19,13 @@ last odometry sample before it (``GraphBuilder.prepare_ahead``): the same factor
 work (``arrival_build_cpu_s``) done between ticks. Outlier flags are computed for views only
 (a :class:`swarm_fg.app.pipeline.LiveTracker` without sinks skips them).
 
-Cost notes (measured, benchmarks/bench_live.py and bench_realtime.py): the live covariances of
-one update come from one computation for all robots, optionally rate-limited per robot
-(``live_covariance_interval_s``): with a fixed lag, eliminating the rest of the window
-(:func:`swarm_fg.solvers.marginals.window_marginals`; 100 robots: 41 vs 95-105 ms per update
-for iSAM2's joint query); with the full smoother, a single joint marginal query on the Bayes
-tree (the per-key queries each rebuilt the shortcuts iSAM2's update had invalidated: ~5x
-dearer at 100 robots). iSAM2's relinearization threshold/skip
-and cacheLinearizedFactors changed the 100-robot fixed-lag update time by less than the
-run-to-run noise (the window relinearizes nearly all of itself every update), QR factorization
-made it ~2.5x slower; with the full smoother the threshold matters (0.01 vs 0.003: 20 robots'
-update ~30 % cheaper, same errors; see ``EstimatorSettings.relinearize_threshold``). In fixed-lag mode
-iSAM2 reuses freed factor slots, and the builder forgets odometry and estimates older than the
-lag and placement window, so memory stays bounded.
+Cost choices (why, with the measurements: ``docs/design-notes.md``, "Estimator settings"): the
+live covariances of one update come from one computation for all robots, optionally rate-limited
+per robot (``isam2.live_covariance_interval_s``): with a fixed lag, eliminating the rest of the
+window (:func:`swarm_fg.solvers.marginals.window_marginals`); with the full smoother, a single
+joint marginal query on the Bayes tree (per-key queries each rebuild the shortcuts iSAM2's
+update invalidated). In fixed-lag mode iSAM2 reuses freed factor slots, and the builder forgets
+odometry and estimates older than the lag and placement window, so memory stays bounded.
 """
 
 from __future__ import annotations
@@ -48,10 +42,11 @@ import numpy as np
 from ..core.errors import EstimationError, InputError
 from ..core.estimate import RobotTrajectory, SwarmEstimate
 from ..core.events import Detection, Event, Odometry, RunConfig, Scan
-from ..graph.builder import ARRIVAL_BATCH_DETECTIONS, ARRIVAL_FLUSH_S, TIME_TOLERANCE_S, GraphBuilder, GraphIncrement
+from ..graph.builder import ARRIVAL_BATCH_DETECTIONS, ARRIVAL_FLUSH_S, GraphBuilder
+from ..graph.increment import TIME_TOLERANCE_S, GraphIncrement
 from ..graph.factors import landmark_key
 from .marginals import window_marginals
-from .settings import EstimatorSettings
+from ..graph.settings import EstimatorSettings
 from . import odomcal as _odomcal
 
 _LANDMARK_CHR = ord("l")
@@ -114,21 +109,21 @@ class IncrementalSmoother:
         self.settings = s = settings or EstimatorSettings()
         # an increment built at a tick reaches the smoother at the next update, up to so much later
         self.builder = GraphBuilder(config, s, live=True,
-                                    update_delay_s=max(0.0, self.update_interval_s - s.keyframe_interval_s))
-        #: build a scan's factors as it arrives, not at the tick (settings.build_on_arrival; feed only)
-        self.build_on_arrival = s.build_on_arrival
+                                    update_delay_s=max(0.0, self.update_interval_s - s.odometry.keyframe_interval_s))
+        #: build a scan's factors as it arrives, not at the tick (settings.isam2.build_on_arrival; feed only)
+        self.build_on_arrival = s.isam2.build_on_arrival
         # ... and each keyframe at its robot's last odometry sample before the tick (with an update
         # per tick: the estimates it starts from are those of the last update)
-        self.builder.prepare_ahead = s.build_on_arrival and self.update_interval_s == 0.0
+        self.builder.prepare_ahead = s.isam2.build_on_arrival and self.update_interval_s == 0.0
         self._scan_build_cpu_s = 0.0  # CPU s building scans' factors on arrival
         params = gtsam.ISAM2Params()
-        params.setRelinearizeThreshold(s.relinearize_threshold)
-        params.relinearizeSkip = s.relinearize_skip
-        self.fixed_lag = s.fixed_lag_s is not None
+        params.setRelinearizeThreshold(s.isam2.relinearize_threshold)
+        params.relinearizeSkip = s.isam2.relinearize_skip
+        self.fixed_lag = s.isam2.fixed_lag_s is not None
         if self.fixed_lag:
             # marginalised factors leave empty slots in iSAM2's graph: reuse them (bounded memory)
             params.findUnusedFactorSlots = True
-            self._smoother = gtsam.IncrementalFixedLagSmoother(float(s.fixed_lag_s), params)
+            self._smoother = gtsam.IncrementalFixedLagSmoother(float(s.isam2.fixed_lag_s), params)
             self._isam = None
             self.builder.key_exists = lambda key: (self._smoother.getISAM2().valueExists(key)
                                                    or (self._pending is not None and self._pending.values.exists(key)))
@@ -143,13 +138,13 @@ class IncrementalSmoother:
         self.results: list[TickResult] = []
         self.factors_added = 0
         self.updates = 0
-        self._threshold = robust_threshold(s.robust, s.huber_k)
+        self._threshold = robust_threshold(s.noise.robust, s.noise.huber_k)
         self._any_update = False
         self._cov_cache: dict[int, tuple[float, np.ndarray]] = {}  # robot -> (time, tangent cov) of its last marginal
         self._pose_cache: dict[int, np.ndarray] = {}  # key -> estimate since the last update
         self.covariance_updates = 0
-        #: online odometry-scale outer loop (settings.odometry_scale_online), None when off
-        self.odometry_scale = _odomcal.from_settings(s)
+        #: online odometry-scale outer loop (settings.selfcal.odometry_scale_online), None when off
+        self.odometry_scale = _odomcal.from_settings(s.selfcal)
         self.builder.estimates.fetch = self._estimate_of
 
     @property
@@ -337,7 +332,7 @@ class IncrementalSmoother:
         for kf in inc.keyframes:
             poses[kf.robot] = self._pose(kf.key)
         cov_age = None
-        if self.settings.live_covariance:
+        if self.settings.isam2.live_covariance:
             covs, cov_age = self._live_covariances(inc.t, inc.keyframes, poses)
         outliers = self._outlier_flags(inc) if self.flag_outliers else ()
         latency = time.perf_counter() - t0  # the tick's factors, update, estimates, covariances: until the sinks can draw
@@ -412,7 +407,7 @@ class IncrementalSmoother:
         computation for all of them (:meth:`_marginals`); the others carry their last
         tangent-frame marginal rotated to their current heading.
         """
-        interval = self.settings.live_covariance_interval_s
+        interval = self.settings.isam2.live_covariance_interval_s
         due = [kf for kf in keyframes if interval <= 0.0 or kf.robot not in self._cov_cache
                or t - self._cov_cache[kf.robot][0] >= interval - 1e-9]
         if due:
@@ -489,7 +484,7 @@ class IncrementalSmoother:
         """Each robot's live pose as known at each update time (the causal estimate).
 
         Covariances (world frame) are exact marginals at each update unless
-        ``settings.live_covariance_interval_s > 0`` (then up to that old, rotated to the current
+        ``settings.isam2.live_covariance_interval_s > 0`` (then up to that old, rotated to the current
         heading; ``info["covariance_age_s"]`` per update), absent with ``live_covariance=False``.
         """
         by_robot: dict[int, list[tuple[float, np.ndarray, np.ndarray | None]]] = {}
@@ -529,7 +524,7 @@ class IncrementalSmoother:
         info["latency_cpu_s"] = [r.status["latency_cpu_s"] for r in self.results]
         info["update_cpu_s"] = [r.status.get("update_cpu_s", 0.0) for r in self.results]
         info["update_times_s"] = [r.t for r in self.results]
-        if self.settings.live_covariance:
+        if self.settings.isam2.live_covariance:
             # age (s) of the oldest covariance of each update (0 with live_covariance_interval_s = 0)
             info["covariance_age_s"] = [r.status.get("covariance_age_s", 0.0) for r in self.results]
         return SwarmEstimate(method, trajs, float(np.sum(lat)) if lat else 0.0, info)
@@ -582,9 +577,9 @@ class IncrementalSmoother:
             "robots_not_placed": sorted(set(self.config.robot_ids) - set(joined)),
             "reference_robot": b.reference_robot,
             "pending_detections": b.pending_count(),
-            "fixed_lag_s": self.settings.fixed_lag_s,
-            "live_covariance": self.settings.live_covariance,
-            "live_covariance_interval_s": self.settings.live_covariance_interval_s,
+            "fixed_lag_s": self.settings.isam2.fixed_lag_s,
+            "live_covariance": self.settings.isam2.live_covariance,
+            "live_covariance_interval_s": self.settings.isam2.live_covariance_interval_s,
             "covariance_updates": self.covariance_updates,
             "arrival_build_cpu_s": self.arrival_build_cpu_s,
         }

@@ -5,10 +5,9 @@ tree's ordering is the smoother's (marginalisable keys first, the rest by COLAMD
 newest keyframes are spread over it and their joint costs a walk of most of the tree. Here the
 window's factors are linearised at the smoother's linearisation point (where its own marginals
 are taken), every *other* variable is eliminated, and the dense information left on the
-requested variables is inverted. Same values to rounding (5e-13 and less); 1.6-2.6x cheaper
-for the newest keyframes of 20-200 robots, measured side by side on the same windows (20: 2.8
-vs 4.5 ms, 100: 39-44 vs 95-105 ms, 200: 232-252 vs 619-642 ms; 2026-12-15). The end-to-end
-effect is in ``benchmarks/results/realtime.md`` (fixed lag with live covariances).
+requested variables is inverted. Same values to rounding, and cheaper for the newest
+keyframes of a swarm (measurements: ``docs/design-notes.md``, "Estimator settings"; end to end:
+``benchmarks/results/realtime.md``, fixed lag with live covariances).
 """
 
 from __future__ import annotations

@@ -210,13 +210,13 @@ class OnlineOdometryScale:
         return {int(r): (float(a), float(b)) for r, (a, b) in sorted(self.scales.items())}
 
 
-def from_settings(settings) -> OnlineOdometryScale | None:
-    """The online estimator an :class:`~swarm_fg.solvers.settings.EstimatorSettings` asks for
+def from_settings(selfcal) -> OnlineOdometryScale | None:
+    """The online estimator a :class:`~swarm_fg.graph.settings.SelfCalSettings` asks for
     (``odometry_scale_online``), else None."""
-    if not getattr(settings, "odometry_scale_online", False):
+    if not selfcal.odometry_scale_online:
         return None
-    return OnlineOdometryScale(OdometryScaleSettings(gain=float(settings.odometry_scale_online_gain),
-                                                     window_s=float(settings.odometry_scale_online_window_s)))
+    return OnlineOdometryScale(OdometryScaleSettings(gain=float(selfcal.odometry_scale_online_gain),
+                                                     window_s=float(selfcal.odometry_scale_online_window_s)))
 
 
 def smoother_inputs(smoother) -> dict[int, tuple[list[float], Callable[[int], np.ndarray | None],
