@@ -44,7 +44,6 @@ from ..core.estimate import RobotTrajectory, SwarmEstimate
 from ..core.events import Detection, Event, Odometry, RunConfig, Scan
 from ..graph.builder import ARRIVAL_BATCH_DETECTIONS, ARRIVAL_FLUSH_S, GraphBuilder
 from ..graph.increment import TIME_TOLERANCE_S, GraphIncrement
-from ..graph.factors import landmark_key
 from .marginals import window_marginals
 from ..graph.settings import EstimatorSettings
 from . import odomcal as _odomcal
@@ -555,14 +554,6 @@ class IncrementalSmoother:
                 return gtsam.Values(self._last_values)
             return self._smoother.calculateEstimate()
         return self._isam.calculateEstimate()
-
-    def landmark_estimate(self, landmark_id: int) -> np.ndarray | None:
-        """Current estimate (2,) of a landmark in the graph, else None."""
-        key = landmark_key(landmark_id)
-        src = self._smoother.getISAM2() if self.fixed_lag else self._isam
-        if not src.valueExists(key):
-            return None
-        return np.asarray(src.calculateEstimatePoint2(key))
 
     def info(self) -> dict[str, Any]:
         """JSON-able figures: counts of detections used/dropped, factors, robots joined or not."""
