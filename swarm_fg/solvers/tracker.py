@@ -18,7 +18,7 @@ from ..core.events import Event, GroundTruth, Odometry, RunConfig, Scan, merge_e
 from ..core.live_update import LiveSink, LiveUpdate
 from ..core.run import RunLog
 from .live import IncrementalSmoother
-from .settings import EstimatorSettings
+from ..graph.settings import EstimatorSettings
 
 __all__ = ["LiveTracker", "estimate_live"]
 
