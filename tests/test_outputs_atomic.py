@@ -55,17 +55,26 @@ def runs(tmp_path_factory) -> dict[str, Path]:
 
 
 def _signal_while_writing(argv: list[str], target: Path, sig: int, delay_s: float, after_partial: bool):
-    """Run the CLI with ``argv`` and send ``sig`` ``delay_s`` after the partial file of ``target``
-    appears (``after_partial``) or after the start; returns (returncode, stderr)."""
+    """Run the CLI with ``argv`` and send ``sig`` ``delay_s`` after data reaches the partial file of
+    ``target`` (``after_partial``; the empty partial file holding the output's lock exists from the
+    start) or after the start; returns (returncode, stderr)."""
     proc = subprocess.Popen(CLI + argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     if after_partial:
         deadline = time.time() + 30
-        while not partial_path(target).exists() and proc.poll() is None and time.time() < deadline:
+        while not _has_data(partial_path(target)) and proc.poll() is None and time.time() < deadline:
             time.sleep(0.002)
     time.sleep(delay_s)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     return proc.returncode, err
+
+
+def _has_data(path: Path) -> bool:
+    """Whether ``path`` exists and is not empty."""
+    try:
+        return path.stat().st_size > 0
+    except FileNotFoundError:
+        return False
 
 
 def _check_after_signal(target: Path, old: bytes, sig: int, rc: int, err: str) -> None:
@@ -190,7 +199,7 @@ def test_two_writers_of_one_output_one_is_refused(runs, tmp_path, capsys):
                                     str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.time() + 30
-        while not partial_path(out).exists() and time.time() < deadline:
+        while not _has_data(partial_path(out)) and time.time() < deadline:  # (the lock's empty file comes first)
             time.sleep(0.01)
         time.sleep(1.5)  # (the session's signal handlers are set once the tracker is built)
         assert main(["track", "--replay", str(runs["run"]), "--no-progress", "--out", str(out)]) == 2

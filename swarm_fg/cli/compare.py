@@ -145,5 +145,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"{r.name} {r.status}: {r.message}")
     print(f"report: {paths['report']} (summary {paths['summary']}, figures in {paths['report'].parent})")
     if all(r.status == "failed" for r in comparison.results.values()):
+        from ..core.atomic import commit_outputs
+
+        commit_outputs()  # the report says why every method failed: it is kept although the command fails
         raise EstimationError(f"no method produced a scored result ({len(comparison.results)} failed; see {paths['report']})")
     return 0

@@ -46,7 +46,9 @@ def calibrate_on_noise_test(out, seed: int):
     sim = simulate(SimSettings("noise_test", 2, CALIBRATION_DURATION_S, seed=seed))
     run_path = out / "noise_calibration_run.mcap"
     write_log(run_path, sim.config, sim.events)
-    _, _, cal = calibrate_noise_run(read_log(run_path), source=str(run_path))
+    from ..core.atomic import readable_path
+
+    _, _, cal = calibrate_noise_run(read_log(readable_path(run_path)), source=str(run_path))
     path = save_calibration(out / "noise_calibration.toml", cal)
     settings = EstimatorSettings(initializer="direct").with_overrides(**noise_estimator_overrides(cal.noise))
     return path, settings
@@ -120,7 +122,9 @@ def run(args: argparse.Namespace) -> int:
     sim = simulate(settings)
     log_path = out / "run.mcap"
     write_log(log_path, sim.config, sim.events)
-    run_log = read_log(log_path)
+    from ..core.atomic import readable_path
+
+    run_log = read_log(readable_path(log_path))  # (renamed onto log_path with the report at the end)
     comparison = compare_run(run_log, methods, estimator_settings=est_settings,
                              on_method=lambda name: say(f"running {name} ..."))
     report_dir = out / "report"

@@ -19,7 +19,7 @@ import typing
 
 from .. import __version__
 from ..core.errors import SwarmFGError
-from ..core.atomic import overwrite_allowed
+from ..core.atomic import output_session, overwrite_allowed
 
 __all__ = ["main", "build_parser", "OneLineArgumentParser", "SUBCOMMAND_MODULES"]
 
@@ -83,8 +83,11 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    session = None
     try:
-        with overwrite_allowed(getattr(args, "force", False)):
+        # (the command's outputs are renamed into place together at the end of the session; from
+        # then on a Ctrl-C or SIGTERM no longer interrupts it: the command has succeeded)
+        with overwrite_allowed(getattr(args, "force", False)), output_session(restore_signals=False) as session:
             code = int(args.func(args) or 0)
         _flush_stdout()
         return code
@@ -95,6 +98,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"swarm-fg {args.command}: interrupted", file=sys.stderr)
         return 130
+    except ImportError as exc:
+        # (a Ctrl-C inside an extension module's initialisation, e.g. gtsam's, surfaces as an ImportError)
+        if not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
+            raise
+        print(f"swarm-fg {args.command}: interrupted", file=sys.stderr)
+        return 130
     except BrokenPipeError:
         return 0
     except OSError as exc:
@@ -103,6 +112,9 @@ def main(argv: list[str] | None = None) -> int:
         _silence_stdout()
         print(f"swarm-fg {args.command}: error: cannot write standard output: {exc.strerror}", file=sys.stderr)
         return 1
+    finally:
+        if session is not None:
+            session.restore_signals()
 
 
 #: errors of a full or failing standard output (``--json > /dev/full``): one line, not a traceback

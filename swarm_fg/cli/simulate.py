@@ -141,6 +141,9 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"cannot write {registry}: {exc.strerror}") from None
         print(f"{registry}: robot registry for the host")
     if args.serial_pty:
+        from ..core.atomic import commit_outputs
+
+        commit_outputs()  # the log and registry are on disk before a reader of the pty needs them
         gw = virtual_gateway.PtyGateway(result.config, result.events, args.protocol, speed=args.speed)
         print(f"serial pty: {gw.device_path} ({args.protocol}, {args.speed:g}x real time); playback starts when a "
               f"reader opens it, e.g. swarm-fg track --port {gw.device_path} --protocol {args.protocol} "

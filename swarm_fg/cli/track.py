@@ -97,6 +97,9 @@ def run(args: argparse.Namespace) -> int:
 
     input_files([("--replay", args.replay), ("--robots", args.robots), ("--settings", args.settings)])
     _check_paths(args, replay_port_is_ws)
+    from ..core.atomic import commit_immediately
+
+    commit_immediately()  # live logs are renamed when they close (the locks are held from the check above)
     if args.foxglove:
         _foxglove_port(args)  # a bad port is refused before anything opens
     source_log = None

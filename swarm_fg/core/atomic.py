@@ -15,8 +15,18 @@ Every file swarm_fg writes goes through :class:`AtomicOutput` (streamed: MCAP lo
 * ``ENOSPC``, ``EIO`` and the like become one-line :class:`~swarm_fg.core.errors.InputError` naming
   the target ("cannot write X: No space left on device").
 
-A target that exists and is not a regular file (``/dev/null``, ``/dev/full``, a FIFO) is
-written directly, without a partial file or lock.
+A target that exists and is a character device (``/dev/null``, ``/dev/full``) is written
+directly, without a partial file or lock; a FIFO, socket, block device or a symlink loop is
+refused (opening a FIFO would block until a reader comes, maybe for ever). An existing target
+without write permission is not replaced unless overwriting is allowed.
+
+Within an :func:`output_session` (the CLI runs every command in one) the outputs of a command
+are committed together: :meth:`AtomicOutput.commit` only finishes the partial file (flushed,
+fsynced, still locked) and the session renames every finished output onto its target at its
+end, with SIGINT and SIGTERM held off; an exception before that throws every partial away, so a
+failing command leaves all its old outputs intact. :func:`check_target` inside a session also
+takes the output's lock (creating an empty ``NAME.partial``), held until the session ends: a
+second swarm-fg writing the same output is refused when it starts, not when it is done.
 """
 
 from __future__ import annotations
@@ -27,14 +37,17 @@ import errno
 import fcntl
 import json
 import os
+import signal
 import stat
+import threading
 from pathlib import Path
 from typing import Callable, Iterator, Optional, Union
 
 from .errors import InputError
 
 __all__ = ["AtomicOutput", "write_file", "write_files", "check_target", "overwrite_allowed", "partial_path",
-           "KINDS", "PARTIAL_SUFFIX", "render_figure", "save_figure"]
+           "KINDS", "PARTIAL_SUFFIX", "render_figure", "save_figure", "output_session", "OutputSession",
+           "commit_outputs", "commit_immediately", "readable_path", "IMMEDIATE_KINDS"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 PARTIAL_SUFFIX = ".partial"
@@ -146,11 +159,38 @@ KINDS: dict[str, tuple[str, Callable[[bytes, bytes], bool]]] = {
 
 
 def _is_regular_or_missing(path: Path) -> bool:
-    """Whether ``path`` is absent or a regular file (following symlinks)."""
+    """Whether ``path`` is absent or a regular file (following symlinks); False for a character
+    device (written directly). InputError for a target that cannot be an output: a FIFO, a
+    socket, a block device, a folder, a symlink loop or a path that cannot be looked at."""
     try:
-        return stat.S_ISREG(os.stat(path).st_mode)
+        mode = os.stat(path).st_mode
     except FileNotFoundError:
         return True
+    except OSError as exc:
+        raise _write_error(path, exc) from None
+    if stat.S_ISREG(mode):
+        return True
+    if stat.S_ISCHR(mode):
+        return False
+    what = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode)
+            else "a folder" if stat.S_ISDIR(mode) else "a block device" if stat.S_ISBLK(mode) else "not a regular file")
+    raise InputError(f"cannot write {path}: it is {what}, not a regular file")
+
+
+def _read_only(path: Path) -> bool:
+    """Whether the existing file ``path`` has no write permission (for root: no write bit at all)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return False
+    if not stat.S_IMODE(st.st_mode) & 0o222:
+        return True
+    return not os.access(path, os.W_OK)
+
+
+def _read_only_error(target: Path) -> InputError:
+    """The refusal to replace a write-protected file."""
+    return InputError(f"{target} is read-only: refusing to replace it (give --force to replace it)")
 
 
 def _written_by_us(path: Path, kind: str) -> bool:
@@ -210,9 +250,16 @@ def check_target(path: PathLike, kind: str) -> None:
     if not _is_regular_or_missing(target):
         return
     real = Path(os.path.realpath(target))
-    if real.exists() and not _FORCE.get() and not _written_by_us(real, kind):
-        raise _foreign_error(target, kind)
+    if real.exists() and not _FORCE.get():
+        if not _written_by_us(real, kind):
+            raise _foreign_error(target, kind)
+        if _read_only(real):
+            raise _read_only_error(target)
     part = partial_path(real)
+    session = _SESSION.get()
+    if session is not None:
+        session.lock(target, real, part, kind)
+        return
     try:
         fd = os.open(part, os.O_RDONLY)
     except OSError:
@@ -260,6 +307,7 @@ class AtomicOutput:
         self.real = self.target if self._direct else Path(os.path.realpath(self.target))
         self.partial = None if self._direct else partial_path(self.real)
         self._file = None
+        self._pending = False  #: finished, waiting for its session to rename it
         self._open()
 
     def _open(self) -> None:
@@ -275,8 +323,11 @@ class AtomicOutput:
             size = os.fstat(fd).st_size
             if self.kind == "mcap" and size and not _FORCE.get():
                 raise _stale_partial_error(self.target, self.partial, size)
-            if self.real.exists() and not _FORCE.get() and not _written_by_us(self.real, self.kind):
-                raise _foreign_error(self.target, self.kind)
+            if self.real.exists() and not _FORCE.get():
+                if not _written_by_us(self.real, self.kind):
+                    raise _foreign_error(self.target, self.kind)
+                if _read_only(self.real):
+                    raise _read_only_error(self.target)
             os.ftruncate(fd, 0)
             self._copy_mode(fd)
             self._file = os.fdopen(fd, "wb")
@@ -288,7 +339,14 @@ class AtomicOutput:
             raise
 
     def _locked_partial(self) -> int:
-        """An fd of the partial file under an exclusive flock (retried if the file was renamed away meanwhile)."""
+        """An fd of the partial file under an exclusive flock (retried if the file was renamed away meanwhile);
+        in a session, the lock :func:`check_target` took, or the one of an earlier output of the same file
+        (which this one replaces)."""
+        session = _SESSION.get()
+        if session is not None:
+            fd = session.take_lock(self.partial)
+            if fd is not None:
+                return fd
         for _ in range(100):
             try:
                 fd = os.open(self.partial, os.O_RDWR | os.O_CREAT, 0o666)
@@ -318,8 +376,8 @@ class AtomicOutput:
 
     @property
     def closed(self) -> bool:
-        """Whether the output is committed or discarded."""
-        return self._file is None
+        """Whether the output is committed (or finished for its session to rename) or discarded."""
+        return self._file is None or self._pending
 
     def write(self, data: bytes) -> int:
         """Append ``data``; InputError on a write error (e.g. a full disk)."""
@@ -342,12 +400,18 @@ class AtomicOutput:
     def commit(self) -> Path:
         """Flush, fsync and rename the partial file onto the target; returns the target. Once only."""
         f = self._file
-        if f is None:
+        if f is None or self._pending:
             return self.target
+        session = _SESSION.get()
+        defer = session is not None and session.defer and self.kind not in IMMEDIATE_KINDS and not self._direct
         try:
             f.flush()
             if not self._direct:
                 os.fsync(f.fileno())
+                if defer:
+                    session.add_pending(self)  # renamed with the session's other outputs at its end
+                    self._pending = True
+                    return self.target
                 os.replace(self.partial, self.real)
                 _fsync_dir(self.real.parent)
         except OSError as exc:
@@ -356,6 +420,20 @@ class AtomicOutput:
         self._file = None
         _close_quietly(f)
         return self.target
+
+    def _finish_pending(self) -> None:
+        """For a session: rename the finished partial file onto the target."""
+        f = self._file
+        if f is None:
+            return
+        try:
+            os.replace(self.partial, self.real)
+            _fsync_dir(self.real.parent)
+        except OSError as exc:
+            self.discard()
+            raise _write_error(self.target, exc) from None
+        self._file = None
+        _close_quietly(f)
 
     def discard(self) -> None:
         """Remove the partial file (the target keeps its old contents); safe to call twice."""
@@ -408,6 +486,222 @@ def _fsync_dir(folder: Path) -> None:
             raise
     finally:
         os.close(fd)
+
+
+
+# ----------------------------------------------------------------------------- sessions
+
+#: kinds committed at once even in a session: checkpoints that must survive a later failure
+#: (a sweep's per-run records, from which it resumes)
+IMMEDIATE_KINDS = frozenset({"run-json"})
+
+_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class OutputSession:
+    """The outputs of one command (see the module docstring): locks taken by :func:`check_target`,
+    finished outputs waiting to be renamed together by :meth:`commit`."""
+
+    def __init__(self) -> None:
+        #: partial path -> (fd under flock, whether this session created the file)
+        self._locks: dict[Path, tuple[int, bool]] = {}
+        #: finished outputs, by partial path, in commit order
+        self._pending: dict[Path, AtomicOutput] = {}
+        #: whether commits wait for the end (False after :func:`commit_immediately`)
+        self.defer = True
+        #: signals (SIGINT / SIGTERM) that arrived while, or after, the outputs were renamed
+        self.late_signals: list[int] = []
+        self._saved_handlers: dict[int, object] = {}
+
+    # -- locks
+    def lock(self, target: Path, real: Path, part: Path, kind: str) -> None:
+        """Take (and hold to the end) the lock on ``part``; InputError if another process holds it,
+        or (logs) if it holds a killed writer's data, or if it cannot be created."""
+        if part in self._locks or part in self._pending:
+            return
+        if not real.parent.is_dir():
+            return  # (a folder the writer creates: nothing to lock yet)
+        created = True
+        try:
+            fd = os.open(part, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
+        except FileExistsError:
+            created = False
+            try:
+                fd = os.open(part, os.O_RDWR)
+            except OSError as exc:
+                raise _write_error(target, exc) from None
+        except OSError as exc:
+            raise _write_error(target, exc) from None
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                raise InputError(f"cannot write {target}: its partial file {part} is not a regular file")
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise _busy_error(target, fd) from None
+            size = os.fstat(fd).st_size
+            if kind == "mcap" and size and not _FORCE.get():
+                raise _stale_partial_error(target, part, size)
+        except BaseException:
+            if created:
+                with contextlib.suppress(OSError):
+                    os.unlink(part)
+            os.close(fd)
+            raise
+        self._locks[part] = (fd, created)
+
+    def take_lock(self, part: Path) -> Optional[int]:
+        """The locked fd of ``part`` for an AtomicOutput about to write it (None if not held):
+        the one :meth:`lock` took, or that of an earlier output of the same file, thrown away."""
+        earlier = self._pending.pop(part, None)
+        if earlier is not None:
+            # a second output of the same file in one command: the later one wins
+            fd = os.dup(earlier._file.fileno())
+            f, earlier._file = earlier._file, None
+            _close_quietly(f)
+            try:
+                os.ftruncate(fd, 0)
+            except OSError:
+                pass
+            self._locks[part] = (fd, False)
+        held = self._locks.pop(part, None)
+        if held is None:
+            return None
+        fd = held[0]
+        try:
+            same = os.stat(part).st_ino == os.fstat(fd).st_ino
+        except OSError:
+            same = False
+        if not same:  # (renamed or removed behind our back: lock afresh)
+            os.close(fd)
+            return None
+        os.lseek(fd, 0, os.SEEK_SET)
+        return fd
+
+    def add_pending(self, out: AtomicOutput) -> None:
+        """A finished output to rename at the end."""
+        self._pending[out.partial] = out
+
+    # -- the end
+    def commit(self) -> list[Path]:
+        """Rename every finished output onto its target, with SIGINT/SIGTERM held off (from here
+        on a signal no longer interrupts the command: it has succeeded); release the locks."""
+        self._hold_signals()
+        done = []
+        try:
+            pending = list(self._pending.values())
+            self._pending.clear()
+            for i, out in enumerate(pending):
+                try:
+                    out._finish_pending()
+                except BaseException:
+                    for rest in pending[i + 1:]:
+                        rest.discard()
+                    raise
+                done.append(out.target)
+        finally:
+            self.release()
+        return done
+
+    def abort(self) -> None:
+        """Throw every finished output away (the old targets stay) and release the locks."""
+        pending = list(self._pending.values())
+        self._pending.clear()
+        for out in pending:
+            out.discard()
+        self.release()
+
+    def release(self) -> None:
+        """Give up the locks not used by an output (their empty partial files created here removed)."""
+        locks = list(self._locks.items())
+        self._locks.clear()
+        for part, (fd, created) in locks:
+            with contextlib.suppress(OSError):
+                if created and os.fstat(fd).st_size == 0 and os.stat(part).st_ino == os.fstat(fd).st_ino:
+                    os.unlink(part)
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    def _hold_signals(self) -> None:
+        """Record, instead of acting on, SIGINT and SIGTERM until :meth:`restore_signals` (main thread only)."""
+        if self._saved_handlers or threading.current_thread() is not threading.main_thread():
+            return
+        for sig in _SIGNALS:
+            try:
+                self._saved_handlers[sig] = signal.signal(sig, lambda signum, frame: self.late_signals.append(signum))
+            except (ValueError, OSError):
+                pass
+
+    def restore_signals(self) -> None:
+        """Put back the signal handlers :meth:`commit` replaced."""
+        saved, self._saved_handlers = self._saved_handlers, {}
+        for sig, handler in saved.items():
+            with contextlib.suppress(ValueError, OSError, TypeError):
+                signal.signal(sig, handler)
+
+
+_SESSION: contextvars.ContextVar[Optional[OutputSession]] = contextvars.ContextVar("swarm_fg_output_session",
+                                                                                   default=None)
+
+
+@contextlib.contextmanager
+def output_session(restore_signals: bool = True) -> Iterator[OutputSession]:
+    """Run a command's writing in one :class:`OutputSession`: on a normal exit every output is
+    renamed into place together (signals held off from then until the block is left, or with
+    ``restore_signals=False`` until the caller calls :meth:`OutputSession.restore_signals`); on an
+    exception every unfinished or finished output is thrown away and the old files stay."""
+    session = OutputSession()
+    token = _SESSION.set(session)
+    try:
+        try:
+            yield session
+        except BaseException:
+            session.abort()
+            raise
+        session.commit()
+    finally:
+        _SESSION.reset(token)
+        if restore_signals:
+            session.restore_signals()
+
+
+def commit_outputs() -> list[Path]:
+    """Rename the current session's finished outputs now (before a step that needs them on disk,
+    e.g. a playback another program reads them during); later outputs are committed at the end."""
+    session = _SESSION.get()
+    if session is None:
+        return []
+    done = []
+    pending = list(session._pending.values())
+    session._pending.clear()
+    for out in pending:
+        out._finish_pending()
+        done.append(out.target)
+    return done
+
+
+def commit_immediately() -> None:
+    """From here on, outputs of the current session are renamed as soon as each is complete (a live
+    recording, which must not wait for anything else); the locks are still held from the start."""
+    session = _SESSION.get()
+    if session is not None:
+        commit_outputs()
+        session.defer = False
+
+
+def readable_path(target: PathLike) -> Path:
+    """Where the data of output ``target`` can be read now: its finished partial file while the
+    current session has not renamed it yet, else ``target``."""
+    session = _SESSION.get()
+    t = Path(target)
+    if session is not None:
+        try:
+            part = partial_path(Path(os.path.realpath(t)))
+        except OSError:
+            return t
+        if part in session._pending:
+            return part
+    return t
 
 
 def write_file(path: PathLike, data: Union[bytes, str], kind: str, make_parents: bool = False) -> Path:
