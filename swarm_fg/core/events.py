@@ -13,11 +13,13 @@ from __future__ import annotations
 import dataclasses
 import heapq
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Iterator, Union
 
 from .convert import wheel_speeds_to_twist
 from .errors import ConfigError, InputError
+from .validate import MAX_RANGE_M
 
 __all__ = [
     "Odometry",
@@ -33,6 +35,7 @@ __all__ = [
     "Event",
     "merge_events",
     "event_time",
+    "event_fields_ok",
 ]
 
 
@@ -58,8 +61,12 @@ class Odometry:
         return cls(t, robot, v, w, v_left_mps, v_right_mps)
 
     def is_finite(self) -> bool:
-        """Whether time and twist are finite numbers (estimators drop and count the others)."""
-        return math.isfinite(self.t) and math.isfinite(self.v_mps) and math.isfinite(self.omega_radps)
+        """Whether time and twist are finite numbers (estimators drop and count the others, also
+        fields that are not numbers at all, from a damaged or hand-made log)."""
+        try:
+            return math.isfinite(self.t) and math.isfinite(self.v_mps) and math.isfinite(self.omega_radps)
+        except TypeError:
+            return False
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,10 +82,13 @@ class Detection:
     quality: float | None = None  #: peak quality in [0, 1] (protocol v2), if known
 
     def is_usable(self) -> bool:
-        """Whether time, range and bearing are finite and the range positive (estimators drop and count
-        the others)."""
-        return (math.isfinite(self.t) and math.isfinite(self.range_m) and self.range_m > 0.0
-                and math.isfinite(self.bearing_rad))
+        """Whether time, range and bearing are finite numbers and the range positive and at most
+        :data:`~swarm_fg.core.validate.MAX_RANGE_M` (estimators drop and count the others)."""
+        try:
+            return (math.isfinite(self.t) and math.isfinite(self.range_m) and 0.0 < self.range_m <= _MAX_RANGE_M
+                    and math.isfinite(self.bearing_rad))
+        except TypeError:
+            return False
 
 
 @dataclass(frozen=True, slots=True)
@@ -89,6 +99,13 @@ class Scan:
     robot: int  #: observer robot id
     detections: tuple[Detection, ...] = ()
     t_start: float | None = None  #: time the sweep started, s, if known
+
+    def is_finite(self) -> bool:
+        """Whether the arrival time is a finite number (estimators drop the other scans)."""
+        try:
+            return math.isfinite(self.t)
+        except TypeError:
+            return False
 
 
 @dataclass(frozen=True, slots=True)
@@ -212,7 +229,14 @@ class RunConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "RunConfig":
-        """Inverse of :meth:`to_dict`; ConfigError on missing or wrong fields."""
+        """Inverse of :meth:`to_dict`; ConfigError on missing or wrong fields, or more robots than
+        :data:`~swarm_fg.core.validate.MAX_ROBOTS`."""
+        from .validate import MAX_ROBOTS
+
+        if not isinstance(d, dict) or not isinstance(d.get("robots"), (list, tuple)):
+            raise ConfigError("invalid run configuration: robots must be a list")
+        if len(d["robots"]) > MAX_ROBOTS:
+            raise ConfigError(f"invalid run configuration: {len(d['robots'])} robots, over the limit of {MAX_ROBOTS}")
         try:
             return cls(
                 robots=tuple(RobotInfo(**r) for r in d["robots"]),
@@ -228,6 +252,54 @@ class RunConfig:
 
 
 Event = Union[Odometry, Scan, GroundTruth, Command, RawSerial, PoseEstimate]
+
+_MAX_RANGE_M = MAX_RANGE_M
+
+
+def _real(x: Any) -> bool:
+    """A number (int or float; not a bool, a string or a container)."""
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)
+
+
+def _real_or_none(x: Any) -> bool:
+    return x is None or _real(x)
+
+
+def _int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _int_or_none(x: Any) -> bool:
+    return x is None or _int(x)
+
+
+def event_fields_ok(event: Any) -> bool:
+    """Whether a decoded event's fields have the types their annotations say (numbers where numbers
+    belong, ids as ints, detections as Detection). Values (NaN, a negative range) are not judged
+    here: the estimators drop and count those. A log reader rejects (counts as a bad message) an
+    event for which this is False, so that a hand-made or damaged log with a string or a list in
+    a numeric field cannot reach the estimators."""
+    if isinstance(event, Odometry):
+        return (_real(event.t) and _int(event.robot) and _real(event.v_mps) and _real(event.omega_radps)
+                and _real_or_none(event.v_left_mps) and _real_or_none(event.v_right_mps))
+    if isinstance(event, Scan):
+        return (_real(event.t) and _int(event.robot) and _real_or_none(event.t_start)
+                and isinstance(event.detections, tuple)
+                and all(isinstance(d, Detection) and _real(d.t) and _real(d.range_m) and _real(d.bearing_rad)
+                        and _int_or_none(d.target) and _int_or_none(d.bin) and _real_or_none(d.magnitude)
+                        and _real_or_none(d.quality) for d in event.detections))
+    if isinstance(event, GroundTruth):
+        return (_real(event.t) and _int(event.robot) and _real(event.x_m) and _real(event.y_m)
+                and _real(event.theta_rad))
+    if isinstance(event, PoseEstimate):
+        return (_real(event.t) and _int(event.robot) and _real(event.x_m) and _real(event.y_m)
+                and _real(event.theta_rad) and isinstance(event.method, str) and all(_real(c) for c in event.cov))
+    if isinstance(event, Command):
+        return (_real(event.t) and _int(event.robot) and isinstance(event.name, str) and _int(event.right_speed)
+                and _int(event.left_speed))
+    if isinstance(event, RawSerial):
+        return _real(event.t) and isinstance(event.data, bytes) and isinstance(event.direction, str)
+    return False
 
 
 def event_time(event: Event) -> float:

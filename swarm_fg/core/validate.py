@@ -22,7 +22,8 @@ __all__ = [
     "MAX_UKF_OUTPUTS", "MAX_SWEEP_RUNS", "MIN_SIGMA", "MAX_LIST_ITEMS", "MAX_BOARD_SIDE", "MAX_PLAYBACK_SPEED",
     "number", "positive", "non_negative", "fraction", "integer", "seed", "port", "float32",
     "check_work", "check_sim_work", "check_keyframes", "check_time_bins", "check_ukf_outputs",
-    "check_numeric_fields", "log_extent", "check_run_work",
+    "check_numeric_fields", "log_extent", "check_run_work", "MAX_SIGMA", "MAX_SETTING_MAGNITUDE", "MAX_RANGE_M",
+    "setting_bound",
 ]
 
 #: robots of one simulated run or registry
@@ -49,6 +50,14 @@ MAX_BOARD_SIDE = 100
 MAX_PLAYBACK_SPEED = 1e6
 #: smallest measurement or prior sigma of an estimator (m or rad; 1/sigma^2 must stay finite)
 MIN_SIGMA = 1e-6
+#: largest sigma (or sigma growth rate) of a settings field, m or rad (10 km: its square, times a
+#: distance or a time, must stay finite; a physically sensible sigma is well below a metre)
+MAX_SIGMA = 1e4
+#: largest magnitude of any other numeric settings field (sums and squares of it stay finite)
+MAX_SETTING_MAGNITUDE = 1e12
+#: longest range a detection may report, m (the IR sensor reaches ~1 m, cameras tens of metres);
+#: estimators drop and count detections beyond it like other invalid ones
+MAX_RANGE_M = 1e4
 
 
 def _as_float(value: Any, name: str, error: type[Exception]) -> float:
@@ -226,7 +235,19 @@ def check_numeric_fields(obj: Any, prefix: str = "", *, error: type[Exception] =
         elif kind == "int":
             integer(value, label, error=error)
         else:
-            number(value, label, error=error)
+            bound = setting_bound(f.name)
+            number(value, label, -bound, bound, error=error)
+
+
+def setting_bound(name: str) -> float:
+    """The largest magnitude a numeric settings field ``name`` may hold: MAX_SIGMA for sigmas
+    (names holding ``sigma``), MAX_DURATION_S for times (names ending in ``_s``), else
+    MAX_SETTING_MAGNITUDE (a bound that keeps the estimators' arithmetic finite)."""
+    if "sigma" in name:
+        return MAX_SIGMA
+    if name.endswith("_s"):
+        return MAX_DURATION_S
+    return MAX_SETTING_MAGNITUDE
 
 
 def _field_kind(f: dataclasses.Field) -> tuple[Optional[str], bool]:

@@ -68,10 +68,46 @@ def load_image_gray(path: str) -> np.ndarray:
     if not Path(path).is_file():
         raise InputError(f"no such image file: {path}")
     quiet_opencv()
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    _check_image_header(path)
+    try:
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    except cv2.error as exc:  # (a decompression bomb: OpenCV refuses sizes over CV_IO_MAX_IMAGE_PIXELS)
+        reason = " ".join(str(exc).split()).rsplit("error: ", 1)[-1]
+        raise InputError(f"cannot read image {path}: {reason}") from None
+    except MemoryError:
+        raise InputError(f"cannot read image {path}: too big for memory") from None
     if img is None:
         raise InputError(f"cannot read image {path}")
     return img
+
+
+#: largest image decoded, pixels (a 16k x 16k frame; cameras give 2-12 Mpx)
+MAX_IMAGE_PIXELS = 2**28
+
+
+def _check_image_header(path: str) -> None:
+    """Refuse a PNG or JPEG whose header claims more than MAX_IMAGE_PIXELS, before decoding it."""
+    import struct
+
+    try:
+        with open(path, "rb") as f:
+            head = f.read(64 * 1024)
+    except OSError as exc:
+        raise InputError(f"cannot read image {path}: {exc.strerror}") from None
+    size = None
+    if head.startswith(b"\x89PNG\r\n\x1a\n") and len(head) >= 24 and head[12:16] == b"IHDR":
+        size = struct.unpack(">II", head[16:24])
+    elif head.startswith(b"\xff\xd8"):
+        i = 2
+        while i + 9 <= len(head) and head[i] == 0xFF:
+            marker, length = head[i + 1], struct.unpack(">H", head[i + 2:i + 4])[0]
+            if marker in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF):
+                h, w = struct.unpack(">HH", head[i + 5:i + 9])
+                size = (w, h)
+                break
+            i += 2 + length
+    if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
+        raise InputError(f"image {path} claims {size[0]}x{size[1]} pixels, over the limit of {MAX_IMAGE_PIXELS:,}")
 
 
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -129,8 +129,13 @@ def import_swarm_thesis_calibration(path: str | os.PathLike[str], which: str = "
     if not p.exists():
         raise InputError(f"no such file: {p}")
     if p.suffix.lower() == ".json":
+        from ..core.tomlfile import read_json
+
         try:
-            data = json.loads(p.read_text(encoding="utf-8"))
+            data = read_json(p, "camera calibration file")
+        except ConfigError as exc:
+            raise InputError(str(exc)) from None
+        try:
             entry = data[which]
             k, d = entry["camera_matrix"], entry["dist_coeffs_k1_k2_p1_p2_k3"]
         except json.JSONDecodeError as exc:

@@ -34,7 +34,7 @@ def _scan_observations(scan: Scan, robots: frozenset[int]) -> list[RelObservatio
     return [
         RelObservation(scan.robot, d.target, d.range_m, d.bearing_rad)
         for d in scan.detections
-        if d.target is not None and d.target in robots
+        if d.target is not None and d.target in robots and d.is_usable()
     ]
 
 
@@ -64,7 +64,8 @@ def initialize_from_scans(
     """
     if max_window_s < 0:
         raise InputError(f"max_window_s must be >= 0, got {max_window_s}")
-    ordered = sorted((s for s in scans if s.robot in set(config.robot_ids)), key=lambda s: s.t)
+    ids_set = set(config.robot_ids)
+    ordered = sorted((s for s in scans if s.robot in ids_set and s.is_finite()), key=lambda s: s.t)
     if not ordered:
         raise InputError("no scans from the run's robots to initialise from")
     robots = frozenset(config.robot_ids)

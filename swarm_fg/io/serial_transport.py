@@ -194,6 +194,11 @@ def load_registry(path: str | Path) -> RunConfig:
     """
     p = Path(path)
     doc = read_toml(p, "robot registry")
+    for key in ("robots", "landmarks"):
+        items = doc.get(key, [])
+        if not isinstance(items, list) or not all(isinstance(x, dict) for x in items):
+            raise ConfigError(f"robot registry {p}: {key} must be an array of tables ([[{key}]]), "
+                              f"got {type(items).__name__ if not isinstance(items, list) else 'an array of values'}")
     robots = []
     for i, r in enumerate(doc.get("robots", [])):
         where = f"{p}: robots[{i}]"
