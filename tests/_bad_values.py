@@ -193,7 +193,15 @@ FILE_CASES = [
                        ("text sigma", 'sigma_range_m = "abc"'), ("bool sigma", "sigma_range_m = true"),
                        ("huge int", "batch_max_iterations = 9223372036854775807"),
                        ("zero iterations", "batch_max_iterations = 0"),
-                       ("negative odometry", "odom_sigma_per_sqrt_m = -1"), ("lag inf", "fixed_lag_s = inf"))
+                       ("negative odometry", "odom_sigma_per_sqrt_m = -1"), ("lag inf", "fixed_lag_s = inf"),
+                       ("odometry sigma 1e200", "odom_sigma_per_sqrt_m = 1e200"),
+                       ("sigma 1e300", "sigma_range_m = 1e300"),
+                       ("nested 5000 deep", "sigma_range_m = " + "[" * 5000 + "]" * 5000))
+] + [
+    (f"track --robots registry {name}", ["track", "--port", "{tmp}/no-tty", "--robots", "{file}"], "r.toml", text)
+    for name, text in (("robots = 5", "robots = 5"), ("robots of numbers", "robots = [1, 2]"),
+                       ("landmarks a table", "[[robots]]\nid = 2\n[landmarks]\nid = 100"),
+                       ("nested 5000 deep", "x = " + "[" * 5000 + "]" * 5000))
 ] + [
     (f"track --robots registry {name}", ["track", "--port", "{tmp}/no-tty", "--robots", "{file}"], "r.toml",
      f"[[robots]]\nid = 2\n{text}\n")
@@ -205,7 +213,12 @@ FILE_CASES = [
     for name, text in (("duration inf", "duration_s = inf"), ("duration text", 'duration_s = "x"'),
                        ("dt 1e-9", "dt_s = 1e-9"), ("seeds huge", 'seeds = "1-1000000000"'),
                        ("robots 0", "robots = [0]"), ("param keyframe", "[params]\nkeyframe_interval_s = [1e-6]"),
-                       ("param robots", "[params]\nrobots = [5]"), ("param outlier", '[params]\n"sim.outlier_rate" = [2.0]'))
+                       ("param robots", "[params]\nrobots = [5]"), ("param outlier", '[params]\n"sim.outlier_rate" = [2.0]'),
+                       ("nested 5000 deep", "x = " + "[" * 5000 + "]" * 5000))
+] + [
+    (f"mocap --{flag} nested 5000 deep", ["mocap", "{img}", f"--{flag}", "{file}", "--json"], "m.toml",
+     "x = " + "[" * 5000 + "]" * 5000)
+    for flag in ("markers", "camera-calib")
 ]
 
 #: the reported reproductions: (name, argv); run as subprocesses by the benchmark
@@ -235,6 +248,28 @@ REPRODUCTIONS = [
     ("unknown flag", ["simulate", "--no-such-flag"]),
     ("missing argument", ["batch"]),
     ("mocap --camera -1", ["mocap", "--camera", "-1", "--frames", "1", "--json"]),
+    # found after issue 23 (tests/test_adversarial_23.py)
+    ("simulate --out FIFO", ["simulate", "--duration", "5", "--out", "{fifo}", "--no-progress"]),
+    ("batch --csv DIR holding a FIFO", ["batch", "{run}", "--out", "{out}", "--csv", "{fifodir}", "--no-progress"]),
+    ("batch --tum DIR holding a FIFO", ["batch", "{run}", "--out", "{out}", "--tum", "{fifodir}", "--no-progress"]),
+    ("compare --report DIR holding a FIFO", ["compare", "{run}", "--methods", "ukf", "--report", "{fifodir}",
+                                            "--no-progress"]),
+    ("simulate --out symlink loop", ["simulate", "--duration", "5", "--out", "{loop}", "--no-progress"]),
+    ("simulate --out read-only log", ["simulate", "--duration", "5", "--out", "{ro}", "--no-progress"]),
+    ("calibrate import-camera nested JSON", ["calibrate", "import-camera", "{deepjson}", "--out", "{new}"]),
+    ("mocap decompression-bomb PNG", ["mocap", "{bomb}", "--json"]),
+    ("calibrate camera decompression-bomb PNG", ["calibrate", "camera", "{bomb}", "{bomb}", "{bomb}", "--board",
+                                                 "5x7:0.033:0.0165", "--out", "{new}"]),
+    ("batch log: odometry v_mps text", ["batch", "{odo_text}", "--out", "{out}", "--no-progress"]),
+    ("ukf log: odometry v_mps list", ["ukf", "{odo_list}", "--out", "{out}", "--no-progress"]),
+    ("ukf log: scan t NaN", ["ukf", "{scan_nan}", "--out", "{out}", "--no-progress"]),
+    ("compare log: scan t NaN", ["compare", "{scan_nan}", "--methods", "ukf,batch", "--report", "{tmp}/r",
+                                 "--no-progress"]),
+    ("batch log: range 1e308", ["batch", "{range_huge}", "--out", "{out}", "--no-progress"]),
+    ("track log: range 1e308", ["track", "--replay", "{range_huge}", "--out", "{out}", "--no-progress"]),
+    ("sweep --scheduler foo://::::", ["sweep", "--scheduler", "foo://::::", "--out", "{tmp}/sw", "--duration", "1"]),
+    ("compare log: 20000 robots", ["compare", "{many_robots}", "--methods", "ukf", "--report", "{tmp}/r",
+                                   "--no-progress"]),
 ]
 
 
@@ -266,7 +301,12 @@ def make_fixtures(root: Path) -> dict[str, str]:
     paths = {k: str(root / n) for k, n in (("run", "run.mcap"), ("raw", "run.bin"), ("reg", "run.robots.toml"),
                                            ("sweep", "sweep.csv"), ("badsweep", "bad_sweep.csv"), ("img", "frame.png"),
                                            ("settings", "settings.toml"), ("camjson", "camera_calib.json"),
-                                           ("mrclam", "mrclam"), ("fifo", "fifo"), ("noise", "noise.mcap"))}
+                                           ("mrclam", "mrclam"), ("fifo", "fifo"), ("noise", "noise.mcap"),
+                                           ("fifodir", "fifodir"), ("loop", "loop1"), ("ro", "read_only.mcap"),
+                                           ("deepjson", "camera_deep.json"), ("bomb", "bomb.png"),
+                                           ("odo_text", "odo_text.mcap"), ("odo_list", "odo_list.mcap"),
+                                           ("scan_nan", "scan_nan.mcap"), ("range_huge", "range_huge.mcap"),
+                                           ("many_robots", "many_robots.mcap"))}
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         rc = main(["simulate", "--robots", "3", "--duration", "5", "--out", paths["run"], "--raw-out", paths["raw"],
                    "--registry-out", paths["reg"], "--no-progress"])
@@ -287,7 +327,82 @@ def make_fixtures(root: Path) -> dict[str, str]:
                                       '"dist_coeffs_k1_k2_p1_p2_k3": [[0, 0, 0, 0, 0]]}}\n')
     if not os.path.exists(paths["fifo"]):
         os.mkfifo(paths["fifo"])
+    _adversarial_fixtures(paths)
     return paths
+
+
+def _adversarial_fixtures(paths: dict[str, str]) -> None:
+    """The inputs of the reproductions found after issue 23: a folder of FIFOs named like the
+    outputs, a symlink loop, a read-only log, nested JSON, a decompression-bomb PNG and logs with
+    valid CRCs but bad values (one message per event, so single events can be altered)."""
+    import copy
+    import json
+    import struct
+    import zlib
+
+    from swarm_fg.io.log import LogWriter, read_log
+
+    fifodir = Path(paths["fifodir"])
+    fifodir.mkdir(exist_ok=True)
+    for name in ("batch.csv", "batch_robot2.tum", "summary.json"):
+        if not (fifodir / name).exists():
+            os.mkfifo(fifodir / name)
+    loop1, loop2 = Path(paths["loop"]), Path(paths["loop"]).with_name("loop2")
+    if not loop1.is_symlink():
+        os.symlink(loop2, loop1)
+        os.symlink(loop1, loop2)
+    Path(paths["ro"]).write_bytes(Path(paths["run"]).read_bytes())
+    os.chmod(paths["ro"], 0o444)
+    Path(paths["deepjson"]).write_text("[" * 100000 + "]" * 100000)
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    Path(paths["bomb"]).write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 100000, 100000, 8, 0, 0, 0, 0))
+                                    + chunk(b"IDAT", zlib.compress(b"\0" * 1000)) + chunk(b"IEND", b""))
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    log = read_log(paths["run"])
+    plain = Path(paths["run"]).with_name("plain.mcap")
+    with LogWriter(plain, log.config) as w:
+        w.write_all(sorted([*log.odometry, *log.scans, *log.ground_truth], key=lambda e: e.t))
+    with open(plain, "rb") as f:
+        msgs = [(sc.name, sc.encoding, sc.data, ch.topic, ch.message_encoding, m.log_time, m.publish_time, m.sequence,
+                 json.loads(m.data)) for sc, ch, m in make_reader(f).iter_messages()]
+
+    def once(topic, key, value):
+        def m(t, d, st):
+            if t == topic and (key != "range_m" or d.get("detections")) and not st.get(topic):
+                st[topic] = 1
+                if key == "range_m":
+                    d["detections"][0]["range_m"] = value
+                else:
+                    d[key] = value
+            return d
+        return m
+
+    def many(t, d, st):
+        if t == "/config":
+            d["robots"] = [dict(d["robots"][0], id=i, bin=i) for i in range(20000)]
+        return d
+
+    for key, mutate in (("odo_text", once("/odometry", "v_mps", "fast")), ("odo_list", once("/odometry", "v_mps", [1, 2])),
+                        ("scan_nan", once("/scans", "t", float("nan"))), ("range_huge", once("/scans", "range_m", 1e308)),
+                        ("many_robots", many)):
+        with open(paths[key], "wb") as f:
+            w = Writer(f)
+            w.start(profile="", library="swarm_fg")
+            sids: dict = {}
+            cids: dict = {}
+            st: dict = {}
+            for sn, se, sd, topic, me, lt, pt, seq, d in msgs:
+                if sn not in sids:
+                    sids[sn] = w.register_schema(sn, se, sd)
+                if topic not in cids:
+                    cids[topic] = w.register_channel(topic, me, sids[sn])
+                w.add_message(cids[topic], lt, json.dumps(mutate(topic, copy.deepcopy(d), st)).encode(), pt, seq)
+            w.finish()
 
 
 def expand(argv: list[str], value: str, paths: dict[str, str], case_dir: Path) -> list[str]:
@@ -394,7 +509,7 @@ def run_case(name: str, argv: list[str], value: str, paths: dict[str, str], case
     prepare_case_dir(case_dir, paths, file_text)
     full = expand(argv, value, paths, case_dir)
     watched = [case_dir / "out.mcap", case_dir / "keep"] + [Path(paths[k]) for k in (
-        "run", "raw", "reg", "sweep", "img", "settings", "camjson", "noise", "mrclam")]
+        "run", "raw", "reg", "sweep", "img", "settings", "camjson", "noise", "mrclam", "ro")]
     before = snapshot(watched)
     t0 = time.perf_counter()
     if subprocess_mode:

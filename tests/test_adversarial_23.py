@@ -226,7 +226,7 @@ def test_registry_of_the_wrong_shape_is_one_line(run, tmp_path, capsys, text):
 
 
 @pytest.mark.parametrize("text", ["odom_sigma_per_sqrt_m = 1e200", "sigma_range_m = 1e300", "huber_k = 1e300",
-                                  "keyframe_interval_s = 1e300"])
+                                  "keyframe_interval_s = 1e300", "odom_sigma_rad_per_sqrt_m = 1e5"])
 def test_huge_settings_values_are_refused(run, tmp_path, capsys, text):
     f = tmp_path / "s.toml"
     f.write_text(f"[estimator]\n{text}\n")
@@ -364,3 +364,19 @@ def test_event_checks_reject_wrong_types_and_absurd_ranges():
     assert not event_fields_ok(Odometry(0.0, "2", 0.1, 0.0))
     assert event_fields_ok(Scan(1.0, 2, (Detection(0.9, 0.5, 0.1, 3),)))
     assert not event_fields_ok(Scan(1.0, 2, (Detection(0.9, [0.5], 0.1, 3),)))
+
+
+# ------------------------------------------------------------------ 12. sweep --scheduler addresses
+
+
+@pytest.mark.parametrize("address", ["foo://::::", "tcp://", "tcp://host:99999", "host", "tcp://a b:1"])
+def test_a_bad_scheduler_address_is_one_line(tmp_path, capsys, address):
+    assert main(["sweep", "--scheduler", address, "--out", str(tmp_path / "sw"), "--duration", "1"]) == 2
+    assert "--scheduler" in _one_line(capsys.readouterr().err)
+
+
+def test_good_scheduler_addresses_pass_the_check():
+    from swarm_fg.cli.sweep import check_scheduler_address
+
+    for a in ("tcp://10.0.0.5:8786", "localhost:8786", "tls://[::1]:8786", "inproc://x/1"):
+        assert check_scheduler_address(a) == a

@@ -98,6 +98,31 @@ def build_grid(args: argparse.Namespace):
     return SweepGrid(params=cli_params, **kw)
 
 
+#: address schemes a Dask scheduler listens on
+_SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx", "inproc")
+
+
+def check_scheduler_address(address: str) -> str:
+    """``address`` as a Dask scheduler address ``[SCHEME://]HOST:PORT`` (SCHEME one of
+    _SCHEDULER_SCHEMES, PORT 1..65535); InputError in one line otherwise, before Dask sees it."""
+    import re
+
+    from ..core.errors import InputError
+
+    text = address.strip()
+    scheme, sep, rest = text.partition("://")
+    if not sep:
+        scheme, rest = "tcp", text
+    if scheme not in _SCHEDULER_SCHEMES:
+        raise InputError(f"--scheduler {address!r}: unknown scheme {scheme!r} (use {', '.join(_SCHEDULER_SCHEMES)})")
+    if scheme == "inproc":
+        return text
+    m = re.fullmatch(r"(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})", rest)
+    if not m or not 1 <= int(m.group(2)) <= 65535:
+        raise InputError(f"--scheduler {address!r}: not an address HOST:PORT (e.g. tcp://10.0.0.5:8786)")
+    return text
+
+
 def _quiet_dask_logs() -> None:
     """Only warnings from Dask's ``distributed`` (it logs every scheduler and worker start and
     stop at INFO). Its import sets that level from its own configuration, so import it first."""
@@ -122,6 +147,8 @@ def run(args: argparse.Namespace) -> int:
         from ._paths import input_file
 
         input_file(args.grid, "--grid")
+    if args.scheduler is not None:
+        check_scheduler_address(args.scheduler)
     grid = build_grid(args)
     specs = grid.expand()
     store = ResultStore(args.out)

@@ -160,8 +160,8 @@ KINDS: dict[str, tuple[str, Callable[[bytes, bytes], bool]]] = {
 
 def _is_regular_or_missing(path: Path) -> bool:
     """Whether ``path`` is absent or a regular file (following symlinks); False for a character
-    device (written directly). InputError for a target that cannot be an output: a FIFO, a
-    socket, a block device, a folder, a symlink loop or a path that cannot be looked at."""
+    device (written directly) or a folder. InputError for a target that cannot be an output: a
+    FIFO, a socket, a block device, a symlink loop or a path that cannot be looked at."""
     try:
         mode = os.stat(path).st_mode
     except FileNotFoundError:
@@ -170,10 +170,10 @@ def _is_regular_or_missing(path: Path) -> bool:
         raise _write_error(path, exc) from None
     if stat.S_ISREG(mode):
         return True
-    if stat.S_ISCHR(mode):
-        return False
+    if stat.S_ISCHR(mode) or stat.S_ISDIR(mode):
+        return False  # (a folder: the CLI's path checks name it; opening it fails in one line)
     what = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode)
-            else "a folder" if stat.S_ISDIR(mode) else "a block device" if stat.S_ISBLK(mode) else "not a regular file")
+            else "a block device" if stat.S_ISBLK(mode) else "not a regular file")
     raise InputError(f"cannot write {path}: it is {what}, not a regular file")
 
 

@@ -241,12 +241,10 @@ def check_numeric_fields(obj: Any, prefix: str = "", *, error: type[Exception] =
 
 def setting_bound(name: str) -> float:
     """The largest magnitude a numeric settings field ``name`` may hold: MAX_SIGMA for sigmas
-    (names holding ``sigma``), MAX_DURATION_S for times (names ending in ``_s``), else
-    MAX_SETTING_MAGNITUDE (a bound that keeps the estimators' arithmetic finite)."""
+    (names holding ``sigma``), else MAX_SETTING_MAGNITUDE (a bound that keeps the estimators'
+    arithmetic finite; a time of 1e9 s still means "never")."""
     if "sigma" in name:
         return MAX_SIGMA
-    if name.endswith("_s"):
-        return MAX_DURATION_S
     return MAX_SETTING_MAGNITUDE
 
 
