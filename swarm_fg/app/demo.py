@@ -30,6 +30,7 @@ def calibrate_on_noise_test(out, seed: int):
     EstimatorSettings with the calibrated sigma_range_m, huber_k and sigma_bearing_rad)."""
     from ..calibration.files import noise_estimator_overrides, save_calibration
     from ..calibration.noise import calibrate_noise_run
+    from ..core.atomic import readable_path
     from ..io.log import read_log, write_log
     from ..sim import SimSettings, simulate
     from ..solvers import EstimatorSettings
@@ -38,7 +39,7 @@ def calibrate_on_noise_test(out, seed: int):
     sim = simulate(SimSettings("noise_test", 2, CALIBRATION_DURATION_S, seed=seed))
     run_path = out / "noise_calibration_run.mcap"
     write_log(run_path, sim.config, sim.events)
-    _, _, cal = calibrate_noise_run(read_log(run_path), source=str(run_path))
+    _, _, cal = calibrate_noise_run(read_log(readable_path(run_path)), source=str(run_path))
     path = save_calibration(out / "noise_calibration.toml", cal)
     settings = EstimatorSettings(initializer="direct").with_overrides(**noise_estimator_overrides(cal.noise))
     return path, settings
@@ -59,6 +60,7 @@ class DemoResult:
 def run_demo(out: str | Path, scenario: str, robots: int, duration_s: float, seed: int, methods: Sequence[str], *,
              calibration: bool = True, say: Callable[[str], None] | None = None) -> DemoResult:
     """The demo in folder ``out`` (which must exist); ``say(message)`` hears what it is doing."""
+    from ..core.atomic import readable_path
     from ..io.log import read_log, write_log
     from ..sim import SimSettings, simulate
     from ..viz.report import write_report
@@ -76,7 +78,7 @@ def run_demo(out: str | Path, scenario: str, robots: int, duration_s: float, see
     sim = simulate(SimSettings(scenario, robots, duration_s, seed=seed))
     log_path = out / "run.mcap"
     write_log(log_path, sim.config, sim.events)
-    run_log = read_log(log_path)
+    run_log = read_log(readable_path(log_path))  # renamed onto log_path with the report at the end
     comparison = compare_run(run_log, methods, estimator_settings=est_settings,
                              on_method=lambda name: say(f"running {name} ..."))
     report_dir = out / "report"

@@ -196,7 +196,7 @@ def run(args: argparse.Namespace) -> int:
         from ..core.errors import InputError
 
         raise InputError(f"{args.log} has no odometry: nothing to estimate")
-    from ..core.validate import check_run_work
+    from ..core.run import check_run_work
 
     check_run_work(log, keyframe_interval_s=settings.odometry.keyframe_interval_s)
     n_events = len(log.odometry) + len(log.scans)

@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         from .batch import estimator_settings
 
         est_settings = estimator_settings(args, log.config.params.get("estimator_defaults"), initializer=args.fg_init)
-    from ..core.validate import check_run_work
+    from ..core.run import check_run_work
 
     check_run_work(log, dt_s=args.dt, keyframe_interval_s=est_settings.odometry.keyframe_interval_s if est_settings else None,
                    ukf_interval_s=_ukf_output_interval() if "ukf" in methods else None)
@@ -109,5 +109,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"{r.name} {r.status}: {r.message}")
     print(f"report: {paths['report']} (summary {paths['summary']}, figures in {paths['report'].parent})")
     if all(r.status == "failed" for r in comparison.results.values()):
+        from ..core.atomic import commit_outputs
+
+        commit_outputs()  # the report says why every method failed: it is kept although the command fails
         raise EstimationError(f"no method produced a scored result ({len(comparison.results)} failed; see {paths['report']})")
     return 0

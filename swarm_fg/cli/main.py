@@ -18,7 +18,7 @@ import typing
 
 from .. import __version__
 from ..core.errors import SwarmFGError
-from ..core.atomic import overwrite_allowed
+from ..core.atomic import output_session, overwrite_allowed
 
 __all__ = ["main", "build_parser", "OneLineArgumentParser", "SUBCOMMAND_MODULES"]
 
@@ -79,8 +79,11 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    session = None
     try:
-        with overwrite_allowed(getattr(args, "force", False)):
+        # (the command's outputs are renamed into place together at the end of the session; from
+        # then on a Ctrl-C or SIGTERM no longer interrupts it: the command has succeeded)
+        with overwrite_allowed(getattr(args, "force", False)), output_session(restore_signals=False) as session:
             code = int(args.func(args) or 0)
         _flush_stdout()
         return code
@@ -106,6 +109,9 @@ def main(argv: list[str] | None = None) -> int:
         _silence_stdout()
         print(f"swarm-fg {args.command}: error: cannot write standard output: {exc.strerror}", file=sys.stderr)
         return 1
+    finally:
+        if session is not None:
+            session.restore_signals()
 
 
 #: errors of a full or failing standard output (``--json > /dev/full``): one line, not a traceback

@@ -98,6 +98,9 @@ def run(args: argparse.Namespace) -> int:
 
     input_files([("--replay", args.replay), ("--robots", args.robots), ("--settings", args.settings)])
     _check_paths(args, replay_port_is_ws)
+    from ..core.atomic import commit_immediately
+
+    commit_immediately()  # live logs are renamed when they close (the locks are held from the check above)
     if args.foxglove:
         _foxglove_port(args)  # a bad port is refused before anything opens
     source_log = None
@@ -114,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         config = load_registry(args.robots)
     settings = estimator_settings(args, config.params.get("estimator_defaults"), fixed_lag_s=args.fixed_lag)
     if source_log is not None:
-        from ..core.validate import check_run_work
+        from ..core.run import check_run_work
 
         check_run_work(source_log, keyframe_interval_s=settings.odometry.keyframe_interval_s)
 

@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         if value is not None:
             sensor[key] = value
     settings = UKFSettings(output_interval_s=args.output_interval, use_landmarks=args.landmarks, **sensor)
-    from ..core.validate import check_run_work
+    from ..core.run import check_run_work
 
     check_run_work(log, ukf_interval_s=settings.output_interval_s)
     est = estimate_ukf(log, settings, progress=not args.no_progress)

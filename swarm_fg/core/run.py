@@ -11,14 +11,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Iterator
+from typing import Callable, Iterable, Iterator, Optional
 
 import numpy as np
 
 from .errors import InputError
 from .events import Command, Event, GroundTruth, Odometry, PoseEstimate, RawSerial, RunConfig, Scan, merge_events
+from .validate import check_keyframes, check_time_bins, check_ukf_outputs
 
-__all__ = ["Gap", "LazyEvents", "Recovery", "RunLog"]
+__all__ = ["Gap", "LazyEvents", "Recovery", "RunLog", "check_run_work", "log_extent"]
 
 
 @dataclass
@@ -241,3 +242,24 @@ class RunLog:
 
 def _time(e: Event) -> float:
     return e.t
+
+
+def log_extent(log: RunLog) -> tuple[int, float]:
+    """(robots, time span s) of a run log: its configured robots and the span of its streams."""
+    ends = [t for stream in (log.odometry, log.scans, log.ground_truth) if len(stream)
+            for t in (stream[0].t, stream[-1].t)]
+    span = max(ends) - min(ends) if ends else 0.0
+    return max(1, len(log.config.robot_ids)), span
+
+
+def check_run_work(log: RunLog, *, keyframe_interval_s: Optional[float] = None, dt_s: Optional[float] = None,
+                   ukf_interval_s: Optional[float] = None, error: type[Exception] = InputError) -> None:
+    """Refuse estimating or scoring ``log`` when the keyframes, evaluation times or UKF outputs
+    the given intervals ask for exceed their limits."""
+    robots, span = log_extent(log)
+    if keyframe_interval_s is not None:
+        check_keyframes(robots, span, keyframe_interval_s, error=error)
+    if dt_s is not None:
+        check_time_bins(span, dt_s, error=error)
+    if ukf_interval_s is not None:
+        check_ukf_outputs(robots, span, ukf_interval_s, error=error)

@@ -16,14 +16,14 @@ import numbers
 from typing import Any, Optional
 
 from .errors import InputError
-from .run import RunLog
 
 __all__ = [
     "MAX_ROBOTS", "MAX_SEED", "MAX_DURATION_S", "MAX_SIM_ROBOT_SECONDS", "MAX_KEYFRAMES", "MAX_TIME_BINS",
     "MAX_UKF_OUTPUTS", "MAX_SWEEP_RUNS", "MIN_SIGMA", "MAX_LIST_ITEMS", "MAX_BOARD_SIDE", "MAX_PLAYBACK_SPEED",
     "number", "positive", "non_negative", "fraction", "integer", "seed", "port", "float32",
     "check_work", "check_sim_work", "check_keyframes", "check_time_bins", "check_ukf_outputs",
-    "check_numeric_fields", "log_extent", "check_run_work",
+    "check_numeric_fields", "log_extent", "check_run_work", "MAX_SIGMA", "MAX_SETTING_MAGNITUDE", "MAX_RANGE_M",
+    "setting_bound",
 ]
 
 #: robots of one simulated run or registry
@@ -50,6 +50,14 @@ MAX_BOARD_SIDE = 100
 MAX_PLAYBACK_SPEED = 1e6
 #: smallest measurement or prior sigma of an estimator (m or rad; 1/sigma^2 must stay finite)
 MIN_SIGMA = 1e-6
+#: largest sigma (or sigma growth rate) of a settings field, m or rad (10 km: its square, times a
+#: distance or a time, must stay finite; a physically sensible sigma is well below a metre)
+MAX_SIGMA = 1e4
+#: largest magnitude of any other numeric settings field (sums and squares of it stay finite)
+MAX_SETTING_MAGNITUDE = 1e12
+#: longest range a detection may report, m (the IR sensor reaches ~1 m, cameras tens of metres);
+#: estimators drop and count detections beyond it like other invalid ones
+MAX_RANGE_M = 1e4
 
 
 def _as_float(value: Any, name: str, error: type[Exception]) -> float:
@@ -191,27 +199,6 @@ def check_ukf_outputs(robots: int, duration_s: float, interval_s: float, *, erro
                robots * duration_s / interval_s, MAX_UKF_OUTPUTS, "use a longer output interval", error=error)
 
 
-def log_extent(log: RunLog) -> tuple[int, float]:
-    """(robots, time span s) of a run log: its configured robots and the span of its streams."""
-    ends = [t for stream in (log.odometry, log.scans, log.ground_truth) if len(stream)
-            for t in (stream[0].t, stream[-1].t)]
-    span = max(ends) - min(ends) if ends else 0.0
-    return max(1, len(log.config.robot_ids)), span
-
-
-def check_run_work(log: RunLog, *, keyframe_interval_s: Optional[float] = None, dt_s: Optional[float] = None,
-                   ukf_interval_s: Optional[float] = None, error: type[Exception] = InputError) -> None:
-    """Refuse estimating or scoring ``log`` when the keyframes, evaluation times or UKF outputs
-    the given intervals ask for exceed their limits."""
-    robots, span = log_extent(log)
-    if keyframe_interval_s is not None:
-        check_keyframes(robots, span, keyframe_interval_s, error=error)
-    if dt_s is not None:
-        check_time_bins(span, dt_s, error=error)
-    if ukf_interval_s is not None:
-        check_ukf_outputs(robots, span, ukf_interval_s, error=error)
-
-
 def check_numeric_fields(obj: Any, prefix: str = "", *, error: type[Exception] = InputError) -> None:
     """Every field of the dataclass ``obj`` annotated as a number holds a finite number (an int
     field a whole number; None where the annotation allows it); a bool field holds a bool."""
@@ -227,7 +214,17 @@ def check_numeric_fields(obj: Any, prefix: str = "", *, error: type[Exception] =
         elif kind == "int":
             integer(value, label, error=error)
         else:
-            number(value, label, error=error)
+            bound = setting_bound(f.name)
+            number(value, label, -bound, bound, error=error)
+
+
+def setting_bound(name: str) -> float:
+    """The largest magnitude a numeric settings field ``name`` may hold: MAX_SIGMA for sigmas
+    (names holding ``sigma``), else MAX_SETTING_MAGNITUDE (a bound that keeps the estimators'
+    arithmetic finite; a time of 1e9 s still means "never")."""
+    if "sigma" in name:
+        return MAX_SIGMA
+    return MAX_SETTING_MAGNITUDE
 
 
 def _field_kind(f: dataclasses.Field) -> tuple[Optional[str], bool]:

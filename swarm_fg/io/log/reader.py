@@ -12,7 +12,7 @@ from typing import Any
 from mcap.records import Channel, Message, Schema
 
 from ...core.errors import InputError, LogFormatError, SwarmFGError
-from ...core.events import Command, GroundTruth, Odometry, PoseEstimate, RawSerial, RunConfig, Scan
+from ...core.events import Command, GroundTruth, Odometry, PoseEstimate, RawSerial, RunConfig, Scan, event_fields_ok
 from ...core.run import Gap, Recovery, RunLog
 from ..mcap_recovery import DataScan, Summary, read_summary, summary_expected
 from .schema import BLOCK_FIELDS, MCAP_MAGIC, PASSTHROUGH_PREFIXES, SCHEMAS, block_columns, decode_event
@@ -127,7 +127,10 @@ class Collector:
             return ("config", RunConfig.from_dict(payload))
         if schema.endswith("Block"):
             return ("block", block_columns(schema, payload))
-        return ("event", decode_event(schema, payload), record.sequence)
+        event = decode_event(schema, payload)
+        if not event_fields_ok(event):  # a number field holding a string or a list: counted, the chunk kept
+            return ("skip", f"{self.channels.get(record.channel_id, ('?',))[0]} (bad fields)")
+        return ("event", event, record.sequence)
 
     def _keep(self, item: tuple) -> None:
         """Add a decoded message to its stream."""
