@@ -23,7 +23,7 @@ Deviations from the paper / original code, and why:
    (``models.diffdrive``), fed by the odometry events (zero-order hold). The original ``move()``
    used an ICC radius with ``l/4`` instead of ``l/2`` (half the forward speed whenever the
    wheels differ), bent the arc the wrong way, copied the firmware's integer speed rounding and
-   crashed for |s| < 1 or > 1024; the speed quantisation is now done once in ``convert``.
+   crashed for |s| < 1 or > 1024; here the speed quantisation is done once, in ``convert``.
 2. **Units and frames**: SI and REP-103 (x forward, y left, CCW) instead of 5 px/cm, y-down and
    theta = -heading; this changes no numbers, only signs and scale.
 3. **Detection times**: each detection is modelled at its own sample time t_d: the observer's

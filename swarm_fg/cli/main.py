@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"swarm-fg {args.command}: interrupted", file=sys.stderr)
         return 130
     except ImportError as exc:
-        # a Ctrl-C that lands inside an extension module's initialisation (gtsam's takes ~0.5 s)
+        # a Ctrl-C that lands inside an extension module's initialisation (gtsam's is slow)
         # surfaces as an ImportError whose context is the KeyboardInterrupt
         if not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
             raise

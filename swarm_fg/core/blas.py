@@ -1,9 +1,9 @@
 """Run small dense linear algebra (the initializer's, the live covariances') on one BLAS thread.
 
-The matrices here are small (at most a few hundred columns). Multi-threaded OpenBLAS gains
-nothing on them and, on a loaded 2-core machine, was measured 15-35x *slower* (a 600 x 150
-SVD: 1.4 s threaded vs 0.04 s on one thread). ``threadpoolctl`` limits the BLAS pool for the
-duration of a call; without it this is a no-op.
+The matrices here are small (at most a few hundred columns): multi-threaded OpenBLAS gains
+nothing on them and, on a loaded machine, costs far more CPU than one thread (measurements:
+``docs/design-notes.md``, "Implementation cost choices"). ``threadpoolctl`` limits the BLAS pool
+for the duration of a call; without it this is a no-op.
 """
 
 from __future__ import annotations

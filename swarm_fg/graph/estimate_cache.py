@@ -1,11 +1,10 @@
 """The builder's view of variable estimates: its own initial guesses, and the solver's current
 estimates fetched on demand.
 
-A live solver used to copy the estimates of every robot's recent keyframes into the builder
-after each update (a placement window's worth: ~12 keys per robot and update), although a tick
-reads only a few of them. :class:`EstimateCache` instead asks the solver for a key the first
-time the builder reads it after an update (:meth:`EstimateCache.invalidate`), and keeps the
-builder's own value for keys the solver does not hold (not yet added, or marginalised out).
+A tick reads only a few of the solver's estimates, so :class:`EstimateCache` copies none of
+them eagerly: it asks the solver for a key the first time the builder reads it after an update
+(:meth:`EstimateCache.invalidate`), and keeps the builder's own value for keys the solver does
+not hold (not yet added, or marginalised out).
 """
 
 from __future__ import annotations

@@ -346,7 +346,7 @@ class OdometryTrack:
         return np.array([d[0], d[1], wrap(d[2])]), cov, dist, turn
 
 
-_VECTOR_MIN_QUERIES = 32  #: deltas_with_cov's numpy pass from this many queries (measured crossover ~30)
+_VECTOR_MIN_QUERIES = 32  #: deltas_with_cov's numpy pass from this many queries (fewer: the scalar loop is quicker)
 
 
 def deltas_with_cov(queries: list[tuple[OdometryTrack, float, float]]) -> tuple[np.ndarray, np.ndarray]:
@@ -362,8 +362,8 @@ def deltas_with_cov(queries: list[tuple[OdometryTrack, float, float]]) -> tuple[
     n = len(queries)
     out_d, out_c = np.empty((n, 3)), np.empty((n, 3, 3))
     if n < _VECTOR_MIN_QUERIES:
-        # a numpy pass has a fixed cost of ~0.26 ms, the scalar method ~15 us per query: below
-        # ~30 queries (a 5-robot tick has ~15) the scalar loop is quicker
+        # a numpy pass has a fixed cost that a few queries do not repay (a 5-robot tick has ~15);
+        # the crossover is in docs/design-notes.md, "Implementation cost choices"
         for k, (tr, q0, q1) in enumerate(queries):
             out_d[k], out_c[k] = tr.delta_with_cov(q0, q1)[:2]
         return out_d, out_c

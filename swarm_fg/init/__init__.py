@@ -1,6 +1,6 @@
 """Direct estimation: robot poses from one round of relative observations, with a rigidity check.
 
-Public interface (see ``prompts``/ARCHITECTURE): :class:`RelObservation`, :func:`direct_estimate`
+Public interface (see ``docs/architecture.md``): :class:`RelObservation`, :func:`direct_estimate`
 (method "fg": closed form + rigidity check + least squares; method "paper": the paper's SLSQP
 from zeros), :class:`DirectResult`, :func:`initialize_from_scans`. Named test cases, including
 the paper's Fig. 6/7 ones, live in :mod:`swarm_fg.init.cases`.

@@ -41,7 +41,7 @@ and are used unchanged for every run and every window (docs/mrclam.md has the pr
 numbers). Keys are :class:`swarm_fg.solvers.EstimatorSettings` field names (range sigma =
 ``sigma_range_m + sigma_range_per_m * range``); ``swarm-fg batch``/``track`` apply them.
 They also switch on the live tracker's online odometry-scale loop (``odometry_scale_online``:
-the Creates' odometry runs 5-9 % long; estimated from the smoother's own trajectory, no truth)
+the Creates' odometry runs long; estimated from the smoother's own trajectory, no truth)
 and start batch LM from the live result (``batch_init="live"``), which carries those scales.
 """
 
@@ -84,22 +84,21 @@ MRCLAM_CALIBRATION_WINDOW_S: tuple[float, float] = (0.0, 120.0)
 TRUTH_GAP_S = 0.5
 
 #: Measurement-model defaults for MRCLAM runs, keyed by ``EstimatorSettings`` field names.
-#: Fitted on the calibration window only (dataset 6, 0-120 s; see docs/mrclam.md):
-#: range sigma = sigma_range_m + sigma_range_per_m * range (Student-t fit 0.032 + 0.031 r);
-#: bearing sigma: the fit's 0.0056 rad floored at 0.01 rad (camera/Vicon time alignment; the raw
-#: value made the causal estimator diverge on the calibration window); Huber kernel at 1.345
-#: sigmas: on the calibration window it matched or beat Cauchy (width sqrt(nu) = 1.35 of the
-#: fitted heavy bearing tails) in all four live/batch x relative/landmark cases.
+#: Fitted on the calibration window only (dataset 6, 0-120 s; procedure in docs/mrclam.md, the
+#: fit and the choices with their evidence in docs/design-notes.md, "MRCLAM sensor-model
+#: defaults"): range sigma = sigma_range_m + sigma_range_per_m * range; bearing sigma floored at
+#: 0.01 rad above the per-detection fit (detections of one landmark are correlated through the
+#: camera/Vicon time alignment); a Huber kernel at 1.345 sigmas.
 MRCLAM_ESTIMATOR_DEFAULTS: dict[str, Any] = {
     "sigma_range_m": 0.03,
     "sigma_range_per_m": 0.03,
     "sigma_bearing_rad": 0.01,
     "robust": "huber",
     "huber_k": 1.345,
-    # MRCLAM odometry is the Creates' own v/omega estimate, biased (integrated distance 4-11 %
-    # longer than Vicon's), unlike the swarm's stepper odometry, which is exact but for slip and
-    # whose defaults were fitted to that. So MRCLAM keeps the generic random-walk odometry model
-    # the estimator started with (and its gauge and floors), which is what its validation used.
+    # MRCLAM odometry is the Creates' own v/omega estimate, biased long, unlike the swarm's
+    # stepper odometry (exact but for slip), which the swarm defaults are fitted to; MRCLAM uses
+    # the generic random-walk odometry model with its gauge and floors (design notes, "MRCLAM
+    # odometry noise")
     "odom_sigma_per_sqrt_m": 0.03,
     "odom_sigma_rad_per_sqrt_rad": 0.05,
     "odom_sigma_rad_per_sqrt_m": 0.05,
@@ -108,24 +107,22 @@ MRCLAM_ESTIMATOR_DEFAULTS: dict[str, Any] = {
     "gauge_sigma_m": 1e-2,
     "gauge_sigma_rad": 1e-2,
     # the odometry's scale bias, estimated online by the live tracker from its own smoothed
-    # trajectory (swarm_fg.solvers.odomcal; no truth): dataset 6 relative live 0.114 -> 0.106 m,
-    # landmark live 0.102 -> 0.094 m (docs/mrclam.md); batch LM is not affected
+    # trajectory (swarm_fg.solvers.odomcal; no truth); batch LM is not affected (design notes,
+    # "Odometry scale estimated online")
     "odometry_scale_online": True,
-    # batch LM starts from the live smoother's result, whose odometry carries those scales:
-    # relative batch 0.0605 -> 0.056 m (dead-reckoned starts can also settle in wrong minima on
-    # long real runs, issue 7); landmark batch unchanged (0.065 m), at ~2.5x its CPU
+    # batch LM starts from the live smoother's result, whose odometry carries those scales (a
+    # dead-reckoned start can settle in a wrong minimum on a long real run; design notes, "Batch
+    # LM initialised from the live result")
     "batch_init": "live",
     # ... run with a fixed lag of 20 s (each variable starts LM where it left the window): the
-    # full smoother's update cost grows with the run; dataset 6 batch CPU about halved, relative
-    # 0.0560 -> 0.0565 m, landmark 0.0651 -> 0.0655 m (benchmarks/results/mrclam_accuracy.md)
+    # full smoother's update cost grows with the run (design notes, "The causal smoother that
+    # starts batch LM"); that smoother updates once per 3 s, batch_init_update_interval_s's
+    # generic default
     "batch_init_lag_s": 20.0,
-    # (that smoother also updates once per 3 s, batch_init_update_interval_s's generic default:
-    # the import + batch of dataset 6 in under 8 s CPU, docs/mrclam.md)
     # iSAM2 relinearizes a pose whose delta exceeds this (m, rad). The generic 0.01 suits the
     # swarm's 1 m sensing range (0.01 rad of heading moves a target 1 cm); this camera sees to
-    # 8.6 m, where 0.01 rad is 9 cm, so the tighter 0.003 (1 cm at 3 m). Dataset 6 with 0.01,
-    # for information: whole run relative live 0.1057 vs 0.1056 m, the cold-started 450-750 s
-    # window 0.118 vs 0.115 m, one more LM iteration in batch
+    # 8.6 m, where 0.01 rad is 9 cm, so the tighter 0.003 (1 cm at 3 m; design notes,
+    # "Relinearize threshold 0.003 for a long-range camera")
     "relinearize_threshold": 0.003,
 }
 

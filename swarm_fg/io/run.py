@@ -1,7 +1,7 @@
 """Open a run for the estimators: a swarm_fg log (.mcap) or, directly, an MRCLAM run folder.
 
 Reading an MRCLAM folder in memory skips writing and re-reading an .mcap (``swarm-fg import
-mrclam``), about a third of the time of a batch re-optimisation of dataset 6.
+mrclam``), a sizeable share of a batch re-optimisation's time (figures: ``benchmarks/results/mrclam.md``).
 """
 
 from __future__ import annotations

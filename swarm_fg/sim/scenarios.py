@@ -83,7 +83,7 @@ class LineScenario(Scenario):
 
 
 class AccordionScenario(Scenario):
-    """A line formation whose members move relative to each other (issue 9's self-calibration run).
+    """A line formation whose members move relative to each other (the self-calibration scenario).
 
     Robots start as in ``line`` (0.5 m apart along y, facing +x). Even-indexed robots drive
     forward then back, odd-indexed ones back then forward, ``period_s / 2`` per leg at 3.16 cm/s,

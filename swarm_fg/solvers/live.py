@@ -424,9 +424,9 @@ class IncrementalSmoother:
     def _marginals(self, keys: list[int]) -> list[np.ndarray]:
         """Tangent-frame marginal covariances (3, 3) of ``keys`` (NaN where gtsam cannot).
 
-        Fixed lag: by eliminating the rest of the window (:func:`window_marginals`, 1.6-2.6x
-        cheaper than iSAM2's joint query, whose tree is ordered for marginalisation); full
-        smoother: one joint query on the Bayes tree, whose newest keys sit at its root.
+        Fixed lag: by eliminating the rest of the window (:func:`window_marginals`: cheaper than
+        iSAM2's joint query, whose tree is ordered for marginalisation); full smoother: one joint
+        query on the Bayes tree, whose newest keys sit at its root.
         """
         if self.fixed_lag and keys:
             isam = self._smoother.getISAM2()

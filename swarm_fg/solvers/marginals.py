@@ -51,7 +51,7 @@ def window_marginals(factors: gtsam.NonlinearFactorGraph, linearization_point: g
     if sum(dims) != information.shape[0]:
         raise RuntimeError("window_marginals: the remaining information does not cover every key")
     # Cholesky and the inverse from it (LAPACK potrf/potri): a third of a general inverse's
-    # work; on one BLAS thread (threaded OpenBLAS made a 15 x 15 case 5x dearer in CPU)
+    # work; on one BLAS thread (threads cost more CPU than they save at this size)
     with single_thread_blas():
         chol, info = scipy.linalg.lapack.dpotrf(information, lower=0, clean=0)
         if info != 0:

@@ -102,7 +102,7 @@ class OnlineOdometryScale:
         if corr is None:
             return event
         a, b, c = corr
-        # the constructor, not dataclasses.replace (this runs per odometry sample: ~5x cheaper)
+        # the constructor, not dataclasses.replace, which is much dearer (this runs per odometry sample)
         return Odometry(event.t, event.robot, event.v_mps * a, event.omega_radps * b + c,
                         event.v_left_mps, event.v_right_mps)
 

@@ -214,7 +214,7 @@ def _union(a: tuple[float, float, float, float] | None, b: tuple[float, float, f
 
 
 def _pack(update: LiveUpdate) -> tuple:
-    """A LiveUpdate as nested tuples of Python scalars: pickles ~10x faster than the dataclass."""
+    """A LiveUpdate as nested tuples of Python scalars, which pickle much faster than the dataclass."""
     return (
         update.t, update.method,
         tuple((rid, *np.asarray(p, dtype=float)[:3].tolist()) for rid, p in update.poses.items()),
@@ -360,7 +360,7 @@ class LivePlotSink:
     The drawing process is a plain ``python -c`` child fed over its stdin, not
     ``multiprocessing``: spawning would re-import the caller's ``__main__`` (breaking scripts
     without a main guard), and forking a process that runs gtsam and server threads is unsafe.
-    :meth:`on_update` packs the snapshot into plain tuples and pickles it (tens of µs); a sender
+    :meth:`on_update` packs the snapshot into plain tuples and pickles it (cheap); a sender
 thread writes only the newest one per method (the write releases the GIL).
     """
 
@@ -441,7 +441,7 @@ thread writes only the newest one per method (the write releases the GIL).
         t0, c0 = time.perf_counter(), time.thread_time()
         if self.status_source is not None:
             update = dataclasses.replace(update, status={**update.status, **self.status_source()})
-        # pack and pickle here (tens of µs): the sender thread then only does the write, which
+        # pack and pickle here (cheap): the sender thread then only does the write, which
         # releases the GIL, so it never competes with the estimator for it
         data = pickle.dumps(_pack(update), protocol=pickle.HIGHEST_PROTOCOL)
         with self._cv:

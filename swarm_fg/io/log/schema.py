@@ -142,7 +142,7 @@ def encode_event(event: Event) -> dict[str, Any]:
     if isinstance(event, Scan):
         return {"t": event.t, "robot": event.robot, "t_start": event.t_start,
                 "detections": [_detection_dict(d) for d in event.detections]}
-    if isinstance(event, PoseEstimate):  # (a batch writes thousands: asdict's deep copy was most of the write)
+    if isinstance(event, PoseEstimate):  # (a batch writes thousands: asdict's deep copy would dominate the write)
         return {"t": event.t, "robot": event.robot, "x_m": event.x_m, "y_m": event.y_m, "theta_rad": event.theta_rad,
                 "method": event.method, "cov": list(event.cov)}
     return dataclasses.asdict(event)
