@@ -3,8 +3,10 @@
 Each script runs in its own process, one after the other (so they do not slow each other down),
 with its own defaults, and writes benchmarks/results/<name>.json and <name>.md. Then
 RESULTS.md is built from those files: one table of the figures and targets of issue 10 (which
-target is met and which is not, with the numbers and the script that measured them), the state
-of every benchmark (ran now, failed, or an older result), and each benchmark's own table.
+target is met and which is not, with the numbers and the script that measured them; one row
+per target, from the newest kept run that measured it, and the other kept runs linked below
+it), the state of every benchmark (ran now, failed, or an older result), and each benchmark's
+own table.
 
     python benchmarks/run_all.py                     # run all, then write RESULTS.md
     python benchmarks/run_all.py --only realtime sweep
@@ -222,12 +224,93 @@ def _run(script: Path, timeout_s: float) -> dict[str, Any]:
     return {"status": status, "wall_s": time.perf_counter() - t0, "finished": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")}
 
 
+#: Benchmarks whose other runs are kept beside the main result as results/<name>_<label>.json
+#: (``--out`` to a folder, the files renamed): a subset re-run after a change to the tracker,
+#: other options (``realtime_lag2``, ``live_grid``), the same at another machine speed (``*_slow``).
+KEPT_RUNS = ("live", "realtime")
+
+
+def _measured_utc(path: Path, d: dict[str, Any]) -> str:
+    """When a result file was measured: its own record; else the commit that last changed it (a
+    checkout's file times are the checkout's), marked "committed"; else the file time."""
+    if d.get("measured_utc"):
+        return str(d["measured_utc"])
+    try:
+        out = subprocess.run(["git", "log", "-1", "--format=%ct", "--", path.name], cwd=path.parent,
+                             capture_output=True, text=True, timeout=30, check=False).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        out = ""
+    if out and not subprocess.run(["git", "diff", "--quiet", "HEAD", "--", path.name], cwd=path.parent,
+                                  capture_output=True, check=False).returncode:
+        return "committed " + dt.datetime.fromtimestamp(int(out), dt.UTC).isoformat(timespec="minutes")
+    return dt.datetime.fromtimestamp(path.stat().st_mtime, dt.UTC).isoformat(timespec="minutes")
+
+
+def _current_rows(name: str, extract: Callable[[dict[str, Any]], list[Row]],
+                  problems: list[str]) -> tuple[list[Row], list[str]]:
+    """One row per target of benchmark ``name``: each from the newest kept run that measured it.
+
+    The runs are results/<name>.json and every results/<name>_<label>.json. Returns the rows (in
+    the order their targets first appear, the main file first) and one line per kept run other
+    than the main file, linking its table and saying how many of its rows are current."""
+    runs: list[dict[str, Any]] = []
+    for path in [RESULTS / f"{name}.json", *sorted(RESULTS.glob(f"{name}_*.json"))]:
+        if not path.exists():
+            continue
+        label = None if path.stem == name else path.stem.removeprefix(f"{name}_")
+        try:
+            d = json.loads(path.read_text())
+            rows = extract(d)
+        except (OSError, KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
+            problems.append(f"results/{path.name} could not be read for the table ({type(exc).__name__}: {exc})")
+            continue
+        if label is not None and name == "realtime":
+            rows = [r for r in rows if r["met"] is not None]  # its figure rows: in its own result file
+        runs.append({"path": path, "label": label, "when": _measured_utc(path, d), "rows": rows, "current": 0})
+    chosen: dict[str, tuple[dict[str, Any], Row]] = {}
+    # newest first; on equal times the main file
+    for run in sorted(runs, key=lambda r: (r["when"], r["label"] is None), reverse=True):
+        for r in run["rows"]:
+            if r["target"] not in chosen:
+                chosen[r["target"]] = (run, r)
+                run["current"] += 1
+    out: list[Row] = []
+    seen: set[str] = set()
+    for run in runs:
+        for r in run["rows"]:
+            if r["target"] in seen:
+                continue
+            seen.add(r["target"])
+            src_run, row = chosen[r["target"]]
+            if src_run["label"] is not None:
+                md = src_run["path"].with_suffix(".md").name
+                row = {**row, "source": f"{name}: [{src_run['label'].replace('_', ' ')} run](results/{md}), {src_run['when']}"}
+            out.append(row)
+    notes = []
+    for run in runs:
+        if run["label"] is None:
+            continue
+        md = run["path"].with_suffix(".md").name
+        n = len(run["rows"])
+        state = ("every row measured again by a newer run" if run["current"] == 0
+                 else f"all {n} of its rows are current above" if run["current"] == n
+                 else f"{run['current']} of its {n} rows are current above, the rest measured again by a newer run")
+        notes.append(f"- `{name}` [{run['label'].replace('_', ' ')} run](results/{md}) (measured {run['when']}): {state}")
+    return out, notes
+
+
 def write_results_md(scripts: list[Path], runs: dict[str, dict[str, Any]]) -> Path:
     """Build RESULTS.md from results/*.json|md; ``runs`` = what run_all.py ran (now or before)."""
     rows: list[Row] = []
+    kept: list[str] = []
     problems: list[str] = []
     for script in scripts:
         name = script.stem.removeprefix("bench_")
+        if name in KEPT_RUNS and name in EXTRACTORS:
+            current, notes = _current_rows(name, EXTRACTORS[name], problems)
+            rows.extend(current)
+            kept.extend(notes)
+            continue
         d = _load(name)
         if d is None or name not in EXTRACTORS:
             continue
@@ -235,21 +318,6 @@ def write_results_md(scripts: list[Path], runs: dict[str, dict[str, Any]]) -> Pa
             rows.extend(EXTRACTORS[name](d))
         except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
             problems.append(f"results/{name}.json could not be read for the table ({type(exc).__name__}: {exc})")
-    # other runs of bench_live.py / bench_realtime.py kept beside the main ones (results/live_<label>.json,
-    # realtime_<label>.json): a subset re-run after a change to the tracker (live_rerun), other
-    # options (realtime_lag2), the same at another machine speed (*_slow: this shared machine's
-    # speed drifts up to 2x)
-    for name, extract in (("live", _live_rows), ("realtime", _realtime_rows)):
-        for extra in sorted(RESULTS.glob(f"{name}_*.json")):
-            label = extra.stem.removeprefix(f"{name}_")
-            d = json.loads(extra.read_text())
-            # when it was measured (a checkout's file times are the checkout's)
-            when = d.get("measured_utc") or dt.datetime.fromtimestamp(extra.stat().st_mtime, dt.UTC).isoformat(timespec="minutes")
-            for r in extract(d):
-                if r["met"] is None and name == "realtime":
-                    continue  # the figure rows: in the result file
-                rows.append({**r, "target": r["target"] + f" — {label.replace('_', ' ')} run {when}",
-                             "source": f"{name} ({extra.stem}.md)"})
     for prefix, source in REQUIRED:
         if not any(r["target"].startswith(prefix) for r in rows):
             rows.append({"target": prefix + " ...", "measured": f"not measured (no result in results/{source}.json)",
@@ -265,14 +333,18 @@ def write_results_md(scripts: list[Path], runs: dict[str, dict[str, Any]]) -> Pa
     lines += [f"| {r['target']} | {r['measured']} | {verdict[r['met']]} | {r['source']} |" for r in rows]
     met = sum(r["met"] is True for r in rows)
     missed = sum(r["met"] is False for r in rows)
-    lines += ["", f"{met} targets met, {missed} not met; rows with '-' are figures without a target or not measured.", ""]
+    lines += ["", f"{met} targets met, {missed} not met; rows with '-' are figures without a target or not measured. "
+              "One row per target: the newest kept run that measured it.", ""]
+    if kept:
+        lines += ["Other kept runs (their tables are linked, not repeated above):", "", *kept, ""]
     lines += ["## Benchmarks", "", "| benchmark | measures | last run by run_all.py | result file |", "|---|---|---|---|"]
     for script in scripts:
         name = script.stem.removeprefix("bench_")
         run = runs.get(name)
         state = f"{run['status']} in {run['wall_s']:.0f} s ({run['finished']})" if run else "not run by run_all.py"
         p = RESULTS / f"{name}.json"
-        when = dt.datetime.fromtimestamp(p.stat().st_mtime, dt.UTC).isoformat(timespec="seconds") if p.exists() else "none"
+        d = _load(name)
+        when = _measured_utc(p, d if isinstance(d, dict) else {}) if p.exists() else "none"
         lines.append(f"| {name} | {DESCRIPTIONS.get(name, '-')} | {state} | {f'results/{name}.json ({when})' if p.exists() else 'none'} |")
     if problems:
         lines += ["", *[f"- {p}" for p in problems]]
