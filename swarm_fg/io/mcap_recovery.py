@@ -10,6 +10,10 @@ A clean file is read in one pass without any scan.
 
 Everything here works on the file's bytes and raises nothing but :class:`RecordError` from its
 helpers (caught inside); :class:`DataScan` itself never raises.
+
+Why one module of ~650 lines: the record walk, the chunk checks and the two ways to resynchronise
+are one state machine over the same byte offsets; split apart, each piece would need the others'
+internals. Decoding the accepted records into events is io/log/reader.py's job.
 """
 
 from __future__ import annotations

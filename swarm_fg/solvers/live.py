@@ -26,6 +26,10 @@ window (:func:`swarm_fg.solvers.marginals.window_marginals`); with the full smoo
 joint marginal query on the Bayes tree (per-key queries each rebuild the shortcuts iSAM2's
 update invalidated). In fixed-lag mode iSAM2 reuses freed factor slots, and the builder forgets
 odometry and estimates older than the lag and placement window, so memory stays bounded.
+
+Why one module of ~580 lines: it is one class, the smoother's update loop, whose steps (feed,
+tick, update, read live poses and covariances, fixed-lag fallback) share its state; the builder,
+the marginals and the odometry scale loop it drives already live in their own modules.
 """
 
 from __future__ import annotations
