@@ -185,9 +185,10 @@ def test_tracks_the_simulated_flock_with_direct_estimation_start():
     m = evaluate(est, run.ground_truth)
     assert est.info["init_status"] == "ok"
     assert est.info["dropped"]["self"] > 0  # the simulated hardware sees its own beacon
-    # measured over SimSettings seeds 0-4: mean position 0.018..0.151 m (seed 0: a poor direct-estimation
-    # start the UKF takes the whole run to work off; seed 3, this one, 0.020), mean heading 0.013..0.037 rad
-    assert m.mean_position_error_m < 0.2 and m.mean_heading_error_rad < 0.055
+    # this run (seed 3): mean position 0.0196 m, heading 0.0132 rad. Over seeds 0-4: 0.018-0.151 m (seed 0
+    # starts from a poor direct estimate the UKF takes the whole run to work off), 0.013-0.037 rad; the
+    # fixed seed is deterministic up to float rounding, so the bound sits at 1.5x this run's error
+    assert m.mean_position_error_m < 0.03 and m.mean_heading_error_rad < 0.02
     assert len(m.times_s) >= 21
 
 
