@@ -142,3 +142,36 @@ def test_core_does_not_load_plotting_vision_or_serial():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == ""
+
+
+@pytest.mark.parametrize("module, argv, extra", [
+    ("cv2", ["mocap", "frame.png", "--json"], "camera"),
+    ("foxglove", ["track", "--replay", "RUN", "--foxglove"], "view"),
+])
+def test_a_command_without_its_extra_says_which_in_one_line(module, argv, extra, tmp_path, monkeypatch, capsys):
+    # the optional extras (pyproject.toml): a None in sys.modules makes the import fail as if the
+    # package were not installed
+    from swarm_fg.cli.main import main
+
+    (tmp_path / "frame.png").write_bytes(b"")
+    if "RUN" in argv:
+        from swarm_fg.io.log import write_log
+        from swarm_fg.sim import SimSettings, simulate
+
+        run_path = tmp_path / "run.mcap"
+        sim = simulate(SimSettings("static", 2, 2.0, seed=1))
+        write_log(run_path, sim.config, sim.events)
+        argv = [str(run_path) if a == "RUN" else a for a in argv]
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setitem(sys.modules, module, None)
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err == f"swarm-fg {argv[0]} needs the {extra} extra: pip install 'swarm-fg[{extra}]'\n"
+
+
+def test_missing_extra_names_only_the_extras_modules():
+    from swarm_fg.cli._extras import missing_extra
+
+    assert missing_extra(ModuleNotFoundError("x", name="distributed.client")) == "sweep"
+    assert missing_extra(ModuleNotFoundError("x", name="gtsam")) is None
+    assert missing_extra(ImportError("x")) is None

@@ -11,9 +11,10 @@ compared on it against truth, and the report (``swarm-fg demo``).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 __all__ = ["DemoResult", "run_demo", "calibrate_on_noise_test", "CALIBRATION_SEED_OFFSET", "CALIBRATION_DURATION_S"]
 

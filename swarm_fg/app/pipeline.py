@@ -7,7 +7,7 @@ writes each live pose to a log. ``swarm-fg track`` builds the session from these
 
 from __future__ import annotations
 
-from typing import Callable, Iterable
+from collections.abc import Callable, Iterable
 
 import numpy as np
 

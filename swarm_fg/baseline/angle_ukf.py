@@ -21,10 +21,10 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
-
 
 __all__ = ["AngleAwareUKF", "FilterFault", "circular_weighted_mean", "angle_residual", "wrap_scalar"]
 
@@ -212,7 +212,7 @@ class AngleAwareUKF:
         zmask = np.asarray(z_angle_mask, dtype=bool)
         u.z_mean = lambda s, w: circular_weighted_mean(s, w, zmask)
         u.residual_z = _residual_fn(zmask)
-        u._dim_z = len(z)
+        u._dim_z = len(z)  # noqa: SLF001 (filterpy sizes its update by this; no public setter)
         x_old, P_old = u.x.copy(), u.P.copy()
         try:
             u.sigmas_f = self.points.sigma_points(u.x, u.P)

@@ -6,7 +6,14 @@ Files: :mod:`.sweep` reads calibration sweeps (CSV), :mod:`.files` reads/writes 
 TOML files and applies them to a :class:`~swarm_fg.core.events.RunConfig`. Figures: :mod:`.plots`.
 """
 
-from .files import CalibrationFile, apply_calibration, load_calibration, load_calibration_file, range_law_for, save_calibration
+from .files import (
+    CalibrationFile,
+    apply_calibration,
+    load_calibration,
+    load_calibration_file,
+    range_law_for,
+    save_calibration,
+)
 from .noise import NoiseCharacterisation, characterise_noise, huber_minimax_k, pair_samples, robust_sigma
 from .range_fit import PowerLawFit, fit_power_law, fit_power_law_points
 from .range_sweep import Sweep, read_sweep_csv

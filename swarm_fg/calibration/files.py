@@ -46,15 +46,16 @@ import datetime as _dt
 import logging
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
-from ..core.errors import ConfigError, InputError
+from ..core.atomic import write_file
+from ..core.errors import ConfigError
+from ..core.events import RobotInfo, RunConfig
 from ..core.tomlfile import read_toml
 from .range_fit import RANGE_EXPONENT_MAX
-from ..core.events import RobotInfo, RunConfig
-from ..core.atomic import write_file
 
 __all__ = [
     "FORMAT",
@@ -77,7 +78,7 @@ _ROBOT_FIELDS = {f.name for f in dataclasses.fields(RobotInfo)} - {"id"}
 
 def utc_now_iso() -> str:
     """The current time as an ISO 8601 UTC string (seconds resolution)."""
-    return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
+    return _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()
 
 
 @dataclass

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.atomic import save_figure
 from .noise import NoiseCharacterisation
 from .range_fit import PowerLawFit
-from ..core.atomic import save_figure
 
 __all__ = ["plot_range_fit", "plot_noise_histogram"]
 

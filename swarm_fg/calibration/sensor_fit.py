@@ -10,8 +10,8 @@ step: run it on a window that is not scored.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -97,7 +97,7 @@ def fit_sensor_model(config: RunConfig, events: Sequence[Event], t_start_s: floa
     *calibration* step, to be run on a window that is not scored. Maximum likelihood of a
     Student-t model (see :class:`SensorFit`); per-range-bin MAD sigmas are kept as a check.
     """
-    lm = {l.id: (l.x_m, l.y_m) for l in config.landmarks}
+    lm = {mark.id: (mark.x_m, mark.y_m) for mark in config.landmarks}
     truth: dict[int, list[GroundTruth]] = {}
     dets: list[tuple[int, Detection]] = []
     for e in events:

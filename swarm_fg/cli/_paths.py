@@ -9,8 +9,9 @@ what the message calls the argument: a flag (``--out``) or a positional's role (
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable, Optional, Union
+from typing import Union
 
 from ..core.atomic import Kind, check_target
 from ..core.errors import InputError
@@ -20,7 +21,7 @@ __all__ = ["same_file", "input_file", "input_files", "output_file", "output_dir"
 
 PathLike = Union[str, "os.PathLike[str]"]
 #: (label, path) pairs; a None path (an option not given) is skipped
-Named = Iterable[tuple[str, Optional[PathLike]]]
+Named = Iterable[tuple[str, PathLike | None]]
 
 
 def same_file(a: PathLike, b: PathLike) -> bool:
@@ -57,7 +58,7 @@ def input_files(named: Named) -> None:
             input_file(path, label)
 
 
-def output_file(path: PathLike, label: str, make_parents: bool = False, kind: Optional[Kind] = None) -> Path:
+def output_file(path: PathLike, label: str, make_parents: bool = False, kind: Kind | None = None) -> Path:
     """``path`` as a file that can be written: not an existing folder, in an existing folder
     (or, with ``make_parents``, the writer creates the missing folders: then no existing
     ancestor may be a file). With ``kind`` (a :data:`swarm_fg.core.atomic.Kind`) also
@@ -79,7 +80,7 @@ def output_file(path: PathLike, label: str, make_parents: bool = False, kind: Op
     return p
 
 
-def check_kinds(outputs: Iterable[tuple[str, Optional[PathLike], Kind]]) -> None:
+def check_kinds(outputs: Iterable[tuple[str, PathLike | None, Kind]]) -> None:
     """Refuse, before any work, outputs ``(label, path, kind)`` their writer would refuse (see
     :func:`swarm_fg.core.atomic.check_target`); a None path is skipped. The message names the flag."""
     for label, path, kind in outputs:

@@ -8,10 +8,13 @@ error before the command starts.
 from __future__ import annotations
 
 import argparse
-from typing import Any, Callable, Optional
+from collections.abc import Callable
+from typing import TypeVar
 
 from ..core import validate
 from ..core.errors import InputError
+
+_T = TypeVar("_T")
 
 __all__ = [
     "finite_float", "positive_float", "non_negative_float", "fraction", "float_in", "int_in", "positive_int",
@@ -19,10 +22,10 @@ __all__ = [
 ]
 
 
-def _wrap(check: Callable[[str], Any], what: str) -> Callable[[str], Any]:
+def _wrap(check: Callable[[str], _T], what: str) -> Callable[[str], _T]:
     """An argparse type calling ``check(text)``; its InputError becomes argparse's error."""
 
-    def convert(text: str) -> Any:
+    def convert(text: str) -> _T:
         try:
             return check(text)
         except InputError as exc:
@@ -37,12 +40,12 @@ def finite_float(text: str) -> float:
     return validate.number(text, "value")
 
 
-def positive_float(hi: Optional[float] = None) -> Callable[[str], float]:
+def positive_float(hi: float | None = None) -> Callable[[str], float]:
     """A finite number > 0 (and <= ``hi``)."""
     return _wrap(lambda t: validate.positive(t, "value", hi), "positive number")
 
 
-def non_negative_float(hi: Optional[float] = None) -> Callable[[str], float]:
+def non_negative_float(hi: float | None = None) -> Callable[[str], float]:
     """A finite number >= 0 (and <= ``hi``)."""
     return _wrap(lambda t: validate.non_negative(t, "value", hi), "number >= 0")
 
@@ -52,12 +55,12 @@ def fraction(text: str) -> float:
     return validate.fraction(text, "value")
 
 
-def float_in(lo: Optional[float], hi: Optional[float], lo_open: bool = False, hi_open: bool = False) -> Callable[[str], float]:
+def float_in(lo: float | None, hi: float | None, lo_open: bool = False, hi_open: bool = False) -> Callable[[str], float]:
     """A finite number in the interval [lo, hi] (open ends as asked)."""
     return _wrap(lambda t: validate.number(t, "value", lo, hi, lo_open=lo_open, hi_open=hi_open), "number")
 
 
-def int_in(lo: Optional[int], hi: Optional[int]) -> Callable[[str], int]:
+def int_in(lo: int | None, hi: int | None) -> Callable[[str], int]:
     """A whole number in [lo, hi]."""
     return _wrap(lambda t: validate.integer(t, "value", lo, hi), "whole number")
 

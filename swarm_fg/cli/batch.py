@@ -170,10 +170,10 @@ def _check_tum_paths(args: argparse.Namespace, robot_ids) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..core.progress import progress_bar
     from ..io.export import write_csv, write_tum
     from ..io.log import LogWriter
     from ..io.run import read_run
-    from ..core.progress import progress_bar
     from ..solvers import estimate_batch
 
     if getattr(args, "write_calibration", None) and not getattr(args, "self_calibrate", None):

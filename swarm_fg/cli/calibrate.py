@@ -11,11 +11,11 @@
 from __future__ import annotations
 
 import argparse
-
-from . import _paths
 import json
 import math
 from pathlib import Path
+
+from . import _paths
 
 __all__ = ["register", "run_range", "run_noise", "run_camera", "run_import_camera"]
 
@@ -274,11 +274,10 @@ def run_noise(args: argparse.Namespace) -> int:
 def run_camera(args: argparse.Namespace) -> int:
     import cv2
 
+    from ..core.progress import progress
     from ..groundtruth.aruco import load_image_gray
     from ..groundtruth.camera import save_camera_calibration
     from ..groundtruth.charuco import calibrate_camera_charuco, parse_board_spec
-    from ..core.progress import progress
-
     from ._paths import input_files
 
     input_files([("an image", i) for i in args.images])

@@ -97,5 +97,5 @@ def run(args: argparse.Namespace) -> int:
               f"{o.huber_k:.2f}, sigma_bearing {o.sigma_bearing_rad:.4f} rad; the UKF keeps the paper's)")
     print(f"run log:  {demo.log_path}")
     print(f"report:   {demo.paths['report']}")
-    print(f"figures:  " + ", ".join(str(report_dir / f) for f in FIGURES))
+    print("figures:  " + ", ".join(str(report_dir / f) for f in FIGURES))
     return 0

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-
-from . import _paths
 import json
 import sys
 from pathlib import Path
+
+from . import _paths
 
 __all__ = ["register", "run_mrclam"]
 

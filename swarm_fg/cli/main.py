@@ -17,8 +17,9 @@ import sys
 import typing
 
 from .. import __version__
-from ..core.errors import SwarmFGError
 from ..core.atomic import overwrite_allowed
+from ..core.errors import SwarmFGError
+from ._extras import missing_extra
 
 __all__ = ["main", "build_parser", "OneLineArgumentParser", "SUBCOMMAND_MODULES"]
 
@@ -44,7 +45,7 @@ class OneLineArgumentParser(argparse.ArgumentParser):
     """An ArgumentParser whose usage errors are one line on stderr with a pointer to ``--help``
     (exit code 2); subcommand parsers are made of the same class."""
 
-    def error(self, message: str) -> "typing.NoReturn":
+    def error(self, message: str) -> typing.NoReturn:
         """Print ``PROG: error: MESSAGE (see PROG --help)`` and exit with code 2."""
         text = " ".join(str(message).split())
         self.exit(2, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
@@ -92,6 +93,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"swarm-fg {args.command}: interrupted", file=sys.stderr)
         return 130
     except ImportError as exc:
+        extra = missing_extra(exc)
+        if extra is not None:
+            hint = " (or run it with --serial)" if extra == "sweep" else ""
+            print(f"swarm-fg {args.command} needs the {extra} extra: pip install 'swarm-fg[{extra}]'{hint}",
+                  file=sys.stderr)
+            return 1
         # a Ctrl-C that lands inside an extension module's initialisation (gtsam's takes ~0.5 s)
         # surfaces as an ImportError whose context is the KeyboardInterrupt
         if not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):

@@ -10,9 +10,9 @@ image for a camera looking straight down, CCW headings; see swarm_fg.groundtruth
 from __future__ import annotations
 
 import argparse
+import json
 
 from . import _paths
-import json
 
 __all__ = ["register", "run"]
 
@@ -90,6 +90,9 @@ def _check_args(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ._extras import require
+
+    require("cv2")  # the camera extra, before any argument is looked at
     from ..core.errors import InputError
     from ..core.events import RobotInfo, RunConfig
     from ..groundtruth.aruco import ArucoMarkerDetector

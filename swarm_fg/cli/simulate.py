@@ -17,10 +17,10 @@ __all__ = ["register", "run"]
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``simulate`` subcommand to ``sub``."""
-    from ._paths import add_force_argument
-    from ..sim.names import SCENARIOS
     from ..core.validate import MAX_DURATION_S, MAX_PLAYBACK_SPEED, MAX_ROBOTS
+    from ..sim.names import SCENARIOS
     from . import _values as v
+    from ._paths import add_force_argument
 
     p = sub.add_parser("simulate", help="simulate a swarm run and write it as a log (.mcap)", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)

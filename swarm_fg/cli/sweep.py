@@ -70,8 +70,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def build_grid(args: argparse.Namespace):
     """The SweepGrid of the grid file and/or options (options win)."""
     from ..app.compare import METHODS
-    from ..sim import SCENARIOS
     from ..app.sweep import SweepGrid, grid_from_toml, parse_int_list, parse_names, parse_param, parse_seeds
+    from ..sim import SCENARIOS
 
     over = {
         "scenarios": parse_names(args.scenarios, "scenario", SCENARIOS) if args.scenarios else None,

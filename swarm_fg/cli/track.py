@@ -23,9 +23,9 @@ __all__ = ["register", "run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ._paths import add_force_argument
     from ..core.validate import MAX_DURATION_S
     from . import _values as v
+    from ._paths import add_force_argument
 
     p = sub.add_parser("track", help="live tracking with iSAM2 (replay a log, or a serial port)", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -87,8 +87,8 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from ..core.errors import InputError
     from ..app.pipeline import EstimateLogSink, run_source
+    from ..core.errors import InputError
     from ..solvers.tracker import LiveTracker
 
     replay_port_is_ws = bool(args.replay and args.port and args.port.isdigit())
@@ -99,6 +99,9 @@ def run(args: argparse.Namespace) -> int:
     input_files([("--replay", args.replay), ("--robots", args.robots), ("--settings", args.settings)])
     _check_paths(args, replay_port_is_ws)
     if args.foxglove:
+        from ._extras import require
+
+        require("foxglove")  # the view extra, before anything opens
         _foxglove_port(args)  # a bad port is refused before anything opens
     source_log = None
     if args.replay:
@@ -257,7 +260,7 @@ class _StopRequest:
         if self._on_stop is not None:
             self._on_stop()
 
-    def __enter__(self) -> "_StopRequest":
+    def __enter__(self) -> _StopRequest:
         import signal
         import threading
 

@@ -39,9 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from ..core.errors import InputError
     from ..io.log import LogWriter
     from ..io.run import read_run
-    from ._paths import check_distinct, output_file
-
-    from ._paths import input_file
+    from ._paths import check_distinct, input_file, output_file
 
     input_file(args.log, "the run log", allow_folder=True)
     output_file(args.out, "--out")

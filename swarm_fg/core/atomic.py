@@ -28,9 +28,10 @@ import fcntl
 import json
 import os
 import stat
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator, Optional, Union
+from typing import Union
 
 from .errors import InputError
 
@@ -144,7 +145,7 @@ class FileKind:
     recognise: Callable[[bytes, bytes], bool]
 
 
-Kind = Union[str, FileKind]
+Kind = str | FileKind
 
 
 def _kind(kind: Kind) -> tuple[str, Callable[[bytes, bytes], bool]]:
@@ -174,7 +175,7 @@ def _written_by_us(path: Path, kind: Kind) -> bool:
     return size == 0 or _kind(kind)[1](head, tail)
 
 
-def _locker_pid(fd: int) -> Optional[int]:
+def _locker_pid(fd: int) -> int | None:
     """The pid holding a flock on the file of ``fd``, from /proc/locks (None if unknown)."""
     st = os.fstat(fd)
     want = (os.major(st.st_dev), os.minor(st.st_dev), st.st_ino)
@@ -385,7 +386,7 @@ class AtomicOutput:
         _close_quietly(f)
         return self.partial or self.target
 
-    def __enter__(self) -> "AtomicOutput":
+    def __enter__(self) -> AtomicOutput:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -416,7 +417,7 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
-def write_file(path: PathLike, data: Union[bytes, str], kind: Kind, make_parents: bool = False) -> Path:
+def write_file(path: PathLike, data: bytes | str, kind: Kind, make_parents: bool = False) -> Path:
     """Write ``data`` (str: UTF-8) to ``path`` atomically as a ``kind`` output; returns the path.
 
     With ``make_parents`` missing folders are created. InputError for every failure."""
@@ -432,7 +433,7 @@ def write_file(path: PathLike, data: Union[bytes, str], kind: Kind, make_parents
     return p
 
 
-def write_files(items: list[tuple[PathLike, Union[bytes, str], Kind]]) -> list[Path]:
+def write_files(items: list[tuple[PathLike, bytes | str, Kind]]) -> list[Path]:
     """Write several ``(path, data, kind)`` outputs as one: every partial file is written before
     any is renamed into place, so a refusal or a write error (a full disk) changes none of the
     targets. Returns the paths."""

@@ -9,7 +9,8 @@ duration of a call; without it this is a no-op.
 from __future__ import annotations
 
 import contextlib
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 __all__ = ["single_thread_blas"]
 

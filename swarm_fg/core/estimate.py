@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -59,7 +60,7 @@ class SwarmEstimate:
         return out
 
     @classmethod
-    def from_pose_events(cls, method: str, events: Iterable[PoseEstimate], runtime_s: float = float("nan")) -> "SwarmEstimate":
+    def from_pose_events(cls, method: str, events: Iterable[PoseEstimate], runtime_s: float = float("nan")) -> SwarmEstimate:
         """Group :class:`PoseEstimate` events of one method back into trajectories."""
         by_robot: dict[int, list[PoseEstimate]] = {}
         for e in events:

@@ -13,8 +13,9 @@ from __future__ import annotations
 import dataclasses
 import heapq
 import math
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Iterator, Union
+from typing import Any
 
 from .convert import wheel_speeds_to_twist
 from .errors import ConfigError, InputError
@@ -52,7 +53,7 @@ class Odometry:
     v_right_mps: float | None = None  #: right wheel surface speed, m/s (if known)
 
     @classmethod
-    def from_wheels(cls, t: float, robot: int, v_left_mps: float, v_right_mps: float, wheel_base_m: float) -> "Odometry":
+    def from_wheels(cls, t: float, robot: int, v_left_mps: float, v_right_mps: float, wheel_base_m: float) -> Odometry:
         """Build from wheel surface speeds (m/s) and the wheel base (m)."""
         v, w = wheel_speeds_to_twist(v_left_mps, v_right_mps, wheel_base_m)
         return cls(t, robot, v, w, v_left_mps, v_right_mps)
@@ -211,7 +212,7 @@ class RunConfig:
         }
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "RunConfig":
+    def from_dict(cls, d: dict[str, Any]) -> RunConfig:
         """Inverse of :meth:`to_dict`; ConfigError on missing or wrong fields."""
         try:
             return cls(
@@ -227,7 +228,7 @@ class RunConfig:
             raise ConfigError(f"invalid run configuration: {exc}") from None
 
 
-Event = Union[Odometry, Scan, GroundTruth, Command, RawSerial, PoseEstimate]
+Event = Odometry | Scan | GroundTruth | Command | RawSerial | PoseEstimate
 
 
 def event_time(event: Event) -> float:

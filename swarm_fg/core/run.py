@@ -9,9 +9,8 @@ a stream whose event objects are created on first use (a reader that holds the c
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
@@ -189,7 +188,7 @@ class RunLog:
     _odometry_columns: dict | None = field(default=None, init=False, repr=False, compare=False)
 
     @classmethod
-    def from_events(cls, config: RunConfig, events: Iterable[Event]) -> "RunLog":
+    def from_events(cls, config: RunConfig, events: Iterable[Event]) -> RunLog:
         """A run of ``config`` holding ``events`` (any mix of event types, e.g. a simulation's):
         each type goes to its stream (estimates by method), each stream sorted by time (a stable
         sort: ties keep their order, as a written and re-read log keeps them). InputError for

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-from typing import Any, Optional
+from typing import Any
 
 from .errors import InputError
 from .run import RunLog
@@ -69,7 +69,7 @@ def _as_float(value: Any, name: str, error: type[Exception]) -> float:
     raise error(f"{name} must be a number, got {value!r}")
 
 
-def number(value: Any, name: str, lo: Optional[float] = None, hi: Optional[float] = None, *,
+def number(value: Any, name: str, lo: float | None = None, hi: float | None = None, *,
            lo_open: bool = False, hi_open: bool = False, error: type[Exception] = InputError) -> float:
     """``value`` as a finite float in [lo, hi] (an open end with ``lo_open``/``hi_open``)."""
     x = _as_float(value, name, error)
@@ -82,7 +82,7 @@ def number(value: Any, name: str, lo: Optional[float] = None, hi: Optional[float
     return x
 
 
-def _interval(lo: Optional[float], hi: Optional[float], lo_open: bool, hi_open: bool) -> str:
+def _interval(lo: float | None, hi: float | None, lo_open: bool, hi_open: bool) -> str:
     """Words for an allowed interval: "positive", ">= 0 and <= 1e+06", ..."""
     parts = []
     if lo == 0 and lo_open:
@@ -94,12 +94,12 @@ def _interval(lo: Optional[float], hi: Optional[float], lo_open: bool, hi_open: 
     return " and ".join(parts)
 
 
-def positive(value: Any, name: str, hi: Optional[float] = None, *, error: type[Exception] = InputError) -> float:
+def positive(value: Any, name: str, hi: float | None = None, *, error: type[Exception] = InputError) -> float:
     """``value`` as a finite float > 0 (and <= ``hi``)."""
     return number(value, name, 0.0, hi, lo_open=True, error=error)
 
 
-def non_negative(value: Any, name: str, hi: Optional[float] = None, *, error: type[Exception] = InputError) -> float:
+def non_negative(value: Any, name: str, hi: float | None = None, *, error: type[Exception] = InputError) -> float:
     """``value`` as a finite float >= 0 (and <= ``hi``)."""
     return number(value, name, 0.0, hi, error=error)
 
@@ -109,7 +109,7 @@ def fraction(value: Any, name: str, *, error: type[Exception] = InputError) -> f
     return number(value, name, 0.0, 1.0, error=error)
 
 
-def integer(value: Any, name: str, lo: Optional[int] = None, hi: Optional[int] = None, *,
+def integer(value: Any, name: str, lo: int | None = None, hi: int | None = None, *,
             error: type[Exception] = InputError) -> int:
     """``value`` as an int in [lo, hi]: ints, whole floats and integer text; bools refused."""
     if isinstance(value, bool):
@@ -132,7 +132,7 @@ def integer(value: Any, name: str, lo: Optional[int] = None, hi: Optional[int] =
     return n
 
 
-def _int_interval(lo: Optional[int], hi: Optional[int]) -> str:
+def _int_interval(lo: int | None, hi: int | None) -> str:
     """Words for an allowed integer interval."""
     if lo is not None and hi is not None:
         return f"{lo}..{hi}"
@@ -199,8 +199,8 @@ def log_extent(log: RunLog) -> tuple[int, float]:
     return max(1, len(log.config.robot_ids)), span
 
 
-def check_run_work(log: RunLog, *, keyframe_interval_s: Optional[float] = None, dt_s: Optional[float] = None,
-                   ukf_interval_s: Optional[float] = None, error: type[Exception] = InputError) -> None:
+def check_run_work(log: RunLog, *, keyframe_interval_s: float | None = None, dt_s: float | None = None,
+                   ukf_interval_s: float | None = None, error: type[Exception] = InputError) -> None:
     """Refuse estimating or scoring ``log`` when the keyframes, evaluation times or UKF outputs
     the given intervals ask for exceed their limits."""
     robots, span = log_extent(log)
@@ -230,7 +230,7 @@ def check_numeric_fields(obj: Any, prefix: str = "", *, error: type[Exception] =
             number(value, label, error=error)
 
 
-def _field_kind(f: dataclasses.Field) -> tuple[Optional[str], bool]:
+def _field_kind(f: dataclasses.Field) -> tuple[str | None, bool]:
     """("bool" | "int" | "float" | None, whether None is allowed) from a field's annotation."""
     text = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
     parts = {p.strip() for p in text.replace("Optional[", "").replace("]", "").split("|")}

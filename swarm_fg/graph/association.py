@@ -26,17 +26,17 @@ fits). Pure numpy except :func:`max_mixture_factor`.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
-from typing import Callable, Sequence
 
 import gtsam
 import numpy as np
 
 from ..core.events import Detection
 from .factors import offset_range_bearing_error, robust_model
-from .odometry import wrap as wrap_angle
 from .odometry import compose_delta
+from .odometry import wrap as wrap_angle
 from .placement import place_robot
 
 __all__ = ["AmbiguousDetection", "Decision", "Associator", "score_candidates", "max_mixture_factor",

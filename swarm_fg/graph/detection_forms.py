@@ -30,7 +30,13 @@ import gtsam
 import numpy as np
 
 from . import selfcal as _selfcal
-from .factors import bearing_range_factor, keyframe_range_bearings, known_point_range_bearing_factor, pose_key, range_bearing_factor
+from .factors import (
+    bearing_range_factor,
+    keyframe_range_bearings,
+    known_point_range_bearing_factor,
+    pose_key,
+    range_bearing_factor,
+)
 from .increment import TIME_TOLERANCE_S, GraphIncrement
 from .joining import WaitingDetection
 from .keyframes import AuxiliaryPoses

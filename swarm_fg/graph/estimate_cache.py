@@ -10,7 +10,7 @@ builder's own value for keys the solver does not hold (not yet added, or margina
 
 from __future__ import annotations
 
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 

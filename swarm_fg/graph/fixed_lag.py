@@ -52,19 +52,19 @@ class LagWindow:
             return -math.inf
         return t_now + self.update_delay_s - self.fixed_lag_s
 
-    def first_insertable(self, r: "RobotState", t: float) -> int:
+    def first_insertable(self, r: RobotState, t: float) -> int:
         """Index of robot r's first keyframe a factor of the tick at ``t`` may reference."""
         floor = self.floor(t)
         return min(len(r.kf_t) - 1, max(0, bisect.bisect_left(r.kf_t, floor - _EPS_T)))
 
-    def keyframes_leaving(self, robots: dict[int, "RobotState"], t: float) -> list[int]:
+    def keyframes_leaving(self, robots: dict[int, RobotState], t: float) -> list[int]:
         """Keys of the keyframes the next update (one keyframe interval after ``t``, s) may
         marginalise, with a margin of two intervals; empty in full mode."""
         floor = self.floor(t + self.keyframe_interval_s)
         if floor == -math.inf:
             return []
         lo = floor - 3.0 * self.keyframe_interval_s
-        keys = []
+        keys: list[int] = []
         for r in robots.values():
             if r.connected:
                 j0 = max(r.first_in_graph, bisect.bisect_left(r.kf_t, lo))
@@ -80,13 +80,13 @@ class LagWindow:
         self._forget_due = t
         return kept
 
-    def housekeep(self, robots: dict[int, "RobotState"], estimates: "EstimateCache") -> None:
+    def housekeep(self, robots: dict[int, RobotState], estimates: EstimateCache) -> None:
         """Forget what the last tick left out of reach (see :meth:`forget`), if it has not been."""
         if self._forget_due is not None:
             t, self._forget_due = self._forget_due, None
             self.forget(robots, estimates, t)
 
-    def forget(self, robots: dict[int, "RobotState"], estimates: "EstimateCache", t: float) -> None:
+    def forget(self, robots: dict[int, RobotState], estimates: EstimateCache, t: float) -> None:
         """Drop odometry samples and keyframe estimates that no query can reach any more (older
         than the lag and the placement window with a margin)."""
         horizon = (min(self.floor(t), t - self.placement_window_s) - self.placement_window_s

@@ -49,7 +49,7 @@ class GraphIncrement:
         """True when nothing was added."""
         return self.factors.size() == 0 and self.values.size() == 0
 
-    def absorb(self, later: "GraphIncrement") -> "GraphIncrement":
+    def absorb(self, later: GraphIncrement) -> GraphIncrement:
         """Append the next tick's increment (disjoint new values) to this one; returns self."""
         offset = self.factors.size()
         self.factors.push_back(later.factors)

@@ -23,9 +23,9 @@ import numpy as np
 from . import selfcal as _selfcal
 from .factors import MAX_KEYFRAMES_PER_ROBOT, between_factor, detection_pose_key, pose_key
 from .increment import TIME_TOLERANCE_S, GraphIncrement, KeyframeRef
+from .odometry import OdometryTrack
 from .settings import OdometrySettings, SelfCalSettings
 from .state import GraphState, RobotState, pose_after
-from .odometry import OdometryTrack
 
 __all__ = ["AuxiliaryPoses", "Keyframes"]
 

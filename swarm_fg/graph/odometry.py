@@ -23,7 +23,6 @@ import numpy as np
 
 from ..core.errors import InputError
 
-
 __all__ = ["OdometryNoiseParams", "OdometryTrack", "compose_delta", "invert_delta", "adjoint_inverse", "wrap"]
 
 _SMALL = 1e-9

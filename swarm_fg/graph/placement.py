@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.convert import wrap_angle as wrap_angles
-from .odometry import wrap as wrap_angle
 from .odometry import compose_delta, invert_delta
+from .odometry import wrap as wrap_angle
 
 __all__ = ["PlacementObservation", "PlacementResult", "place_robot"]
 

@@ -36,10 +36,10 @@ from functools import partial
 import gtsam
 import numpy as np
 
+from ..calibration.files import CalibrationFile
 from .factors import offset_range_bearing_error, robust_model
 from .odometry import OdometryTrack, compose_delta
 from .odometry import wrap as _wrap
-from ..calibration.files import CalibrationFile
 
 __all__ = [
     "range_scale_key",

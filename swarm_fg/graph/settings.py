@@ -466,7 +466,7 @@ class EstimatorSettings:
         """Every setting by its flat name."""
         return {name: getattr(getattr(self, g), f) for name, (g, f) in _FLAT.items()}
 
-    def with_overrides(self, **overrides: Any) -> "EstimatorSettings":
+    def with_overrides(self, **overrides: Any) -> EstimatorSettings:
         """A copy with some settings replaced by flat name (``None`` values are ignored; group
         tables such as ``noise={"huber_k": 2.0}`` are accepted); ConfigError on unknown names."""
         overrides = {k: v for k, v in flatten_groups(overrides).items() if v is not None}

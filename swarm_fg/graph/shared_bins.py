@@ -89,12 +89,13 @@ class SharedBins:
             t_ref = r.kf_t[-1]
             k_start = self.joining.joining_start(r, t)
 
+            # the two closures below are called only within this iteration of the loop over robots
             def usable(tt: float) -> bool:
-                return tt >= t_min and r.keyframe_before(tt) >= k_start
+                return tt >= t_min and r.keyframe_before(tt) >= k_start  # noqa: B023
 
             def obs(kind: str, known: np.ndarray, tt: float, det: Detection) -> PlacementObservation:
                 sr, sb = self.noise.sigmas(det.range_m)
-                return PlacementObservation(kind, known, np.array(r.track.delta(t_ref, tt)), det.range_m,
+                return PlacementObservation(kind, known, np.array(r.track.delta(t_ref, tt)), det.range_m,  # noqa: B023
                                             det.bearing_rad, sr, sb)
 
             groups: list[list[PlacementObservation]] = []

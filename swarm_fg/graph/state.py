@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -15,7 +15,8 @@ from .estimate_cache import EstimateCache
 from .factors import pose_key
 from .fixed_lag import LagWindow
 from .increment import TIME_TOLERANCE_S
-from .odometry import OdometryTrack, compose_delta, wrap as wrap_angle
+from .odometry import OdometryTrack, compose_delta
+from .odometry import wrap as wrap_angle
 
 __all__ = ["COUNT_NAMES", "GraphState", "RobotState", "pose_after"]
 

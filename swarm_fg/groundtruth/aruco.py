@@ -62,8 +62,9 @@ def quiet_opencv() -> None:
 
 def load_image_gray(path: str) -> np.ndarray:
     """Read an image file as 8-bit greyscale (H, W); InputError when unreadable."""
-    import cv2
     from pathlib import Path
+
+    import cv2
 
     if not Path(path).is_file():
         raise InputError(f"no such image file: {path}")

@@ -28,10 +28,10 @@ from typing import Any
 
 import numpy as np
 
-from ..core.errors import ConfigError, InputError
-from ..core.tomlfile import read_toml
 from ..calibration.files import utc_now_iso
 from ..core.atomic import write_file
+from ..core.errors import ConfigError, InputError
+from ..core.tomlfile import read_toml
 
 __all__ = ["CameraCalibration", "load_camera_calibration", "save_camera_calibration", "import_swarm_thesis_calibration"]
 

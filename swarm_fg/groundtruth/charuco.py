@@ -10,15 +10,15 @@ the intrinsics).
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Iterable, Sequence
 
 import numpy as np
 
 from ..core.errors import CalibrationError, InputError
+from ..core.validate import MAX_BOARD_SIDE, positive
 from .aruco import dictionary_id
 from .camera import CameraCalibration
-from ..core.validate import MAX_BOARD_SIDE, positive
 
 __all__ = ["CharucoBoardSpec", "parse_board_spec", "detect_charuco", "calibrate_camera_charuco", "render_charuco_views"]
 
@@ -71,7 +71,7 @@ def parse_board_spec(spec: str) -> CharucoBoardSpec:
     return spec_obj
 
 
-def _check_dictionary_holds(spec_obj: "CharucoBoardSpec", text: str) -> None:
+def _check_dictionary_holds(spec_obj: CharucoBoardSpec, text: str) -> None:
     """Refuse a board with more markers (half its squares) than its ArUco dictionary has."""
     import cv2
 

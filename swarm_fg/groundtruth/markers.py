@@ -34,13 +34,14 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
-from ..core.errors import ConfigError, InputError
+from ..core.errors import ConfigError
 from ..core.tomlfile import read_toml
 
 __all__ = ["MarkerPlacement", "RobotBoard", "MarkerMap", "load_marker_map", "marker_map_from_dict",

@@ -13,20 +13,25 @@ from __future__ import annotations
 import logging
 import os
 import time
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
 from ..core.errors import InputError
 from ..core.events import GroundTruth
-from .aruco import ArucoMarkerDetector, MarkerDetection, quiet_opencv
+from .aruco import ArucoMarkerDetector, MarkerDetection, load_image_gray, quiet_opencv
 from .camera import CameraCalibration
 from .markers import MarkerMap
-from .pose import (BoardObservation, GroundPlane, estimate_board_poses, fit_ground_plane, observations_to_ground_truth,
-                   refine_plane_height)
-from .aruco import load_image_gray
+from .pose import (
+    BoardObservation,
+    GroundPlane,
+    estimate_board_poses,
+    fit_ground_plane,
+    observations_to_ground_truth,
+    refine_plane_height,
+)
 
 __all__ = ["Frame", "image_frames", "video_frames", "camera_frames", "MocapSettings", "MocapTracker", "MocapResult",
            "run_mocap"]

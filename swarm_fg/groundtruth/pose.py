@@ -31,8 +31,8 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -41,8 +41,7 @@ from ..core.errors import ConfigError
 from ..core.events import GroundTruth
 from .aruco import MarkerDetection
 from .camera import CameraCalibration
-from .markers import MarkerMap, RobotBoard
-from .markers import MarkerPlacement
+from .markers import MarkerMap, MarkerPlacement, RobotBoard
 
 __all__ = ["BoardObservation", "GroundPlane", "estimate_board_poses", "fit_ground_plane", "refine_plane_height",
            "board_plane_fit", "board_to_ground_truth", "observations_to_ground_truth", "marker_pose"]
@@ -133,7 +132,7 @@ def estimate_board_poses(detections: Sequence[MarkerDetection], marker_map: Mark
         obj = np.concatenate([board.placement(d.id).object_points() for d in dets]).astype(np.float64)
         img = np.concatenate([d.corners_px for d in dets]).astype(np.float64)
         try:
-            n_sol, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img, K, dist, flags=cv2.SOLVEPNP_IPPE)
+            n_sol, rvecs, tvecs, _errs = cv2.solvePnPGeneric(obj, img, K, dist, flags=cv2.SOLVEPNP_IPPE)
         except cv2.error as exc:
             log.debug("PnP failed for robot %d: %s", robot, exc)
             continue

@@ -12,8 +12,8 @@ pixel noise are applied. Floors are a grey, lightly textured background.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

@@ -20,9 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.blas import single_thread_blas
 from ..core.convert import wrap_angle
 from ..core.errors import InputError
-from ..core.blas import single_thread_blas
 from .types import RelObservation
 
 __all__ = [

@@ -24,20 +24,20 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
+from ..core.blas import single_thread_blas
 from ..core.convert import wrap_angle
 from ..core.errors import InputError
-from ..core.blas import single_thread_blas
 from .lm import LOSSES, levenberg_marquardt
+from .paper import paper_estimate
 from .rigidity import BodyDecomposition, analyse_pins, paper_count_ok, rigid_bodies
 from .se2 import compose, inverse, transform_points
 from .types import DirectResult, ObservationArrays, RelObservation, observation_arrays
-from .paper import paper_estimate
 
 __all__ = ["direct_estimate", "DEFAULT_SIGMA_RANGE_M", "DEFAULT_SIGMA_BEARING_RAD"]
 

@@ -13,7 +13,7 @@ one pair, leaves a flat valley between them).
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import scipy.linalg
@@ -69,7 +69,7 @@ def levenberg_marquardt(
     cost = robust_cost(res, loss)
     lam = 1e-6
     it = 0
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # noqa: B007 (returned: the iteration count)
         if cost <= 1e-20 * max(res.size, 1):
             break  # exact to rounding (noise-free data from the closed form)
         res, jac = fun_jac(x, True)

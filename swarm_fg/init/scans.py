@@ -18,7 +18,7 @@ estimate became available, the time a causal tracker can start from.
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from collections.abc import Sequence
 
 from ..core.errors import InputError
 from ..core.events import RunConfig, Scan

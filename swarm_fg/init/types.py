@@ -7,8 +7,8 @@ bearing is counter-clockwise from the observer's forward axis, in (-pi, pi]. Pos
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 

@@ -16,9 +16,9 @@ import math
 import os
 from pathlib import Path
 
+from ..core.atomic import write_file
 from ..core.errors import InputError
 from ..core.estimate import SwarmEstimate
-from ..core.atomic import write_file
 
 __all__ = ["write_csv", "write_tum", "read_tum", "tum_paths"]
 
@@ -79,6 +79,6 @@ def read_tum(path: str | os.PathLike[str]) -> list[tuple[float, float, float, fl
         for line in f:
             if not line.strip() or line.startswith("#"):
                 continue
-            t, x, y, _z, qx, qy, qz, qw = (float(v) for v in line.split())
+            t, x, y, _z, _qx, _qy, qz, qw = (float(v) for v in line.split())
             rows.append((t, x, y, 2.0 * math.atan2(qz, qw)))
     return rows

@@ -17,8 +17,9 @@ from __future__ import annotations
 import bisect
 import struct
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Any, Iterator
+from typing import Any
 
 from mcap.records import Channel, Message, Schema
 

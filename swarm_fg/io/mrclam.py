@@ -51,9 +51,10 @@ import logging
 import math
 import os
 import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -182,12 +183,12 @@ class ImportStats:
     def describe(self) -> str:
         """A few lines for users."""
         lines = [
-            f"{self.folder}: {self.odometry} odometry, {self.scans} scans "
-            f"({self.robot_detections} robot + {self.landmark_detections} landmark detections), "
-            f"{self.ground_truth} ground truth",
-            f"dropped: {self.misread_barcodes} misread barcodes, {self.unknown_subjects} unknown subjects, "
-            f"{self.invalid_measurements} invalid, {self.before_odometry} before / {self.after_odometry} after "
-            f"the observer's odometry, {self.target_without_odometry} of robots without odometry",
+            (f"{self.folder}: {self.odometry} odometry, {self.scans} scans "
+             f"({self.robot_detections} robot + {self.landmark_detections} landmark detections), "
+             f"{self.ground_truth} ground truth"),
+            (f"dropped: {self.misread_barcodes} misread barcodes, {self.unknown_subjects} unknown subjects, "
+             f"{self.invalid_measurements} invalid, {self.before_odometry} before / {self.after_odometry} after "
+             f"the observer's odometry, {self.target_without_odometry} of robots without odometry"),
         ]
         if self.skipped_lines:
             lines.append("skipped unparsable lines: " + ", ".join(f"{k} {v}" for k, v in self.skipped_lines.items()))
@@ -230,7 +231,7 @@ def _read_table_slow(path: Path, ncols: int, stats: ImportStats) -> np.ndarray:
     name = path.name
     rows: list[list[float]] = []
     skipped = 0
-    with open(path, "r", encoding="utf-8", errors="replace", newline=None) as f:
+    with open(path, encoding="utf-8", errors="replace", newline=None) as f:
         for lineno, line in enumerate(f, 1):
             text = line.strip()
             if not text or text.startswith("#"):
@@ -317,7 +318,7 @@ def import_mrclam(folder: str | os.PathLike[str], start_s: float | None = None, 
 
 
 def import_mrclam_run(folder: str | os.PathLike[str], start_s: float | None = None, duration_s: float | None = None,
-                      progress: Callable[[str], None] | None = None) -> tuple["RunLog", ImportStats]:
+                      progress: Callable[[str], None] | None = None) -> tuple[RunLog, ImportStats]:
     """The same import as :func:`import_mrclam` as a :class:`swarm_fg.io.log.RunLog` (streams
     kept apart, each time-ordered; the odometry's per-robot columns kept for
     :meth:`RunLog.odometry_by_robot`): what the estimators read, without merging and splitting

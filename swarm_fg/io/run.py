@@ -9,9 +9,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from ..core.progress import progress_bar
 from ..core.run import RunLog
 from .log import read_log
-from ..core.progress import progress_bar
 from .mrclam import import_mrclam_run, required_files
 
 __all__ = ["read_run"]

@@ -16,18 +16,19 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
+from ..core.atomic import write_file
 from ..core.convert import power_law_cm_to_m
 from ..core.errors import ConfigError, InputError
+from ..core.events import Command, Event, Landmark, RawSerial, RobotInfo, RunConfig
 from ..core.tomlfile import read_toml
 from ..core.validate import number, positive
-from ..core.events import Command, Event, Landmark, RawSerial, RobotInfo, RunConfig
 from ..protocol.commands import CommandEncoder, CommandLink, check_protocol
 from ..protocol.legacy import EepromData
 from ..protocol.stream import StreamConverter
-from ..core.atomic import write_file
 
 __all__ = ["SerialSource", "open_serial", "load_registry", "write_registry"]
 
@@ -134,7 +135,7 @@ class SerialSource:
         except Exception:  # noqa: BLE001 - closing a vanished device must not fail
             pass
 
-    def __enter__(self) -> "SerialSource":
+    def __enter__(self) -> SerialSource:
         return self
 
     def __exit__(self, *exc: object) -> None:

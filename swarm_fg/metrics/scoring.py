@@ -43,8 +43,9 @@ Run statistics are over all (time, robot) samples: mean, RMSE, 95th percentile, 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -68,7 +69,7 @@ class ErrorStats:
     count: int
 
     @classmethod
-    def of(cls, values: np.ndarray) -> "ErrorStats":
+    def of(cls, values: np.ndarray) -> ErrorStats:
         """Statistics of the finite entries of ``values`` (any shape)."""
         v = np.asarray(values, dtype=float).ravel()
         v = v[np.isfinite(v)]

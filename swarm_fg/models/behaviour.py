@@ -18,8 +18,8 @@ decisions a real robot would make from the same target list:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

@@ -22,9 +22,9 @@ from __future__ import annotations
 import math
 import numbers
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Sequence, Union
 
 from ..core.convert import FIRMWARE_MAX_SPEED_UNITS
 from ..core.errors import ProtocolError
@@ -134,7 +134,7 @@ class EepromData:
         )
 
     @classmethod
-    def unpack(cls, data: bytes) -> "EepromData":
+    def unpack(cls, data: bytes) -> EepromData:
         """Parse 36 bytes (ProtocolError on a wrong length)."""
         if len(data) != _EEPROM.size:
             raise ProtocolError(f"EEPROM_DATA is {_EEPROM.size} bytes, got {len(data)}")
@@ -196,10 +196,10 @@ class CommandFrame:
     raw: bytes = b""
 
 
-LegacyFrame = Union[ReplyFrame, StatusFrame, TargetList]
+LegacyFrame = ReplyFrame | StatusFrame | TargetList
 
 
-def validate_speed(speed: int, name: str = "speed") -> int:
+def validate_speed(speed: float, name: str = "speed") -> int:
     """Return ``speed`` as int if the firmware executes it; ProtocolError otherwise.
 
     ``|s| > 1024`` gives a stepper period of 0, which silently stops the motor, so such

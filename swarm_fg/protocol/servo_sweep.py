@@ -45,7 +45,7 @@ def sample_index(direction_deg: int, forward: bool) -> int:
     Returns -90 for row 0 on a backward half-sweep (stale: stored 90 samples before this
     half-sweep's first sample).
     """
-    row = (int(round(direction_deg)) + 90) % 360 // 2
+    row = (int(round(direction_deg)) + 90) % 360 // 2  # noqa: RUF057 (a float direction from a caller is rounded too)
     if forward:
         return row % 90
     if row == 0:

@@ -21,7 +21,6 @@ import zlib
 from collections import deque
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Union
 
 from ..core.errors import ProtocolError
 from . import cobs
@@ -172,7 +171,7 @@ class Ack:
     status: int = AckStatus.OK
 
 
-Message = Union[Heartbeat, Config, ScanReport, OdometryReport, CommandMsg, Ack]
+Message = Heartbeat | Config | ScanReport | OdometryReport | CommandMsg | Ack
 
 _HB = struct.Struct("<HBBH")
 _SCAN_HEAD = struct.Struct("<HIBB")

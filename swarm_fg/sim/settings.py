@@ -8,9 +8,9 @@ from typing import Any
 
 from ..core.errors import InputError
 from ..core.events import Event, RunConfig
+from ..core.validate import check_numeric_fields, check_sim_work, seed
 from ..models.behaviour import BehaviourConstants
 from .names import SCENARIOS
-from ..core.validate import check_numeric_fields, check_sim_work, seed
 
 __all__ = ["SimSettings", "SimResult", "SCENARIOS"]
 

@@ -35,8 +35,8 @@ import select
 import threading
 import time
 import tty
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 from ..core.atomic import write_file
 from ..core.convert import (
@@ -401,7 +401,7 @@ class PtyGateway:
                 pass
         self._master = self._slave = -1
 
-    def __enter__(self) -> "PtyGateway":
+    def __enter__(self) -> PtyGateway:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -33,8 +33,9 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any
 
 import gtsam
 import numpy as np
@@ -44,10 +45,10 @@ from ..core.estimate import RobotTrajectory, SwarmEstimate
 from ..core.events import Detection, Event, Odometry, RunConfig, Scan
 from ..graph.builder import ARRIVAL_BATCH_DETECTIONS, ARRIVAL_FLUSH_S, GraphBuilder
 from ..graph.increment import TIME_TOLERANCE_S, GraphIncrement
-from .marginals import window_marginals
+from ..graph.selfcal import read_scales
 from ..graph.settings import EstimatorSettings
 from . import odomcal as _odomcal
-from ..graph.selfcal import read_scales
+from .marginals import window_marginals
 
 _LANDMARK_CHR = ord("l")
 

@@ -11,14 +11,14 @@ to sinks for display only; the estimator never sees it. :func:`estimate_live` re
 from __future__ import annotations
 
 import logging
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 from ..core.estimate import SwarmEstimate
 from ..core.events import Event, GroundTruth, Odometry, RunConfig, Scan, merge_events
 from ..core.live_update import LiveSink, LiveUpdate
 from ..core.run import RunLog
-from .live import IncrementalSmoother
 from ..graph.settings import EstimatorSettings
+from .live import IncrementalSmoother
 
 __all__ = ["LiveTracker", "estimate_live"]
 
@@ -89,7 +89,7 @@ class LiveTracker:
                 continue
             try:
                 sink.on_update(update)
-            except Exception as exc:  # a broken view must not stop the estimator
+            except Exception as exc:  # noqa: BLE001 (a broken view must not stop the estimator)
                 log.warning("sink %s failed and is disabled: %s", type(sink).__name__, exc)
                 self._failed_sinks.add(i)
 
@@ -98,7 +98,7 @@ class LiveTracker:
         for sink in self.sinks:
             try:
                 sink.close()
-            except Exception as exc:
+            except Exception as exc:  # noqa: BLE001 (every sink gets closed, whatever one raises)
                 log.warning("closing sink %s: %s", type(sink).__name__, exc)
 
 

@@ -28,12 +28,13 @@ import math
 import threading
 import time
 from collections import deque
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 from ..core.errors import InputError
 from ..core.events import RunConfig
-from ..io.log import LogWriter
 from ..core.live_update import LiveUpdate
+from ..io.log import LogWriter
 from .scene import RGBA, RobotGlyph, Scene, build_scene
 
 __all__ = ["FoxgloveSink", "scene_to_foxglove", "status_message", "foxglove_layout", "STATUS_SCHEMA", "SCENE_TOPIC",
@@ -284,8 +285,9 @@ class FoxgloveSink:
                  wait_for_client_s: float | None = None, close_grace_s: float = 0.5, sigma_scale: float = 2.0,
                  threaded: bool = True, name: str = "swarm_fg",
                  status_source: Callable[[], Mapping[str, Any]] | None = None, max_rate_hz: float | None = 10.0) -> None:
-        import foxglove
         from foxglove.messages import SceneUpdate
+
+        import foxglove
 
         self.config = config
         self.log_writer = log_writer
@@ -463,7 +465,7 @@ class FoxgloveSink:
             ch.close()
         self._server.stop()
 
-    def __enter__(self) -> "FoxgloveSink":
+    def __enter__(self) -> FoxgloveSink:
         return self
 
     def __exit__(self, *exc: object) -> None:

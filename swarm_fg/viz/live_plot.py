@@ -25,10 +25,11 @@ import struct
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from typing import Any, Callable, Mapping, Sequence
 
 from ..core.errors import InputError
 from ..core.events import Detection, GroundTruth, RunConfig
@@ -283,7 +284,7 @@ def _window_main() -> None:
             fig = Figure(figsize=_FIGSIZE_IN, dpi=100)
             FigureCanvasAgg(fig)
         drawing = SceneDrawing(fig.add_axes(_AXES_RECT))
-    except Exception as exc:  # reported to the parent, which raises InputError
+    except Exception as exc:  # noqa: BLE001 (reported to the parent, which raises InputError)
         sys.stdout.write(f"error {type(exc).__name__}: {exc}\n")
         sys.stdout.flush()
         return
@@ -300,7 +301,7 @@ def _window_main() -> None:
             try:
                 packed = _read_frame(stdin)
                 item = None if packed is None else _unpack(packed)
-            except Exception:  # a torn frame (the tracker died mid-write): end like end of input
+            except Exception:  # noqa: BLE001 (a torn frame, the tracker died mid-write: end like end of input)
                 item = None
             with lock:
                 if item is None:
@@ -502,7 +503,7 @@ thread writes only the newest one per method (the write releases the GIL).
             log.warning("the live plot did not exit; stopping it")
         self._kill()
 
-    def __enter__(self) -> "LivePlotSink":
+    def __enter__(self) -> LivePlotSink:
         return self
 
     def __exit__(self, *exc: object) -> None:

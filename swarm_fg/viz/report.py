@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from ..core.errors import InputError
 from ..core.atomic import render_figure, write_files
+from ..core.errors import InputError
 from ..metrics import interpolate_trajectory, truth_arrays
 from ..metrics.alignment import apply_se2
 
@@ -166,7 +166,7 @@ def _trajectories(comparison: Any, path: Path) -> bytes:
     colors = {rid: f"C{i % 10}" for i, rid in enumerate(robot_ids)}
     for idx, (name, r) in enumerate(scored):
         ax = axes[idx // ncols, idx % ncols]
-        for rid, (_, p) in truth.items():
+        for _, p in truth.values():
             ax.plot(p[:, 0], p[:, 1], color="0.6", lw=2.5, alpha=0.6)
         m = r.metrics
         for rid, tr in r.estimate.trajectories.items():

@@ -24,8 +24,9 @@ What a scene holds, all in the estimator's world frame (x, y in metres, angles i
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 

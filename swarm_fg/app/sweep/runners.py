@@ -6,8 +6,9 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from ...core.errors import InputError
 from .spec import RunSpec
@@ -68,12 +69,11 @@ def run_dask(specs: Sequence[RunSpec], store: ResultStore, *, workers: int = 2, 
     whose workers must have swarm_fg installed. A task lost with its worker (e.g. killed for
     memory) is recorded as failed.
     """
-    from ...core.progress import progress
+    # without the sweep extra this raises ModuleNotFoundError, which the CLI reports in one line
+    # naming the extra (pip install 'swarm-fg[sweep]'; or use --serial)
+    from distributed import Client, LocalCluster, as_completed
 
-    try:
-        from distributed import Client, LocalCluster, as_completed
-    except ImportError:
-        raise InputError('sweeps on Dask need dask.distributed: pip install "dask[distributed]" (or use --serial)') from None
+    from ...core.progress import progress
     if scheduler is None and workers < 1:
         raise InputError(f"workers must be >= 1, got {workers}")
     todo = _prepare(specs, store, retry_failed)

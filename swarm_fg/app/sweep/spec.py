@@ -16,17 +16,27 @@ import hashlib
 import json
 import math
 import os
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from itertools import product
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from ...core.errors import ConfigError, InputError
 from ...core.tomlfile import read_toml
-from ...core.validate import (MAX_LIST_ITEMS, MAX_SWEEP_RUNS, check_keyframes, check_sim_work, check_time_bins,
-                              check_ukf_outputs, check_work, positive, seed)
+from ...core.validate import (
+    MAX_LIST_ITEMS,
+    MAX_SWEEP_RUNS,
+    check_keyframes,
+    check_sim_work,
+    check_time_bins,
+    check_ukf_outputs,
+    check_work,
+    positive,
+    seed,
+)
 
 __all__ = ["KEY_VERSION", "RunSpec", "SweepGrid", "parse_seeds", "parse_int_list", "parse_names", "parse_param",
            "parse_value", "grid_from_toml", "resolve_param"]
@@ -183,7 +193,7 @@ class RunSpec:
                 "dt_s": self.dt_s}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "RunSpec":
+    def from_dict(cls, d: Mapping[str, Any]) -> RunSpec:
         """Inverse of :meth:`to_dict`."""
         return cls(str(d["scenario"]), int(d["robots"]), int(d["seed"]), float(d["duration_s"]),
                    tuple(d["methods"]), tuple(sorted(dict(d.get("params", {})).items())),
@@ -277,8 +287,8 @@ class SweepGrid:
         self.check_size()
         specs = []
         for scenario, n, point in product(self.scenarios, self.robots, self.points()):
-            for i, seed in enumerate(self.seeds):
-                spec = RunSpec(scenario, int(n), int(seed), float(self.duration_s), tuple(self.methods), point,
+            for i, run_seed in enumerate(self.seeds):
+                spec = RunSpec(scenario, int(n), int(run_seed), float(self.duration_s), tuple(self.methods), point,
                                bool(self.landmarks), float(self.dt_s))
                 if validate and i == 0:
                     try:
@@ -296,8 +306,8 @@ def grid_from_toml(path: str | os.PathLike[str], **overrides: Any) -> SweepGrid:
     ``duration_s``, ``methods``, ``landmarks``, ``dt_s`` and a ``[params]`` table of
     ``name = [values]`` (or one value); dotted names must be quoted (``"sim.outlier_rate" = [0.1]``).
     """
-    from ..compare import METHODS
     from ...sim import SCENARIOS
+    from ..compare import METHODS
 
     p = Path(path)
     d = read_toml(p, "grid file")

@@ -6,8 +6,9 @@ from __future__ import annotations
 import csv
 import math
 import os
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -120,10 +121,10 @@ def write_tables(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[s
     md = ["# Sweep results", ""]
     if header:
         md += [header, ""]
-    md += ["Mean ± std over seeds; errors are relative (aligned) position/heading errors; runtime is the "
-           "method's own compute time per run.", "",
-           "| scenario | robots | parameters | method | runs | ok | diverged | failed | mean pos err (m) | "
-           "p95 pos err (m) | heading err (rad) | NEES | runtime (s) |",
+    md += [("Mean ± std over seeds; errors are relative (aligned) position/heading errors; runtime is the "
+            "method's own compute time per run."), "",
+           ("| scenario | robots | parameters | method | runs | ok | diverged | failed | mean pos err (m) | "
+            "p95 pos err (m) | heading err (rad) | NEES | runtime (s) |"),
            "|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
 
     def pm(r: Mapping[str, Any], k: str, digits: int = 3) -> str:

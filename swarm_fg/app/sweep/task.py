@@ -7,7 +7,8 @@ import os
 import socket
 import time
 import traceback
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from ...core.errors import SwarmFGError
 from ...core.run import RunLog
@@ -46,8 +47,8 @@ def run_task(spec: RunSpec) -> dict[str, Any]:
     does not depend on whether it is the first run in its process.
     """
     from ... import __version__
-    from ..compare import compare_run
     from ...sim import simulate
+    from ..compare import compare_run
 
     t0 = time.perf_counter()
     try:

@@ -6,8 +6,9 @@ import json
 import logging
 import os
 import stat
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from mcap.records import Channel, Message, Schema
 
@@ -74,7 +75,7 @@ def _guess_schema(data: bytes) -> str | None:
 class Collector:
     """Gathers a log's records into streams; a chunk's messages are decoded in full before any is kept."""
 
-    _KIND_OF = {Odometry: "odometry", Scan: "scans", GroundTruth: "ground_truth", Command: "commands",
+    _KIND_OF: ClassVar[Mapping[type, str]] = {Odometry: "odometry", Scan: "scans", GroundTruth: "ground_truth", Command: "commands",
                 RawSerial: "raw_serial"}
 
     def __init__(self, path: Path, out: RunLog) -> None:
@@ -191,7 +192,7 @@ def _recovery(raw: bytes, scan: DataScan, summary: Summary | None, gaps: list[Ga
     if summary is not None and summary.message_count is not None:
         messages_lost = max(0, summary.message_count - got.n_records)
     elif data_gaps and all(g.messages is not None for g in data_gaps):
-        messages_lost = sum(g.messages for g in data_gaps)  # type: ignore[misc]
+        messages_lost = sum(g.messages for g in data_gaps)
     elif not data_gaps and not scan.truncated:
         messages_lost = 0
     if messages_lost == 0:

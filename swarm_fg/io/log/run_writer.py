@@ -4,8 +4,8 @@ writes streams held as columns straight into their blocks."""
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
-from typing import Any, Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 
