@@ -40,9 +40,10 @@ import os
 import signal
 import stat
 import threading
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator, Optional, Union
+from typing import Union
 
 from .errors import InputError
 
@@ -157,7 +158,7 @@ class FileKind:
     recognise: Callable[[bytes, bytes], bool]
 
 
-Kind = Union[str, FileKind]
+Kind = str | FileKind
 
 
 def _kind(kind: Kind) -> tuple[str, Callable[[bytes, bytes], bool]]:
@@ -214,7 +215,7 @@ def _written_by_us(path: Path, kind: Kind) -> bool:
     return size == 0 or _kind(kind)[1](head, tail)
 
 
-def _locker_pid(fd: int) -> Optional[int]:
+def _locker_pid(fd: int) -> int | None:
     """The pid holding a flock on the file of ``fd``, from /proc/locks (None if unknown)."""
     st = os.fstat(fd)
     want = (os.major(st.st_dev), os.minor(st.st_dev), st.st_ino)
@@ -463,7 +464,7 @@ class AtomicOutput:
         _close_quietly(f)
         return self.partial or self.target
 
-    def __enter__(self) -> "AtomicOutput":
+    def __enter__(self) -> AtomicOutput:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -556,7 +557,7 @@ class OutputSession:
             raise
         self._locks[part] = (fd, created)
 
-    def take_lock(self, part: Path) -> Optional[int]:
+    def take_lock(self, part: Path) -> int | None:
         """The locked fd of ``part`` for an AtomicOutput about to write it (None if not held):
         the one :meth:`lock` took, or that of an earlier output of the same file, thrown away."""
         earlier = self._pending.pop(part, None)
@@ -585,7 +586,8 @@ class OutputSession:
         return fd
 
     def add_pending(self, out: AtomicOutput) -> None:
-        """A finished output to rename at the end."""
+        """A finished output to rename at the end (never one written directly to a device)."""
+        assert out.partial is not None, "a device output has nothing to rename"
         self._pending[out.partial] = out
 
     # -- the end
@@ -646,7 +648,7 @@ class OutputSession:
                 signal.signal(sig, handler)
 
 
-_SESSION: contextvars.ContextVar[Optional[OutputSession]] = contextvars.ContextVar("swarm_fg_output_session",
+_SESSION: contextvars.ContextVar[OutputSession | None] = contextvars.ContextVar("swarm_fg_output_session",
                                                                                    default=None)
 
 
@@ -710,7 +712,7 @@ def readable_path(target: PathLike) -> Path:
     return t
 
 
-def write_file(path: PathLike, data: Union[bytes, str], kind: Kind, make_parents: bool = False) -> Path:
+def write_file(path: PathLike, data: bytes | str, kind: Kind, make_parents: bool = False) -> Path:
     """Write ``data`` (str: UTF-8) to ``path`` atomically as a ``kind`` output; returns the path.
 
     With ``make_parents`` missing folders are created. InputError for every failure."""
@@ -726,7 +728,7 @@ def write_file(path: PathLike, data: Union[bytes, str], kind: Kind, make_parents
     return p
 
 
-def write_files(items: list[tuple[PathLike, Union[bytes, str], Kind]]) -> list[Path]:
+def write_files(items: list[tuple[PathLike, bytes | str, Kind]]) -> list[Path]:
     """Write several ``(path, data, kind)`` outputs as one: every partial file is written before
     any is renamed into place, so a refusal or a write error (a full disk) changes none of the
     targets. Returns the paths."""

@@ -9,9 +9,8 @@ a stream whose event objects are created on first use (a reader that holds the c
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Iterator, Optional
 
 import numpy as np
 
@@ -190,7 +189,7 @@ class RunLog:
     _odometry_columns: dict | None = field(default=None, init=False, repr=False, compare=False)
 
     @classmethod
-    def from_events(cls, config: RunConfig, events: Iterable[Event]) -> "RunLog":
+    def from_events(cls, config: RunConfig, events: Iterable[Event]) -> RunLog:
         """A run of ``config`` holding ``events`` (any mix of event types, e.g. a simulation's):
         each type goes to its stream (estimates by method), each stream sorted by time (a stable
         sort: ties keep their order, as a written and re-read log keeps them). InputError for
@@ -252,8 +251,8 @@ def log_extent(log: RunLog) -> tuple[int, float]:
     return max(1, len(log.config.robot_ids)), span
 
 
-def check_run_work(log: RunLog, *, keyframe_interval_s: Optional[float] = None, dt_s: Optional[float] = None,
-                   ukf_interval_s: Optional[float] = None, error: type[Exception] = InputError) -> None:
+def check_run_work(log: RunLog, *, keyframe_interval_s: float | None = None, dt_s: float | None = None,
+                   ukf_interval_s: float | None = None, error: type[Exception] = InputError) -> None:
     """Refuse estimating or scoring ``log`` when the keyframes, evaluation times or UKF outputs
     the given intervals ask for exceed their limits."""
     robots, span = log_extent(log)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-from typing import Any, Optional
+from typing import Any
 
 from .errors import InputError
 
@@ -22,7 +22,7 @@ __all__ = [
     "MAX_UKF_OUTPUTS", "MAX_SWEEP_RUNS", "MIN_SIGMA", "MAX_LIST_ITEMS", "MAX_BOARD_SIDE", "MAX_PLAYBACK_SPEED",
     "number", "positive", "non_negative", "fraction", "integer", "seed", "port", "float32",
     "check_work", "check_sim_work", "check_keyframes", "check_time_bins", "check_ukf_outputs",
-    "check_numeric_fields", "log_extent", "check_run_work", "MAX_SIGMA", "MAX_SETTING_MAGNITUDE", "MAX_RANGE_M",
+    "check_numeric_fields", "MAX_SIGMA", "MAX_SETTING_MAGNITUDE", "MAX_RANGE_M",
     "setting_bound",
 ]
 
@@ -77,7 +77,7 @@ def _as_float(value: Any, name: str, error: type[Exception]) -> float:
     raise error(f"{name} must be a number, got {value!r}")
 
 
-def number(value: Any, name: str, lo: Optional[float] = None, hi: Optional[float] = None, *,
+def number(value: Any, name: str, lo: float | None = None, hi: float | None = None, *,
            lo_open: bool = False, hi_open: bool = False, error: type[Exception] = InputError) -> float:
     """``value`` as a finite float in [lo, hi] (an open end with ``lo_open``/``hi_open``)."""
     x = _as_float(value, name, error)
@@ -90,7 +90,7 @@ def number(value: Any, name: str, lo: Optional[float] = None, hi: Optional[float
     return x
 
 
-def _interval(lo: Optional[float], hi: Optional[float], lo_open: bool, hi_open: bool) -> str:
+def _interval(lo: float | None, hi: float | None, lo_open: bool, hi_open: bool) -> str:
     """Words for an allowed interval: "positive", ">= 0 and <= 1e+06", ..."""
     parts = []
     if lo == 0 and lo_open:
@@ -102,12 +102,12 @@ def _interval(lo: Optional[float], hi: Optional[float], lo_open: bool, hi_open: 
     return " and ".join(parts)
 
 
-def positive(value: Any, name: str, hi: Optional[float] = None, *, error: type[Exception] = InputError) -> float:
+def positive(value: Any, name: str, hi: float | None = None, *, error: type[Exception] = InputError) -> float:
     """``value`` as a finite float > 0 (and <= ``hi``)."""
     return number(value, name, 0.0, hi, lo_open=True, error=error)
 
 
-def non_negative(value: Any, name: str, hi: Optional[float] = None, *, error: type[Exception] = InputError) -> float:
+def non_negative(value: Any, name: str, hi: float | None = None, *, error: type[Exception] = InputError) -> float:
     """``value`` as a finite float >= 0 (and <= ``hi``)."""
     return number(value, name, 0.0, hi, error=error)
 
@@ -117,7 +117,7 @@ def fraction(value: Any, name: str, *, error: type[Exception] = InputError) -> f
     return number(value, name, 0.0, 1.0, error=error)
 
 
-def integer(value: Any, name: str, lo: Optional[int] = None, hi: Optional[int] = None, *,
+def integer(value: Any, name: str, lo: int | None = None, hi: int | None = None, *,
             error: type[Exception] = InputError) -> int:
     """``value`` as an int in [lo, hi]: ints, whole floats and integer text; bools refused."""
     if isinstance(value, bool):
@@ -140,7 +140,7 @@ def integer(value: Any, name: str, lo: Optional[int] = None, hi: Optional[int] =
     return n
 
 
-def _int_interval(lo: Optional[int], hi: Optional[int]) -> str:
+def _int_interval(lo: int | None, hi: int | None) -> str:
     """Words for an allowed integer interval."""
     if lo is not None and hi is not None:
         return f"{lo}..{hi}"
@@ -227,7 +227,7 @@ def setting_bound(name: str) -> float:
     return MAX_SETTING_MAGNITUDE
 
 
-def _field_kind(f: dataclasses.Field) -> tuple[Optional[str], bool]:
+def _field_kind(f: dataclasses.Field) -> tuple[str | None, bool]:
     """("bool" | "int" | "float" | None, whether None is allowed) from a field's annotation."""
     text = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
     parts = {p.strip() for p in text.replace("Optional[", "").replace("]", "").split("|")}

@@ -9,7 +9,7 @@ not hold (not yet added, or marginalised out).
 
 from __future__ import annotations
 
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
