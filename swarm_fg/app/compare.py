@@ -97,8 +97,13 @@ class Comparison:
                 if not self.landmarks:
                     d.pop("mean_absolute_position_error_m", None)
             else:
-                for k in ("mean_position_error_m", "rmse_position_error_m", "p95_position_error_m",
-                          "mean_heading_error_rad", "nees_mean"):
+                for k in (
+                    "mean_position_error_m",
+                    "rmse_position_error_m",
+                    "p95_position_error_m",
+                    "mean_heading_error_rad",
+                    "nees_mean",
+                ):
                     d[k] = None
                 if self.landmarks:
                     d["mean_absolute_position_error_m"] = None
@@ -128,8 +133,11 @@ def _jsonable(x: Any) -> Any:
     if isinstance(x, (list, tuple)):
         if len(x) > 50:  # long per-update series (e.g. latencies) are summarised
             arr = np.asarray([v for v in x if isinstance(v, (int, float))], dtype=float)
-            return {"count": len(x), "mean": float(arr.mean()) if len(arr) else None,
-                    "max": float(arr.max()) if len(arr) else None}
+            return {
+                "count": len(x),
+                "mean": float(arr.mean()) if len(arr) else None,
+                "max": float(arr.max()) if len(arr) else None,
+            }
         return [_jsonable(v) for v in x]
     if isinstance(x, np.ndarray):
         return _jsonable(x.tolist())
@@ -157,7 +165,15 @@ def detection_census(run: RunLog, use_landmarks: bool) -> dict[str, int]:
     """Count the run's detections by kind: robot-to-robot, landmark, self, ambiguous, unknown."""
     robots = set(run.config.robot_ids)
     landmarks = {lm.id for lm in run.config.landmarks}
-    c = {"total": 0, "robot_to_robot": 0, "landmark": 0, "landmark_unused": 0, "self": 0, "ambiguous": 0, "unknown_target": 0}
+    c = {
+        "total": 0,
+        "robot_to_robot": 0,
+        "landmark": 0,
+        "landmark_unused": 0,
+        "self": 0,
+        "ambiguous": 0,
+        "unknown_target": 0,
+    }
     for s in run.scans:
         for d in s.detections:
             c["total"] += 1
@@ -232,7 +248,10 @@ def estimate_direct_rounds(run: RunLog, round_s: float | None = None) -> SwarmEs
         counts[res.status if res.status in counts else "failed"] += 1
         for rid, p in res.poses.items():
             rows.setdefault(rid, []).append((t_end, np.asarray(p, dtype=float)))
-    trajs = {rid: RobotTrajectory(rid, np.array([r[0] for r in rr]), np.array([r[1] for r in rr])) for rid, rr in rows.items()}
+    trajs = {
+        rid: RobotTrajectory(rid, np.array([r[0] for r in rr]), np.array([r[1] for r in rr]))
+        for rid, rr in rows.items()
+    }
     return SwarmEstimate("direct", trajs, time.perf_counter() - t_start, {"round_s": period, **counts})
 
 
@@ -241,9 +260,16 @@ def _diverged(est: SwarmEstimate, metrics: MethodMetrics | None, divergence_erro
     reasons = []
     if est.info.get("diverged"):
         robots = est.info.get("diverged_robots") or {}
-        reasons.append("the filter reported divergence" + (f" (robots {', '.join(map(str, robots))})" if robots else "")
-                       + (f", {est.info.get('covariance_resets')} covariance resets" if est.info.get("covariance_resets") else ""))
-    if metrics is not None and math.isfinite(metrics.p95_position_error_m) and metrics.p95_position_error_m > divergence_error_m:
+        reasons.append(
+            "the filter reported divergence"
+            + (f" (robots {', '.join(map(str, robots))})" if robots else "")
+            + (f", {est.info.get('covariance_resets')} covariance resets" if est.info.get("covariance_resets") else "")
+        )
+    if (
+        metrics is not None
+        and math.isfinite(metrics.p95_position_error_m)
+        and metrics.p95_position_error_m > divergence_error_m
+    ):
         reasons.append(f"p95 position error {metrics.p95_position_error_m:.2f} m > {divergence_error_m:.2f} m")
     return "; ".join(reasons)
 
@@ -287,23 +313,33 @@ def compare_run(
     if "ukf" in methods:
         if ukf_settings is None:
             # the run's own sensor model (e.g. MRCLAM's camera), as the factor graph gets it
-            sensor = {k: v for k, v in (run.config.params.get("estimator_defaults") or {}).items()
-                      if k in ("sigma_range_m", "sigma_bearing_rad", "sigma_range_per_m") and v is not None}
+            sensor = {
+                k: v
+                for k, v in (run.config.params.get("estimator_defaults") or {}).items()
+                if k in ("sigma_range_m", "sigma_bearing_rad", "sigma_range_per_m") and v is not None
+            }
             ukf_settings = UKFSettings(**sensor)
         ukf_settings = replace(ukf_settings, use_landmarks=landmarks)
         try:
             t_init = time.perf_counter()
             initial = initialize_from_scans(run.config, run.scans, max_window_s=ukf_settings.init_max_window_s)
             res = initial[1]
-            init_info = {"t_ref_s": initial[0], "status": res.status, "message": res.message,
-                         "unconstrained": list(res.unconstrained), "runtime_s": time.perf_counter() - t_init}
+            init_info = {
+                "t_ref_s": initial[0],
+                "status": res.status,
+                "message": res.message,
+                "unconstrained": list(res.unconstrained),
+                "runtime_s": time.perf_counter() - t_init,
+            }
         except SwarmFGError as exc:
             init_info = {"status": "failed", "message": str(exc)}
     if any(m in methods for m in ("isam2", "batch")):
         if estimator_settings is None:
             # the run's own defaults (e.g. MRCLAM's sensor model), and the same initialisation as
             # the UKF: direct estimation on the first scans
-            estimator_settings = EstimatorSettings().with_overrides(**(run.config.params.get("estimator_defaults") or {}))
+            estimator_settings = EstimatorSettings().with_overrides(
+                **(run.config.params.get("estimator_defaults") or {})
+            )
             estimator_settings = replace(estimator_settings, initializer="direct")
         estimator_settings = replace(estimator_settings, use_landmarks=landmarks)
 
@@ -315,7 +351,9 @@ def compare_run(
         try:
             if name == "ukf":
                 if initial is None and not landmarks:  # landmark mode starts from the anchors
-                    raise SwarmFGError(f"no initialisation: {init_info.get('message', 'direct estimation unavailable')}")
+                    raise SwarmFGError(
+                        f"no initialisation: {init_info.get('message', 'direct estimation unavailable')}"
+                    )
                 est = estimate_ukf(run, ukf_settings, initial=initial)
             elif name == "isam2":
                 est = estimate_live(run, estimator_settings)
@@ -326,7 +364,9 @@ def compare_run(
         except (SwarmFGError, RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             # RuntimeError: gtsam's IndeterminantLinearSystemException and friends
             log.warning("method %s failed: %s", name, exc)
-            results[name] = MethodResult(name, "failed", f"{type(exc).__name__}: {exc}", wall_time_s=time.perf_counter() - t0)
+            results[name] = MethodResult(
+                name, "failed", f"{type(exc).__name__}: {exc}", wall_time_s=time.perf_counter() - t0
+            )
             continue
         results[name] = MethodResult(name, "ok", "", est, wall_time_s=time.perf_counter() - t0)
     for name, est in (estimates or {}).items():
@@ -353,9 +393,31 @@ def compare_run(
     settings_info: dict[str, Any] = {}
     if estimator_settings is not None:
         flat = estimator_settings.to_flat()
-        settings_info["estimator"] = {k: flat[k] for k in ("robust", "huber_k", "sigma_range_m", "sigma_bearing_rad", "sigma_range_per_m", "use_landmarks", "initializer", "detection_factor")}
+        settings_info["estimator"] = {
+            k: flat[k]
+            for k in (
+                "robust",
+                "huber_k",
+                "sigma_range_m",
+                "sigma_bearing_rad",
+                "sigma_range_per_m",
+                "use_landmarks",
+                "initializer",
+                "detection_factor",
+            )
+        }
     if ukf_settings is not None:
-        settings_info["ukf"] = {k: getattr(ukf_settings, k) for k in ("sigma_range_m", "sigma_bearing_rad", "sigma_range_per_m", "process_sigma_xy_m", "process_sigma_theta_rad", "use_landmarks")}
+        settings_info["ukf"] = {
+            k: getattr(ukf_settings, k)
+            for k in (
+                "sigma_range_m",
+                "sigma_bearing_rad",
+                "sigma_range_per_m",
+                "process_sigma_xy_m",
+                "process_sigma_theta_rad",
+                "use_landmarks",
+            )
+        }
     return Comparison(
         config=run.config,
         landmarks=landmarks,

@@ -33,7 +33,9 @@ def _frame_line(f: Any, protocol: str) -> tuple[str, int, str]:
     return "STATUS", f.sender, repr(f)
 
 
-def decode_bytes(chunks: list[tuple[float, bytes]], protocol: str, config: Any = None, listing: bool = False) -> dict[str, Any]:
+def decode_bytes(
+    chunks: list[tuple[float, bytes]], protocol: str, config: Any = None, listing: bool = False
+) -> dict[str, Any]:
     """Counts for a stream given as (host time s, bytes) chunks; ``config`` adds conversion counts."""
     from ..core.progress import progress
     from ..protocol import legacy, v2
@@ -63,7 +65,10 @@ def decode_bytes(chunks: list[tuple[float, bytes]], protocol: str, config: Any =
     out["by_source"] = by_source
     if conv is not None:
         cs = conv.stats
-        out["events"] = {k: cs[k] for k in ("scans", "detections", "odometry", "unknown_robots", "unknown_bins", "dropped_detections")}
+        out["events"] = {
+            k: cs[k]
+            for k in ("scans", "detections", "odometry", "unknown_robots", "unknown_bins", "dropped_detections")
+        }
     if listing:
         out["frame_list"] = lines
     return out

@@ -58,8 +58,17 @@ class DemoResult:
     estimator_settings: Any = None  #: the factor graph's calibrated settings (None without calibration)
 
 
-def run_demo(out: str | Path, scenario: str, robots: int, duration_s: float, seed: int, methods: Sequence[str], *,
-             calibration: bool = True, say: Callable[[str], None] | None = None) -> DemoResult:
+def run_demo(
+    out: str | Path,
+    scenario: str,
+    robots: int,
+    duration_s: float,
+    seed: int,
+    methods: Sequence[str],
+    *,
+    calibration: bool = True,
+    say: Callable[[str], None] | None = None,
+) -> DemoResult:
     """The demo in folder ``out`` (which must exist); ``say(message)`` hears what it is doing."""
     from ..core.atomic import readable_path
     from ..io.log import read_log, write_log
@@ -80,9 +89,11 @@ def run_demo(out: str | Path, scenario: str, robots: int, duration_s: float, see
     log_path = out / "run.mcap"
     write_log(log_path, sim.config, sim.events)
     run_log = read_log(readable_path(log_path))  # renamed onto log_path with the report at the end
-    comparison = compare_run(run_log, methods, estimator_settings=est_settings,
-                             on_method=lambda name: say(f"running {name} ..."))
+    comparison = compare_run(
+        run_log, methods, estimator_settings=est_settings, on_method=lambda name: say(f"running {name} ...")
+    )
     report_dir = out / "report"
-    paths = write_report(comparison, report_dir,
-                         title=f"Demo: {robots}-robot {scenario}, {duration_s:g} s, seed {seed}")
+    paths = write_report(
+        comparison, report_dir, title=f"Demo: {robots}-robot {scenario}, {duration_s:g} s, seed {seed}"
+    )
     return DemoResult(comparison, log_path, report_dir, paths, cal_path, est_settings)

@@ -17,8 +17,10 @@ def check_same_run(path: str, config, run_config) -> None:
     for name, unset in (("source", "unknown"), ("scenario", None), ("seed", None)):
         mine, theirs = getattr(config, name), getattr(run_config, name)
         if mine != unset and theirs != unset and mine != theirs:
-            raise InputError(f"{path} was estimated on a run with {name} {mine!r}, this run has {name} {theirs!r}: "
-                             "not an estimate of this run")
+            raise InputError(
+                f"{path} was estimated on a run with {name} {mine!r}, this run has {name} {theirs!r}: "
+                "not an estimate of this run"
+            )
 
 
 def load_estimates(paths: list[str], taken: set[str], run_config=None) -> dict:

@@ -21,8 +21,14 @@ from ..core.events import Command
 __all__ = ["GatewayLink", "check_command", "set_constants", "push_sensor_calibration", "open_link"]
 
 
-def check_command(action: str, robot: int, timeout_s: float, right: int | None = None, left: int | None = None,
-                  changes: Mapping[str, Any] | None = None) -> Command:
+def check_command(
+    action: str,
+    robot: int,
+    timeout_s: float,
+    right: int | None = None,
+    left: int | None = None,
+    changes: Mapping[str, Any] | None = None,
+) -> Command:
     """The Command of ``action`` for ``robot`` (drive/stop/auto/dump/set-consts); ProtocolError for a
     value the robots would misuse (``changes``: the EEPROM fields set-consts would write)."""
     from ..protocol.legacy import validate_speed
@@ -38,7 +44,9 @@ def check_command(action: str, robot: int, timeout_s: float, right: int | None =
         if robot == 0:
             raise ProtocolError("set-consts goes to one robot (its id, not 0)")
         if c.get("freq_hz") is not None and not 733 <= c["freq_hz"] <= 20000:
-            raise ProtocolError(f"beacon frequency {c['freq_hz']} Hz is outside 733..20000 (the beacon timer is 16-bit)")
+            raise ProtocolError(
+                f"beacon frequency {c['freq_hz']} Hz is outside 733..20000 (the beacon timer is 16-bit)"
+            )
         if c.get("node_id") is not None and not 2 <= c["node_id"] <= 254:
             raise ProtocolError(f"node id {c['node_id']} must be 2..254")
         # the firmware computes range = pow(m / SensorCalib1, SensorCalib2): 1, 1 is its "uncalibrated" identity
@@ -49,7 +57,9 @@ def check_command(action: str, robot: int, timeout_s: float, right: int | None =
         for name in ("angular_velocity_const", "linear_velocity_const"):
             value = c.get(name)
             if value is not None and value <= 0:
-                raise ProtocolError(f"--{name.replace('_', '-')} must be > 0 (the behaviour would not move), got {value}")
+                raise ProtocolError(
+                    f"--{name.replace('_', '-')} must be > 0 (the behaviour would not move), got {value}"
+                )
         return Command(0.0, robot, "set_consts")
     return Command(0.0, robot, action)
 
@@ -158,14 +168,23 @@ def _check_node_id_free(link: GatewayLink, robot: int, node_id: int | None, time
         raise ProtocolError(f"--node-id {node_id} is already robot {node_id}'s address; choose a free id")
 
 
-def push_sensor_calibration(port: str, protocol: str, robot: int, sensor_calib1: float, sensor_calib2: float,
-                            timeout_s: float = 1.0, baud: int = 115200) -> str:
+def push_sensor_calibration(
+    port: str,
+    protocol: str,
+    robot: int,
+    sensor_calib1: float,
+    sensor_calib2: float,
+    timeout_s: float = 1.0,
+    baud: int = 115200,
+) -> str:
     """Write a range power law into robot ``robot``'s EEPROM (SensorCalib1 = A for cm, SensorCalib2 = 1/B)
     through the gateway at ``port``: dump, change the two fields, SET_CONSTS. What happened, in words."""
     from ..core.validate import float32
 
-    changes = {"sensor_calib1": float32(sensor_calib1, "--sensor-calib1", error=ProtocolError),
-               "sensor_calib2": float32(sensor_calib2, "--sensor-calib2", error=ProtocolError)}
+    changes = {
+        "sensor_calib1": float32(sensor_calib1, "--sensor-calib1", error=ProtocolError),
+        "sensor_calib2": float32(sensor_calib2, "--sensor-calib2", error=ProtocolError),
+    }
     cmd = check_command("set-consts", robot, timeout_s, changes=changes)
     ser, link = open_link(port, protocol, baud)
     try:

@@ -21,8 +21,9 @@ class ImportedLog:
     total_s: float  #: wall time of import and write, s
 
 
-def import_mrclam_to_log(folder: str, out: str, start_s: float | None = None, duration_s: float | None = None,
-                         show_progress: bool = True) -> ImportedLog:
+def import_mrclam_to_log(
+    folder: str, out: str, start_s: float | None = None, duration_s: float | None = None, show_progress: bool = True
+) -> ImportedLog:
     """Import the MRCLAM run ``folder`` (window ``start_s`` + ``duration_s``) and write it to the log ``out``."""
     from ..core.progress import progress_bar
     from ..io.log import write_run

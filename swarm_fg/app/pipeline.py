@@ -39,8 +39,12 @@ class EstimateLogSink:
         """Nothing to release (the writer belongs to the caller)."""
 
 
-def run_source(source: Iterable[tuple[RawSerial, list[Event]]], tracker: LiveTracker, writer: LogWriter | None = None,
-               should_stop: Callable[[], bool] | None = None) -> int:
+def run_source(
+    source: Iterable[tuple[RawSerial, list[Event]]],
+    tracker: LiveTracker,
+    writer: LogWriter | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> int:
     """Drive ``tracker`` from a byte source yielding ``(RawSerial, events)``; the raw bytes are
     written to ``writer`` (a LogWriter, optional) before the decoded events. Returns events fed.
 

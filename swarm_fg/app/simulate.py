@@ -18,8 +18,15 @@ class SimulatedLog:
     raws: list = field(default_factory=list)  #: RawSerial events of the virtual gateway (empty without)
 
 
-def simulate_to_log(settings: Any, out: str, *, raw_out: str | None = None, protocol: str = "legacy",
-                    encode_raw: bool = False, progress_bar: bool = False) -> SimulatedLog:
+def simulate_to_log(
+    settings: Any,
+    out: str,
+    *,
+    raw_out: str | None = None,
+    protocol: str = "legacy",
+    encode_raw: bool = False,
+    progress_bar: bool = False,
+) -> SimulatedLog:
     """Simulate ``settings`` and write the log ``out``; with ``raw_out`` also the bytes a radio
     gateway would send (in ``protocol``, also stored in the log), with ``encode_raw`` encode them
     without writing them (for a pty playback)."""

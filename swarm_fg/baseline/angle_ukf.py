@@ -87,8 +87,14 @@ def _angle_ut(angle_mask: np.ndarray) -> Callable[..., tuple[np.ndarray, np.ndar
     mask = np.asarray(angle_mask, dtype=bool)
     has_angles = bool(np.any(mask))
 
-    def ut(sigmas: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, noise_cov: np.ndarray | None = None,
-           mean_fn: Any = None, residual_fn: Any = None) -> tuple[np.ndarray, np.ndarray]:
+    def ut(
+        sigmas: np.ndarray,
+        Wm: np.ndarray,
+        Wc: np.ndarray,
+        noise_cov: np.ndarray | None = None,
+        mean_fn: Any = None,
+        residual_fn: Any = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         x = circular_weighted_mean(sigmas, Wm, mask)
         y = sigmas - x
         if has_angles:
@@ -158,9 +164,15 @@ class AngleAwareUKF:
         # the residuals all handle that)
         self.points = MerweScaledSigmaPoints(n, alpha=alpha, beta=beta, kappa=kappa, sqrt_method=_symmetric_cholesky)
         self.ukf = UnscentedKalmanFilter(
-            dim_x=n, dim_z=1, dt=1.0, hx=None, fx=fx, points=self.points,
+            dim_x=n,
+            dim_z=1,
+            dt=1.0,
+            hx=None,
+            fx=fx,
+            points=self.points,
             x_mean_fn=lambda s, w: circular_weighted_mean(s, w, mask),
-            residual_x=residual_x, state_add=state_add,
+            residual_x=residual_x,
+            state_add=state_add,
         )
         self.ukf.x = np.array(x0, dtype=float)
         self.ukf.P = np.array(P0, dtype=float)
@@ -201,7 +213,9 @@ class AngleAwareUKF:
             if Q is not None:
                 self.ukf.Q = q_keep
 
-    def update(self, z: np.ndarray, R: np.ndarray, hx: Callable[..., np.ndarray], z_angle_mask: np.ndarray, **hx_args: Any) -> float:
+    def update(
+        self, z: np.ndarray, R: np.ndarray, hx: Callable[..., np.ndarray], z_angle_mask: np.ndarray, **hx_args: Any
+    ) -> float:
         """Fuse measurement ``z`` (m,) with noise ``R`` (m, m) through ``hx(x, **hx_args) -> (m,)``.
 
         Entries flagged in ``z_angle_mask`` (m,) are angles (rad): wrapped in residuals and

@@ -165,9 +165,17 @@ class UKFSettings:
                 raise InputError(f"UKFSettings.{name} must be >= {MIN_SIGMA:g}, got {getattr(self, name)}")
         if self.sigma_range_per_m < 0:
             raise InputError(f"UKFSettings.sigma_range_per_m must be >= 0, got {self.sigma_range_per_m}")
-        for name in ("sigma_range_m", "sigma_bearing_rad", "process_sigma_xy_m", "process_sigma_theta_rad",
-                     "step_s", "initial_sigma_xy_m", "initial_sigma_theta_rad", "output_interval_s",
-                     "max_extrapolation_s"):
+        for name in (
+            "sigma_range_m",
+            "sigma_bearing_rad",
+            "process_sigma_xy_m",
+            "process_sigma_theta_rad",
+            "step_s",
+            "initial_sigma_xy_m",
+            "initial_sigma_theta_rad",
+            "output_interval_s",
+            "max_extrapolation_s",
+        ):
             if not getattr(self, name) > 0.0:
                 raise InputError(f"UKFSettings.{name} must be positive, got {getattr(self, name)}")
 
@@ -235,7 +243,9 @@ class _Run:
         log.debug("UKF fault at %.2f s, robot %d: %s", t, robot, what)
 
 
-def _initial_poses(config: RunConfig, scans: Sequence[Scan], settings: UKFSettings, initial: Any) -> tuple[float, dict[int, np.ndarray], str, str]:
+def _initial_poses(
+    config: RunConfig, scans: Sequence[Scan], settings: UKFSettings, initial: Any
+) -> tuple[float, dict[int, np.ndarray], str, str]:
     """(t_ref, poses, status, message) from direct estimation (or the ``initial`` given)."""
     if initial is None:
         try:
@@ -252,7 +262,9 @@ def _initial_poses(config: RunConfig, scans: Sequence[Scan], settings: UKFSettin
     return float(t_ref), poses, status, message
 
 
-def estimate_ukf(run: RunLog, settings: UKFSettings | None = None, *, initial: Any = None, progress: bool = False) -> SwarmEstimate:
+def estimate_ukf(
+    run: RunLog, settings: UKFSettings | None = None, *, initial: Any = None, progress: bool = False
+) -> SwarmEstimate:
     """Run the paper's per-robot UKFs causally over a run; returns method ``"ukf"``.
 
     ``run`` is a :class:`swarm_fg.core.run.RunLog` (config, odometry, scans). ``initial`` is an
@@ -421,7 +433,9 @@ def _process_scan(st: _Run, scan: Scan, t_now: float) -> None:
             st.dropped["target_uninitialised"] += 1
             if f_obs is not None:
                 pose = compose_fast(f_obs.x, _at(st, observer, t_now, d.t))
-                seen = compose_fast(pose, np.array([d.range_m * math.cos(d.bearing_rad), d.range_m * math.sin(d.bearing_rad), 0.0]))
+                seen = compose_fast(
+                    pose, np.array([d.range_m * math.cos(d.bearing_rad), d.range_m * math.sin(d.bearing_rad), 0.0])
+                )
                 st.joins[target] = _Join(d.t, seen[:2])
             continue
         if f_obs is None:
@@ -451,7 +465,9 @@ def _process_scan(st: _Run, scan: Scan, t_now: float) -> None:
         R = np.diag(np.column_stack([sig_r**2, np.full(k, cfg.sigma_bearing_rad**2)]).ravel())
         mask = np.tile([False, True], k)
         try:
-            nis = f_obs.update(np.array(z), R, _hx, mask, obs_deltas=np.array(obs_deltas), targets_xy=np.array(targets_xy))
+            nis = f_obs.update(
+                np.array(z), R, _hx, mask, obs_deltas=np.array(obs_deltas), targets_xy=np.array(targets_xy)
+            )
             st.updates += 1
             st.detections_used += k
             st.nis_sum += nis

@@ -103,8 +103,10 @@ def _check_law(entry: Mapping[str, Any], where: str) -> None:
         if not isinstance(a, (int, float)) or not isinstance(b, (int, float)):
             raise ConfigError(f"{where}: range_a and range_b must both be numbers")
         if not (a > 0 and math.isfinite(a)) or not (b < RANGE_EXPONENT_MAX and math.isfinite(b)):
-            raise ConfigError(f"{where}: need range_a > 0 and range_b < {RANGE_EXPONENT_MAX} (magnitude falls with "
-                              f"distance), got range_a={a}, range_b={b}")
+            raise ConfigError(
+                f"{where}: need range_a > 0 and range_b < {RANGE_EXPONENT_MAX} (magnitude falls with "
+                f"distance), got range_a={a}, range_b={b}"
+            )
 
 
 def load_calibration_file(path: str | os.PathLike[str]) -> CalibrationFile:
@@ -190,14 +192,17 @@ def save_calibration(path: str | os.PathLike[str], cal: CalibrationFile) -> Path
     if cal.robots:
         doc["robots"] = [_clean_value({"id": rid, **e}) for rid, e in sorted(cal.robots.items())]
     if cal.pairs:
-        doc["pairs"] = [_clean_value({"receiver": k[0], "transmitter": k[1], **e}) for k, e in sorted(cal.pairs.items())]
+        doc["pairs"] = [
+            _clean_value({"receiver": k[0], "transmitter": k[1], **e}) for k, e in sorted(cal.pairs.items())
+        ]
     text = "# swarm_fg calibration file: SI units; magnitude = range_a * d_m ** range_b\n" + tomlkit.dumps(doc)
 
     return write_file(path, text, "calibration", make_parents=True)
 
 
-def apply_calibration(config: RunConfig, calibration: CalibrationFile | Mapping[int, Mapping[str, Any]],
-                      use_default: bool = True) -> RunConfig:
+def apply_calibration(
+    config: RunConfig, calibration: CalibrationFile | Mapping[int, Mapping[str, Any]], use_default: bool = True
+) -> RunConfig:
     """A copy of ``config`` with the calibrated RobotInfo fields (range_a, range_b, ...) replaced.
 
     ``calibration`` is a :class:`CalibrationFile` or a ``{robot_id: fields}`` mapping as
@@ -223,7 +228,8 @@ def apply_calibration(config: RunConfig, calibration: CalibrationFile | Mapping[
     if cal.pairs:
         params["range_pairs"] = [
             {"receiver": k[0], "transmitter": k[1], "range_a": float(e["range_a"]), "range_b": float(e["range_b"])}
-            for k, e in sorted(cal.pairs.items()) if "range_a" in e
+            for k, e in sorted(cal.pairs.items())
+            if "range_a" in e
         ]
     if cal.meta:
         params["calibration"] = {k: v for k, v in cal.meta.items() if isinstance(v, (str, int, float))}

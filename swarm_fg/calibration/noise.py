@@ -104,8 +104,7 @@ def robust_sigma(x: np.ndarray, clip_sigmas: float = 3.0, max_iter: int = 50) ->
             break
         mask = new_mask
     mask = np.abs(x - center) <= clip_sigmas * sigma
-    return RobustStats(float(np.mean(x[mask])), sigma, int(mask.sum()), int((~mask).sum()),
-                       clip_sigmas * sigma, mask)
+    return RobustStats(float(np.mean(x[mask])), sigma, int(mask.sum()), int((~mask).sum()), clip_sigmas * sigma, mask)
 
 
 def spread_sigma(x: np.ndarray, gross_sigmas: float = 5.0, resolution: float = 0.0) -> tuple[float, int]:
@@ -199,11 +198,15 @@ def pair_samples(run: RunLog, observer: int | None = None, target: int | None = 
     if not counts:
         raise InputError("the log has no detections of one robot by another")
     if observer is None or target is None:
-        cands = [(k, n) for k, n in counts.items()
-                 if (observer is None or k[0] == observer) and (target is None or k[1] == target)]
+        cands = [
+            (k, n)
+            for k, n in counts.items()
+            if (observer is None or k[0] == observer) and (target is None or k[1] == target)
+        ]
         if not cands:
-            raise InputError(f"no detections for observer {observer} / target {target}; pairs present: "
-                             f"{sorted(counts)}")
+            raise InputError(
+                f"no detections for observer {observer} / target {target}; pairs present: {sorted(counts)}"
+            )
         (observer, target), _ = max(cands, key=lambda kn: kn[1])
     if observer == target:
         raise InputError("observer and target must differ (self-detections are not a noise sample)")
@@ -212,8 +215,12 @@ def pair_samples(run: RunLog, observer: int | None = None, target: int | None = 
         if s.robot != observer:
             continue
         for d in s.detections:
-            hit = d.target == target or (d.target is None and d.bin is not None and d.bin == bins.get(target)
-                                         and len(run.config.robots_on_bin(d.bin)) == 1)
+            hit = d.target == target or (
+                d.target is None
+                and d.bin is not None
+                and d.bin == bins.get(target)
+                and len(run.config.robots_on_bin(d.bin)) == 1
+            )
             if hit and math.isfinite(d.range_m):
                 ts.append(d.t)
                 rs.append(d.range_m)
@@ -235,8 +242,16 @@ def pair_samples(run: RunLog, observer: int | None = None, target: int | None = 
         if heading is not None:
             true_bearing = -heading  # up to a constant offset, fitted in characterise_noise
             ref = "odometry"
-    return PairSamples(observer, target, t, np.asarray(rs), np.asarray(bs), true_range,
-                       None if true_bearing is None else np.asarray(true_bearing), ref)
+    return PairSamples(
+        observer,
+        target,
+        t,
+        np.asarray(rs),
+        np.asarray(bs),
+        true_range,
+        None if true_bearing is None else np.asarray(true_bearing),
+        ref,
+    )
 
 
 @dataclass(frozen=True)
@@ -268,8 +283,11 @@ class NoiseCharacterisation:
 
     def summary(self) -> dict[str, float | int | str | None]:
         """JSON-able summary (scalars only)."""
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
-                if not isinstance(getattr(self, f.name), np.ndarray) and f.name != "bearing_errors_rad"}
+        return {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if not isinstance(getattr(self, f.name), np.ndarray) and f.name != "bearing_errors_rad"
+        }
 
 
 def _remove_local_offset(err: np.ndarray, window: int) -> tuple[np.ndarray, float]:
@@ -323,20 +341,29 @@ def characterise_noise(
     if n < 5:
         raise CalibrationError(f"need at least 5 detections to characterise noise, got {n}")
     if np.ptp(r - truth) == 0.0:
-        raise CalibrationError(f"all {n} range errors are equal ({float(r[0] - truth[0]):+.4f} m): the ranges do not "
-                               "vary, so they carry no noise to measure (is this a real or noisy simulated run?)")
+        raise CalibrationError(
+            f"all {n} range errors are equal ({float(r[0] - truth[0]):+.4f} m): the ranges do not "
+            "vary, so they carry no noise to measure (is this a real or noisy simulated run?)"
+        )
     err = r - truth
     if outlier_threshold_m is not None:
         inl = r <= outlier_threshold_m
         if inl.sum() < 3:
             raise CalibrationError(f"fewer than 3 ranges at or below {outlier_threshold_m} m")
-        stats = RobustStats(float(np.mean(err[inl])), float(np.std(err[inl], ddof=1)), int(inl.sum()),
-                            int((~inl).sum()), float(outlier_threshold_m - np.mean(truth)), inl)
+        stats = RobustStats(
+            float(np.mean(err[inl])),
+            float(np.std(err[inl], ddof=1)),
+            int(inl.sum()),
+            int((~inl).sum()),
+            float(outlier_threshold_m - np.mean(truth)),
+            inl,
+        )
     else:
         stats = robust_sigma(err, clip_sigmas)
     if not stats.sigma > 0.0:
-        raise CalibrationError(f"the robust range spread of {n} samples is 0 (most ranges are identical): no noise "
-                               "level to recommend")
+        raise CalibrationError(
+            f"the robust range spread of {n} samples is 0 (most ranges are identical): no noise level to recommend"
+        )
     frac = stats.n_outliers / n
     b_err = sig_b = sig_b_all = None
     n_b_out = 0
@@ -405,18 +432,38 @@ def calibrate_noise_run(
         truth = ps.true_range_m
     else:
         raise CalibrationError("the log has no ground truth: give the true separation (--distance, m)")
-    nc = characterise_noise(ps.range_m, truth, ps.bearing_rad, ps.true_bearing_rad, ps.bearing_reference,
-                            outlier_threshold_m=outlier_threshold_m)
-    rec = {"sigma_range_m": nc.recommended_sigma_range_m, "sigma_range_gaussian_m": nc.recommended_sigma_range_gaussian_m,
-           "huber_k": nc.recommended_huber_k}
+    nc = characterise_noise(
+        ps.range_m,
+        truth,
+        ps.bearing_rad,
+        ps.true_bearing_rad,
+        ps.bearing_reference,
+        outlier_threshold_m=outlier_threshold_m,
+    )
+    rec = {
+        "sigma_range_m": nc.recommended_sigma_range_m,
+        "sigma_range_gaussian_m": nc.recommended_sigma_range_gaussian_m,
+        "huber_k": nc.recommended_huber_k,
+    }
     if nc.recommended_sigma_bearing_rad is not None:
         rec["sigma_bearing_rad"] = nc.recommended_sigma_bearing_rad
     cal = CalibrationFile(
-        meta={"method": "noise characterisation: two robots a known distance apart, one rotating; robust sigma "
-                        "by iterative 3-sigma clipping; Huber minimax k for the outlier share",
-              "source": source, "tool": "swarm-fg calibrate noise"},
-        noise={**rec, "observer": ps.observer, "target": ps.target, "n_samples": nc.n_samples,
-               "true_distance_m": nc.true_distance_m, "sigma_range_all_m": nc.sigma_range_all_m,
-               "outlier_fraction": nc.outlier_fraction, "range_bias_m": nc.range_bias_m,
-               "bearing_reference": nc.bearing_reference})
+        meta={
+            "method": "noise characterisation: two robots a known distance apart, one rotating; robust sigma "
+            "by iterative 3-sigma clipping; Huber minimax k for the outlier share",
+            "source": source,
+            "tool": "swarm-fg calibrate noise",
+        },
+        noise={
+            **rec,
+            "observer": ps.observer,
+            "target": ps.target,
+            "n_samples": nc.n_samples,
+            "true_distance_m": nc.true_distance_m,
+            "sigma_range_all_m": nc.sigma_range_all_m,
+            "outlier_fraction": nc.outlier_fraction,
+            "range_bias_m": nc.range_bias_m,
+            "bearing_reference": nc.bearing_reference,
+        },
+    )
     return ps, nc, cal

@@ -43,8 +43,13 @@ def _save(fig, path: str | os.PathLike[str]) -> Path:
         plt.close(fig)
 
 
-def plot_range_fit(fit: PowerLawFit, distance_m: np.ndarray, magnitude: np.ndarray,
-                   path: str | os.PathLike[str], title: str = "Range calibration") -> Path:
+def plot_range_fit(
+    fit: PowerLawFit,
+    distance_m: np.ndarray,
+    magnitude: np.ndarray,
+    path: str | os.PathLike[str],
+    title: str = "Range calibration",
+) -> Path:
     """Sweep points (fitted, saturated), the fitted power law, and the range residuals; writes
     ``path`` (``path.png`` without a suffix) and returns the file written."""
     plt = _pyplot()
@@ -55,8 +60,13 @@ def plot_range_fit(fit: PowerLawFit, distance_m: np.ndarray, magnitude: np.ndarr
     ax.plot(d[used], m[used], "o", color="tab:blue", label=f"fitted ({used.sum()})")
     ax.plot(d[~used], m[~used], "x", color="tab:red", label=f"excluded ({(~used).sum()}, saturated)")
     dd = np.linspace(max(d.min(), 1e-3), d.max(), 300)
-    ax.plot(dd, fit.magnitude(dd), "-", color="k",
-            label=f"m = {fit.a:.4g} d^{fit.b:.3f}  (d in m)\n= {fit.a_cm:.4g} d_cm^{fit.b:.3f}")
+    ax.plot(
+        dd,
+        fit.magnitude(dd),
+        "-",
+        color="k",
+        label=f"m = {fit.a:.4g} d^{fit.b:.3f}  (d in m)\n= {fit.a_cm:.4g} d_cm^{fit.b:.3f}",
+    )
     if fit.saturation.plateau_level is not None:
         ax.axhline(fit.saturation.plateau_level, color="tab:red", ls=":", lw=1, label="saturation level")
     ax.axvspan(fit.d_min_m, fit.d_max_m, color="tab:green", alpha=0.08, label="valid range")
@@ -73,8 +83,9 @@ def plot_range_fit(fit: PowerLawFit, distance_m: np.ndarray, magnitude: np.ndarr
     return _save(fig, path)
 
 
-def plot_noise_histogram(nc: NoiseCharacterisation, ranges_m: np.ndarray, path: str | os.PathLike[str],
-                         title: str = "Range noise") -> Path:
+def plot_noise_histogram(
+    nc: NoiseCharacterisation, ranges_m: np.ndarray, path: str | os.PathLike[str], title: str = "Range noise"
+) -> Path:
     """The paper's Fig. 4: range histogram, true distance (red), Gaussian of the same mean and
     variance (blue), and the robust (outlier-free) Gaussian (green, dashed); writes ``path``
     (``path.png`` without a suffix) and returns the file written."""
@@ -86,12 +97,19 @@ def plot_noise_histogram(nc: NoiseCharacterisation, ranges_m: np.ndarray, path: 
     bins = max(10, min(60, int(np.sqrt(r.size) * 2)))
     ax.hist(r, bins=bins, density=True, color="0.75", edgecolor="0.4", label=f"measured ({r.size})")
     x = np.linspace(r.min() - 0.05, r.max() + 0.05, 400)
-    ax.plot(x, norm.pdf(x, nc.mean_range_m, nc.sigma_range_all_m), color="tab:blue",
-            label=f"Gaussian, same mean/var (sigma {nc.sigma_range_all_m * 100:.1f} cm)")
-    ax.plot(x, norm.pdf(x, nc.range_center_m, nc.sigma_range_robust_m) * (1 - nc.outlier_fraction),
-            color="tab:green", ls="--",
-            label=f"without outliers (sigma {nc.sigma_range_robust_m * 100:.1f} cm, "
-                  f"{nc.n_range_outliers} outliers)")
+    ax.plot(
+        x,
+        norm.pdf(x, nc.mean_range_m, nc.sigma_range_all_m),
+        color="tab:blue",
+        label=f"Gaussian, same mean/var (sigma {nc.sigma_range_all_m * 100:.1f} cm)",
+    )
+    ax.plot(
+        x,
+        norm.pdf(x, nc.range_center_m, nc.sigma_range_robust_m) * (1 - nc.outlier_fraction),
+        color="tab:green",
+        ls="--",
+        label=f"without outliers (sigma {nc.sigma_range_robust_m * 100:.1f} cm, {nc.n_range_outliers} outliers)",
+    )
     ax.axvline(nc.true_distance_m, color="tab:red", lw=2, label=f"actual {nc.true_distance_m * 100:.1f} cm")
     ax.set_xlabel("measured distance (m)")
     ax.set_ylabel("density")

@@ -196,15 +196,20 @@ def fit_power_law(
     if n_total - start < min_points:
         raise CalibrationError(
             f"only {n_total - start} unsaturated points remain of {n_total} (plateau {n_plateau}); "
-            f"the sweep must extend further beyond the saturation region")
+            f"the sweep must extend further beyond the saturation region"
+        )
     dd, mm = d[start:], m[start:]
     if np.unique(dd).size < 2:
-        raise CalibrationError(f"the {dd.size} points used are all at {dd[0]:.3f} m: a power-law fit needs readings "
-                               "at two or more distances")
+        raise CalibrationError(
+            f"the {dd.size} points used are all at {dd[0]:.3f} m: a power-law fit needs readings "
+            "at two or more distances"
+        )
     a, b, log_res = _loglog_fit(dd, mm)
     if not b < RANGE_EXPONENT_MAX:
-        raise CalibrationError(f"fitted exponent B = {b:.3g} is not below {RANGE_EXPONENT_MAX}: the magnitude does not "
-                               "fall with distance (an IR beacon's falls roughly as d**-2)")
+        raise CalibrationError(
+            f"fitted exponent B = {b:.3g} is not below {RANGE_EXPONENT_MAX}: the magnitude does not "
+            "fall with distance (an IR beacon's falls roughly as d**-2)"
+        )
     res = mm - a * dd**b
     r_fit = (mm / a) ** (1.0 / b)
     range_err = r_fit - dd

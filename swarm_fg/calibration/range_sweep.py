@@ -96,14 +96,18 @@ def parse_sweep_csv(text: str, source: str = "<text>", distance_unit: str | None
     i_d = _find(header, ("dist",), exact=False)
     i_m = _find(header, ("strength", "mag", "return"), exact=False)
     if i_d is None or i_m is None:
-        raise InputError(f"{source}: header {header!r} needs a distance column ('dist...') and a magnitude column "
-                         f"('...strength', 'magnitude')")
+        raise InputError(
+            f"{source}: header {header!r} needs a distance column ('dist...') and a magnitude column "
+            f"('...strength', 'magnitude')"
+        )
     i_rx = _find(header, _RX_NAMES, exact=True)
     i_tx = _find(header, _TX_NAMES, exact=True)
     unit = distance_unit or _unit_of(header[i_d])
     if unit not in _UNIT_SCALE:
-        raise InputError(f"{source}: cannot tell the distance unit of column {header[i_d]!r}; "
-                         f"name it like 'distance_cm' or 'Dist (m)', or pass the unit (cm, mm, m)")
+        raise InputError(
+            f"{source}: cannot tell the distance unit of column {header[i_d]!r}; "
+            f"name it like 'distance_cm' or 'Dist (m)', or pass the unit (cm, mm, m)"
+        )
     d, m, rx, tx = [], [], [], []
     needed = [i for i in (i_d, i_m, i_rx, i_tx) if i is not None]
     for lineno, r in enumerate(rows[1:], start=2):

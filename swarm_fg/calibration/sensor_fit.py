@@ -75,8 +75,10 @@ def _student_t_fit(x: np.ndarray, r: np.ndarray | None) -> tuple[float, float, f
         a, b, nu, mu = unpack(p)
         scale = a + b * r if r is not None else np.full(len(x), a)
         z2 = ((x - mu) / scale) ** 2
-        return float(np.sum(np.log(scale) + 0.5 * (nu + 1.0) * np.log1p(z2 / nu))
-                     - len(x) * (gammaln(0.5 * (nu + 1.0)) - gammaln(0.5 * nu) - 0.5 * math.log(nu)))
+        return float(
+            np.sum(np.log(scale) + 0.5 * (nu + 1.0) * np.log1p(z2 / nu))
+            - len(x) * (gammaln(0.5 * (nu + 1.0)) - gammaln(0.5 * nu) - 0.5 * math.log(nu))
+        )
 
     best = None
     for nu_logit in (-3.0, 0.0):
@@ -88,8 +90,9 @@ def _student_t_fit(x: np.ndarray, r: np.ndarray | None) -> tuple[float, float, f
     return unpack(np.array([q[0], q[1], q[2], q[3] * s0]))
 
 
-def fit_sensor_model(config: RunConfig, events: Sequence[Event], t_start_s: float = 0.0,
-                     t_end_s: float = 120.0, n_bins: int = 6) -> SensorFit:
+def fit_sensor_model(
+    config: RunConfig, events: Sequence[Event], t_start_s: float = 0.0, t_end_s: float = 120.0, n_bins: int = 6
+) -> SensorFit:
     """Fit range and bearing noise on robot-to-landmark detections in [t_start_s, t_end_s).
 
     Needs the run's ground truth (interpolated linearly at each detection time; a detection
@@ -128,8 +131,10 @@ def fit_sensor_model(config: RunConfig, events: Sequence[Event], t_start_s: floa
         parts.append((dd[:, 1], r_true, b_res))
     n_used = sum(len(p[0]) for p in parts)
     if n_used < 20:
-        raise InputError(f"only {n_used} landmark detections with truth in [{t_start_s}, {t_end_s}) s; "
-                         "need at least 20 to fit a sensor model")
+        raise InputError(
+            f"only {n_used} landmark detections with truth in [{t_start_s}, {t_end_s}) s; "
+            "need at least 20 to fit a sensor model"
+        )
     rm, rt, br = (np.concatenate([p[i] for p in parts]) for i in range(3))
     rr = rm - rt
     a, b, nu_r, mu_r = _student_t_fit(rr, rt)
@@ -141,6 +146,15 @@ def fit_sensor_model(config: RunConfig, events: Sequence[Event], t_start_s: floa
         sel = (rt >= lo) & (rt <= hi)
         if sel.sum() >= 5:
             bins.append((float(np.median(rt[sel])), _robust_sigma(rr[sel]), _robust_sigma(br[sel])))
-    return SensorFit(n=len(rm), sigma_range_m=a, sigma_range_per_m=b, sigma_bearing_rad=s_b, nu_range=nu_r,
-                     nu_bearing=nu_b, range_bias_m=mu_r, bearing_bias_rad=mu_b,
-                     outlier_fraction=float(outlier.mean()), bins=tuple(bins))
+    return SensorFit(
+        n=len(rm),
+        sigma_range_m=a,
+        sigma_range_per_m=b,
+        sigma_bearing_rad=s_b,
+        nu_range=nu_r,
+        nu_bearing=nu_b,
+        range_bias_m=mu_r,
+        bearing_bias_rad=mu_b,
+        outlier_fraction=float(outlier.mean()),
+        bins=tuple(bins),
+    )

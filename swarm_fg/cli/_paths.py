@@ -16,8 +16,17 @@ from typing import Union
 from ..core.atomic import Kind, check_target
 from ..core.errors import InputError
 
-__all__ = ["same_file", "input_file", "input_files", "output_file", "output_dir", "figure_file", "check_distinct",
-           "check_kinds", "add_force_argument"]
+__all__ = [
+    "same_file",
+    "input_file",
+    "input_files",
+    "output_file",
+    "output_dir",
+    "figure_file",
+    "check_distinct",
+    "check_kinds",
+    "add_force_argument",
+]
 
 PathLike = Union[str, "os.PathLike[str]"]
 #: (label, path) pairs; a None path (an option not given) is skipped
@@ -94,9 +103,12 @@ def check_kinds(outputs: Iterable[tuple[str, PathLike | None, Kind]]) -> None:
 
 def add_force_argument(p) -> None:
     """Add ``--force`` (replace existing output files swarm_fg did not write) to parser ``p``."""
-    p.add_argument("--force", action="store_true",
-                   help="replace existing output files even if swarm_fg did not write them (or a partial log "
-                        "left by a killed run)")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace existing output files even if swarm_fg did not write them (or a partial log "
+        "left by a killed run)",
+    )
 
 
 def output_dir(path: PathLike, label: str) -> Path:

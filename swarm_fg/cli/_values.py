@@ -17,8 +17,18 @@ from ..core.errors import InputError
 _T = TypeVar("_T")
 
 __all__ = [
-    "finite_float", "positive_float", "non_negative_float", "fraction", "float_in", "int_in", "positive_int",
-    "non_negative_int", "seed", "port", "float32", "image_size",
+    "finite_float",
+    "positive_float",
+    "non_negative_float",
+    "fraction",
+    "float_in",
+    "int_in",
+    "positive_int",
+    "non_negative_int",
+    "seed",
+    "port",
+    "float32",
+    "image_size",
 ]
 
 
@@ -55,7 +65,9 @@ def fraction(text: str) -> float:
     return validate.fraction(text, "value")
 
 
-def float_in(lo: float | None, hi: float | None, lo_open: bool = False, hi_open: bool = False) -> Callable[[str], float]:
+def float_in(
+    lo: float | None, hi: float | None, lo_open: bool = False, hi_open: bool = False
+) -> Callable[[str], float]:
     """A finite number in the interval [lo, hi] (open ends as asked)."""
     return _wrap(lambda t: validate.number(t, "value", lo, hi, lo_open=lo_open, hi_open=hi_open), "number")
 

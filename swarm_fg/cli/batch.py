@@ -23,35 +23,75 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
     from . import _values as v
 
     g = p.add_argument_group("estimator settings (defaults from the paper)")
-    g.add_argument("--settings", metavar="FILE.toml", default=None,
-                   help="estimator settings file (TOML [estimator] table of setting names, or grouped "
-                        "tables such as [estimator.noise]) or a noise calibration from "
-                        "`swarm-fg calibrate noise` ([noise] table); flags given here override it")
-    g.add_argument("--sigma-range", type=v.float_in(MIN_SIGMA, 100.0), default=None, metavar="M",
-                   help="1-sigma range noise in metres (default: 0.15)")
-    g.add_argument("--sigma-bearing", type=v.float_in(MIN_SIGMA, 10.0), default=None, metavar="RAD",
-                   help="1-sigma bearing noise in radians (default: 0.15)")
-    g.add_argument("--robust", choices=("huber", "cauchy", "none"), default=None,
-                   help="robust kernel on range/bearing factors (default: huber)")
-    g.add_argument("--huber-k", type=v.positive_float(1e6), default=None, metavar="K",
-                   help="robust kernel threshold in sigmas (default: 1.345)")
-    g.add_argument("--keyframe-interval", type=v.positive_float(MAX_DURATION_S), default=None, metavar="S",
-                   help="seconds between keyframes / live updates (default: 1.0)")
-    g.add_argument("--timing", choices=("per_detection", "snap"), default=None,
-                   help="evaluate each detection at its own sample time or at the scan's arrival (default: per_detection)")
-    g.add_argument("--detections", choices=("keyframe", "compact", "auxiliary", "custom"), default=None,
-                   help="how a detection at its own time enters the graph: keyframe (from the observer's keyframe, "
-                        "a pose of the target at that time or on --target-grid; the default), compact (also the "
-                        "target's motion since its keyframe folded in: no variable per detection), auxiliary (a pose "
-                        "variable per robot and detection time) or custom (one exact custom factor; slow)")
-    g.add_argument("--target-grid", type=v.non_negative_float(MAX_DURATION_S), default=None, metavar="S",
-                   help="keyframe detections: the target's pose variables on an S-second grid, each shared by "
-                        "the detections up to the next grid time, the rest of its motion folded in (S = the "
-                        "keyframe interval: the target's keyframe); 0 = a pose at each detection's own time, exact "
-                        "(default: the keyframe interval in live tracking and in batch started from it, 0 in batch "
-                        "from dead reckoning)")
-    g.add_argument("--no-landmarks", action="store_true",
-                   help="ignore the run's landmarks/anchors (relative mode)")
+    g.add_argument(
+        "--settings",
+        metavar="FILE.toml",
+        default=None,
+        help="estimator settings file (TOML [estimator] table of setting names, or grouped "
+        "tables such as [estimator.noise]) or a noise calibration from "
+        "`swarm-fg calibrate noise` ([noise] table); flags given here override it",
+    )
+    g.add_argument(
+        "--sigma-range",
+        type=v.float_in(MIN_SIGMA, 100.0),
+        default=None,
+        metavar="M",
+        help="1-sigma range noise in metres (default: 0.15)",
+    )
+    g.add_argument(
+        "--sigma-bearing",
+        type=v.float_in(MIN_SIGMA, 10.0),
+        default=None,
+        metavar="RAD",
+        help="1-sigma bearing noise in radians (default: 0.15)",
+    )
+    g.add_argument(
+        "--robust",
+        choices=("huber", "cauchy", "none"),
+        default=None,
+        help="robust kernel on range/bearing factors (default: huber)",
+    )
+    g.add_argument(
+        "--huber-k",
+        type=v.positive_float(1e6),
+        default=None,
+        metavar="K",
+        help="robust kernel threshold in sigmas (default: 1.345)",
+    )
+    g.add_argument(
+        "--keyframe-interval",
+        type=v.positive_float(MAX_DURATION_S),
+        default=None,
+        metavar="S",
+        help="seconds between keyframes / live updates (default: 1.0)",
+    )
+    g.add_argument(
+        "--timing",
+        choices=("per_detection", "snap"),
+        default=None,
+        help="evaluate each detection at its own sample time or at the scan's arrival (default: per_detection)",
+    )
+    g.add_argument(
+        "--detections",
+        choices=("keyframe", "compact", "auxiliary", "custom"),
+        default=None,
+        help="how a detection at its own time enters the graph: keyframe (from the observer's keyframe, "
+        "a pose of the target at that time or on --target-grid; the default), compact (also the "
+        "target's motion since its keyframe folded in: no variable per detection), auxiliary (a pose "
+        "variable per robot and detection time) or custom (one exact custom factor; slow)",
+    )
+    g.add_argument(
+        "--target-grid",
+        type=v.non_negative_float(MAX_DURATION_S),
+        default=None,
+        metavar="S",
+        help="keyframe detections: the target's pose variables on an S-second grid, each shared by "
+        "the detections up to the next grid time, the rest of its motion folded in (S = the "
+        "keyframe interval: the target's keyframe); 0 = a pose at each detection's own time, exact "
+        "(default: the keyframe interval in live tracking and in batch started from it, 0 in batch "
+        "from dead reckoning)",
+    )
+    g.add_argument("--no-landmarks", action="store_true", help="ignore the run's landmarks/anchors (relative mode)")
 
 
 def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = None, **extra):
@@ -66,9 +106,14 @@ def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = Non
         base = base.with_overrides(**settings_file_overrides(args.settings))
     flag = lambda name: getattr(args, name, None)  # noqa: E731 - commands offer a subset (compare: --robust only)
     overrides = dict(
-        sigma_range_m=flag("sigma_range"), sigma_bearing_rad=flag("sigma_bearing"), robust=flag("robust"),
-        huber_k=flag("huber_k"), keyframe_interval_s=flag("keyframe_interval"), timing=flag("timing"),
-        detection_factor=flag("detections"), target_pose_grid_s=flag("target_grid"),
+        sigma_range_m=flag("sigma_range"),
+        sigma_bearing_rad=flag("sigma_bearing"),
+        robust=flag("robust"),
+        huber_k=flag("huber_k"),
+        keyframe_interval_s=flag("keyframe_interval"),
+        timing=flag("timing"),
+        detection_factor=flag("detections"),
+        target_pose_grid_s=flag("target_grid"),
         use_landmarks=False if flag("no_landmarks") else None,
     )
     overrides.update(extra)
@@ -110,24 +155,44 @@ def settings_file_overrides(path: str) -> dict:
 def register(sub: argparse._SubParsersAction) -> None:
     from ._paths import add_force_argument
 
-    p = sub.add_parser("batch", help="re-optimise a recorded run (batch Levenberg-Marquardt)", description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "batch",
+        help="re-optimise a recorded run (batch Levenberg-Marquardt)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("log", help="a swarm_fg run log (.mcap), or an MRCLAM run folder (imported in memory)")
     p.add_argument("--out", required=True, metavar="EST.mcap", help="output log with the config and /estimates/batch")
     p.add_argument("--csv", metavar="DIR", default=None, help="also write DIR/batch.csv (all robots)")
     p.add_argument("--tum", metavar="DIR", default=None, help="also write DIR/batch_robot<id>.tum per robot (for evo)")
-    p.add_argument("--initializer", choices=("placement", "direct"), default=None,
-                   help="how the first robots are placed: one by one from detections, or all at once by "
-                        "the paper's direct estimation (default: placement)")
-    p.add_argument("--init", choices=("dead_reckoning", "live"), default=None,
-                   help="LM initial values: odometry-composed guesses, or the live iSAM2 result "
-                        "(safer on long real runs) (default: dead_reckoning)")
+    p.add_argument(
+        "--initializer",
+        choices=("placement", "direct"),
+        default=None,
+        help="how the first robots are placed: one by one from detections, or all at once by "
+        "the paper's direct estimation (default: placement)",
+    )
+    p.add_argument(
+        "--init",
+        choices=("dead_reckoning", "live"),
+        default=None,
+        help="LM initial values: odometry-composed guesses, or the live iSAM2 result "
+        "(safer on long real runs) (default: dead_reckoning)",
+    )
     p.add_argument("--no-covariance", action="store_true", help="skip the marginal covariances (faster)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--self-calibrate", choices=("range", "odometry", "both"), default=None,
-                   help="estimate per-robot range scale and/or odometry (forward, angular) scale in the graph")
-    p.add_argument("--write-calibration", metavar="FILE.toml", default=None,
-                   help="write the run's calibration updated with the estimated scales (needs --self-calibrate)")
+    p.add_argument(
+        "--self-calibrate",
+        choices=("range", "odometry", "both"),
+        default=None,
+        help="estimate per-robot range scale and/or odometry (forward, angular) scale in the graph",
+    )
+    p.add_argument(
+        "--write-calibration",
+        metavar="FILE.toml",
+        default=None,
+        help="write the run's calibration updated with the estimated scales (needs --self-calibrate)",
+    )
     add_estimator_arguments(p)
     add_force_argument(p)
     p.set_defaults(func=run)
@@ -163,8 +228,11 @@ def _check_tum_paths(args: argparse.Namespace, robot_ids) -> None:
     if not args.tum:
         return
     tums = [("--tum", p) for p in tum_paths(args.tum, "batch", robot_ids)]
-    others = [("--out", args.out), ("--csv", args.csv and f"{args.csv}/batch.csv"),
-              ("--write-calibration", getattr(args, "write_calibration", None))]
+    others = [
+        ("--out", args.out),
+        ("--csv", args.csv and f"{args.csv}/batch.csv"),
+        ("--write-calibration", getattr(args, "write_calibration", None)),
+    ]
     check_distinct([("the run log", args.log), ("--settings", args.settings)] + others, tums)
     check_kinds([(label, p, "tum") for label, p in tums])
 
@@ -187,11 +255,15 @@ def run(args: argparse.Namespace) -> int:
     _check_paths(args)
     log = read_run(args.log, show_progress=not args.no_progress)
     _check_tum_paths(args, log.config.robot_ids)
-    settings = estimator_settings(args, log.config.params.get("estimator_defaults"), batch_init=args.init,
-                                  initializer=args.initializer,
-                                  batch_covariance=False if args.no_covariance else None,
-                                  self_calibrate_range=True if getattr(args, "self_calibrate", None) in ("range", "both") else None,
-                                  self_calibrate_odometry=True if getattr(args, "self_calibrate", None) in ("odometry", "both") else None)
+    settings = estimator_settings(
+        args,
+        log.config.params.get("estimator_defaults"),
+        batch_init=args.init,
+        initializer=args.initializer,
+        batch_covariance=False if args.no_covariance else None,
+        self_calibrate_range=True if getattr(args, "self_calibrate", None) in ("range", "both") else None,
+        self_calibrate_odometry=True if getattr(args, "self_calibrate", None) in ("odometry", "both") else None,
+    )
     if not log.odometry:
         from ..core.errors import InputError
 
@@ -211,9 +283,11 @@ def run(args: argparse.Namespace) -> int:
         extra.append(f"{len(write_tum(est, args.tum))} TUM files in {args.tum}")
     info = est.info
     missing = info.get("robots_not_placed") or []
-    print(f"batch: {len(est.trajectories)} robots, {info.get('keyframes', 0)} keyframes, "
-          f"{info.get('factors_added', 0)} factors, {info.get('iterations', 0)} LM iterations, "
-          f"runtime {est.runtime_s:.2f} s -> {args.out}" + (f"; not placed: {missing}" if missing else ""))
+    print(
+        f"batch: {len(est.trajectories)} robots, {info.get('keyframes', 0)} keyframes, "
+        f"{info.get('factors_added', 0)} factors, {info.get('iterations', 0)} LM iterations, "
+        f"runtime {est.runtime_s:.2f} s -> {args.out}" + (f"; not placed: {missing}" if missing else "")
+    )
     if getattr(args, "write_calibration", None):
         from ..calibration.files import save_calibration
         from ..graph.selfcal import updated_calibration
@@ -222,7 +296,10 @@ def run(args: argparse.Namespace) -> int:
         extra.append(f"calibration {path}")
     for name in ("range_scale", "beacon_scale", "odometry_scale"):
         if info.get(name):
-            print(f"  {name}: " + ", ".join(f"{rid}: " + "/".join(f"{x:.4f}" for x in v) for rid, v in sorted(info[name].items())))
+            print(
+                f"  {name}: "
+                + ", ".join(f"{rid}: " + "/".join(f"{x:.4f}" for x in v) for rid, v in sorted(info[name].items()))
+            )
     for line in extra:
         print(f"  wrote {line}")
     return 0

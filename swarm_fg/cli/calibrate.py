@@ -25,75 +25,136 @@ DEFAULT_BOARD = "5x7:0.033:0.0165:DICT_6X6_250"
 def register(sub: argparse._SubParsersAction) -> None:
     from . import _values as v
 
-    p = sub.add_parser("calibrate", help="range power-law fits, noise characterisation, camera calibration",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "calibrate",
+        help="range power-law fits, noise characterisation, camera calibration",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     csub = p.add_subparsers(dest="calibrate_command", metavar="WHAT", required=True)
 
-    r = csub.add_parser("range", help="fit the range power law to a distance sweep (CSV)",
-                        description="Fit magnitude = A * d^B (d in metres) to a calibration sweep, excluding the "
-                                    "saturated short-range plateau and the compressed knee after it automatically. "
-                                    "CSV layouts: 'Dist (cm),Return strength' (one sweep) or "
-                                    "'receiver,transmitter,distance_cm,magnitude' (per pair).")
+    r = csub.add_parser(
+        "range",
+        help="fit the range power law to a distance sweep (CSV)",
+        description="Fit magnitude = A * d^B (d in metres) to a calibration sweep, excluding the "
+        "saturated short-range plateau and the compressed knee after it automatically. "
+        "CSV layouts: 'Dist (cm),Return strength' (one sweep) or "
+        "'receiver,transmitter,distance_cm,magnitude' (per pair).",
+    )
     r.add_argument("sweep", help="sweep CSV (distance unit taken from the header: cm, mm or m)")
-    r.add_argument("--robot", type=v.int_in(2, 254), default=None,
-                   help="receiver robot id the sweep belongs to (default: a [default] entry for all robots, "
-                        "or the file's receiver column)")
+    r.add_argument(
+        "--robot",
+        type=v.int_in(2, 254),
+        default=None,
+        help="receiver robot id the sweep belongs to (default: a [default] entry for all robots, "
+        "or the file's receiver column)",
+    )
     r.add_argument("--out", default=None, help="write the calibration TOML here (e.g. calibration/robot_3.toml)")
     r.add_argument("--plot", default=None, help="write a figure of the fit and its residuals (PNG)")
-    r.add_argument("--json", action="store_true", help="print the fit as JSON (A, B, d_min_m, d_max_m, rms_residual, ...)")
+    r.add_argument(
+        "--json", action="store_true", help="print the fit as JSON (A, B, d_min_m, d_max_m, rms_residual, ...)"
+    )
     r.add_argument("--units", choices=("cm", "mm", "m"), default=None, help="distance unit if the header has none")
     r.add_argument("--keep-saturated", action="store_true", help="fit all points (no saturation exclusion)")
-    r.add_argument("--plateau-tol", type=v.float_in(0.0, 1.0, hi_open=True), default=0.02,
-                   help="relative distance to the maximum that counts as saturated (default 0.02)")
-    r.add_argument("--knee-sigmas", type=v.non_negative_float(1e6), default=2.0,
-                   help="drop short-range points whose mean log residual is this many standard errors below the "
-                        "line (default 2)")
-    r.add_argument("--push", action="store_true",
-                   help="write the constants into robot --robot's EEPROM (SensorCalib1 = A for cm, SensorCalib2 = 1/B) "
-                        "through the gateway: DUMP, change the two fields, SET_CONSTS")
+    r.add_argument(
+        "--plateau-tol",
+        type=v.float_in(0.0, 1.0, hi_open=True),
+        default=0.02,
+        help="relative distance to the maximum that counts as saturated (default 0.02)",
+    )
+    r.add_argument(
+        "--knee-sigmas",
+        type=v.non_negative_float(1e6),
+        default=2.0,
+        help="drop short-range points whose mean log residual is this many standard errors below the line (default 2)",
+    )
+    r.add_argument(
+        "--push",
+        action="store_true",
+        help="write the constants into robot --robot's EEPROM (SensorCalib1 = A for cm, SensorCalib2 = 1/B) "
+        "through the gateway: DUMP, change the two fields, SET_CONSTS",
+    )
     r.add_argument("--port", default=None, help="gateway serial device for --push")
     r.add_argument("--protocol", choices=("legacy", "v2"), default="legacy", help="gateway protocol for --push")
     _paths.add_force_argument(r)
     r.set_defaults(func=run_range)
 
-    n = csub.add_parser("noise", help="range/bearing noise from a two-robot log (one rotating)",
-                        description="Characterise range and bearing noise from a log where two robots sit a known "
-                                    "distance apart and one rotates in place (the paper's 61 cm test); recommends "
-                                    "sigma_range, sigma_bearing and the Huber threshold.")
+    n = csub.add_parser(
+        "noise",
+        help="range/bearing noise from a two-robot log (one rotating)",
+        description="Characterise range and bearing noise from a log where two robots sit a known "
+        "distance apart and one rotates in place (the paper's 61 cm test); recommends "
+        "sigma_range, sigma_bearing and the Huber threshold.",
+    )
     n.add_argument("log", help="run log (.mcap) with scans (and ground truth or odometry)")
-    n.add_argument("--distance", type=v.positive_float(1000.0), default=None,
-                   help="true distance between the robots, m (default: from the log's ground truth)")
-    n.add_argument("--observer", type=v.non_negative_int(10**6), default=None, help="observing robot id (default: the busiest pair)")
-    n.add_argument("--target", type=v.non_negative_int(10**6), default=None, help="observed robot id (default: the busiest pair)")
-    n.add_argument("--outlier-above", type=v.positive_float(1000.0), default=None,
-                   help="count ranges above this (m) as outliers, like the paper's 0.9 m (default: 3-sigma clipping)")
+    n.add_argument(
+        "--distance",
+        type=v.positive_float(1000.0),
+        default=None,
+        help="true distance between the robots, m (default: from the log's ground truth)",
+    )
+    n.add_argument(
+        "--observer",
+        type=v.non_negative_int(10**6),
+        default=None,
+        help="observing robot id (default: the busiest pair)",
+    )
+    n.add_argument(
+        "--target", type=v.non_negative_int(10**6), default=None, help="observed robot id (default: the busiest pair)"
+    )
+    n.add_argument(
+        "--outlier-above",
+        type=v.positive_float(1000.0),
+        default=None,
+        help="count ranges above this (m) as outliers, like the paper's 0.9 m (default: 3-sigma clipping)",
+    )
     n.add_argument("--plot", default=None, help="write the range histogram with the Gaussian fits (PNG)")
     n.add_argument("--json", action="store_true", help="print the result as JSON")
     n.add_argument("--out", default=None, help="write the recommendations as a calibration TOML [noise] table")
     _paths.add_force_argument(n)
     n.set_defaults(func=run_noise)
 
-    c = csub.add_parser("camera", help="camera intrinsics from ChArUco board images",
-                        description="Calibrate a camera from images of a ChArUco board (cv2.aruco.CharucoDetector, "
-                                    "cv2.calibrateCamera). Board spec COLSxROWS:SQUARE_M:MARKER_M[:DICT][:legacy].")
+    c = csub.add_parser(
+        "camera",
+        help="camera intrinsics from ChArUco board images",
+        description="Calibrate a camera from images of a ChArUco board (cv2.aruco.CharucoDetector, "
+        "cv2.calibrateCamera). Board spec COLSxROWS:SQUARE_M:MARKER_M[:DICT][:legacy].",
+    )
     c.add_argument("images", nargs="+", help="board images (one camera, one resolution)")
-    c.add_argument("--board", default=DEFAULT_BOARD,
-                   help=f"ChArUco board spec (default: the original project's {DEFAULT_BOARD})")
+    c.add_argument(
+        "--board", default=DEFAULT_BOARD, help=f"ChArUco board spec (default: the original project's {DEFAULT_BOARD})"
+    )
     c.add_argument("--out", required=True, help="camera calibration TOML to write (CAM.toml)")
-    c.add_argument("--min-corners", type=v.positive_int(10**6), default=8, help="skip views with fewer board corners (default 8)")
+    c.add_argument(
+        "--min-corners", type=v.positive_int(10**6), default=8, help="skip views with fewer board corners (default 8)"
+    )
     c.add_argument("--fix-k3", action="store_true", help="fix the k3 distortion term at 0 (few or central views)")
     c.add_argument("--json", action="store_true", help="print the result as JSON")
     _paths.add_force_argument(c)
     c.set_defaults(func=run_camera)
 
-    i = csub.add_parser("import-camera", help="convert the original camera_calib.json / .npy into CAM.toml",
-                        description="Convert the original swarm-thesis camera calibration (camera_calib.json, or "
-                                    "camera_calib_mtx.npy with its _dist.npy) into a swarm_fg CAM.toml.")
+    i = csub.add_parser(
+        "import-camera",
+        help="convert the original camera_calib.json / .npy into CAM.toml",
+        description="Convert the original swarm-thesis camera calibration (camera_calib.json, or "
+        "camera_calib_mtx.npy with its _dist.npy) into a swarm_fg CAM.toml.",
+    )
     i.add_argument("source", help="camera_calib.json or camera_calib_mtx.npy")
-    i.add_argument("--set", dest="which", default="Controller", choices=("Controller", "ImageTracking"),
-                   help="which set of camera_calib.json (default: Controller, the one used at run time; the .npy "
-                        "files hold one set and ignore this)")
-    i.add_argument("--size", type=v.image_size, default=(1920, 1080), metavar="WxH", help="image size WxH the calibration belongs to (default 1920x1080)")
+    i.add_argument(
+        "--set",
+        dest="which",
+        default="Controller",
+        choices=("Controller", "ImageTracking"),
+        help="which set of camera_calib.json (default: Controller, the one used at run time; the .npy "
+        "files hold one set and ignore this)",
+    )
+    i.add_argument(
+        "--size",
+        type=v.image_size,
+        default=(1920, 1080),
+        metavar="WxH",
+        help="image size WxH the calibration belongs to (default 1920x1080)",
+    )
     i.add_argument("--out", required=True, help="CAM.toml to write")
     _paths.add_force_argument(i)
     i.set_defaults(func=run_import_camera)
@@ -141,8 +202,10 @@ def run_range(args: argparse.Namespace) -> int:
     if sweep.receiver is not None and args.robot is not None:
         receivers = sorted(set(sweep.receiver.tolist()))
         if args.robot not in receivers:
-            raise InputError(f"--robot {args.robot}: the sweep's receiver column holds robots {receivers}; give one of "
-                             "them, or leave --robot out to calibrate each")
+            raise InputError(
+                f"--robot {args.robot}: the sweep's receiver column holds robots {receivers}; give one of "
+                "them, or leave --robot out to calibrate each"
+            )
     kw = dict(exclude_saturated=not args.keep_saturated, plateau_tol=args.plateau_tol, knee_sigmas=args.knee_sigmas)
     pooled = fit_power_law(sweep.distance_m, sweep.magnitude, **kw)
     groups = sweep.groups()
@@ -157,17 +220,32 @@ def run_range(args: argparse.Namespace) -> int:
                 per_pair[(rx, tx)] = fit_power_law(sweep.distance_m[idx], sweep.magnitude[idx], **kw)
 
     def entry(f):
-        return {"range_a": f.a, "range_b": f.b, "d_min_m": f.d_min_m, "d_max_m": f.d_max_m,
-                "rms_residual": f.rms_residual, "rms_range_error_m": f.rms_range_error_m, "n_points": f.n_points,
-                "saturation_end_m": f.saturation.plateau_end_m, "firmware_sensor_calib1": f.firmware_constants[0],
-                "firmware_sensor_calib2": f.firmware_constants[1]}
+        return {
+            "range_a": f.a,
+            "range_b": f.b,
+            "d_min_m": f.d_min_m,
+            "d_max_m": f.d_max_m,
+            "rms_residual": f.rms_residual,
+            "rms_range_error_m": f.rms_range_error_m,
+            "n_points": f.n_points,
+            "saturation_end_m": f.saturation.plateau_end_m,
+            "firmware_sensor_calib1": f.firmware_constants[0],
+            "firmware_sensor_calib2": f.firmware_constants[1],
+        }
 
     if args.out:
-        cal = CalibrationFile(meta={
-            "method": ("power law magnitude = range_a * d_m^range_b, least squares in log-log; saturated plateau "
-                       f"(within {args.plateau_tol:g} of the maximum) and compressed knee excluded automatically"
-                       if not args.keep_saturated else "power law, log-log least squares on all points"),
-            "source": str(args.sweep), "tool": "swarm-fg calibrate range"})
+        cal = CalibrationFile(
+            meta={
+                "method": (
+                    "power law magnitude = range_a * d_m^range_b, least squares in log-log; saturated plateau "
+                    f"(within {args.plateau_tol:g} of the maximum) and compressed knee excluded automatically"
+                    if not args.keep_saturated
+                    else "power law, log-log least squares on all points"
+                ),
+                "source": str(args.sweep),
+                "tool": "swarm-fg calibrate range",
+            }
+        )
         if per_rx:
             cal.robots = {rx: entry(f) for rx, f in per_rx.items()}
             cal.pairs = {k: entry(f) for k, f in per_pair.items()}
@@ -194,13 +272,19 @@ def run_range(args: argparse.Namespace) -> int:
     f = pooled
     print(f"{args.sweep}: {f.n_total} points, fitted {f.n_points} from {f.d_min_m:.3f} to {f.d_max_m:.3f} m")
     print(f"  magnitude = {f.a:.5g} * d_m^{f.b:.4f}   (= {f.a_cm:.5g} * d_cm^{f.b:.4f})")
-    print(f"  firmware constants: SensorCalib1 = {f.firmware_constants[0]:.5g}, SensorCalib2 = {f.firmware_constants[1]:.5f}")
+    print(
+        f"  firmware constants: SensorCalib1 = {f.firmware_constants[0]:.5g}, SensorCalib2 = {f.firmware_constants[1]:.5f}"
+    )
     sat = f.saturation
     if sat.plateau_end_m is not None:
-        print(f"  saturated: plateau at {sat.plateau_level:.3g} up to {sat.plateau_end_m:.3f} m ({sat.n_plateau} points)"
-              + (f", knee up to {sat.knee_end_m:.3f} m ({sat.n_knee} points)" if sat.knee_end_m else ""))
-    print(f"  residuals: RMS {f.rms_residual:.4g} (magnitude), {f.rms_log_residual * 100:.2f} % (relative), "
-          f"range RMS {f.rms_range_error_m * 100:.2f} cm, max {f.max_range_error_m * 100:.2f} cm")
+        print(
+            f"  saturated: plateau at {sat.plateau_level:.3g} up to {sat.plateau_end_m:.3f} m ({sat.n_plateau} points)"
+            + (f", knee up to {sat.knee_end_m:.3f} m ({sat.n_knee} points)" if sat.knee_end_m else "")
+        )
+    print(
+        f"  residuals: RMS {f.rms_residual:.4g} (magnitude), {f.rms_log_residual * 100:.2f} % (relative), "
+        f"range RMS {f.rms_range_error_m * 100:.2f} cm, max {f.max_range_error_m * 100:.2f} cm"
+    )
     for rx, g in per_rx.items():
         print(f"  receiver {rx}: A = {g.a:.5g}, B = {g.b:.4f}, valid {g.d_min_m:.2f}-{g.d_max_m:.2f} m")
     for (rx, tx), g in per_pair.items():
@@ -240,10 +324,14 @@ def run_noise(args: argparse.Namespace) -> int:
     input_file(args.log, "the run log")
     plot = _check_outputs(args, [("the run log", args.log)])
     run = read_log(args.log)
-    ps, nc, cal = calibrate_noise_run(run, args.observer, args.target, args.distance, args.outlier_above,
-                                      source=str(args.log))
-    rec = {k: cal.noise[k] for k in ("sigma_range_m", "sigma_range_gaussian_m", "huber_k", "sigma_bearing_rad")
-           if k in cal.noise}
+    ps, nc, cal = calibrate_noise_run(
+        run, args.observer, args.target, args.distance, args.outlier_above, source=str(args.log)
+    )
+    rec = {
+        k: cal.noise[k]
+        for k in ("sigma_range_m", "sigma_range_gaussian_m", "huber_k", "sigma_bearing_rad")
+        if k in cal.noise
+    }
     if args.plot:
         from ..calibration.plots import plot_noise_histogram
 
@@ -253,19 +341,27 @@ def run_noise(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"observer": ps.observer, "target": ps.target, **nc.summary(), "recommended": rec}, indent=2))
         return 0
-    print(f"{args.log}: robot {ps.observer} seeing {ps.target}, {nc.n_samples} detections, "
-          f"true distance {nc.true_distance_m:.3f} m")
-    print(f"  range: mean {nc.mean_range_m:.3f} m, sigma {nc.sigma_range_all_m * 100:.1f} cm with outliers, "
-          f"{nc.sigma_range_robust_m * 100:.1f} cm without ({nc.n_range_outliers} outliers, "
-          f"{nc.outlier_fraction * 100:.1f} %), inlier bias {nc.range_bias_m * 100:+.1f} cm")
+    print(
+        f"{args.log}: robot {ps.observer} seeing {ps.target}, {nc.n_samples} detections, "
+        f"true distance {nc.true_distance_m:.3f} m"
+    )
+    print(
+        f"  range: mean {nc.mean_range_m:.3f} m, sigma {nc.sigma_range_all_m * 100:.1f} cm with outliers, "
+        f"{nc.sigma_range_robust_m * 100:.1f} cm without ({nc.n_range_outliers} outliers, "
+        f"{nc.outlier_fraction * 100:.1f} %), inlier bias {nc.range_bias_m * 100:+.1f} cm"
+    )
     if nc.sigma_bearing_rad is not None:
-        print(f"  bearing ({nc.bearing_reference} reference): sigma {nc.sigma_bearing_rad:.4f} rad "
-              f"({math.degrees(nc.sigma_bearing_rad):.2f} deg), {nc.n_bearing_outliers} outliers")
+        print(
+            f"  bearing ({nc.bearing_reference} reference): sigma {nc.sigma_bearing_rad:.4f} rad "
+            f"({math.degrees(nc.sigma_bearing_rad):.2f} deg), {nc.n_bearing_outliers} outliers"
+        )
     else:
         print("  bearing: no reference (no ground truth and no odometry for the observer)")
-    print(f"  recommended: sigma_range_m = {rec['sigma_range_m']:.4f} with huber_k = {rec['huber_k']:.2f} "
-          f"(robust estimator); sigma_range_m = {rec['sigma_range_gaussian_m']:.4f} for a Gaussian-only filter"
-          + (f"; sigma_bearing_rad = {rec['sigma_bearing_rad']:.4f}" if "sigma_bearing_rad" in rec else ""))
+    print(
+        f"  recommended: sigma_range_m = {rec['sigma_range_m']:.4f} with huber_k = {rec['huber_k']:.2f} "
+        f"(robust estimator); sigma_range_m = {rec['sigma_range_gaussian_m']:.4f} for a Gaussian-only filter"
+        + (f"; sigma_bearing_rad = {rec['sigma_bearing_rad']:.4f}" if "sigma_bearing_rad" in rec else "")
+    )
     if plot:
         print(f"  wrote {plot}")
     return 0
@@ -288,14 +384,27 @@ def run_camera(args: argparse.Namespace) -> int:
     cam, report = calibrate_camera_charuco(images, spec, args.min_corners, flags)
     save_camera_calibration(args.out, cam)
     if args.json:
-        print(json.dumps({"camera_matrix": cam.camera_matrix.tolist(), "dist_coeffs": cam.dist_coeffs.tolist(),
-                          "image_size": [cam.image_width, cam.image_height], **report}, indent=2))
+        print(
+            json.dumps(
+                {
+                    "camera_matrix": cam.camera_matrix.tolist(),
+                    "dist_coeffs": cam.dist_coeffs.tolist(),
+                    "image_size": [cam.image_width, cam.image_height],
+                    **report,
+                },
+                indent=2,
+            )
+        )
         return 0
     k = cam.camera_matrix
-    print(f"{len(report['views_used'])} views used ({len(report['views_skipped'])} skipped), {report['corners']} corners, "
-          f"RMS reprojection {report['rms_px']:.3f} px")
-    print(f"  fx {k[0, 0]:.2f}  fy {k[1, 1]:.2f}  cx {k[0, 2]:.2f}  cy {k[1, 2]:.2f} px; "
-          f"dist {', '.join(f'{v:.5f}' for v in cam.dist_coeffs)}")
+    print(
+        f"{len(report['views_used'])} views used ({len(report['views_skipped'])} skipped), {report['corners']} corners, "
+        f"RMS reprojection {report['rms_px']:.3f} px"
+    )
+    print(
+        f"  fx {k[0, 0]:.2f}  fy {k[1, 1]:.2f}  cx {k[0, 2]:.2f}  cy {k[1, 2]:.2f} px; "
+        f"dist {', '.join(f'{v:.5f}' for v in cam.dist_coeffs)}"
+    )
     print(f"  wrote {args.out}")
     return 0
 
@@ -312,6 +421,8 @@ def run_import_camera(args: argparse.Namespace) -> int:
     save_camera_calibration(args.out, cam)
     k = cam.camera_matrix
     # (the .npy files hold one set only: the set named is the one recorded as the source, not --set)
-    print(f"{cam.meta.get('source', args.source)}: fx {k[0, 0]:.3f} fy {k[1, 1]:.3f} cx {k[0, 2]:.3f} cy {k[1, 2]:.3f} px, "
-          f"{w}x{h}; wrote {args.out}")
+    print(
+        f"{cam.meta.get('source', args.source)}: fx {k[0, 0]:.3f} fy {k[1, 1]:.3f} cx {k[0, 2]:.3f} cy {k[1, 2]:.3f} px, "
+        f"{w}x{h}; wrote {args.out}"
+    )
     return 0

@@ -20,25 +20,53 @@ def register(sub: argparse._SubParsersAction) -> None:
     from ..core.validate import MAX_DURATION_S
     from . import _values as v
 
-    p = sub.add_parser("compare", help="compare estimators (UKF, iSAM2, batch, direct) on a run against truth",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("log", help="a swarm_fg run log (.mcap) with ground truth, or an MRCLAM run folder (imported in memory)")
-    p.add_argument("--methods", default="ukf,isam2,batch,direct",
-                   help="comma-separated methods to run (default: ukf,isam2,batch,direct; 'none' for only --estimates)")
+    p = sub.add_parser(
+        "compare",
+        help="compare estimators (UKF, iSAM2, batch, direct) on a run against truth",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "log", help="a swarm_fg run log (.mcap) with ground truth, or an MRCLAM run folder (imported in memory)"
+    )
+    p.add_argument(
+        "--methods",
+        default="ukf,isam2,batch,direct",
+        help="comma-separated methods to run (default: ukf,isam2,batch,direct; 'none' for only --estimates)",
+    )
     p.add_argument("--landmarks", action="store_true", help="landmark mode: use anchors, report absolute error too")
-    p.add_argument("--estimates", nargs="+", default=[], metavar="EST.mcap",
-                   help="ready-made estimate logs to score too (their /estimates/<method> channels)")
+    p.add_argument(
+        "--estimates",
+        nargs="+",
+        default=[],
+        metavar="EST.mcap",
+        help="ready-made estimate logs to score too (their /estimates/<method> channels)",
+    )
     p.add_argument("--report", default="report", metavar="DIR", help="report folder (default: ./report)")
-    p.add_argument("--dt", type=v.positive_float(MAX_DURATION_S), default=1.0, help="evaluation interval, s (default: 1.0)")
-    p.add_argument("--settings", metavar="FILE.toml", default=None,
-                   help="estimator settings of the factor-graph methods: an [estimator] table, or a noise "
-                        "calibration from `swarm-fg calibrate noise` ([noise]: sigma_range_m, huber_k, "
-                        "sigma_bearing_rad); the UKF keeps the paper's settings")
-    p.add_argument("--robust", choices=("huber", "cauchy", "none"), default=None,
-                   help="robust kernel of the factor-graph methods (default: the estimator's own, huber)")
-    p.add_argument("--fg-init", choices=("direct", "placement"), default="direct",
-                   help="how the factor-graph methods start: direct estimation like the UKF (default) or "
-                        "joining robots one by one as they see each other")
+    p.add_argument(
+        "--dt", type=v.positive_float(MAX_DURATION_S), default=1.0, help="evaluation interval, s (default: 1.0)"
+    )
+    p.add_argument(
+        "--settings",
+        metavar="FILE.toml",
+        default=None,
+        help="estimator settings of the factor-graph methods: an [estimator] table, or a noise "
+        "calibration from `swarm-fg calibrate noise` ([noise]: sigma_range_m, huber_k, "
+        "sigma_bearing_rad); the UKF keeps the paper's settings",
+    )
+    p.add_argument(
+        "--robust",
+        choices=("huber", "cauchy", "none"),
+        default=None,
+        help="robust kernel of the factor-graph methods (default: the estimator's own, huber)",
+    )
+    p.add_argument(
+        "--fg-init",
+        choices=("direct", "placement"),
+        default="direct",
+        help="how the factor-graph methods start: direct estimation like the UKF (default) or "
+        "joining robots one by one as they see each other",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     _paths.add_force_argument(p)
     p.set_defaults(func=run)
@@ -92,16 +120,27 @@ def run(args: argparse.Namespace) -> int:
         est_settings = estimator_settings(args, log.config.params.get("estimator_defaults"), initializer=args.fg_init)
     from ..core.run import check_run_work
 
-    check_run_work(log, dt_s=args.dt, keyframe_interval_s=est_settings.odometry.keyframe_interval_s if est_settings else None,
-                   ukf_interval_s=_ukf_output_interval() if "ukf" in methods else None)
+    check_run_work(
+        log,
+        dt_s=args.dt,
+        keyframe_interval_s=est_settings.odometry.keyframe_interval_s if est_settings else None,
+        ukf_interval_s=_ukf_output_interval() if "ukf" in methods else None,
+    )
     show = not args.no_progress and sys.stderr.isatty()
 
     def on_method(name: str) -> None:
         if show:
             print(f"compare: running {name} ...", file=sys.stderr, flush=True)
 
-    comparison = compare_run(log, methods, landmarks=args.landmarks, estimates=estimates, dt_s=args.dt,
-                             estimator_settings=est_settings, on_method=on_method)
+    comparison = compare_run(
+        log,
+        methods,
+        landmarks=args.landmarks,
+        estimates=estimates,
+        dt_s=args.dt,
+        estimator_settings=est_settings,
+        on_method=on_method,
+    )
     paths = write_report(comparison, args.report)
     print(markdown_table(comparison.summary()))
     for r in comparison.results.values():
@@ -112,5 +151,7 @@ def run(args: argparse.Namespace) -> int:
         from ..core.atomic import commit_outputs
 
         commit_outputs()  # the report says why every method failed: it is kept although the command fails
-        raise EstimationError(f"no method produced a scored result ({len(comparison.results)} failed; see {paths['report']})")
+        raise EstimationError(
+            f"no method produced a scored result ({len(comparison.results)} failed; see {paths['report']})"
+        )
     return 0

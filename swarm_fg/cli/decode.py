@@ -18,10 +18,18 @@ __all__ = ["register", "run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("decode", help="decode a raw gateway byte stream and count frames and errors", description=__doc__)
-    p.add_argument("input", help="raw bytes as read from the gateway (.bin), or a swarm_fg log (.mcap) with /raw_serial")
-    p.add_argument("--protocol", choices=("legacy", "v2"), default=None,
-                   help="framing of the stream (default: v2 for .bin, the recorded protocol for .mcap)")
+    p = sub.add_parser(
+        "decode", help="decode a raw gateway byte stream and count frames and errors", description=__doc__
+    )
+    p.add_argument(
+        "input", help="raw bytes as read from the gateway (.bin), or a swarm_fg log (.mcap) with /raw_serial"
+    )
+    p.add_argument(
+        "--protocol",
+        choices=("legacy", "v2"),
+        default=None,
+        help="framing of the stream (default: v2 for .bin, the recorded protocol for .mcap)",
+    )
     p.add_argument("--registry", default=None, help="robots TOML file: also convert to events and count them")
     p.add_argument("--json", action="store_true", help="print the counts as one JSON object")
     p.add_argument("--list", action="store_true", help="also print one line per decoded frame")
@@ -37,10 +45,16 @@ def _no_frames_hint(path: Path, chunks: list[tuple[float, bytes]], protocol: str
 
     other = "legacy" if protocol == "v2" else "v2"
     n_other = decode_bytes(chunks, other)["frames"]
-    hint = (f"it decodes as {other} ({n_other} frames): try --protocol {other}" if n_other
-            else f"nor as {other}: not a gateway capture?")
-    print(f"swarm-fg decode: warning: no {protocol} frames in the {sum(len(d) for _, d in chunks)} bytes of {path}; "
-          f"{hint}", file=sys.stderr)
+    hint = (
+        f"it decodes as {other} ({n_other} frames): try --protocol {other}"
+        if n_other
+        else f"nor as {other}: not a gateway capture?"
+    )
+    print(
+        f"swarm-fg decode: warning: no {protocol} frames in the {sum(len(d) for _, d in chunks)} bytes of {path}; "
+        f"{hint}",
+        file=sys.stderr,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -74,7 +88,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"  resyncs         {out['resyncs']}")
     print(f"  sequence_gaps   {out['sequence_gaps']}")
     print("  by type         " + ", ".join(f"{k} {v}" for k, v in sorted(out["by_type"].items())))
-    print("  by source       " + ", ".join(f"{k}: {v}" for k, v in sorted(out["by_source"].items(), key=lambda kv: int(kv[0]))))
+    print(
+        "  by source       "
+        + ", ".join(f"{k}: {v}" for k, v in sorted(out["by_source"].items(), key=lambda kv: int(kv[0])))
+    )
     if "events" in out:
         print("  events          " + ", ".join(f"{k} {v}" for k, v in out["events"].items()))
     return 0

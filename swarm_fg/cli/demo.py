@@ -28,16 +28,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     from ..core.validate import MAX_DURATION_S, MAX_ROBOTS
     from . import _values as v
 
-    p = sub.add_parser("demo", help="simulate a 5-robot flock and compare all estimators (start here)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "demo",
+        help="simulate a 5-robot flock and compare all estimators (start here)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--out", default="swarm_fg_demo", metavar="DIR", help="output folder (default: ./swarm_fg_demo)")
     p.add_argument("--scenario", default="flock", help="simulated scenario (default: flock)")
     p.add_argument("--robots", type=v.positive_int(MAX_ROBOTS), default=5, help="number of robots (default: 5)")
-    p.add_argument("--duration", type=v.positive_float(MAX_DURATION_S), default=120.0, help="simulated time, s (default: 120)")
+    p.add_argument(
+        "--duration", type=v.positive_float(MAX_DURATION_S), default=120.0, help="simulated time, s (default: 120)"
+    )
     p.add_argument("--seed", type=v.seed, default=1, help="random seed (default: 1)")
     p.add_argument("--methods", default="ukf,isam2,batch,direct", help="methods to compare (default: all)")
-    p.add_argument("--no-calibration", action="store_true",
-                   help="skip the noise calibration run: the factor graph uses the paper's sigmas")
+    p.add_argument(
+        "--no-calibration",
+        action="store_true",
+        help="skip the noise calibration run: the factor graph uses the paper's sigmas",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     _paths.add_force_argument(p)
     p.set_defaults(func=run)
@@ -50,8 +59,10 @@ def _check_demo_files(out, calibration: bool) -> None:
 
     files = [("--out", out / "run.mcap", "mcap")]
     if calibration:
-        files += [("--out", out / "noise_calibration_run.mcap", "mcap"),
-                  ("--out", out / "noise_calibration.toml", "calibration")]
+        files += [
+            ("--out", out / "noise_calibration_run.mcap", "mcap"),
+            ("--out", out / "noise_calibration.toml", "calibration"),
+        ]
     files += [("--out", path, REPORT_KINDS[key]) for key, path in report_paths(out / "report").items()]
     _paths.check_kinds(files)
 
@@ -80,11 +91,14 @@ def run(args: argparse.Namespace) -> int:
         if show:
             print(f"demo [{time.perf_counter() - t0:5.1f} s] {msg}", file=sys.stderr, flush=True)
 
-    demo = run_demo(out, args.scenario, args.robots, args.duration, args.seed, methods,
-                    calibration=not args.no_calibration, say=say)
+    demo = run_demo(
+        out, args.scenario, args.robots, args.duration, args.seed, methods, calibration=not args.no_calibration, say=say
+    )
     comparison, report_dir = demo.comparison, demo.report_dir
-    print(f"swarm-fg demo: {args.robots} robots, scenario {args.scenario}, {args.duration:g} s simulated, seed {args.seed} "
-          f"({time.perf_counter() - t0:.0f} s)")
+    print(
+        f"swarm-fg demo: {args.robots} robots, scenario {args.scenario}, {args.duration:g} s simulated, seed {args.seed} "
+        f"({time.perf_counter() - t0:.0f} s)"
+    )
     print()
     print(markdown_table(comparison.summary()))
     print()
@@ -93,8 +107,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"{r.name} {r.status}: {r.message}")
     if demo.calibration_path is not None:
         o = demo.estimator_settings.noise
-        print(f"noise calibration: {demo.calibration_path} (factor graph: sigma_range {o.sigma_range_m:.3f} m, huber_k "
-              f"{o.huber_k:.2f}, sigma_bearing {o.sigma_bearing_rad:.4f} rad; the UKF keeps the paper's)")
+        print(
+            f"noise calibration: {demo.calibration_path} (factor graph: sigma_range {o.sigma_range_m:.3f} m, huber_k "
+            f"{o.huber_k:.2f}, sigma_bearing {o.sigma_bearing_rad:.4f} rad; the UKF keeps the paper's)"
+        )
     print(f"run log:  {demo.log_path}")
     print(f"report:   {demo.paths['report']}")
     print("figures:  " + ", ".join(str(report_dir / f) for f in FIGURES))

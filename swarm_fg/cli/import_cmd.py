@@ -16,8 +16,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     from ..core.validate import MAX_DURATION_S
     from . import _values as v
 
-    p = sub.add_parser("import", help="import a public dataset run as a swarm_fg log (.mcap)",
-                       description="Import a run of a public dataset as a swarm_fg log (.mcap).")
+    p = sub.add_parser(
+        "import",
+        help="import a public dataset run as a swarm_fg log (.mcap)",
+        description="Import a run of a public dataset as a swarm_fg log (.mcap).",
+    )
     kinds = p.add_subparsers(dest="dataset", metavar="DATASET")
     m = kinds.add_parser(
         "mrclam",
@@ -30,10 +33,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     m.add_argument("folder", help="the run folder holding Barcodes.dat, Landmark_Groundtruth.dat, RobotK_*.dat")
     m.add_argument("--out", "-o", required=True, help="the log to write (.mcap)")
-    m.add_argument("--start", type=v.non_negative_float(MAX_DURATION_S), default=None, metavar="S",
-                   help="window start, seconds from the run's first row (default: 0)")
-    m.add_argument("--duration", type=v.positive_float(MAX_DURATION_S), default=None, metavar="D",
-                   help="window length, s (default: to the end of the run)")
+    m.add_argument(
+        "--start",
+        type=v.non_negative_float(MAX_DURATION_S),
+        default=None,
+        metavar="S",
+        help="window start, seconds from the run's first row (default: 0)",
+    )
+    m.add_argument(
+        "--duration",
+        type=v.positive_float(MAX_DURATION_S),
+        default=None,
+        metavar="D",
+        help="window length, s (default: to the end of the run)",
+    )
     m.add_argument("--json", action="store_true", help="print the import statistics as JSON")
     m.add_argument("--no-progress", action="store_true", help="no progress bar")
     _paths.add_force_argument(m)
@@ -48,8 +61,9 @@ def run_mrclam(args: argparse.Namespace) -> int:
     from ._paths import check_distinct, output_file
 
     output_file(args.out, "--out")
-    check_distinct([("a file of the run folder", Path(args.folder) / name) for name in required_files()],
-                   [("--out", args.out)])
+    check_distinct(
+        [("a file of the run folder", Path(args.folder) / name) for name in required_files()], [("--out", args.out)]
+    )
     output_file(args.out, "--out", kind="mcap")
     done = import_mrclam_to_log(args.folder, args.out, args.start, args.duration, show_progress=not args.no_progress)
     stats, config = done.stats, done.run.config
@@ -59,8 +73,10 @@ def run_mrclam(args: argparse.Namespace) -> int:
         print(json.dumps(d, indent=2))
         return 0
     print(stats.describe())
-    print(f"wrote {args.out}: {done.events} events in {done.messages} messages, "
-          f"{config.duration_s:.1f} s of data, {len(config.landmarks)} landmarks ({done.total_s:.1f} s)")
+    print(
+        f"wrote {args.out}: {done.events} events in {done.messages} messages, "
+        f"{config.duration_s:.1f} s of data, {len(config.landmarks)} landmarks ({done.total_s:.1f} s)"
+    )
     if stats.bad_lines:
         print("unparsable lines (skipped): " + "; ".join(stats.bad_lines[:5]), file=sys.stderr)
     return 0

@@ -52,7 +52,9 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(s, indent=2))
         return 0
-    print(f"{args.log}: source {s['source']}, scenario {s['scenario']}, robots {s['robots']}, landmarks {s['landmarks']}")
+    print(
+        f"{args.log}: source {s['source']}, scenario {s['scenario']}, robots {s['robots']}, landmarks {s['landmarks']}"
+    )
     for k, v in s["counts"].items():
         print(f"  {k:<20} {v}")
     print(f"  detections           {s['detections']}")

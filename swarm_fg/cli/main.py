@@ -99,8 +99,10 @@ def main(argv: list[str] | None = None) -> int:
         extra = missing_extra(exc)
         if extra is not None:
             hint = " (or run it with --serial)" if extra == "sweep" else ""
-            print(f"swarm-fg {args.command} needs the {extra} extra: pip install 'swarm-fg[{extra}]'{hint}",
-                  file=sys.stderr)
+            print(
+                f"swarm-fg {args.command} needs the {extra} extra: pip install 'swarm-fg[{extra}]'{hint}",
+                file=sys.stderr,
+            )
             return 1
         # a Ctrl-C that lands inside an extension module's initialisation (gtsam's is slow)
         # surfaces as an ImportError whose context is the KeyboardInterrupt

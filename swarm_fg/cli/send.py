@@ -35,18 +35,30 @@ _FIELDS = (
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("send", help="send a command (drive/stop/auto/dump/set-consts) through the gateway", description=__doc__)
+    p = sub.add_parser(
+        "send", help="send a command (drive/stop/auto/dump/set-consts) through the gateway", description=__doc__
+    )
     p.add_argument("--port", required=True, help="gateway serial device, e.g. /dev/ttyACM0 or a simulator's /dev/pts/N")
     p.add_argument("--protocol", choices=("legacy", "v2"), default="legacy", help="gateway protocol (default: legacy)")
-    p.add_argument("--baud", type=_v.positive_int(10**8), default=115200, help="baud rate (USB CDC ignores it; default 115200)")
-    p.add_argument("--timeout", type=_v.positive_float(3600.0), default=1.0, help="seconds to wait for replies/acknowledgements (default 1.0)")
+    p.add_argument(
+        "--baud", type=_v.positive_int(10**8), default=115200, help="baud rate (USB CDC ignores it; default 115200)"
+    )
+    p.add_argument(
+        "--timeout",
+        type=_v.positive_float(3600.0),
+        default=1.0,
+        help="seconds to wait for replies/acknowledgements (default 1.0)",
+    )
     p.add_argument("--json", action="store_true", help="print replies as JSON")
     acts = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     d = acts.add_parser("drive", help="set both wheel speeds (manual mode)")
     d.add_argument("robot", type=_v.int_in(0, 254), help="robot id (0 = all)")
-    d.add_argument("right", type=_v.int_in(-2**31, 2**31 - 1), help="right wheel, speed units (-1024..1024)")
-    d.add_argument("left", type=_v.int_in(-2**31, 2**31 - 1), help="left wheel, speed units (-1024..1024)")
-    for name, text in (("stop", "stop the wheels (legacy: DRIVE 0 0)"), ("auto", "run the on-board attraction/repulsion behaviour")):
+    d.add_argument("right", type=_v.int_in(-(2**31), 2**31 - 1), help="right wheel, speed units (-1024..1024)")
+    d.add_argument("left", type=_v.int_in(-(2**31), 2**31 - 1), help="left wheel, speed units (-1024..1024)")
+    for name, text in (
+        ("stop", "stop the wheels (legacy: DRIVE 0 0)"),
+        ("auto", "run the on-board attraction/repulsion behaviour"),
+    ):
         a = acts.add_parser(name, help=text)
         a.add_argument("robot", type=_v.int_in(0, 254), help="robot id (0 = all)")
     du = acts.add_parser("dump", help="print robots' EEPROM constants")
@@ -55,8 +67,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     sc.add_argument("robot", type=_v.int_in(2, 254), help="robot id (not 0)")
     for name, typ, text in _FIELDS:
         sc.add_argument("--" + name.replace("_", "-"), dest=name, type=typ, default=None, help=text)
-    sc.add_argument("--verbose", dest="verbose_on", action=argparse.BooleanOptionalAction, default=None,
-                    help="stream target lists over the radio")
+    sc.add_argument(
+        "--verbose",
+        dest="verbose_on",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="stream target lists over the radio",
+    )
     p.set_defaults(func=run)
 
 
@@ -72,8 +89,9 @@ def run(args: argparse.Namespace) -> int:
     from ..app.gateway import check_command, open_link, set_constants
 
     changes = _changes(args) if args.action == "set-consts" else {}
-    cmd = check_command(args.action, args.robot, args.timeout, getattr(args, "right", None),
-                        getattr(args, "left", None), changes)
+    cmd = check_command(
+        args.action, args.robot, args.timeout, getattr(args, "right", None), getattr(args, "left", None), changes
+    )
     ser, link = open_link(args.port, args.protocol, args.baud)
     try:
         if args.action == "dump":

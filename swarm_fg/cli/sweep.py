@@ -39,8 +39,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     from ..core.validate import MAX_DURATION_S
     from . import _values as v
 
-    p = sub.add_parser("sweep", help="run a grid of simulated runs x methods x parameters (Dask), resumable",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "sweep",
+        help="run a grid of simulated runs x methods x parameters (Dask), resumable",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--out", default="sweep", metavar="DIR", help="results folder (default: ./sweep)")
     p.add_argument("--grid", metavar="GRID.toml", help="grid file (options given here override it)")
     p.add_argument("--scenarios", help="comma-separated simulator scenarios (default: flock)")
@@ -48,17 +52,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seeds", help="seeds, e.g. 1-10 or 1,3,5 (default: 1)")
     p.add_argument("--duration", type=v.positive_float(MAX_DURATION_S), help="simulated seconds per run (default: 60)")
     p.add_argument("--methods", help="compare methods: ukf,isam2,batch,direct (default: ukf,isam2,batch)")
-    p.add_argument("--param", action="append", default=[], metavar="NAME=V1,V2",
-                   help="a swept parameter (repeatable; see above)")
-    p.add_argument("--landmarks", action="store_true", default=None,
-                   help="landmark mode of compare (needs scenarios with anchors)")
-    p.add_argument("--dt", type=v.positive_float(MAX_DURATION_S), help="evaluation interval of the metrics, s (default: 1.0)")
+    p.add_argument(
+        "--param", action="append", default=[], metavar="NAME=V1,V2", help="a swept parameter (repeatable; see above)"
+    )
+    p.add_argument(
+        "--landmarks", action="store_true", default=None, help="landmark mode of compare (needs scenarios with anchors)"
+    )
+    p.add_argument(
+        "--dt", type=v.positive_float(MAX_DURATION_S), help="evaluation interval of the metrics, s (default: 1.0)"
+    )
     mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--workers", type=v.positive_int(256), default=2, help="worker processes of the local Dask cluster (default: 2)")
+    mode.add_argument(
+        "--workers", type=v.positive_int(256), default=2, help="worker processes of the local Dask cluster (default: 2)"
+    )
     mode.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask cluster, e.g. tcp://10.0.0.5:8786")
     mode.add_argument("--serial", action="store_true", help="run in this process, without Dask")
-    p.add_argument("--dashboard", metavar="ADDRESS", default=None,
-                   help="serve the local cluster's Dask dashboard here, e.g. :8787 (default: none)")
+    p.add_argument(
+        "--dashboard",
+        metavar="ADDRESS",
+        default=None,
+        help="serve the local cluster's Dask dashboard here, e.g. :8787 (default: none)",
+    )
     p.add_argument("--keep-failed", action="store_true", help="do not retry runs that failed before")
     p.add_argument("--no-plots", action="store_true", help="write the tables only")
     p.add_argument("--dry-run", action="store_true", help="list the runs (and which are stored) and stop")
@@ -92,8 +106,15 @@ def build_grid(args: argparse.Namespace):
 
             grid = replace(grid, params=tuple(merged.items()))
         return grid
-    defaults = {"scenarios": ("flock",), "robots": (5,), "seeds": (1,), "duration_s": 60.0,
-                "methods": ("ukf", "isam2", "batch"), "landmarks": False, "dt_s": 1.0}
+    defaults = {
+        "scenarios": ("flock",),
+        "robots": (5,),
+        "seeds": (1,),
+        "duration_s": 60.0,
+        "methods": ("ukf", "isam2", "batch"),
+        "landmarks": False,
+        "dt_s": 1.0,
+    }
     kw = {k: (v if v is not None else defaults[k]) for k, v in over.items()}
     return SweepGrid(params=cli_params, **kw)
 
@@ -151,22 +172,39 @@ def run(args: argparse.Namespace) -> int:
     specs = grid.expand()
     store = ResultStore(args.out)
     _paths.output_dir(args.out, "--out")
-    _paths.check_kinds([("--out", Path(args.out) / name, kind) for name, kind in
-                        (("sweep.csv", "sweep-csv"), ("sweep.md", "sweep-md"), ("sweep.json", "sweep-json"))])
+    _paths.check_kinds(
+        [
+            ("--out", Path(args.out) / name, kind)
+            for name, kind in (("sweep.csv", "sweep-csv"), ("sweep.md", "sweep-md"), ("sweep.json", "sweep-json"))
+        ]
+    )
     if args.dry_run:
         runs = plan(specs, store, retry_failed=not args.keep_failed)
         for s, todo in runs:
-            print(f"{'todo' if todo else 'done'}  {s.key}  {s.scenario} x{s.robots} seed {s.seed} {dict(s.params) or ''}")
+            print(
+                f"{'todo' if todo else 'done'}  {s.key}  {s.scenario} x{s.robots} seed {s.seed} {dict(s.params) or ''}"
+            )
         print(f"{len(specs)} runs, {sum(todo for _, todo in runs)} to do")
         return 0
     if not args.serial and not getattr(args, "verbose", 0):
         _quiet_dask_logs()
-    report = run_sweep(grid, specs, args.out, serial=args.serial, workers=args.workers, scheduler=args.scheduler,
-                       dashboard_address=args.dashboard, retry_failed=not args.keep_failed, plots=not args.no_plots,
-                       show_progress=not args.no_progress)
+    report = run_sweep(
+        grid,
+        specs,
+        args.out,
+        serial=args.serial,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        dashboard_address=args.dashboard,
+        retry_failed=not args.keep_failed,
+        plots=not args.no_plots,
+        show_progress=not args.no_progress,
+    )
     outcome, errors, paths, plots = report.outcome, report.errors, report.tables, report.plots
-    print(f"sweep: {outcome.total} runs: {outcome.ran} run now ({report.where}, {outcome.wall_time_s:.1f} s), "
-          f"{outcome.skipped} already stored, {outcome.failed} failed now; {len(errors)} stored runs have errors")
+    print(
+        f"sweep: {outcome.total} runs: {outcome.ran} run now ({report.where}, {outcome.wall_time_s:.1f} s), "
+        f"{outcome.skipped} already stored, {outcome.failed} failed now; {len(errors)} stored runs have errors"
+    )
     for r in errors[:10]:
         print(f"  {r['key']}: {r.get('error', '')}", file=sys.stderr)
     print(f"table: {paths['md']} and {paths['csv']}" + (f"; {len(plots)} plots in {args.out}" if plots else ""))

@@ -27,21 +27,47 @@ def register(sub: argparse._SubParsersAction) -> None:
     from . import _values as v
     from ._paths import add_force_argument
 
-    p = sub.add_parser("track", help="live tracking with iSAM2 (replay a log, or a serial port)", description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "track",
+        help="live tracking with iSAM2 (replay a log, or a serial port)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     src = p.add_argument_group("source (one of)")
-    src.add_argument("--replay", metavar="RUN.mcap", default=None, help="replay a recorded run through the live tracker")
-    src.add_argument("--port", metavar="DEVICE", default=None, help="the radio gateway's serial port, e.g. /dev/ttyUSB0")
+    src.add_argument(
+        "--replay", metavar="RUN.mcap", default=None, help="replay a recorded run through the live tracker"
+    )
+    src.add_argument(
+        "--port", metavar="DEVICE", default=None, help="the radio gateway's serial port, e.g. /dev/ttyUSB0"
+    )
     p.add_argument("--protocol", choices=("legacy", "v2"), default="legacy", help="gateway protocol (default: legacy)")
-    p.add_argument("--robots", metavar="ROBOTS.toml", default=None, help="robot registry (ids, beacon bins, calibration); needed with --port")
-    p.add_argument("--record", metavar="RUN.mcap", default=None, help="with --port: record raw bytes, events and estimates")
-    p.add_argument("--out", metavar="EST.mcap", default=None, help="write the config and /estimates/isam2 here as they are made")
-    p.add_argument("--fixed-lag", type=v.positive_float(MAX_DURATION_S), default=None, metavar="S",
-                   help="fixed-lag smoothing over the last S seconds (bounded memory); default: full smoother")
+    p.add_argument(
+        "--robots",
+        metavar="ROBOTS.toml",
+        default=None,
+        help="robot registry (ids, beacon bins, calibration); needed with --port",
+    )
+    p.add_argument(
+        "--record", metavar="RUN.mcap", default=None, help="with --port: record raw bytes, events and estimates"
+    )
+    p.add_argument(
+        "--out", metavar="EST.mcap", default=None, help="write the config and /estimates/isam2 here as they are made"
+    )
+    p.add_argument(
+        "--fixed-lag",
+        type=v.positive_float(MAX_DURATION_S),
+        default=None,
+        metavar="S",
+        help="fixed-lag smoothing over the last S seconds (bounded memory); default: full smoother",
+    )
     p.add_argument("--foxglove", action="store_true", help="serve the live view to Foxglove over a WebSocket")
     p.add_argument("--host", default="127.0.0.1", help="Foxglove server address (default: 127.0.0.1)")
-    p.add_argument("--foxglove-port", type=v.port, default=None, help="Foxglove server port, 0..65535 (0: any free "
-                   "port; default: 8765)")
+    p.add_argument(
+        "--foxglove-port",
+        type=v.port,
+        default=None,
+        help="Foxglove server port, 0..65535 (0: any free port; default: 8765)",
+    )
     p.add_argument("--plot", action="store_true", help="show a live matplotlib view")
     p.add_argument("--realtime", action="store_true", help="replay at the recorded pace instead of as fast as possible")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -77,8 +103,9 @@ def _check_paths(args: argparse.Namespace, replay_port_is_ws: bool) -> None:
         if path:
             output_file(path, label)
     port = None if replay_port_is_ws else args.port
-    check_distinct([("--replay", args.replay), ("--port", port), ("--robots", args.robots), ("--settings", args.settings)],
-                   outputs)
+    check_distinct(
+        [("--replay", args.replay), ("--port", port), ("--robots", args.robots), ("--settings", args.settings)], outputs
+    )
     check_kinds([(label, path, "mcap") for label, path in outputs])
 
 
@@ -195,13 +222,19 @@ def run(args: argparse.Namespace) -> int:
     lat = np.array(est.info.get("latency_s", []))
     info = est.info
     missing = info.get("robots_not_placed") or []
-    latency = (f"latency median {float(np.median(lat)) * 1e3:.1f} ms, p95 {float(np.percentile(lat, 95)) * 1e3:.1f} ms"
-               if len(lat) else "no updates")
+    latency = (
+        f"latency median {float(np.median(lat)) * 1e3:.1f} ms, p95 {float(np.percentile(lat, 95)) * 1e3:.1f} ms"
+        if len(lat)
+        else "no updates"
+    )
     how = f" ({stop.signal_name or 'interrupted'})" if interrupted else ""
-    print(f"track{how}: {len(est.trajectories)} robots, "
-          f"{info.get('keyframes', 0)} keyframes, {tracker.factors_added} factors, {len(lat)} updates, "
-          f"runtime {wall:.2f} s, {latency}"
-          + (f" -> {args.out}" if args.out else "") + (f"; not placed: {missing}" if missing else ""))
+    print(
+        f"track{how}: {len(est.trajectories)} robots, "
+        f"{info.get('keyframes', 0)} keyframes, {tracker.factors_added} factors, {len(lat)} updates, "
+        f"runtime {wall:.2f} s, {latency}"
+        + (f" -> {args.out}" if args.out else "")
+        + (f"; not placed: {missing}" if missing else "")
+    )
     if serial_source is not None:
         _report_source(serial_source, args)
     return 130 if interrupted else 0
@@ -231,15 +264,21 @@ def _report_source(source, args: argparse.Namespace) -> None:
 
     stats = source.stats
     if source.ended and source.ended.startswith("port closed"):
-        print(f"swarm-fg track: the gateway went away after {source.now():.1f} s ({source.ended}); "
-              "everything received until then is kept", file=sys.stderr)
+        print(
+            f"swarm-fg track: the gateway went away after {source.now():.1f} s ({source.ended}); "
+            "everything received until then is kept",
+            file=sys.stderr,
+        )
     if source.bytes_read and not stats.get("scans"):
         # (a gateway sends each robot's scan about once a second; the legacy framing is weak enough to find a few
         # "frames" in v2 bytes, so the scans are what tells)
         other = "v2" if args.protocol == "legacy" else "legacy"
-        print(f"swarm-fg track: warning: {source.bytes_read} bytes received ({stats.get('bytes_skipped', 0)} skipped "
-              f"as undecodable) but no {args.protocol} scan decoded; is the gateway speaking {other} "
-              f"(--protocol {other})?", file=sys.stderr)
+        print(
+            f"swarm-fg track: warning: {source.bytes_read} bytes received ({stats.get('bytes_skipped', 0)} skipped "
+            f"as undecodable) but no {args.protocol} scan decoded; is the gateway speaking {other} "
+            f"(--protocol {other})?",
+            file=sys.stderr,
+        )
 
 
 class _StopRequest:
@@ -289,7 +328,9 @@ def _replay(log, tracker, args: argparse.Namespace, should_stop=lambda: False) -
     events = list(merge_events(log.odometry, log.scans, log.ground_truth))
     t_wall0 = time.perf_counter()
     t_log0 = events[0].t if events else 0.0
-    for e in progress(events, total=len(events), desc="track", enabled=not args.no_progress and not args.realtime, unit="ev"):
+    for e in progress(
+        events, total=len(events), desc="track", enabled=not args.no_progress and not args.realtime, unit="ev"
+    ):
         if should_stop():
             break
         if args.realtime:

@@ -47,9 +47,26 @@ from typing import Union
 
 from .errors import InputError
 
-__all__ = ["AtomicOutput", "write_file", "write_files", "check_target", "overwrite_allowed", "partial_path",
-           "KINDS", "FileKind", "Kind", "PARTIAL_SUFFIX", "render_figure", "save_figure", "output_session", "OutputSession",
-           "commit_outputs", "commit_immediately", "readable_path", "IMMEDIATE_KINDS"]
+__all__ = [
+    "AtomicOutput",
+    "write_file",
+    "write_files",
+    "check_target",
+    "overwrite_allowed",
+    "partial_path",
+    "KINDS",
+    "FileKind",
+    "Kind",
+    "PARTIAL_SUFFIX",
+    "render_figure",
+    "save_figure",
+    "output_session",
+    "OutputSession",
+    "commit_outputs",
+    "commit_immediately",
+    "readable_path",
+    "IMMEDIATE_KINDS",
+]
 
 PathLike = Union[str, "os.PathLike[str]"]
 PARTIAL_SUFFIX = ".partial"
@@ -84,10 +101,10 @@ def _mcap_ours(head: bytes, tail: bytes) -> bool:
     if not head.startswith(_MCAP_MAGIC) or len(head) < 21 or head[8] != 0x01:
         return False
     at = 17
-    plen = int.from_bytes(head[at:at + 4], "little")
+    plen = int.from_bytes(head[at : at + 4], "little")
     at += 4 + plen
-    llen = int.from_bytes(head[at:at + 4], "little")
-    return head[at + 4:at + 4 + llen] == b"swarm_fg"
+    llen = int.from_bytes(head[at : at + 4], "little")
+    return head[at + 4 : at + 4 + llen] == b"swarm_fg"
 
 
 def _tum_ours(head: bytes, tail: bytes) -> bool:
@@ -109,6 +126,7 @@ def _starts(prefix: bytes) -> Callable[[bytes, bytes], bool]:
 
 def _json_with(key: str) -> Callable[[bytes, bytes], bool]:
     """A recogniser of JSON objects holding ``key`` at the top level."""
+
     def ours(head: bytes, tail: bytes) -> bool:
         if len(head) < _HEAD:
             try:
@@ -117,6 +135,7 @@ def _json_with(key: str) -> Callable[[bytes, bytes], bool]:
                 return False
             return isinstance(doc, dict) and key in doc
         return head.lstrip().startswith(b"{") and f'"{key}"'.encode() in head
+
     return ours
 
 
@@ -179,8 +198,15 @@ def _is_regular_or_missing(path: Path) -> bool:
         return True
     if stat.S_ISCHR(mode) or stat.S_ISDIR(mode):
         return False  # (a folder: the CLI's path checks name it; opening it fails in one line)
-    what = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode)
-            else "a block device" if stat.S_ISBLK(mode) else "not a regular file")
+    what = (
+        "a FIFO (named pipe)"
+        if stat.S_ISFIFO(mode)
+        else "a socket"
+        if stat.S_ISSOCK(mode)
+        else "a block device"
+        if stat.S_ISBLK(mode)
+        else "not a regular file"
+    )
     raise InputError(f"cannot write {path}: it is {what}, not a regular file")
 
 
@@ -240,13 +266,17 @@ def _locker_pid(fd: int) -> int | None:
 def _busy_error(target: Path, fd: int) -> InputError:
     """The refusal of an output another process holds."""
     pid = _locker_pid(fd)
-    return InputError(f"{target} is being written by another swarm-fg process ({f'pid {pid}' if pid else 'pid unknown'})")
+    return InputError(
+        f"{target} is being written by another swarm-fg process ({f'pid {pid}' if pid else 'pid unknown'})"
+    )
 
 
 def _stale_partial_error(target: Path, part: Path, size: int) -> InputError:
     """The refusal to reuse a log left by a killed writer (it may hold the only copy of a recording)."""
-    return InputError(f"{part} ({size} bytes) is left from an interrupted swarm-fg run writing {target}; "
-                      "move it away (it is readable as a log) or give --force to replace it")
+    return InputError(
+        f"{part} ({size} bytes) is left from an interrupted swarm-fg run writing {target}; "
+        "move it away (it is readable as a log) or give --force to replace it"
+    )
 
 
 def check_target(path: PathLike, kind: Kind) -> None:
@@ -285,8 +315,10 @@ def check_target(path: PathLike, kind: Kind) -> None:
 
 def _foreign_error(target: Path, kind: Kind) -> InputError:
     """The refusal to overwrite a file swarm_fg did not write."""
-    return InputError(f"{target} exists and is not {_kind(kind)[0]} written by swarm_fg: refusing to overwrite "
-                      "it (give --force to replace it)")
+    return InputError(
+        f"{target} exists and is not {_kind(kind)[0]} written by swarm_fg: refusing to overwrite "
+        "it (give --force to replace it)"
+    )
 
 
 def _write_error(target: Path, exc: OSError) -> InputError:
@@ -495,7 +527,6 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
-
 # ----------------------------------------------------------------------------- sessions
 
 #: kinds committed at once even in a session: checkpoints that must survive a later failure
@@ -603,7 +634,7 @@ class OutputSession:
                 try:
                     out._finish_pending()
                 except BaseException:
-                    for rest in pending[i + 1:]:
+                    for rest in pending[i + 1 :]:
                         rest.discard()
                     raise
                 done.append(out.target)
@@ -648,8 +679,7 @@ class OutputSession:
                 signal.signal(sig, handler)
 
 
-_SESSION: contextvars.ContextVar[OutputSession | None] = contextvars.ContextVar("swarm_fg_output_session",
-                                                                                   default=None)
+_SESSION: contextvars.ContextVar[OutputSession | None] = contextvars.ContextVar("swarm_fg_output_session", default=None)
 
 
 @contextlib.contextmanager
@@ -746,7 +776,7 @@ def write_files(items: list[tuple[PathLike, bytes | str, Kind]]) -> list[Path]:
         try:
             out.commit()
         except BaseException:
-            for rest in outs[i + 1:]:
+            for rest in outs[i + 1 :]:
                 rest.discard()
             raise
     return [Path(p) for p, _, _ in items]

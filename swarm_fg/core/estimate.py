@@ -60,7 +60,9 @@ class SwarmEstimate:
         return out
 
     @classmethod
-    def from_pose_events(cls, method: str, events: Iterable[PoseEstimate], runtime_s: float = float("nan")) -> SwarmEstimate:
+    def from_pose_events(
+        cls, method: str, events: Iterable[PoseEstimate], runtime_s: float = float("nan")
+    ) -> SwarmEstimate:
         """Group :class:`PoseEstimate` events of one method back into trajectories."""
         by_robot: dict[int, list[PoseEstimate]] = {}
         for e in events:

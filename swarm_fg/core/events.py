@@ -86,8 +86,12 @@ class Detection:
         """Whether time, range and bearing are finite numbers and the range positive and at most
         :data:`~swarm_fg.core.validate.MAX_RANGE_M` (estimators drop and count the others)."""
         try:
-            return (math.isfinite(self.t) and math.isfinite(self.range_m) and 0.0 < self.range_m <= _MAX_RANGE_M
-                    and math.isfinite(self.bearing_rad))
+            return (
+                math.isfinite(self.t)
+                and math.isfinite(self.range_m)
+                and 0.0 < self.range_m <= _MAX_RANGE_M
+                and math.isfinite(self.bearing_rad)
+            )
         except TypeError:
             return False
 
@@ -281,23 +285,52 @@ def event_fields_ok(event: Any) -> bool:
     event for which this is False, so that a hand-made or damaged log with a string or a list in
     a numeric field cannot reach the estimators."""
     if isinstance(event, Odometry):
-        return (_real(event.t) and _int(event.robot) and _real(event.v_mps) and _real(event.omega_radps)
-                and _real_or_none(event.v_left_mps) and _real_or_none(event.v_right_mps))
+        return (
+            _real(event.t)
+            and _int(event.robot)
+            and _real(event.v_mps)
+            and _real(event.omega_radps)
+            and _real_or_none(event.v_left_mps)
+            and _real_or_none(event.v_right_mps)
+        )
     if isinstance(event, Scan):
-        return (_real(event.t) and _int(event.robot) and _real_or_none(event.t_start)
-                and isinstance(event.detections, tuple)
-                and all(isinstance(d, Detection) and _real(d.t) and _real(d.range_m) and _real(d.bearing_rad)
-                        and _int_or_none(d.target) and _int_or_none(d.bin) and _real_or_none(d.magnitude)
-                        and _real_or_none(d.quality) for d in event.detections))
+        return (
+            _real(event.t)
+            and _int(event.robot)
+            and _real_or_none(event.t_start)
+            and isinstance(event.detections, tuple)
+            and all(
+                isinstance(d, Detection)
+                and _real(d.t)
+                and _real(d.range_m)
+                and _real(d.bearing_rad)
+                and _int_or_none(d.target)
+                and _int_or_none(d.bin)
+                and _real_or_none(d.magnitude)
+                and _real_or_none(d.quality)
+                for d in event.detections
+            )
+        )
     if isinstance(event, GroundTruth):
-        return (_real(event.t) and _int(event.robot) and _real(event.x_m) and _real(event.y_m)
-                and _real(event.theta_rad))
+        return _real(event.t) and _int(event.robot) and _real(event.x_m) and _real(event.y_m) and _real(event.theta_rad)
     if isinstance(event, PoseEstimate):
-        return (_real(event.t) and _int(event.robot) and _real(event.x_m) and _real(event.y_m)
-                and _real(event.theta_rad) and isinstance(event.method, str) and all(_real(c) for c in event.cov))
+        return (
+            _real(event.t)
+            and _int(event.robot)
+            and _real(event.x_m)
+            and _real(event.y_m)
+            and _real(event.theta_rad)
+            and isinstance(event.method, str)
+            and all(_real(c) for c in event.cov)
+        )
     if isinstance(event, Command):
-        return (_real(event.t) and _int(event.robot) and isinstance(event.name, str) and _int(event.right_speed)
-                and _int(event.left_speed))
+        return (
+            _real(event.t)
+            and _int(event.robot)
+            and isinstance(event.name, str)
+            and _int(event.right_speed)
+            and _int(event.left_speed)
+        )
     if isinstance(event, RawSerial):
         return _real(event.t) and isinstance(event.data, bytes) and isinstance(event.direction, str)
     return False
@@ -313,15 +346,17 @@ def merge_events(*streams: Iterable[Event]) -> Iterator[Event]:
 
     Raises InputError when a stream is not in time order (merged, it would reach the estimators
     out of order)."""
+
     def keyed(index: int, stream: Iterable[Event]) -> Iterator[tuple[float, int, int, Event]]:
         last = -math.inf
         for n, e in enumerate(stream):
             if e.t < last:
-                raise InputError(f"a {type(e).__name__} stream is not in time order: t={e.t} s after t={last} s "
-                                 "(each stream of a run must be sorted by time)")
+                raise InputError(
+                    f"a {type(e).__name__} stream is not in time order: t={e.t} s after t={last} s "
+                    "(each stream of a run must be sorted by time)"
+                )
             last = e.t
             yield (e.t, index, n, e)
 
     for _, _, _, e in heapq.merge(*(keyed(i, s) for i, s in enumerate(streams))):
         yield e
-

@@ -11,7 +11,9 @@ __all__ = ["progress", "progress_bar"]
 T = TypeVar("T")
 
 
-def progress(iterable: Iterable[T], total: int | None = None, desc: str = "", enabled: bool = True, unit: str = "it") -> Iterator[T]:
+def progress(
+    iterable: Iterable[T], total: int | None = None, desc: str = "", enabled: bool = True, unit: str = "it"
+) -> Iterator[T]:
     """Wrap ``iterable`` in a progress bar on stderr when ``enabled`` and stderr is a terminal."""
     from tqdm import tqdm
 

@@ -97,13 +97,15 @@ class Recovery:
         if self.truncated:
             end = f", up to {self.end_s:.1f} s" if self.end_s is not None else ""
             also = f"; {'; '.join(parts)}" if parts else ""
-            return (f"truncated log: recovered {self.messages:,} messages{end} from the first {self.bytes_read:,} of "
-                    f"{self.bytes_total:,} bytes{also}{why}")
+            return (
+                f"truncated log: recovered {self.messages:,} messages{end} from the first {self.bytes_read:,} of "
+                f"{self.bytes_total:,} bytes{also}{why}"
+            )
         parts = parts or ["every chunk read"]
         return f"damaged log: {'; '.join(parts)}; {self.messages:,} messages recovered{lost}{why}"
 
     def _describe_gaps(self) -> str:
-        """"N damaged chunks (bytes at offset, ...) skipped, about T s of data lost (spans)"."""
+        """ "N damaged chunks (bytes at offset, ...) skipped, about T s of data lost (spans)"."""
         gaps = self.data_gaps
         where = ", ".join(f"{g.length:,} bytes at {g.start}" for g in gaps[:3]) + (", ..." if len(gaps) > 3 else "")
         if any(g.chunks is None for g in gaps) or not self.damaged_chunks:
@@ -114,8 +116,11 @@ class Recovery:
         if lost == 0.0 and all(g.chunks == 0 for g in gaps):
             time_lost = "no data lost"
         else:
-            spans = [f"{g.t_before_s:.1f}-{g.t_after_s:.1f} s" for g in gaps[:3]
-                     if g.t_before_s is not None and g.t_after_s is not None]
+            spans = [
+                f"{g.t_before_s:.1f}-{g.t_after_s:.1f} s"
+                for g in gaps[:3]
+                if g.t_before_s is not None and g.t_after_s is not None
+            ]
             amount = f"about {lost:.1f} s of data lost" if lost is not None else "an unknown time of data lost"
             time_lost = amount + (f" ({', '.join(spans)})" if spans else "")
         return f"{what} ({where}) skipped, {time_lost}"
@@ -130,8 +135,9 @@ class LazyEvents(Sequence):
     something iterates or indexes the stream. ``len()`` and truth tests never build them.
     """
 
-    def __init__(self, length: int, build: Callable[[], list[Event]],
-                 columns: dict[str, np.ndarray] | None = None) -> None:
+    def __init__(
+        self, length: int, build: Callable[[], list[Event]], columns: dict[str, np.ndarray] | None = None
+    ) -> None:
         self._length = int(length)
         self._build: Callable[[], list[Event]] | None = build
         self._events: list[Event] | None = None
@@ -208,9 +214,15 @@ class RunLog:
         def by_time(es: list) -> list:
             return sorted(es, key=_time)
 
-        return cls(config, odometry=by_time(streams[Odometry]), scans=by_time(streams[Scan]),
-                   ground_truth=by_time(streams[GroundTruth]), commands=by_time(streams[Command]),
-                   raw_serial=by_time(streams[RawSerial]), estimates={m: by_time(es) for m, es in estimates.items()})
+        return cls(
+            config,
+            odometry=by_time(streams[Odometry]),
+            scans=by_time(streams[Scan]),
+            ground_truth=by_time(streams[GroundTruth]),
+            commands=by_time(streams[Command]),
+            raw_serial=by_time(streams[RawSerial]),
+            estimates={m: by_time(es) for m, es in estimates.items()},
+        )
 
     def sensor_events(self) -> Iterator[Event]:
         """Odometry and scans merged in time order: what an estimator consumes."""
@@ -245,14 +257,21 @@ def _time(e: Event) -> float:
 
 def log_extent(log: RunLog) -> tuple[int, float]:
     """(robots, time span s) of a run log: its configured robots and the span of its streams."""
-    ends = [t for stream in (log.odometry, log.scans, log.ground_truth) if len(stream)
-            for t in (stream[0].t, stream[-1].t)]
+    ends = [
+        t for stream in (log.odometry, log.scans, log.ground_truth) if len(stream) for t in (stream[0].t, stream[-1].t)
+    ]
     span = max(ends) - min(ends) if ends else 0.0
     return max(1, len(log.config.robot_ids)), span
 
 
-def check_run_work(log: RunLog, *, keyframe_interval_s: float | None = None, dt_s: float | None = None,
-                   ukf_interval_s: float | None = None, error: type[Exception] = InputError) -> None:
+def check_run_work(
+    log: RunLog,
+    *,
+    keyframe_interval_s: float | None = None,
+    dt_s: float | None = None,
+    ukf_interval_s: float | None = None,
+    error: type[Exception] = InputError,
+) -> None:
     """Refuse estimating or scoring ``log`` when the keyframes, evaluation times or UKF outputs
     the given intervals ask for exceed their limits."""
     robots, span = log_extent(log)

@@ -29,8 +29,10 @@ def read_text(path: str | os.PathLike[str], what: str, encoding: str = "utf-8") 
     p = Path(path)
     try:
         if p.is_file() and p.stat().st_size > MAX_CONFIG_BYTES:
-            raise InputError(f"{what} {p} is {p.stat().st_size:,} bytes, over the limit of {MAX_CONFIG_BYTES:,} "
-                             "for a configuration file")
+            raise InputError(
+                f"{what} {p} is {p.stat().st_size:,} bytes, over the limit of {MAX_CONFIG_BYTES:,} "
+                "for a configuration file"
+            )
         return p.read_text(encoding=encoding)
     except FileNotFoundError:
         raise InputError(f"no such {what}: {p}") from None

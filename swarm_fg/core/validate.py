@@ -18,11 +18,35 @@ from typing import Any
 from .errors import InputError
 
 __all__ = [
-    "MAX_ROBOTS", "MAX_SEED", "MAX_DURATION_S", "MAX_SIM_ROBOT_SECONDS", "MAX_KEYFRAMES", "MAX_TIME_BINS",
-    "MAX_UKF_OUTPUTS", "MAX_SWEEP_RUNS", "MIN_SIGMA", "MAX_LIST_ITEMS", "MAX_BOARD_SIDE", "MAX_PLAYBACK_SPEED",
-    "number", "positive", "non_negative", "fraction", "integer", "seed", "port", "float32",
-    "check_work", "check_sim_work", "check_keyframes", "check_time_bins", "check_ukf_outputs",
-    "check_numeric_fields", "MAX_SIGMA", "MAX_SETTING_MAGNITUDE", "MAX_RANGE_M",
+    "MAX_ROBOTS",
+    "MAX_SEED",
+    "MAX_DURATION_S",
+    "MAX_SIM_ROBOT_SECONDS",
+    "MAX_KEYFRAMES",
+    "MAX_TIME_BINS",
+    "MAX_UKF_OUTPUTS",
+    "MAX_SWEEP_RUNS",
+    "MIN_SIGMA",
+    "MAX_LIST_ITEMS",
+    "MAX_BOARD_SIDE",
+    "MAX_PLAYBACK_SPEED",
+    "number",
+    "positive",
+    "non_negative",
+    "fraction",
+    "integer",
+    "seed",
+    "port",
+    "float32",
+    "check_work",
+    "check_sim_work",
+    "check_keyframes",
+    "check_time_bins",
+    "check_ukf_outputs",
+    "check_numeric_fields",
+    "MAX_SIGMA",
+    "MAX_SETTING_MAGNITUDE",
+    "MAX_RANGE_M",
     "setting_bound",
 ]
 
@@ -77,8 +101,16 @@ def _as_float(value: Any, name: str, error: type[Exception]) -> float:
     raise error(f"{name} must be a number, got {value!r}")
 
 
-def number(value: Any, name: str, lo: float | None = None, hi: float | None = None, *,
-           lo_open: bool = False, hi_open: bool = False, error: type[Exception] = InputError) -> float:
+def number(
+    value: Any,
+    name: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    error: type[Exception] = InputError,
+) -> float:
     """``value`` as a finite float in [lo, hi] (an open end with ``lo_open``/``hi_open``)."""
     x = _as_float(value, name, error)
     if not math.isfinite(x):
@@ -117,8 +149,9 @@ def fraction(value: Any, name: str, *, error: type[Exception] = InputError) -> f
     return number(value, name, 0.0, 1.0, error=error)
 
 
-def integer(value: Any, name: str, lo: int | None = None, hi: int | None = None, *,
-            error: type[Exception] = InputError) -> int:
+def integer(
+    value: Any, name: str, lo: int | None = None, hi: int | None = None, *, error: type[Exception] = InputError
+) -> int:
     """``value`` as an int in [lo, hi]: ints, whole floats and integer text; bools refused."""
     if isinstance(value, bool):
         raise error(f"{name} must be a whole number, got {value!r}")
@@ -166,7 +199,9 @@ def float32(value: Any, name: str, *, error: type[Exception] = InputError) -> fl
     return number(value, name, -_FLOAT32_MAX, _FLOAT32_MAX, error=error)
 
 
-def check_work(what: str, amount: float, limit: float, advice: str = "", *, error: type[Exception] = InputError) -> None:
+def check_work(
+    what: str, amount: float, limit: float, advice: str = "", *, error: type[Exception] = InputError
+) -> None:
     """Refuse a request of ``amount`` units of work above ``limit``; ``what`` names the units."""
     if not amount <= limit:
         shown = "unbounded" if not math.isfinite(amount) else f"{amount:.3g}"
@@ -177,26 +212,48 @@ def check_sim_work(robots: int, duration_s: float, *, error: type[Exception] = I
     """Refuse a simulated run beyond MAX_ROBOTS, MAX_DURATION_S or MAX_SIM_ROBOT_SECONDS."""
     integer(robots, "robots", 1, MAX_ROBOTS, error=error)
     positive(duration_s, "duration (s)", MAX_DURATION_S, error=error)
-    check_work("the simulation (robots x seconds)", robots * duration_s, MAX_SIM_ROBOT_SECONDS,
-               "simulate fewer robots or a shorter time", error=error)
+    check_work(
+        "the simulation (robots x seconds)",
+        robots * duration_s,
+        MAX_SIM_ROBOT_SECONDS,
+        "simulate fewer robots or a shorter time",
+        error=error,
+    )
 
 
 def check_keyframes(robots: int, duration_s: float, interval_s: float, *, error: type[Exception] = InputError) -> None:
     """Refuse a factor-graph estimate of more than MAX_KEYFRAMES keyframes (robots x duration / interval)."""
-    check_work(f"the keyframes ({robots} robots x {duration_s:g} s / {interval_s:g} s)",
-               robots * duration_s / interval_s, MAX_KEYFRAMES, "use a longer keyframe interval", error=error)
+    check_work(
+        f"the keyframes ({robots} robots x {duration_s:g} s / {interval_s:g} s)",
+        robots * duration_s / interval_s,
+        MAX_KEYFRAMES,
+        "use a longer keyframe interval",
+        error=error,
+    )
 
 
 def check_time_bins(duration_s: float, dt_s: float, *, error: type[Exception] = InputError) -> None:
     """Refuse an evaluation on more than MAX_TIME_BINS times (duration / dt)."""
-    check_work(f"the evaluation times ({duration_s:g} s / dt {dt_s:g} s)", duration_s / dt_s, MAX_TIME_BINS,
-               "use a longer --dt", error=error)
+    check_work(
+        f"the evaluation times ({duration_s:g} s / dt {dt_s:g} s)",
+        duration_s / dt_s,
+        MAX_TIME_BINS,
+        "use a longer --dt",
+        error=error,
+    )
 
 
-def check_ukf_outputs(robots: int, duration_s: float, interval_s: float, *, error: type[Exception] = InputError) -> None:
+def check_ukf_outputs(
+    robots: int, duration_s: float, interval_s: float, *, error: type[Exception] = InputError
+) -> None:
     """Refuse a UKF run writing more than MAX_UKF_OUTPUTS poses (robots x duration / output interval)."""
-    check_work(f"the UKF outputs ({robots} robots x {duration_s:g} s / {interval_s:g} s)",
-               robots * duration_s / interval_s, MAX_UKF_OUTPUTS, "use a longer output interval", error=error)
+    check_work(
+        f"the UKF outputs ({robots} robots x {duration_s:g} s / {interval_s:g} s)",
+        robots * duration_s / interval_s,
+        MAX_UKF_OUTPUTS,
+        "use a longer output interval",
+        error=error,
+    )
 
 
 def check_numeric_fields(obj: Any, prefix: str = "", *, error: type[Exception] = InputError) -> None:

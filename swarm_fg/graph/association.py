@@ -39,8 +39,15 @@ from .odometry import compose_delta
 from .odometry import wrap as wrap_angle
 from .placement import place_robot
 
-__all__ = ["AmbiguousDetection", "Decision", "Associator", "score_candidates", "max_mixture_factor",
-           "max_mixture_error", "place_with_alternatives"]
+__all__ = [
+    "AmbiguousDetection",
+    "Decision",
+    "Associator",
+    "score_candidates",
+    "max_mixture_factor",
+    "max_mixture_error",
+    "place_with_alternatives",
+]
 
 _ZERO3 = np.zeros(3)
 _ZERO2 = np.zeros(2)
@@ -71,9 +78,16 @@ class Decision:
     probabilities: dict[int, float] = field(default_factory=dict)
 
 
-def score_candidates(observer_pose: np.ndarray, candidate_positions: dict[int, np.ndarray | None],
-                     range_m: float, bearing_rad: float, sigma_range_m: float, sigma_bearing_rad: float,
-                     sigma_prediction_m: float, gate_chi2: float) -> tuple[dict[int, float], dict[int, float]]:
+def score_candidates(
+    observer_pose: np.ndarray,
+    candidate_positions: dict[int, np.ndarray | None],
+    range_m: float,
+    bearing_rad: float,
+    sigma_range_m: float,
+    sigma_bearing_rad: float,
+    sigma_prediction_m: float,
+    gate_chi2: float,
+) -> tuple[dict[int, float], dict[int, float]]:
     """Mahalanobis distances ``d2`` and posterior probabilities of each candidate.
 
     ``observer_pose`` (3,) world pose at the detection time; ``candidate_positions``: id ->
@@ -110,8 +124,16 @@ class Associator:
     ``max_wait_s``: how long a detection waits for its observer to be estimated, s.
     """
 
-    def __init__(self, mode: str, sigma_range_m: float, sigma_bearing_rad: float, gate_chi2: float = 13.8,
-                 min_confidence: float = 0.95, sigma_prediction_m: float = 0.1, max_wait_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        mode: str,
+        sigma_range_m: float,
+        sigma_bearing_rad: float,
+        gate_chi2: float = 13.8,
+        min_confidence: float = 0.95,
+        sigma_prediction_m: float = 0.1,
+        max_wait_s: float = 10.0,
+    ) -> None:
         self.mode = mode
         self.sigma_range_m = sigma_range_m
         self.sigma_bearing_rad = sigma_bearing_rad
@@ -121,8 +143,15 @@ class Associator:
         self.max_wait_s = max_wait_s
         self.pending: list[AmbiguousDetection] = []
         self.decisions: list[Decision] = []
-        self.counts = {"ambiguous_total": 0, "assigned": 0, "placed": 0, "mixture": 0, "ambiguous": 0,
-                       "rejected": 0, "unresolved": 0}
+        self.counts = {
+            "ambiguous_total": 0,
+            "assigned": 0,
+            "placed": 0,
+            "mixture": 0,
+            "ambiguous": 0,
+            "rejected": 0,
+            "unresolved": 0,
+        }
         self._confidence_sum = 0.0
         #: recent scans (observer -> arrival times, s) and ambiguous detections, for verification
         self.recent_scans: dict[int, list[float]] = {}
@@ -144,8 +173,15 @@ class Associator:
         for o, ts in self.recent_scans.items():
             self.recent_scans[o] = [x for x in ts if x >= t_min]
 
-    def verify(self, bin_index: int, pose_at: Callable[[float], np.ndarray], observers: Callable[[int, float], np.ndarray | None],
-               others: Sequence[int] = (), sweep_s: float = 1.2, max_range_m: float = 0.8) -> tuple[int, int]:
+    def verify(
+        self,
+        bin_index: int,
+        pose_at: Callable[[float], np.ndarray],
+        observers: Callable[[int, float], np.ndarray | None],
+        others: Sequence[int] = (),
+        sweep_s: float = 1.2,
+        max_range_m: float = 0.8,
+    ) -> tuple[int, int]:
         """Negative evidence for a robot on ``bin_index`` placed at ``pose_at(t)``: every other
         estimated observer that swept while closer than ``max_range_m`` should have seen that bin
         near the predicted place, and that detection must fit it better than the estimated robots
@@ -172,9 +208,16 @@ class Associator:
                             pc = observers(c, it.t)
                             if pc is not None:
                                 cand[c] = pc[:2]
-                    d2, _ = score_candidates(po_t, cand, it.det.range_m, it.det.bearing_rad,
-                                             self.sigma_range_m, self.sigma_bearing_rad, self.sigma_prediction_m,
-                                             self.gate_chi2)
+                    d2, _ = score_candidates(
+                        po_t,
+                        cand,
+                        it.det.range_m,
+                        it.det.bearing_rad,
+                        self.sigma_range_m,
+                        self.sigma_bearing_rad,
+                        self.sigma_prediction_m,
+                        self.gate_chi2,
+                    )
                     if d2[-1] <= self.gate_chi2 and d2[-1] <= min(d2.values()):
                         found += 1
                         break
@@ -216,8 +259,16 @@ class Associator:
             if any(v is None for v in cand.values()) and now - it.t <= self.max_wait_s:
                 keep.append(it)  # a candidate not estimated yet could be the one seen: wait for it
                 continue
-            d2, prob = score_candidates(obs_pose, cand, it.det.range_m, it.det.bearing_rad, self.sigma_range_m,
-                                        self.sigma_bearing_rad, self.sigma_prediction_m, self.gate_chi2)
+            d2, prob = score_candidates(
+                obs_pose,
+                cand,
+                it.det.range_m,
+                it.det.bearing_rad,
+                self.sigma_range_m,
+                self.sigma_bearing_rad,
+                self.sigma_prediction_m,
+                self.gate_chi2,
+            )
             passing = [cid for cid in it.candidates if d2[cid] <= self.gate_chi2]
             best = max(it.candidates, key=lambda cid: prob[cid])
             conf = prob[best]
@@ -250,13 +301,23 @@ class Associator:
     def summary(self) -> dict:
         """Counts of decisions and the mean confidence of the detections used (JSON-able)."""
         used = self.counts["assigned"] + self.counts["mixture"] + self.counts["placed"]
-        return {**self.counts, "waiting": len(self.pending),
-                "mean_confidence": (self._confidence_sum / used) if used else None}
+        return {
+            **self.counts,
+            "waiting": len(self.pending),
+            "mean_confidence": (self._confidence_sum / used) if used else None,
+        }
 
 
 # ---------------------------------------------------------------------------- max-mixture factor
-def max_mixture_error(x_a: np.ndarray, targets: Sequence[np.ndarray], range_m: float, bearing_rad: float,
-                      sigma_range_m: float, sigma_bearing_rad: float, want_jacobians: bool = False):
+def max_mixture_error(
+    x_a: np.ndarray,
+    targets: Sequence[np.ndarray],
+    range_m: float,
+    bearing_rad: float,
+    sigma_range_m: float,
+    sigma_bearing_rad: float,
+    want_jacobians: bool = False,
+):
     """The best-fitting component of a max-mixture of range/bearing hypotheses.
 
     ``x_a`` (3,) observer pose; ``targets`` the candidates' poses (3,). Returns (index of the
@@ -276,8 +337,15 @@ def max_mixture_error(x_a: np.ndarray, targets: Sequence[np.ndarray], range_m: f
     return i, e, h_a, hbs
 
 
-def _mm(range_m: float, bearing_rad: float, sr: float, sb: float, this: gtsam.CustomFactor, values: gtsam.Values,
-        jacobians: list | None) -> np.ndarray:
+def _mm(
+    range_m: float,
+    bearing_rad: float,
+    sr: float,
+    sb: float,
+    this: gtsam.CustomFactor,
+    values: gtsam.Values,
+    jacobians: list | None,
+) -> np.ndarray:
     keys = this.keys()
     pa = values.atPose2(keys[0])
     x_a = np.array([pa.x(), pa.y(), pa.theta()])
@@ -293,8 +361,16 @@ def _mm(range_m: float, bearing_rad: float, sr: float, sb: float, this: gtsam.Cu
     return e
 
 
-def max_mixture_factor(observer_key: int, target_keys: Sequence[int], range_m: float, bearing_rad: float,
-                       sigma_range_m: float, sigma_bearing_rad: float, kernel: str, k: float) -> gtsam.NonlinearFactor:
+def max_mixture_factor(
+    observer_key: int,
+    target_keys: Sequence[int],
+    range_m: float,
+    bearing_rad: float,
+    sigma_range_m: float,
+    sigma_bearing_rad: float,
+    kernel: str,
+    k: float,
+) -> gtsam.NonlinearFactor:
     """One detection that is one of several robots: a factor on the observer's pose and every
     candidate's pose whose error is that of the best-fitting candidate (max-mixture)."""
     model = robust_model(gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_range_m, sigma_bearing_rad])), kernel, k)
@@ -320,9 +396,16 @@ def _obs_d2(pose: np.ndarray, o) -> float:
     return er * er + eb * eb
 
 
-def place_with_alternatives(groups: Sequence[Sequence], huber_k: float, max_sigma_m: float, max_sigma_rad: float,
-                            min_observations: int, gate_chi2: float = 13.8, rounds: int = 4,
-                            min_inlier_share: float = 0.8):
+def place_with_alternatives(
+    groups: Sequence[Sequence],
+    huber_k: float,
+    max_sigma_m: float,
+    max_sigma_rad: float,
+    min_observations: int,
+    gate_chi2: float = 13.8,
+    rounds: int = 4,
+    min_inlier_share: float = 0.8,
+):
     """Place a joining robot when some detections have several possible identities.
 
     ``groups``: per detection the alternative :class:`~swarm_fg.graph.placement.PlacementObservation`

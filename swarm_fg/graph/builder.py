@@ -44,7 +44,14 @@ from .keyframes import AuxiliaryPoses, Keyframes
 from .settings import EstimatorSettings
 from .state import GraphState, RobotState
 
-__all__ = ["ARRIVAL_BATCH_DETECTIONS", "ARRIVAL_FLUSH_S", "GraphBuilder", "GraphIncrement", "KeyframeRef", "TIME_TOLERANCE_S"]
+__all__ = [
+    "ARRIVAL_BATCH_DETECTIONS",
+    "ARRIVAL_FLUSH_S",
+    "GraphBuilder",
+    "GraphIncrement",
+    "KeyframeRef",
+    "TIME_TOLERANCE_S",
+]
 
 _EPS_T = TIME_TOLERANCE_S
 
@@ -65,8 +72,13 @@ class GraphBuilder:
     sets its ``fetch`` and invalidates it after each update (:class:`EstimateCache`).
     """
 
-    def __init__(self, config: RunConfig, settings: EstimatorSettings | None = None, live: bool = False,
-                 update_delay_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        config: RunConfig,
+        settings: EstimatorSettings | None = None,
+        live: bool = False,
+        update_delay_s: float = 0.0,
+    ) -> None:
         """``live``: built tick by tick for a live smoother (its defaults differ from batch's);
         ``update_delay_s``: with a fixed lag, how much later than its tick an increment may reach
         the smoother (one update for several ticks), s: the lag floor moves up by it."""
@@ -77,11 +89,18 @@ class GraphBuilder:
         self.landmark_constant = det.landmark_model == "constant" or (det.landmark_model == "auto" and live)
         #: keyframe detections' target-pose grid, s (detections.target_pose_grid_s; None: the
         #: keyframe interval live, i.e. the target's keyframe with its motion folded in; 0 in batch)
-        self.target_grid_s = (det.target_pose_grid_s if det.target_pose_grid_s is not None
-                              else (s.odometry.keyframe_interval_s if live else 0.0))
-        self.lag = LagWindow(s.isam2.fixed_lag_s, s.odometry.keyframe_interval_s, s.placement.placement_window_s,
-                             update_delay_s,
-                             s.selfcal.odometry_scale_online_window_s if s.selfcal.odometry_scale_online else None)
+        self.target_grid_s = (
+            det.target_pose_grid_s
+            if det.target_pose_grid_s is not None
+            else (s.odometry.keyframe_interval_s if live else 0.0)
+        )
+        self.lag = LagWindow(
+            s.isam2.fixed_lag_s,
+            s.odometry.keyframe_interval_s,
+            s.placement.placement_window_s,
+            update_delay_s,
+            s.selfcal.odometry_scale_online_window_s if s.selfcal.odometry_scale_online else None,
+        )
         self.state = st = GraphState(self.lag, s.odometry.max_extrapolation_s)
         self.landmarks = {lm.id: lm for lm in config.landmarks} if s.placement.use_landmarks else {}
         self._landmark_ids_all = {lm.id for lm in config.landmarks}
@@ -91,8 +110,9 @@ class GraphBuilder:
         self.aux = AuxiliaryPoses(st)
         self.joining = Joining(config, s.placement, s.noise, st, self.keyframes, self.landmarks)
         self.form = choose_detection_form(s.noise, det, s.selfcal, st, self.aux, self.target_grid_s)
-        self.landmark_form = (ConstantLandmarkForm(s.noise, det, st, self.aux, self.landmarks)
-                              if self.landmark_constant else None)
+        self.landmark_form = (
+            ConstantLandmarkForm(s.noise, det, st, self.aux, self.landmarks) if self.landmark_constant else None
+        )
         #: frequency-reuse data association (swarm_fg.graph.shared_bins), None = "given"
         self.shared_bins = None
         if s.association.mode != "given":
@@ -250,8 +270,10 @@ class GraphBuilder:
         inc.t = t
         self.state.t_last_tick = t
         if self.t_origin is not None and t > self.t_origin:
-            self._tick_index = max(self._tick_index, int(math.floor(
-                (t - self.t_origin) / self.settings.odometry.keyframe_interval_s + 1e-9)))
+            self._tick_index = max(
+                self._tick_index,
+                int(math.floor((t - self.t_origin) / self.settings.odometry.keyframe_interval_s + 1e-9)),
+            )
         self.keyframes.make(t, inc)
         self._take_scans(t)
         joining, shared = self.joining, self.shared_bins
@@ -339,8 +361,13 @@ class GraphBuilder:
             for rid in (scan.robot,) if is_lm else (scan.robot, d.target):
                 r = self.robots.get(rid)
                 # who is in the graph, keyframes and gaps change at ticks only
-                if (r is None or not r.connected or not r.kf_t or t_eval < r.track.t_first - _EPS_T
-                        or (r.resume_t is not None and r.resume_t > r.kf_t[-1] + _EPS_T)):
+                if (
+                    r is None
+                    or not r.connected
+                    or not r.kf_t
+                    or t_eval < r.track.t_first - _EPS_T
+                    or (r.resume_t is not None and r.resume_t > r.kf_t[-1] + _EPS_T)
+                ):
                     return "tick"
                 j = r.keyframe_before(t_eval)
                 if j < r.first_in_graph or r.kf_t[j] < floor - _EPS_T:
@@ -348,8 +375,9 @@ class GraphBuilder:
                 # events come in time order: once the stream is past t_eval no sample at or before it
                 # can come, and the held twist integrates to t_eval as the tick would (only within
                 # the extrapolation bound: beyond it the tick's decision depends on later samples)
-                if t_eval > r.track.t_last and (t_eval >= self.t_last_event - _EPS_T
-                                                 or t_eval > r.track.t_last + max_ex - _EPS_T):
+                if t_eval > r.track.t_last and (
+                    t_eval >= self.t_last_event - _EPS_T or t_eval > r.track.t_last + max_ex - _EPS_T
+                ):
                     wait = "odometry"
         return wait
 
@@ -459,7 +487,9 @@ class GraphBuilder:
             lm = self.landmarks[lid]
             xy = np.array([lm.x_m, lm.y_m])
             inc.values.insert(key, xy)
-            inc.factors.push_back(landmark_prior(key, xy, max(lm.sigma_m, self.settings.detections.landmark_sigma_floor_m)))
+            inc.factors.push_back(
+                landmark_prior(key, xy, max(lm.sigma_m, self.settings.detections.landmark_sigma_floor_m))
+            )
             self.estimates[key] = xy
         inc.key_times[key] = t
         self._landmark_refresh[lid] = t

@@ -44,9 +44,18 @@ from .odometry import deltas_with_cov
 from .settings import DetectionSettings, NoiseSettings, SelfCalSettings
 from .state import GraphState, RobotState
 
-__all__ = ["AuxiliaryForm", "CompactForm", "ConstantLandmarkForm", "CustomFactorForm", "DetectionForm",
-           "JOINING_TARGET_GRID_S", "KeyframeForm", "ReadyDetection", "SelfCalibratingRangeForm",
-           "choose_detection_form"]
+__all__ = [
+    "AuxiliaryForm",
+    "CompactForm",
+    "ConstantLandmarkForm",
+    "CustomFactorForm",
+    "DetectionForm",
+    "JOINING_TARGET_GRID_S",
+    "KeyframeForm",
+    "ReadyDetection",
+    "SelfCalibratingRangeForm",
+    "choose_detection_form",
+]
 
 _EPS_T = TIME_TOLERANCE_S
 
@@ -93,16 +102,33 @@ class DetectionForm:
     def _exact(self, d: ReadyDetection, okey: int, tkey: int) -> gtsam.NonlinearFactor:
         """The range/bearing factor between two pose variables at the detection's own time."""
         n = self.noise
-        return range_bearing_factor(okey, tkey, np.zeros(3), np.zeros(3), d.p.det.range_m, d.p.det.bearing_rad,
-                                    d.sr, d.sb, n.robust, n.huber_k, is_landmark=d.rt is None)
+        return range_bearing_factor(
+            okey,
+            tkey,
+            np.zeros(3),
+            np.zeros(3),
+            d.p.det.range_m,
+            d.p.det.bearing_rad,
+            d.sr,
+            d.sb,
+            n.robust,
+            n.huber_k,
+            is_landmark=d.rt is None,
+        )
 
 
 class ConstantLandmarkForm(DetectionForm):
     """A detection of an anchor held constant: a unary factor on the observer's keyframe, the
     anchor's sigma added to the measurement's."""
 
-    def __init__(self, noise: NoiseSettings, detections: DetectionSettings, state: GraphState,
-                 aux: AuxiliaryPoses, landmarks: dict) -> None:
+    def __init__(
+        self,
+        noise: NoiseSettings,
+        detections: DetectionSettings,
+        state: GraphState,
+        aux: AuxiliaryPoses,
+        landmarks: dict,
+    ) -> None:
         super().__init__(noise, state, aux)
         self.sigma_floor_m = detections.landmark_sigma_floor_m
         self.landmarks = landmarks
@@ -112,9 +138,21 @@ class ConstantLandmarkForm(DetectionForm):
         lm = self.landmarks[p.target]
         sl = max(lm.sigma_m, self.sigma_floor_m)
         d_a = np.array(ro.track.delta(ro.kf_t[d.ja], p.t))
-        self._emit(d, known_point_range_bearing_factor(
-            pose_key(ro.rid, d.ja), d_a, np.array([lm.x_m, lm.y_m]), p.det.range_m, p.det.bearing_rad,
-            math.hypot(d.sr, sl), math.hypot(d.sb, sl / max(p.det.range_m, 0.1)), n.robust, n.huber_k), inc)
+        self._emit(
+            d,
+            known_point_range_bearing_factor(
+                pose_key(ro.rid, d.ja),
+                d_a,
+                np.array([lm.x_m, lm.y_m]),
+                p.det.range_m,
+                p.det.bearing_rad,
+                math.hypot(d.sr, sl),
+                math.hypot(d.sb, sl / max(p.det.range_m, 0.1)),
+                n.robust,
+                n.huber_k,
+            ),
+            inc,
+        )
 
 
 class AuxiliaryForm(DetectionForm):
@@ -140,9 +178,25 @@ class SelfCalibratingRangeForm(AuxiliaryForm):
     def add(self, d: ReadyDetection, inc: GraphIncrement, t: float) -> None:
         okey, tkey = self._keys(d, inc)
         st = self.state
-        self._emit(d, _selfcal.range_detection_factor(
-            self.selfcal, self.noise, st.scale_keys, st.key_exists, inc, t, d.ro.rid,
-            None if d.rt is None else d.rt.rid, okey, tkey, d.p.det, d.sr, d.sb), inc)
+        self._emit(
+            d,
+            _selfcal.range_detection_factor(
+                self.selfcal,
+                self.noise,
+                st.scale_keys,
+                st.key_exists,
+                inc,
+                t,
+                d.ro.rid,
+                None if d.rt is None else d.rt.rid,
+                okey,
+                tkey,
+                d.p.det,
+                d.sr,
+                d.sb,
+            ),
+            inc,
+        )
 
 
 class CustomFactorForm(DetectionForm):
@@ -152,9 +206,23 @@ class CustomFactorForm(DetectionForm):
         n, p, ro, rt = self.noise, d.p, d.ro, d.rt
         d_a = np.array(ro.track.delta(ro.kf_t[d.ja], p.t))
         d_b = None if rt is None else np.array(rt.track.delta(rt.kf_t[d.jb], p.t))
-        self._emit(d, range_bearing_factor(pose_key(ro.rid, d.ja), d.tkey if rt is None else pose_key(rt.rid, d.jb),
-                                           d_a, d_b, p.det.range_m, p.det.bearing_rad, d.sr, d.sb, n.robust,
-                                           n.huber_k, is_landmark=rt is None), inc)
+        self._emit(
+            d,
+            range_bearing_factor(
+                pose_key(ro.rid, d.ja),
+                d.tkey if rt is None else pose_key(rt.rid, d.jb),
+                d_a,
+                d_b,
+                p.det.range_m,
+                p.det.bearing_rad,
+                d.sr,
+                d.sb,
+                n.robust,
+                n.huber_k,
+                is_landmark=rt is None,
+            ),
+            inc,
+        )
 
 
 def _fill_offsets(queries, d_out: np.ndarray, cov_out: np.ndarray) -> None:
@@ -178,7 +246,9 @@ class _FromObserverKeyframe(DetectionForm):
     (:func:`keyframe_range_bearings`; per detection only the gtsam objects are built in Python).
     Subclasses choose the target's key (:meth:`_target`)."""
 
-    def __init__(self, noise: NoiseSettings, detections: DetectionSettings, state: GraphState, aux: AuxiliaryPoses) -> None:
+    def __init__(
+        self, noise: NoiseSettings, detections: DetectionSettings, state: GraphState, aux: AuxiliaryPoses
+    ) -> None:
         super().__init__(noise, state, aux)
         self.settle_s = detections.compact_settle_s
         self.heading_sigma_rad = detections.compact_heading_sigma_rad
@@ -227,8 +297,14 @@ class _FromObserverKeyframe(DetectionForm):
         # one pass for both sides' odometry offsets (rows n + i: the target's): the observer's
         # offset from its keyframe to each detection time (zero at the keyframe), the target's from its key
         offsets, offsets_cov = np.zeros((2 * n, 3)), np.zeros((2 * n, 3, 3))
-        _fill_offsets(itertools.chain(((i, d.ro, d.ro.kf_t[d.ja], d.p.t) for i, d in enumerate(ready)),
-                                      ((n + i, r, t0, t1) for i, r, t0, t1 in need)), offsets, offsets_cov)
+        _fill_offsets(
+            itertools.chain(
+                ((i, d.ro, d.ro.kf_t[d.ja], d.p.t) for i, d in enumerate(ready)),
+                ((n + i, r, t0, t1) for i, r, t0, t1 in need),
+            ),
+            offsets,
+            offsets_cov,
+        )
         d_a, cov_a, d_b, cov_b = offsets[:n], offsets_cov[:n], offsets[n:], offsets_cov[n:]
         shifted = []
         for i, rt, _, t_det in need:
@@ -239,20 +315,43 @@ class _FromObserverKeyframe(DetectionForm):
         if shifted:
             self._shifts(ready, tkeys, np.array(shifted), d_b, cov_b, shift_xy, shift_cov)
         r, b, cov, zero = keyframe_range_bearings(
-            d_a, cov_a, np.array([d.p.det.range_m for d in ready]), np.array([d.p.det.bearing_rad for d in ready]),
-            np.array([d.sr for d in ready]), np.array([d.sb for d in ready]), shift_xy, shift_cov)
+            d_a,
+            cov_a,
+            np.array([d.p.det.range_m for d in ready]),
+            np.array([d.p.det.bearing_rad for d in ready]),
+            np.array([d.sr for d in ready]),
+            np.array([d.sb for d in ready]),
+            shift_xy,
+            shift_cov,
+        )
         r_l, b_l = r.tolist(), b.tolist()
         nz = self.noise
         for i, d in enumerate(ready):
             if zero[i]:
                 f = self._degenerate(d, tkeys[i], settled[i], inc)
             else:
-                f = bearing_range_factor(pose_key(d.ro.rid, d.ja), tkeys[i], b_l[i], r_l[i], cov[i], nz.robust,
-                                         nz.huber_k, is_landmark=d.p.is_landmark)
+                f = bearing_range_factor(
+                    pose_key(d.ro.rid, d.ja),
+                    tkeys[i],
+                    b_l[i],
+                    r_l[i],
+                    cov[i],
+                    nz.robust,
+                    nz.huber_k,
+                    is_landmark=d.p.is_landmark,
+                )
             self._emit(d, f, inc)
 
-    def _shifts(self, ready: list[ReadyDetection], target_keys: list[int], rows: np.ndarray, d: np.ndarray,
-                cov: np.ndarray, shift_xy: np.ndarray, shift_cov: np.ndarray) -> None:
+    def _shifts(
+        self,
+        ready: list[ReadyDetection],
+        target_keys: list[int],
+        rows: np.ndarray,
+        d: np.ndarray,
+        cov: np.ndarray,
+        shift_xy: np.ndarray,
+        shift_cov: np.ndarray,
+    ) -> None:
         """Rows ``rows`` (M,) of the target shifts (N, 2) and their covariances (N, 2, 2) of the
         detections ``ready[i]`` (of N), i in ``rows``: each target's motion from the pose
         ``target_keys[i]`` (its keyframe, or its pose on the grid), whose odometry offset is
@@ -297,8 +396,9 @@ class KeyframeForm(_FromObserverKeyframe):
     """The keyframe form, the target's pose variables on a grid of ``grid_s`` after its keyframe
     (0: at each detection's own time)."""
 
-    def __init__(self, noise: NoiseSettings, detections: DetectionSettings, state: GraphState, aux: AuxiliaryPoses,
-                 grid_s: float) -> None:
+    def __init__(
+        self, noise: NoiseSettings, detections: DetectionSettings, state: GraphState, aux: AuxiliaryPoses, grid_s: float
+    ) -> None:
         super().__init__(noise, detections, state, aux)
         self.grid_s = grid_s
 
@@ -321,8 +421,14 @@ class CompactForm(_FromObserverKeyframe):
         return super()._target(d, t_kf, inc)
 
 
-def choose_detection_form(noise: NoiseSettings, detections: DetectionSettings, selfcal: SelfCalSettings,
-                          state: GraphState, aux: AuxiliaryPoses, target_grid_s: float) -> DetectionForm:
+def choose_detection_form(
+    noise: NoiseSettings,
+    detections: DetectionSettings,
+    selfcal: SelfCalSettings,
+    state: GraphState,
+    aux: AuxiliaryPoses,
+    target_grid_s: float,
+) -> DetectionForm:
     """The form the settings ask for (``target_grid_s``: the keyframe form's resolved grid, s)."""
     form = detections.detection_factor
     if form == "custom":

@@ -89,7 +89,9 @@ def _diagonal_robust(sigma0: float, sigma1: float, kernel: str, k: float) -> gts
     return robust_model(gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma0, sigma1])), kernel, k)
 
 
-def between_factor(key0: int, key1: int, delta: np.ndarray, cov: np.ndarray, kernel: str = "none", k: float = 3.0) -> gtsam.NonlinearFactor:
+def between_factor(
+    key0: int, key1: int, delta: np.ndarray, cov: np.ndarray, kernel: str = "none", k: float = 3.0
+) -> gtsam.NonlinearFactor:
     """Odometry ``T_kf0_kf1 = delta`` (x_m, y_m, theta_rad) with covariance ``cov`` (3x3, tangent space)."""
     model = robust_model(gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov, dtype=float)), kernel, k)
     return gtsam.BetweenFactorPose2(key0, key1, gtsam.Pose2(float(delta[0]), float(delta[1]), float(delta[2])), model)
@@ -171,8 +173,16 @@ def observer_and_target(values: gtsam.Values, keys: list, is_landmark: bool) -> 
     return x_a, np.array([pb.x(), pb.y(), pb.theta()])
 
 
-def _custom_error(d_a: np.ndarray, d_b: np.ndarray, range_m: float, bearing_rad: float, is_landmark: bool,
-                  this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
+def _custom_error(
+    d_a: np.ndarray,
+    d_b: np.ndarray,
+    range_m: float,
+    bearing_rad: float,
+    is_landmark: bool,
+    this: gtsam.CustomFactor,
+    values: gtsam.Values,
+    jacobians: list | None,
+) -> np.ndarray:
     keys = this.keys()
     x_a, target = observer_and_target(values, keys, is_landmark)
     err, h_a, h_b = offset_range_bearing_error(x_a, target, d_a, d_b, range_m, bearing_rad, jacobians is not None)
@@ -244,11 +254,15 @@ def keyframe_range_bearing(
     r, b, cov, zero = keyframe_range_bearings(
         np.asarray(d_a, dtype=float).reshape(1, 3),
         np.zeros((1, 3, 3)) if d_a_cov is None else np.asarray(d_a_cov, dtype=float).reshape(1, 3, 3),
-        np.array([float(range_m)]), np.array([float(bearing_rad)]),
-        np.array([float(sigma_range_m)]), np.array([float(sigma_bearing_rad)]),
+        np.array([float(range_m)]),
+        np.array([float(bearing_rad)]),
+        np.array([float(sigma_range_m)]),
+        np.array([float(sigma_bearing_rad)]),
         np.zeros((1, 2)) if target_shift_xy is None else np.asarray(target_shift_xy, dtype=float).reshape(1, 2),
-        np.zeros((1, 2, 2)) if target_shift_cov is None or target_shift_xy is None
-        else np.asarray(target_shift_cov, dtype=float).reshape(1, 2, 2))
+        np.zeros((1, 2, 2))
+        if target_shift_cov is None or target_shift_xy is None
+        else np.asarray(target_shift_cov, dtype=float).reshape(1, 2, 2),
+    )
     if zero[0]:
         raise ValueError("the detection re-expressed at its keyframe has zero range")
     return float(r[0]), float(b[0]), cov[0]
@@ -326,13 +340,22 @@ def keyframe_range_bearing_factor(
     ``target_shift_xy``/``target_shift_cov`` as :func:`keyframe_range_bearing` (then ``target_key``
     is the target's keyframe).
     """
-    r, b, cov = keyframe_range_bearing(d_a, d_a_cov, range_m, bearing_rad, sigma_range_m, sigma_bearing_rad,
-                                       target_shift_xy, target_shift_cov)
+    r, b, cov = keyframe_range_bearing(
+        d_a, d_a_cov, range_m, bearing_rad, sigma_range_m, sigma_bearing_rad, target_shift_xy, target_shift_cov
+    )
     return bearing_range_factor(observer_key, target_key, b, r, cov, kernel, k, is_landmark)
 
 
-def bearing_range_factor(observer_key: int, target_key: int, bearing_rad: float, range_m: float, cov: np.ndarray,
-                         kernel: str, k: float, is_landmark: bool = False) -> gtsam.NonlinearFactor:
+def bearing_range_factor(
+    observer_key: int,
+    target_key: int,
+    bearing_rad: float,
+    range_m: float,
+    cov: np.ndarray,
+    kernel: str,
+    k: float,
+    is_landmark: bool = False,
+) -> gtsam.NonlinearFactor:
     """Built-in ``BearingRangeFactor`` from a Pose2 key to a Pose2 (or, ``is_landmark``, Point2)
     key with a full (2, 2) covariance ordered (bearing, range) and the robust kernel."""
     model = robust_model(gtsam.noiseModel.Gaussian.Covariance(cov), kernel, k)
@@ -340,8 +363,15 @@ def bearing_range_factor(observer_key: int, target_key: int, bearing_rad: float,
     return cls(observer_key, target_key, gtsam.Rot2(float(bearing_rad)), float(range_m), model)
 
 
-def _known_point_error(d_a: np.ndarray, xy: np.ndarray, range_m: float, bearing_rad: float,
-                       this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
+def _known_point_error(
+    d_a: np.ndarray,
+    xy: np.ndarray,
+    range_m: float,
+    bearing_rad: float,
+    this: gtsam.CustomFactor,
+    values: gtsam.Values,
+    jacobians: list | None,
+) -> np.ndarray:
     pa = values.atPose2(this.keys()[0])
     x_a = np.array([pa.x(), pa.y(), pa.theta()])
     err, h_a, _ = offset_range_bearing_error(x_a, xy, d_a, _ZERO2, range_m, bearing_rad, jacobians is not None)
@@ -367,6 +397,11 @@ def known_point_range_bearing_factor(
     """A detection of a point with a known position (an anchor treated as a constant): a unary
     factor on the observer's keyframe pose, ``d_a`` (3,) the offset to the detection time."""
     model = robust_model(gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_range_m, sigma_bearing_rad])), kernel, k)
-    func = partial(_known_point_error, np.asarray(d_a, dtype=float), np.asarray(point_xy, dtype=float)[:2],
-                   float(range_m), float(bearing_rad))
+    func = partial(
+        _known_point_error,
+        np.asarray(d_a, dtype=float),
+        np.asarray(point_xy, dtype=float)[:2],
+        float(range_m),
+        float(bearing_rad),
+    )
     return gtsam.CustomFactor(model, [observer_key], func)

@@ -29,8 +29,14 @@ class LagWindow:
     ``scale_window_s`` (the online odometry-scale loop's window, None when off) keep the odometry
     and estimates that placement and that loop still read."""
 
-    def __init__(self, fixed_lag_s: float | None, keyframe_interval_s: float, placement_window_s: float,
-                 update_delay_s: float = 0.0, scale_window_s: float | None = None) -> None:
+    def __init__(
+        self,
+        fixed_lag_s: float | None,
+        keyframe_interval_s: float,
+        placement_window_s: float,
+        update_delay_s: float = 0.0,
+        scale_window_s: float | None = None,
+    ) -> None:
         self.fixed_lag_s = fixed_lag_s
         self.keyframe_interval_s = keyframe_interval_s
         self.placement_window_s = placement_window_s
@@ -89,8 +95,9 @@ class LagWindow:
     def forget(self, robots: dict[int, RobotState], estimates: EstimateCache, t: float) -> None:
         """Drop odometry samples and keyframe estimates that no query can reach any more (older
         than the lag and the placement window with a margin)."""
-        horizon = (min(self.floor(t), t - self.placement_window_s) - self.placement_window_s
-                   - 2.0 * self.keyframe_interval_s)
+        horizon = (
+            min(self.floor(t), t - self.placement_window_s) - self.placement_window_s - 2.0 * self.keyframe_interval_s
+        )
         if self.scale_window_s is not None:  # the scale loop compares its window's keyframes with their odometry
             horizon = min(horizon, t - self.scale_window_s - 2.0 * self.keyframe_interval_s)
         for r in robots.values():

@@ -43,8 +43,15 @@ class WaitingDetection:
 class Joining:
     """Fixes the gauge and places joining robots (see the module doc)."""
 
-    def __init__(self, config: RunConfig, placement: PlacementSettings, noise: NoiseSettings, state: GraphState,
-                 keyframes: Keyframes, landmarks: dict) -> None:
+    def __init__(
+        self,
+        config: RunConfig,
+        placement: PlacementSettings,
+        noise: NoiseSettings,
+        state: GraphState,
+        keyframes: Keyframes,
+        landmarks: dict,
+    ) -> None:
         self.config = config
         self.settings = placement
         self.noise = noise
@@ -79,13 +86,17 @@ class Joining:
             t_first = min(p.t for p in pending if not p.is_landmark)
             if t - t_first < self.settings.placement_window_s:
                 return
-        ref = min(ids, key=lambda rid: (-min(seen.get(rid, 0), sees.get(rid, 0)), -(seen.get(rid, 0) + sees.get(rid, 0)), rid))
+        ref = min(
+            ids, key=lambda rid: (-min(seen.get(rid, 0), sees.get(rid, 0)), -(seen.get(rid, 0) + sees.get(rid, 0)), rid)
+        )
         r = self.state.robots[ref]
         self.reference_robot = ref
         self.gauge_fixed = True
         k0 = self.state.lag.first_insertable(r, t)
         origin = np.zeros(3)
-        inc.factors.push_back(pose_prior(pose_key(ref, k0), origin, self.settings.gauge_sigma_m, self.settings.gauge_sigma_rad))
+        inc.factors.push_back(
+            pose_prior(pose_key(ref, k0), origin, self.settings.gauge_sigma_m, self.settings.gauge_sigma_rad)
+        )
         self.connect(r, k0, origin, inc, t)
         log.info("gauge: robot %d's keyframe %d at (0, 0, 0)", ref, k0)
 
@@ -98,7 +109,9 @@ class Joining:
         if not self.init_scans:
             return False
         try:
-            t_ref, res = initialize_from_scans(self.config, self.init_scans, max_window_s=self.settings.placement_window_s)
+            t_ref, res = initialize_from_scans(
+                self.config, self.init_scans, max_window_s=self.settings.placement_window_s
+            )
         except SwarmFGError as exc:
             log.debug("direct initialisation not possible yet: %s", exc)
             return False
@@ -120,7 +133,9 @@ class Joining:
                 return False
             if res.status == "ok" and len(placed) == len(res.poses):
                 break
-            res = direct_estimate(sorted(placed), [o for o in observations if o.observer in placed and o.target in placed])
+            res = direct_estimate(
+                sorted(placed), [o for o in observations if o.observer in placed and o.target in placed]
+            )
             if res.status == "failed":
                 return False
         ref = min(placed)
@@ -131,7 +146,9 @@ class Joining:
             k0 = self.state.lag.first_insertable(r, t)
             pose0 = pose_after(pose_ref, r.track.delta(t_ref, r.kf_t[k0]))
             if rid == ref:
-                inc.factors.push_back(pose_prior(pose_key(rid, k0), pose0, self.settings.gauge_sigma_m, self.settings.gauge_sigma_rad))
+                inc.factors.push_back(
+                    pose_prior(pose_key(rid, k0), pose0, self.settings.gauge_sigma_m, self.settings.gauge_sigma_rad)
+                )
             self.connect(r, k0, pose0, inc, t)
         log.info("direct initialisation at t_ref=%.2f: robots %s (status %s)", t_ref, sorted(placed), res.status)
         self.init_scans = []
@@ -217,8 +234,13 @@ class Joining:
                 if signature == r.last_attempt:
                     continue
                 r.last_attempt = signature
-                res = place_robot(obs, self.noise.huber_k, s.placement_max_sigma_m, s.placement_max_sigma_rad,
-                                  s.placement_min_detections)
+                res = place_robot(
+                    obs,
+                    self.noise.huber_k,
+                    s.placement_max_sigma_m,
+                    s.placement_max_sigma_rad,
+                    s.placement_min_detections,
+                )
                 if not res.ok:
                     log.debug("t=%.2f robot %d not placed yet: %s", t, r.rid, res.reason)
                     continue

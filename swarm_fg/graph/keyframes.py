@@ -172,8 +172,12 @@ class Keyframes:
         if dt is None or tr.t_last + dt < t - _EPS_T or t > tr.t_last + self.settings.max_extrapolation_s + _EPS_T:
             return  # more samples are due before the tick / the tick would extrapolate too far
         t0 = r.kf_t[-1]
-        if (t <= t0 + _EPS_T or t0 < self.state.lag.floor(t) - _EPS_T or len(r.kf_t) >= MAX_KEYFRAMES_PER_ROBOT
-                or self.selfcal.self_calibrate_odometry):
+        if (
+            t <= t0 + _EPS_T
+            or t0 < self.state.lag.floor(t) - _EPS_T
+            or len(r.kf_t) >= MAX_KEYFRAMES_PER_ROBOT
+            or self.selfcal.self_calibrate_odometry
+        ):
             return  # no new keyframe, a rejoin, an overflow: the tick's own path
         c0 = time.process_time()
         prev = self.state.estimates.get(pose_key(rid, len(r.kf_t) - 1))
@@ -194,8 +198,13 @@ class Keyframes:
 
     def _prepared_valid(self, r: RobotState, prep: _PreparedKeyframe, t: float) -> bool:
         """Is ``prep`` the keyframe the tick at ``t`` (s) would build for ``r`` (an active robot)?"""
-        return (r.connected and abs(prep.t - t) <= _EPS_T and prep.t0 == r.kf_t[-1]
-                and prep.revision == r.track.revision and prep.generation == self.state.estimates.generation)
+        return (
+            r.connected
+            and abs(prep.t - t) <= _EPS_T
+            and prep.t0 == r.kf_t[-1]
+            and prep.revision == r.track.revision
+            and prep.generation == self.state.estimates.generation
+        )
 
     # ------------------------------------------------------------------ graph pieces
     def insert_between(self, r: RobotState, k0: int, delta: np.ndarray, cov: np.ndarray, inc: GraphIncrement) -> None:
@@ -203,13 +212,25 @@ class Keyframes:
         odometry-scale variable with ``self_calibrate_odometry``)."""
         s, sc = self.settings, self.selfcal
         if sc.self_calibrate_odometry:
-            skey = _selfcal.ensure_scale_variable(self.state.scale_keys, _selfcal.odometry_scale_key(r.rid), 2,
-                                                  sc.odometry_scale_prior_sigma, r.kf_t[k0 + 1], inc, self.state.key_exists)
+            skey = _selfcal.ensure_scale_variable(
+                self.state.scale_keys,
+                _selfcal.odometry_scale_key(r.rid),
+                2,
+                sc.odometry_scale_prior_sigma,
+                r.kf_t[k0 + 1],
+                inc,
+                self.state.key_exists,
+            )
             d0, jac = _selfcal.odometry_scale_jacobian(r.track, r.kf_t[k0], r.kf_t[k0 + 1])
-            inc.factors.push_back(_selfcal.scaled_between_factor(pose_key(r.rid, k0), pose_key(r.rid, k0 + 1), skey,
-                                                                 d0, jac, cov, s.odom_robust, s.odom_huber_k))
+            inc.factors.push_back(
+                _selfcal.scaled_between_factor(
+                    pose_key(r.rid, k0), pose_key(r.rid, k0 + 1), skey, d0, jac, cov, s.odom_robust, s.odom_huber_k
+                )
+            )
             return
-        inc.factors.push_back(between_factor(pose_key(r.rid, k0), pose_key(r.rid, k0 + 1), delta, cov, s.odom_robust, s.odom_huber_k))
+        inc.factors.push_back(
+            between_factor(pose_key(r.rid, k0), pose_key(r.rid, k0 + 1), delta, cov, s.odom_robust, s.odom_huber_k)
+        )
 
     def insert_pose(self, r: RobotState, k: int, pose: np.ndarray, inc: GraphIncrement) -> None:
         """Keyframe ``k`` of robot r as a variable of ``inc`` with initial value ``pose`` (3,)."""
@@ -238,8 +259,9 @@ class AuxiliaryPoses:
         """Initial heading (rad) of an auxiliary pose, None for other keys."""
         return self._heading.get(key)
 
-    def key(self, r: RobotState, j: int, t: float, inc: GraphIncrement,
-            offset: tuple[np.ndarray, np.ndarray] | None = None) -> int:
+    def key(
+        self, r: RobotState, j: int, t: float, inc: GraphIncrement, offset: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> int:
         """Key of a pose variable of robot r at time t: its keyframe j when t is the keyframe time,
         else an auxiliary pose tied to keyframe j by the odometry offset (created into ``inc``).
         ``offset``: that offset (3,) and its covariance (3, 3) when already computed."""

@@ -51,7 +51,9 @@ def _arc(v: float, w: float, dt: float) -> tuple[float, float, float]:
     return r * math.sin(dth), r * (1.0 - math.cos(dth)), dth
 
 
-def compose_delta(a: tuple[float, float, float] | np.ndarray, b: tuple[float, float, float] | np.ndarray) -> tuple[float, float, float]:
+def compose_delta(
+    a: tuple[float, float, float] | np.ndarray, b: tuple[float, float, float] | np.ndarray
+) -> tuple[float, float, float]:
     """``a ⊕ b`` for planar poses/deltas (x, y, theta); theta not wrapped (caller wraps)."""
     c, s = math.cos(a[2]), math.sin(a[2])
     return a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2]
@@ -130,8 +132,10 @@ class OdometryTrack:
     def add(self, t: float, v_mps: float, omega_radps: float) -> None:
         """Append a twist valid from ``t`` (s); a twist at the same time as the last replaces it."""
         if self._t and t < self._t[-1]:
-            raise InputError(f"robot {self.robot}: odometry at t={t} s is older than the last one ({self._t[-1]} s); "
-                             "each robot's odometry must come in time order")
+            raise InputError(
+                f"robot {self.robot}: odometry at t={t} s is older than the last one ({self._t[-1]} s); "
+                "each robot's odometry must come in time order"
+            )
         self.revision += 1
         if self._t and t == self._t[-1]:
             self._v[-1], self._w[-1] = v_mps, omega_radps
@@ -162,8 +166,16 @@ class OdometryTrack:
                 a = p.sigma_per_sqrt_m**2 * ds + p.sigma_per_sqrt_s_m**2 * dt
                 b = p.sigma_rad_per_sqrt_rad**2 * abs(w) * dt + p.sigma_rad_per_sqrt_m**2 * ds
                 s0 = self._s[i]
-                self._s.append((s0[0] + a + b * y1 * y1, s0[1] - b * x1 * y1, s0[2] + b * y1,
-                                s0[3] + a + b * x1 * x1, s0[4] - b * x1, s0[5] + b))
+                self._s.append(
+                    (
+                        s0[0] + a + b * y1 * y1,
+                        s0[1] - b * x1 * y1,
+                        s0[2] + b * y1,
+                        s0[3] + a + b * x1 * x1,
+                        s0[4] - b * x1,
+                        s0[5] + b,
+                    )
+                )
             else:
                 self._c.append(compose_delta(c0, _arc(v, w, dt)))
                 self._s.append(_add6(self._s[i], self._piece_noise(c0, v, w, dt)))
@@ -297,7 +309,12 @@ class OdometryTrack:
         i, c0 = self._cum(t0)
         j, c1 = self._cum(t1)
         p = self.noise
-        ka, kt, kb, km = p.sigma_per_sqrt_m**2, p.sigma_per_sqrt_s_m**2, p.sigma_rad_per_sqrt_rad**2, p.sigma_rad_per_sqrt_m**2
+        ka, kt, kb, km = (
+            p.sigma_per_sqrt_m**2,
+            p.sigma_per_sqrt_s_m**2,
+            p.sigma_rad_per_sqrt_rad**2,
+            p.sigma_rad_per_sqrt_m**2,
+        )
         v, w = self._v[i], self._w[i]
         if i == j:
             dt = t1 - t0
@@ -370,13 +387,34 @@ def deltas_with_cov(queries: list[tuple[OdometryTrack, float, float]]) -> tuple[
     for tr, q0, q1 in queries:
         if q1 < q0:
             raise ValueError("deltas_with_cov needs t1 >= t0")
-        i, j = tr._index(q0), tr._index(q1)  # noqa: SLF001 - the track's own storage, read-only here
-        k = min(i + 1, len(tr._t) - 1)  # noqa: SLF001
+        i, j = tr._index(q0), tr._index(q1)
+        k = min(i + 1, len(tr._t) - 1)
         p = tr.noise
-        rows.append((q0, q1, tr._t[i], tr._v[i], tr._w[i], tr._t[j], tr._v[j], tr._w[j], tr._t[k], float(i == j),  # noqa: SLF001
-                     *tr._c[i], *tr._c[j], *tr._c[k], *tr._s[j], *tr._s[k],  # noqa: SLF001
-                     p.sigma_per_sqrt_m**2, p.sigma_per_sqrt_s_m**2, p.sigma_rad_per_sqrt_rad**2,
-                     p.sigma_rad_per_sqrt_m**2, p.floor_m**2, p.floor_rad**2))
+        rows.append(
+            (
+                q0,
+                q1,
+                tr._t[i],
+                tr._v[i],
+                tr._w[i],
+                tr._t[j],
+                tr._v[j],
+                tr._w[j],
+                tr._t[k],
+                float(i == j),
+                *tr._c[i],
+                *tr._c[j],
+                *tr._c[k],
+                *tr._s[j],
+                *tr._s[k],
+                p.sigma_per_sqrt_m**2,
+                p.sigma_per_sqrt_s_m**2,
+                p.sigma_rad_per_sqrt_rad**2,
+                p.sigma_rad_per_sqrt_m**2,
+                p.floor_m**2,
+                p.floor_rad**2,
+            )
+        )
     m = np.array(rows)
     t0, t1, ti, vi, wi, tj, vj, wj, tn = (m[:, c] for c in range(9))
     same = m[:, 9] > 0.5

@@ -205,7 +205,9 @@ def place_robot(
     """Best pose of the joining robot at its reference time from ``observations``; see module doc."""
     nan = np.full(3, np.nan)
     if len(observations) < max(1, min_observations):
-        return PlacementResult(False, nan, np.full((3, 3), np.nan), f"{len(observations)} detections, need {min_observations}")
+        return PlacementResult(
+            False, nan, np.full((3, 3), np.nan), f"{len(observations)} detections, need {min_observations}"
+        )
     batch = _Batch(observations)
     starts = np.array(_starts(observations))
     # rank the starts by their cost and refine only the most promising few (all at once)

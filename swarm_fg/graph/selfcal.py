@@ -93,9 +93,17 @@ def scale_prior(key: int, mean: np.ndarray, sigma: np.ndarray) -> gtsam.Nonlinea
 LOG_RANGE_REFERENCE_M = 0.61
 
 
-def scaled_range_bearing_error(x_a: np.ndarray, target: np.ndarray, scale: float, range_m: float,
-                               bearing_rad: float, want_jacobians: bool = False, log_range: bool = False,
-                               d_a: np.ndarray | None = None, d_b: np.ndarray | None = None):
+def scaled_range_bearing_error(
+    x_a: np.ndarray,
+    target: np.ndarray,
+    scale: float,
+    range_m: float,
+    bearing_rad: float,
+    want_jacobians: bool = False,
+    log_range: bool = False,
+    d_a: np.ndarray | None = None,
+    d_b: np.ndarray | None = None,
+):
     """Error (2,) of observer pose ``x_a`` (3,) seeing ``target`` (pose (3,) or point (2,)) with its
     ranges read ``scale`` times too long; ``l`` = target in the observer's frame, ``|l|`` in m:
 
@@ -131,11 +139,15 @@ def scaled_range_bearing_error(x_a: np.ndarray, target: np.ndarray, scale: float
             # d l = R_a^T R_b d rho_b (pose) or R_a^T d p (point)
             if len(target) == 3:
                 c, s = math.cos(target[2] - x_a[2]), math.sin(target[2] - x_a[2])
-                j_b = ((lx / r * c + ly / r * s, -lx / r * s + ly / r * c, 0.0),
-                       (-ly / r2 * c + lx / r2 * s, ly / r2 * s + lx / r2 * c, 0.0))
+                j_b = (
+                    (lx / r * c + ly / r * s, -lx / r * s + ly / r * c, 0.0),
+                    (-ly / r2 * c + lx / r2 * s, ly / r2 * s + lx / r2 * c, 0.0),
+                )
             else:
-                j_b = ((lx / r * ca - ly / r * sa, lx / r * sa + ly / r * ca),
-                       (-ly / r2 * ca - lx / r2 * sa, -ly / r2 * sa + lx / r2 * ca))
+                j_b = (
+                    (lx / r * ca - ly / r * sa, lx / r * sa + ly / r * ca),
+                    (-ly / r2 * ca - lx / r2 * sa, -ly / r2 * sa + lx / r2 * ca),
+                )
     if log_range:
         err = np.array([math.log(max(scale * dist, 1e-12) / range_m), bearing_err])
         k_d, h_s = 1.0 / max(dist, 1e-9), 1.0 / scale
@@ -149,8 +161,17 @@ def scaled_range_bearing_error(x_a: np.ndarray, target: np.ndarray, scale: float
     return err, h_a, h_b, np.array([[h_s], [0.0]])
 
 
-def _scaled_rb(range_m: float, bearing_rad: float, is_landmark: bool, log_range: bool, d_a, d_b,
-               this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> np.ndarray:
+def _scaled_rb(
+    range_m: float,
+    bearing_rad: float,
+    is_landmark: bool,
+    log_range: bool,
+    d_a,
+    d_b,
+    this: gtsam.CustomFactor,
+    values: gtsam.Values,
+    jacobians: list | None,
+) -> np.ndarray:
     # keys: observer pose, target pose (or point), receiver scale[, beacon scale]
     keys = this.keys()
     pa = values.atPose2(keys[0])
@@ -162,8 +183,9 @@ def _scaled_rb(range_m: float, bearing_rad: float, is_landmark: bool, log_range:
         target = (pb.x(), pb.y(), pb.theta())
     c = float(values.atVector(keys[2])[0])
     g = float(values.atVector(keys[3])[0]) if len(keys) > 3 else 1.0
-    err, h_a, h_b, h_s = scaled_range_bearing_error(x_a, target, c * g, range_m, bearing_rad, jacobians is not None,
-                                                    log_range, d_a, d_b)
+    err, h_a, h_b, h_s = scaled_range_bearing_error(
+        x_a, target, c * g, range_m, bearing_rad, jacobians is not None, log_range, d_a, d_b
+    )
     if jacobians is not None:
         jacobians[0] = h_a
         jacobians[1] = h_b
@@ -179,12 +201,25 @@ def is_saturated(magnitude: float | None, saturation_magnitude: float | None) ->
     return magnitude is not None and saturation_magnitude is not None and magnitude >= saturation_magnitude
 
 
-def scaled_range_bearing_factor(observer_key: int, target_key: int, scale_key: int, range_m: float,
-                                bearing_rad: float, sigma_range_m: float, sigma_bearing_rad: float,
-                                kernel: str, k: float, is_landmark: bool = False, *, beacon_key: int | None = None,
-                                log_range: bool = False, d_a: np.ndarray | None = None,
-                                d_b: np.ndarray | None = None, magnitude: float | None = None,
-                                saturation_magnitude: float | None = None) -> gtsam.NonlinearFactor:
+def scaled_range_bearing_factor(
+    observer_key: int,
+    target_key: int,
+    scale_key: int,
+    range_m: float,
+    bearing_rad: float,
+    sigma_range_m: float,
+    sigma_bearing_rad: float,
+    kernel: str,
+    k: float,
+    is_landmark: bool = False,
+    *,
+    beacon_key: int | None = None,
+    log_range: bool = False,
+    d_a: np.ndarray | None = None,
+    d_b: np.ndarray | None = None,
+    magnitude: float | None = None,
+    saturation_magnitude: float | None = None,
+) -> gtsam.NonlinearFactor:
     """A detection whose range is read ``c * g`` times too long: factor on the observer's pose,
     the target's pose (or landmark point), the observer's receiver scale ``c`` (1-vector at
     ``scale_key``) and optionally the target's beacon factor ``g`` (1-vector at ``beacon_key``; 1
@@ -214,9 +249,21 @@ def scaled_range_bearing_factor(observer_key: int, target_key: int, scale_key: i
     return gtsam.CustomFactor(model, keys, func)
 
 
-def range_detection_factor(selfcal, noise, scale_keys: set[int], key_exists, inc, t: float, observer: int,
-                           target: int | None, observer_key: int, target_key: int, det,
-                           sigma_range_m: float, sigma_bearing_rad: float) -> gtsam.NonlinearFactor:
+def range_detection_factor(
+    selfcal,
+    noise,
+    scale_keys: set[int],
+    key_exists,
+    inc,
+    t: float,
+    observer: int,
+    target: int | None,
+    observer_key: int,
+    target_key: int,
+    det,
+    sigma_range_m: float,
+    sigma_bearing_rad: float,
+) -> gtsam.NonlinearFactor:
     """The self-calibrating factor of one detection, as the graph builder adds it.
 
     Hands out the observer's receiver scale (and, with ``selfcal.range_scale_model ==
@@ -228,15 +275,30 @@ def range_detection_factor(selfcal, noise, scale_keys: set[int], key_exists, inc
     (``range_scale_log``) and saturation level of ``selfcal`` (a
     :class:`~swarm_fg.graph.settings.SelfCalSettings`)."""
     s = selfcal
-    skey = ensure_scale_variable(scale_keys, range_scale_key(observer), 1, s.range_scale_prior_sigma, t, inc, key_exists)
+    skey = ensure_scale_variable(
+        scale_keys, range_scale_key(observer), 1, s.range_scale_prior_sigma, t, inc, key_exists
+    )
     bkey = None
     if target is not None and s.range_scale_model == "receiver_beacon":
-        bkey = ensure_scale_variable(scale_keys, beacon_scale_key(target), 1, s.beacon_scale_prior_sigma, t, inc,
-                                     key_exists)
-    return scaled_range_bearing_factor(observer_key, target_key, skey, det.range_m, det.bearing_rad, sigma_range_m,
-                                       sigma_bearing_rad, noise.robust, noise.huber_k, is_landmark=target is None,
-                                       beacon_key=bkey, log_range=s.range_scale_log, magnitude=det.magnitude,
-                                       saturation_magnitude=s.saturation_magnitude)
+        bkey = ensure_scale_variable(
+            scale_keys, beacon_scale_key(target), 1, s.beacon_scale_prior_sigma, t, inc, key_exists
+        )
+    return scaled_range_bearing_factor(
+        observer_key,
+        target_key,
+        skey,
+        det.range_m,
+        det.bearing_rad,
+        sigma_range_m,
+        sigma_bearing_rad,
+        noise.robust,
+        noise.huber_k,
+        is_landmark=target is None,
+        beacon_key=bkey,
+        log_range=s.range_scale_log,
+        magnitude=det.magnitude,
+        saturation_magnitude=s.saturation_magnitude,
+    )
 
 
 # ---------------------------------------------------------------------------- odometry scale
@@ -263,7 +325,9 @@ def integrate_scaled(track: OdometryTrack, t0: float, t1: float, a: float, b: fl
     return np.array([pose[0], pose[1], pose[2]])
 
 
-def odometry_scale_jacobian(track: OdometryTrack, t0: float, t1: float, h: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+def odometry_scale_jacobian(
+    track: OdometryTrack, t0: float, t1: float, h: float = 1e-4
+) -> tuple[np.ndarray, np.ndarray]:
     """The unscaled delta ``D0`` (3,) over [t0, t1] and ``dD/d(a, b)`` (3x2) at a = b = 1
     (central differences of the exact integration)."""
     d0 = integrate_scaled(track, t0, t1, 1.0, 1.0)
@@ -277,8 +341,9 @@ def _pose(p: np.ndarray) -> gtsam.Pose2:
     return gtsam.Pose2(float(p[0]), float(p[1]), float(p[2]))
 
 
-def scaled_between_error(x0: np.ndarray, x1: np.ndarray, s: np.ndarray, d0: np.ndarray, jac_s: np.ndarray,
-                         want_jacobians: bool = False):
+def scaled_between_error(
+    x0: np.ndarray, x1: np.ndarray, s: np.ndarray, d0: np.ndarray, jac_s: np.ndarray, want_jacobians: bool = False
+):
     """Error (3,) = Logmap(D(s)^-1 X0^-1 X1), ``D(s) = D0 + J (s - 1)`` in (x, y, theta); ``x0``,
     ``x1`` (3,) poses, ``s`` (2,) scale. With Jacobians (err, H0 3x3, H1 3x3, Hs 3x2)."""
     dp = np.asarray(d0) + np.asarray(jac_s) @ (np.asarray(s, dtype=float) - 1.0)
@@ -297,8 +362,9 @@ def scaled_between_error(x0: np.ndarray, x1: np.ndarray, s: np.ndarray, d0: np.n
     return err, h0, h1, hs
 
 
-def _scaled_between(d0: np.ndarray, jac_s: np.ndarray, this: gtsam.CustomFactor, values: gtsam.Values,
-                    jacobians: list | None) -> np.ndarray:
+def _scaled_between(
+    d0: np.ndarray, jac_s: np.ndarray, this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None
+) -> np.ndarray:
     keys = this.keys()
     a, b = values.atPose2(keys[0]), values.atPose2(keys[1])
     x0 = np.array([a.x(), a.y(), a.theta()])
@@ -312,8 +378,16 @@ def _scaled_between(d0: np.ndarray, jac_s: np.ndarray, this: gtsam.CustomFactor,
     return err
 
 
-def scaled_between_factor(key0: int, key1: int, scale_key: int, d0: np.ndarray, jac_s: np.ndarray, cov: np.ndarray,
-                          kernel: str = "none", k: float = 3.0) -> gtsam.NonlinearFactor:
+def scaled_between_factor(
+    key0: int,
+    key1: int,
+    scale_key: int,
+    d0: np.ndarray,
+    jac_s: np.ndarray,
+    cov: np.ndarray,
+    kernel: str = "none",
+    k: float = 3.0,
+) -> gtsam.NonlinearFactor:
     """Odometry between two keyframes with the robot's (forward, angular) scale as a variable:
     ``d0`` (3,) the measured delta, ``jac_s`` (3x2) its derivative w.r.t. the scale, ``cov`` (3x3)."""
     model = robust_model(gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov, dtype=float)), kernel, k)
@@ -333,8 +407,11 @@ def read_scales(robots, values_exists, value_of, covariance_of) -> dict[str, dic
     if any(values_exists(beacon_scale_key(rid)) for rid in robots):
         out["beacon_scale"] = {}
     for rid in robots:
-        for name, key in (("range_scale", range_scale_key(rid)), ("odometry_scale", odometry_scale_key(rid)),
-                          ("beacon_scale", beacon_scale_key(rid))):
+        for name, key in (
+            ("range_scale", range_scale_key(rid)),
+            ("odometry_scale", odometry_scale_key(rid)),
+            ("beacon_scale", beacon_scale_key(rid)),
+        ):
             if not values_exists(key):
                 continue
             v = np.atleast_1d(np.asarray(value_of(key), dtype=float))
@@ -347,9 +424,7 @@ def read_scales(robots, values_exists, value_of, covariance_of) -> dict[str, dic
     return out
 
 
-
-def ensure_scale_variable(inserted: set[int], key: int, dim: int, sigma: float, t: float, inc,
-                          key_exists=None) -> int:
+def ensure_scale_variable(inserted: set[int], key: int, dim: int, sigma: float, t: float, inc, key_exists=None) -> int:
     """Make sure scale variable ``key`` (``dim``-vector, prior mean 1, sigma ``sigma``) is in the
     graph: the first time, its value and prior go into increment ``inc``; ``inserted`` holds the
     keys already handed out. Refreshes the key's (fixed-lag) timestamp to ``t``. With a fixed-lag
@@ -386,7 +461,7 @@ def updated_calibration(config, scales: dict, source: str = "self-calibration"):
             entry["range_scale_estimated"] = float(s)
             entry["range_scale_sigma"] = float(sig)
             if info.range_a > 0:
-                entry["range_a"] = float(info.range_a * s ** info.range_b)
+                entry["range_a"] = float(info.range_a * s**info.range_b)
                 entry["range_b"] = float(info.range_b)
         if info.id in os_:
             a, sa, b, sb = os_[info.id][:4]
@@ -405,9 +480,17 @@ def updated_calibration(config, scales: dict, source: str = "self-calibration"):
             continue
         for tx, (g, g_sig) in ((k, v[:2]) for k, v in bs.items() if k != rx.id):
             p = rs[rx.id][0] * g
-            pairs[(int(rx.id), int(tx))] = {"range_a": float(rx.range_a * p ** rx.range_b), "range_b": float(rx.range_b),
-                                            "range_scale_estimated": float(p), "beacon_scale_sigma": float(g_sig)}
-    meta = {"method": "online self-calibration in the factor graph (swarm_fg.graph.selfcal): range scale per "
-                      "receiver" + (" times a beacon factor per transmitter (pair laws)" if pairs else "")
-                      + ", forward/angular odometry scale per robot", "source": source}
+            pairs[(int(rx.id), int(tx))] = {
+                "range_a": float(rx.range_a * p**rx.range_b),
+                "range_b": float(rx.range_b),
+                "range_scale_estimated": float(p),
+                "beacon_scale_sigma": float(g_sig),
+            }
+    meta = {
+        "method": "online self-calibration in the factor graph (swarm_fg.graph.selfcal): range scale per "
+        "receiver"
+        + (" times a beacon factor per transmitter (pair laws)" if pairs else "")
+        + ", forward/angular odometry scale per robot",
+        "source": source,
+    }
     return CalibrationFile(meta=meta, robots=robots, pairs=pairs)

@@ -37,11 +37,33 @@ from ..core.errors import ConfigError
 from ..core.validate import MIN_SIGMA, check_numeric_fields
 
 __all__ = [
-    "EstimatorSettings", "NoiseSettings", "OdometrySettings", "DetectionSettings", "PlacementSettings",
-    "ISAM2Settings", "BatchSettings", "SelfCalSettings", "AssociationSettings", "GROUPS", "flatten_groups",
-    "RobustKernel", "Timing", "DetectionForm", "LandmarkModel", "Initializer", "BatchInit", "RangeScaleModel",
-    "AssociationMode", "ROBUST_KERNELS", "TIMING_MODES", "BATCH_INITS", "DETECTION_FACTORS", "INITIALIZERS",
-    "LANDMARK_MODELS", "RANGE_SCALE_MODELS", "ASSOCIATION_MODES",
+    "EstimatorSettings",
+    "NoiseSettings",
+    "OdometrySettings",
+    "DetectionSettings",
+    "PlacementSettings",
+    "ISAM2Settings",
+    "BatchSettings",
+    "SelfCalSettings",
+    "AssociationSettings",
+    "GROUPS",
+    "flatten_groups",
+    "RobustKernel",
+    "Timing",
+    "DetectionForm",
+    "LandmarkModel",
+    "Initializer",
+    "BatchInit",
+    "RangeScaleModel",
+    "AssociationMode",
+    "ROBUST_KERNELS",
+    "TIMING_MODES",
+    "BATCH_INITS",
+    "DETECTION_FACTORS",
+    "INITIALIZERS",
+    "LANDMARK_MODELS",
+    "RANGE_SCALE_MODELS",
+    "ASSOCIATION_MODES",
 ]
 
 RobustKernel = Literal["huber", "cauchy", "none"]
@@ -155,19 +177,37 @@ class OdometrySettings:
     def __post_init__(self) -> None:
         check_numeric_fields(self, error=ConfigError)
         _sigmas(self, "odom_sigma_floor_m", "odom_sigma_floor_rad")
-        _non_negative(self, "odom_sigma_per_sqrt_m", "odom_sigma_rad_per_sqrt_rad", "odom_sigma_rad_per_sqrt_m",
-                      "odom_sigma_per_sqrt_s_m", "gap_sigma_m_per_s", "gap_sigma_rad_per_s")
+        _non_negative(
+            self,
+            "odom_sigma_per_sqrt_m",
+            "odom_sigma_rad_per_sqrt_rad",
+            "odom_sigma_rad_per_sqrt_m",
+            "odom_sigma_per_sqrt_s_m",
+            "gap_sigma_m_per_s",
+            "gap_sigma_rad_per_s",
+        )
         _choice(self, "odom_robust", ROBUST_KERNELS)
-        _positive(self, "keyframe_interval_s", "odom_huber_k", "odom_sigma_floor_m", "odom_sigma_floor_rad",
-                  "max_extrapolation_s")
+        _positive(
+            self,
+            "keyframe_interval_s",
+            "odom_huber_k",
+            "odom_sigma_floor_m",
+            "odom_sigma_floor_rad",
+            "max_extrapolation_s",
+        )
 
     def noise_params(self):
         """These settings as the odometry integrator's :class:`~swarm_fg.graph.odometry.OdometryNoiseParams`."""
         from .odometry import OdometryNoiseParams
 
-        return OdometryNoiseParams(self.odom_sigma_per_sqrt_m, self.odom_sigma_rad_per_sqrt_rad,
-                                   self.odom_sigma_rad_per_sqrt_m, self.odom_sigma_per_sqrt_s_m,
-                                   self.odom_sigma_floor_m, self.odom_sigma_floor_rad)
+        return OdometryNoiseParams(
+            self.odom_sigma_per_sqrt_m,
+            self.odom_sigma_rad_per_sqrt_rad,
+            self.odom_sigma_rad_per_sqrt_m,
+            self.odom_sigma_per_sqrt_s_m,
+            self.odom_sigma_floor_m,
+            self.odom_sigma_floor_rad,
+        )
 
 
 @dataclass(frozen=True)
@@ -374,9 +414,14 @@ class AssociationSettings:
 
 #: group attribute of EstimatorSettings -> its class
 GROUPS: dict[str, type] = {
-    "noise": NoiseSettings, "odometry": OdometrySettings, "detections": DetectionSettings,
-    "placement": PlacementSettings, "isam2": ISAM2Settings, "batch": BatchSettings,
-    "selfcal": SelfCalSettings, "association": AssociationSettings,
+    "noise": NoiseSettings,
+    "odometry": OdometrySettings,
+    "detections": DetectionSettings,
+    "placement": PlacementSettings,
+    "isam2": ISAM2Settings,
+    "batch": BatchSettings,
+    "selfcal": SelfCalSettings,
+    "association": AssociationSettings,
 }
 #: a group field whose flat name differs: (group, field) -> flat name
 _RENAMED = {("association", "mode"): "association"}
@@ -420,13 +465,28 @@ class EstimatorSettings:
     selfcal: SelfCalSettings = field(default_factory=SelfCalSettings)
     association: AssociationSettings = field(default_factory=AssociationSettings)
 
-    def __init__(self, noise: NoiseSettings | None = None, odometry: OdometrySettings | None = None,
-                 detections: DetectionSettings | None = None, placement: PlacementSettings | None = None,
-                 isam2: ISAM2Settings | None = None, batch: BatchSettings | None = None,
-                 selfcal: SelfCalSettings | None = None, association: AssociationSettings | str | None = None,
-                 **flat: Any) -> None:
-        groups = dict(noise=noise, odometry=odometry, detections=detections, placement=placement, isam2=isam2,
-                      batch=batch, selfcal=selfcal, association=association)
+    def __init__(
+        self,
+        noise: NoiseSettings | None = None,
+        odometry: OdometrySettings | None = None,
+        detections: DetectionSettings | None = None,
+        placement: PlacementSettings | None = None,
+        isam2: ISAM2Settings | None = None,
+        batch: BatchSettings | None = None,
+        selfcal: SelfCalSettings | None = None,
+        association: AssociationSettings | str | None = None,
+        **flat: Any,
+    ) -> None:
+        groups = dict(
+            noise=noise,
+            odometry=odometry,
+            detections=detections,
+            placement=placement,
+            isam2=isam2,
+            batch=batch,
+            selfcal=selfcal,
+            association=association,
+        )
         if isinstance(association, str):  # the flat name of the association mode
             flat["association"], groups["association"] = association, None
         unknown = set(flat) - set(_FLAT)
@@ -451,11 +511,14 @@ class EstimatorSettings:
         """Checks across groups: the lags hold at least two keyframe intervals."""
         kf = self.odometry.keyframe_interval_s
         if self.batch.batch_init_lag_s is not None and self.batch.batch_init_lag_s < 2.0 * kf:
-            raise ConfigError(f"batch_init_lag_s must be at least two keyframe intervals "
-                              f"({2 * kf} s), got {self.batch.batch_init_lag_s}")
+            raise ConfigError(
+                f"batch_init_lag_s must be at least two keyframe intervals "
+                f"({2 * kf} s), got {self.batch.batch_init_lag_s}"
+            )
         if self.isam2.fixed_lag_s is not None and self.isam2.fixed_lag_s < 2.0 * kf:
-            raise ConfigError(f"fixed_lag_s must be at least two keyframe intervals "
-                              f"({2 * kf} s), got {self.isam2.fixed_lag_s}")
+            raise ConfigError(
+                f"fixed_lag_s must be at least two keyframe intervals ({2 * kf} s), got {self.isam2.fixed_lag_s}"
+            )
 
     @staticmethod
     def flat_names() -> tuple[str, ...]:
@@ -474,4 +537,3 @@ class EstimatorSettings:
         if unknown:
             raise ConfigError(f"unknown estimator settings: {sorted(unknown)}")
         return EstimatorSettings(**{g: getattr(self, g) for g in GROUPS}, **overrides)
-

@@ -27,9 +27,17 @@ log = logging.getLogger(__name__)
 class SharedBins:
     """The builder's side of frequency-reuse data association (see the module doc)."""
 
-    def __init__(self, config: RunConfig, association: AssociationSettings, noise: NoiseSettings,
-                 placement: PlacementSettings, detections: DetectionSettings, state: GraphState,
-                 joining: Joining, aux: AuxiliaryPoses) -> None:
+    def __init__(
+        self,
+        config: RunConfig,
+        association: AssociationSettings,
+        noise: NoiseSettings,
+        placement: PlacementSettings,
+        detections: DetectionSettings,
+        state: GraphState,
+        joining: Joining,
+        aux: AuxiliaryPoses,
+    ) -> None:
         from .association import Associator
 
         self.config = config
@@ -40,15 +48,23 @@ class SharedBins:
         self.state = state
         self.joining = joining
         self.aux = aux
-        self.associator = Associator(association.mode, noise.sigma_range_m, noise.sigma_bearing_rad,
-                                     association.association_gate_chi2, association.association_min_confidence,
-                                     max_wait_s=placement.placement_window_s)
+        self.associator = Associator(
+            association.mode,
+            noise.sigma_range_m,
+            noise.sigma_bearing_rad,
+            association.association_gate_chi2,
+            association.association_min_confidence,
+            max_wait_s=placement.placement_window_s,
+        )
 
     def candidates_as_detections(self) -> list[WaitingDetection]:
         """Every candidate of every waiting shared-bin detection, as an identified detection
         (they all count for choosing the reference robot)."""
-        return [WaitingDetection(it.t, it.observer, c, False, it.det)
-                for it in self.associator.pending for c in it.candidates]
+        return [
+            WaitingDetection(it.t, it.observer, c, False, it.det)
+            for it in self.associator.pending
+            for c in it.candidates
+        ]
 
     def queue(self, scan: Scan, d: Detection, pending: list[WaitingDetection]) -> bool:
         """Hand a detection of a shared bin to the associator (or, with one candidate, to
@@ -60,8 +76,11 @@ class SharedBins:
         obs = robots.get(scan.robot)
         if obs is None or self.state.odometry_gap_reason(obs, t_eval) is not None:
             return False
-        cands = tuple(rid for rid in self.config.robots_on_bin(d.bin) if rid != scan.robot
-                      and rid in robots and self.state.odometry_gap_reason(robots[rid], t_eval) is None)
+        cands = tuple(
+            rid
+            for rid in self.config.robots_on_bin(d.bin)
+            if rid != scan.robot and rid in robots and self.state.odometry_gap_reason(robots[rid], t_eval) is None
+        )
         if not cands:
             return False
         if len(cands) == 1 and scan.robot not in self.config.robots_on_bin(d.bin):
@@ -95,8 +114,15 @@ class SharedBins:
 
             def obs(kind: str, known: np.ndarray, tt: float, det: Detection) -> PlacementObservation:
                 sr, sb = self.noise.sigmas(det.range_m)
-                return PlacementObservation(kind, known, np.array(r.track.delta(t_ref, tt)), det.range_m,  # noqa: B023
-                                            det.bearing_rad, sr, sb)
+                return PlacementObservation(
+                    kind,
+                    known,
+                    np.array(r.track.delta(t_ref, tt)),  # noqa: B023 - used within this iteration only
+                    det.range_m,
+                    det.bearing_rad,
+                    sr,
+                    sb,
+                )
 
             groups: list[list[PlacementObservation]] = []
             sources: list[tuple] = []  # per group: (ambiguous item or None, target id per alternative)
@@ -108,7 +134,16 @@ class SharedBins:
                 known = self.joining.known_entity(p, other, p.is_landmark and p.observer == r.rid)
                 if known is None:
                     continue
-                groups.append([obs("sees" if p.observer == r.rid else "seen_by", known[:2] if p.observer == r.rid else known, p.t, p.det)])
+                groups.append(
+                    [
+                        obs(
+                            "sees" if p.observer == r.rid else "seen_by",
+                            known[:2] if p.observer == r.rid else known,
+                            p.t,
+                            p.det,
+                        )
+                    ]
+                )
                 sources.append((None, ()))
                 t_last = max(t_last, p.t)
             for it in self.associator.pending:
@@ -135,8 +170,9 @@ class SharedBins:
                     known_c = {c: q[:2] for c, q in known_c.items()}
                     if known_c:
                         sr, sb = self.noise.sigmas(it.det.range_m)
-                        d2, _ = score_candidates(po, known_c, it.det.range_m, it.det.bearing_rad, sr, sb, 0.1,
-                                                 a.association_gate_chi2)
+                        d2, _ = score_candidates(
+                            po, known_c, it.det.range_m, it.det.bearing_rad, sr, sb, 0.1, a.association_gate_chi2
+                        )
                         if min(d2.values()) <= a.association_gate_chi2:
                             continue  # explained by a robot already estimated
                     groups.append([obs("seen_by", po, it.t, it.det)])
@@ -150,9 +186,14 @@ class SharedBins:
             signature = ("alt", len(groups), t_last)
             if signature == r.last_attempt:
                 continue
-            res, chosen, confidence = place_with_alternatives(groups, self.noise.huber_k, s.placement_max_sigma_m,
-                                                              s.placement_max_sigma_rad, s.placement_min_detections,
-                                                              a.association_gate_chi2)
+            res, chosen, confidence = place_with_alternatives(
+                groups,
+                self.noise.huber_k,
+                s.placement_max_sigma_m,
+                s.placement_max_sigma_rad,
+                s.placement_min_detections,
+                a.association_gate_chi2,
+            )
             if not res.ok:
                 r.last_attempt = signature
                 log.debug("t=%.2f robot %d not placed (shared bins): %s", t, r.rid, res.reason)
@@ -160,8 +201,10 @@ class SharedBins:
             # negative evidence: robots estimated near the placed pose must have seen its bin there
             rb = self.config.robot(r.rid).bin
             if rb is not None:
+
                 def pose_at(tt: float, _p=res.pose, _r=r, _tref=t_ref) -> np.ndarray:
                     return np.array(compose_delta(_p, _r.track.delta(_tref, tt)))
+
                 others = [c for c in self.config.robots_on_bin(rb) if c != r.rid]
                 expected, found = self.associator.verify(rb, pose_at, graph_pose_at, others)
                 if expected and found < 0.5 * expected:
@@ -199,6 +242,9 @@ class SharedBins:
                 okey = self.aux.key(ro, ro.keyframe_before(it.t), it.t, inc)
                 tkeys = [self.aux.key(robots[c], robots[c].keyframe_before(it.t), it.t, inc) for c in dec.targets]
                 sr, sb = n.sigmas(it.det.range_m)
-                inc.add_detection_factor(it.observer, it.det, max_mixture_factor(
-                    okey, tkeys, it.det.range_m, it.det.bearing_rad, sr, sb, n.robust, n.huber_k))
+                inc.add_detection_factor(
+                    it.observer,
+                    it.det,
+                    max_mixture_factor(okey, tkeys, it.det.range_m, it.det.bearing_rad, sr, sb, n.robust, n.huber_k),
+                )
                 self.state.counts["used_robot"] += 1

@@ -24,9 +24,20 @@ _EPS_T = TIME_TOLERANCE_S
 
 #: what :attr:`GraphState.counts` counts (detections used or dropped, and why; odometry problems)
 COUNT_NAMES = (
-    "detections_total", "used_robot", "used_landmark", "dropped_self", "dropped_ambiguous_identity",
-    "dropped_unknown_target", "dropped_landmark_unused", "dropped_before_odometry", "dropped_after_odometry",
-    "dropped_outside_lag", "dropped_stale_unconnected", "odometry_gaps", "dropped_invalid", "odometry_invalid",
+    "detections_total",
+    "used_robot",
+    "used_landmark",
+    "dropped_self",
+    "dropped_ambiguous_identity",
+    "dropped_unknown_target",
+    "dropped_landmark_unused",
+    "dropped_before_odometry",
+    "dropped_after_odometry",
+    "dropped_outside_lag",
+    "dropped_stale_unconnected",
+    "odometry_gaps",
+    "dropped_invalid",
+    "odometry_invalid",
 )
 
 

@@ -19,8 +19,15 @@ import numpy as np
 
 from ..core.errors import ConfigError, InputError
 
-__all__ = ["MarkerDetection", "ArucoMarkerDetector", "detect_markers", "dictionary_id", "load_image_gray",
-           "refine_corners_edges", "quiet_opencv"]
+__all__ = [
+    "MarkerDetection",
+    "ArucoMarkerDetector",
+    "detect_markers",
+    "dictionary_id",
+    "load_image_gray",
+    "refine_corners_edges",
+    "quiet_opencv",
+]
 
 log = logging.getLogger(__name__)
 
@@ -101,9 +108,9 @@ def _check_image_header(path: str) -> None:
     elif head.startswith(b"\xff\xd8"):
         i = 2
         while i + 9 <= len(head) and head[i] == 0xFF:
-            marker, length = head[i + 1], struct.unpack(">H", head[i + 2:i + 4])[0]
+            marker, length = head[i + 1], struct.unpack(">H", head[i + 2 : i + 4])[0]
             if marker in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF):
-                h, w = struct.unpack(">HH", head[i + 5:i + 9])
+                h, w = struct.unpack(">HH", head[i + 5 : i + 9])
                 size = (w, h)
                 break
             i += 2 + length
@@ -122,9 +129,14 @@ def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return (v00 * (1 - fx) + v01 * fx) * (1 - fy) + (v10 * (1 - fx) + v11 * fx) * fy
 
 
-def refine_corners_edges(image: np.ndarray, corners_px: np.ndarray, camera_matrix: np.ndarray | None = None,
-                         dist_coeffs: np.ndarray | None = None, n_samples: int = 12,
-                         half_width_px: float = 2.5) -> np.ndarray | None:
+def refine_corners_edges(
+    image: np.ndarray,
+    corners_px: np.ndarray,
+    camera_matrix: np.ndarray | None = None,
+    dist_coeffs: np.ndarray | None = None,
+    n_samples: int = 12,
+    half_width_px: float = 2.5,
+) -> np.ndarray | None:
     """Sub-pixel marker corners from the four outer edges of the black square.
 
     For each side, ``n_samples`` intensity profiles across the edge (bilinear, +-``half_width_px``)
@@ -174,8 +186,9 @@ def refine_corners_edges(image: np.ndarray, corners_px: np.ndarray, camera_matri
         if camera_matrix is not None:
             # OpenCV's default 5 iterations leave ~1 px of error at k1 = -0.39: iterate to convergence
             crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-            pts_arr = cv2.undistortPoints(pts_arr.reshape(-1, 1, 2), camera_matrix, dist_coeffs,
-                                          P=camera_matrix, criteria=crit).reshape(-1, 2)
+            pts_arr = cv2.undistortPoints(
+                pts_arr.reshape(-1, 1, 2), camera_matrix, dist_coeffs, P=camera_matrix, criteria=crit
+            ).reshape(-1, 2)
         m = pts_arr.mean(axis=0)
         _, _, vt = np.linalg.svd(pts_arr - m)
         n = vt[1]
@@ -200,8 +213,14 @@ def refine_corners_edges(image: np.ndarray, corners_px: np.ndarray, camera_matri
 class ArucoMarkerDetector:
     """A configured detector: dictionary, sub-pixel corner refinement, white padding."""
 
-    def __init__(self, dictionary: str = "DICT_6X6_250", pad_px: int = 50, refine: str = "subpix",
-                 camera_matrix: np.ndarray | None = None, dist_coeffs: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        dictionary: str = "DICT_6X6_250",
+        pad_px: int = 50,
+        refine: str = "subpix",
+        camera_matrix: np.ndarray | None = None,
+        dist_coeffs: np.ndarray | None = None,
+    ) -> None:
         """``refine``: "none" (the OpenCV default, what the original code used), "subpix",
         "contour", or "edges" (:func:`refine_corners_edges` on top of "subpix"; straight edges in
         undistorted coordinates when ``camera_matrix``/``dist_coeffs`` are given)."""
@@ -211,8 +230,11 @@ class ArucoMarkerDetector:
         self.dictionary_name = dictionary
         self.dictionary = cv2.aruco.getPredefinedDictionary(dictionary_id(dictionary))
         params = cv2.aruco.DetectorParameters()
-        methods = {"none": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
-                   "contour": cv2.aruco.CORNER_REFINE_CONTOUR}
+        methods = {
+            "none": cv2.aruco.CORNER_REFINE_NONE,
+            "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
+            "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
+        }
         if refine not in methods and refine != "edges":
             raise ConfigError(f"unknown corner refinement {refine!r} (none, subpix, contour, edges)")
         self.refine = refine
@@ -256,7 +278,8 @@ class ArucoMarkerDetector:
         return out
 
 
-def detect_markers(image: np.ndarray, dictionary: str = "DICT_6X6_250", pad_px: int = 50,
-                   refine: str = "subpix") -> list[MarkerDetection]:
+def detect_markers(
+    image: np.ndarray, dictionary: str = "DICT_6X6_250", pad_px: int = 50, refine: str = "subpix"
+) -> list[MarkerDetection]:
     """One-shot :meth:`ArucoMarkerDetector.detect`."""
     return ArucoMarkerDetector(dictionary, pad_px, refine).detect(image)

@@ -61,10 +61,15 @@ class CameraCalibration:
 
     def check_image_size(self, width: int, height: int) -> None:
         """ConfigError when an image's size differs from the calibrated one (if known)."""
-        if self.image_width is not None and self.image_height is not None and (width, height) != (
-                self.image_width, self.image_height):
-            raise ConfigError(f"image is {width}x{height} px but the camera calibration is for "
-                              f"{self.image_width}x{self.image_height} px")
+        if (
+            self.image_width is not None
+            and self.image_height is not None
+            and (width, height) != (self.image_width, self.image_height)
+        ):
+            raise ConfigError(
+                f"image is {width}x{height} px but the camera calibration is for "
+                f"{self.image_width}x{self.image_height} px"
+            )
 
 
 def _num_list(v: Any, where: str) -> np.ndarray:
@@ -109,13 +114,17 @@ def save_camera_calibration(path: str | os.PathLike[str], cam: CameraCalibration
     meta.setdefault("date", utc_now_iso())
     doc["meta"] = meta
 
-    return write_file(path, "# swarm_fg camera calibration: pixels, OpenCV distortion model\n" + tomlkit.dumps(doc),
-                      "camera")
+    return write_file(
+        path, "# swarm_fg camera calibration: pixels, OpenCV distortion model\n" + tomlkit.dumps(doc), "camera"
+    )
 
 
-def import_swarm_thesis_calibration(path: str | os.PathLike[str], which: str = "Controller",
-                                    dist_path: str | os.PathLike[str] | None = None,
-                                    image_size: tuple[int, int] | None = (1920, 1080)) -> CameraCalibration:
+def import_swarm_thesis_calibration(
+    path: str | os.PathLike[str],
+    which: str = "Controller",
+    dist_path: str | os.PathLike[str] | None = None,
+    image_size: tuple[int, int] | None = (1920, 1080),
+) -> CameraCalibration:
     """Convert the original project's camera calibration into a :class:`CameraCalibration`.
 
     ``path`` is either ``camera_calib.json`` (sets ``"Controller"`` — the one the original
@@ -141,8 +150,9 @@ def import_swarm_thesis_calibration(path: str | os.PathLike[str], which: str = "
             raise InputError(f"{p}: not JSON: {exc}") from None
         except (KeyError, TypeError):
             sets = sorted(data) if isinstance(data, dict) else []
-            raise InputError(f"{p}: no calibration set {which!r} with camera_matrix and "
-                             f"dist_coeffs_k1_k2_p1_p2_k3 (sets: {sets})") from None
+            raise InputError(
+                f"{p}: no calibration set {which!r} with camera_matrix and dist_coeffs_k1_k2_p1_p2_k3 (sets: {sets})"
+            ) from None
         source = f"{p.name} [{which}]"
     elif p.suffix.lower() == ".npy":
         dp = Path(dist_path) if dist_path else p.with_name(p.name.replace("_mtx", "_dist"))
@@ -155,9 +165,13 @@ def import_swarm_thesis_calibration(path: str | os.PathLike[str], which: str = "
         raise InputError(f"{p}: expected camera_calib.json or camera_calib_mtx.npy")
     w, h = image_size if image_size else (None, None)
     return CameraCalibration(
-        camera_matrix=np.asarray(k, dtype=float), dist_coeffs=np.asarray(d, dtype=float).ravel(),
-        image_width=w, image_height=h,
-        meta={"method": "imported from the original swarm-thesis ChArUco calibration (OpenCV 3 "
-                        "calibrateCameraCharuco, board 5x7, square 3.3 cm, marker 1.65 cm)",
-              "source": source},
+        camera_matrix=np.asarray(k, dtype=float),
+        dist_coeffs=np.asarray(d, dtype=float).ravel(),
+        image_width=w,
+        image_height=h,
+        meta={
+            "method": "imported from the original swarm-thesis ChArUco calibration (OpenCV 3 "
+            "calibrateCameraCharuco, board 5x7, square 3.3 cm, marker 1.65 cm)",
+            "source": source,
+        },
     )

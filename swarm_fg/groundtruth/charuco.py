@@ -54,8 +54,10 @@ def parse_board_spec(spec: str) -> CharucoBoardSpec:
         cols, rows = (int(v) for v in parts[0].lower().split("x"))
         square, marker = float(parts[1]), float(parts[2])
     except (IndexError, ValueError):
-        raise InputError(f"bad board spec {spec!r}: expected COLSxROWS:SQUARE_M:MARKER_M[:DICT][:legacy], "
-                         f"e.g. 5x7:0.033:0.0165:DICT_6X6_250") from None
+        raise InputError(
+            f"bad board spec {spec!r}: expected COLSxROWS:SQUARE_M:MARKER_M[:DICT][:legacy], "
+            f"e.g. 5x7:0.033:0.0165:DICT_6X6_250"
+        ) from None
     rest = parts[3:]
     legacy = any(p.lower() == "legacy" for p in rest)
     dicts = [p for p in rest if p.lower() != "legacy"]
@@ -96,8 +98,9 @@ def detect_charuco(image: np.ndarray, spec: CharucoBoardSpec, board=None) -> tup
     return np.asarray(obj, float).reshape(-1, 3), np.asarray(imgp, float).reshape(-1, 2)
 
 
-def calibrate_camera_charuco(images: Iterable[tuple[str, np.ndarray]], spec: CharucoBoardSpec,
-                             min_corners: int = 8, flags: int = 0) -> tuple[CameraCalibration, dict]:
+def calibrate_camera_charuco(
+    images: Iterable[tuple[str, np.ndarray]], spec: CharucoBoardSpec, min_corners: int = 8, flags: int = 0
+) -> tuple[CameraCalibration, dict]:
     """Intrinsics from ChArUco views: ``images`` yields (name, image) pairs of one size.
 
     Views with fewer than ``min_corners`` corners are skipped. Returns the calibration (with
@@ -127,29 +130,48 @@ def calibrate_camera_charuco(images: Iterable[tuple[str, np.ndarray]], spec: Cha
         imgs.append(p.astype(np.float32))
         used.append(name)
     if len(objs) < 3 or size is None:
-        raise CalibrationError(f"need at least 3 images with >= {min_corners} ChArUco corners of board "
-                               f"{spec.squares_x}x{spec.squares_y}, got {len(objs)} (skipped {len(skipped)})")
+        raise CalibrationError(
+            f"need at least 3 images with >= {min_corners} ChArUco corners of board "
+            f"{spec.squares_x}x{spec.squares_y}, got {len(objs)} (skipped {len(skipped)})"
+        )
     rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(objs, imgs, size, None, None, flags=flags)
     per_view = []
     for o, p, rv, tv in zip(objs, imgs, rvecs, tvecs):
         proj, _ = cv2.projectPoints(o, rv, tv, K, dist)
         per_view.append(float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - p) ** 2, axis=1)))))
     cam = CameraCalibration(
-        camera_matrix=K, dist_coeffs=np.asarray(dist).ravel(), image_width=size[0], image_height=size[1],
+        camera_matrix=K,
+        dist_coeffs=np.asarray(dist).ravel(),
+        image_width=size[0],
+        image_height=size[1],
         rms_reprojection_px=float(rms),
-        meta={"method": f"ChArUco {spec.squares_x}x{spec.squares_y} squares {spec.square_m} m, markers "
-                        f"{spec.marker_m} m, {spec.dictionary}; cv2.calibrateCamera on matched board corners",
-              "source": ", ".join(used[:20]) + (" ..." if len(used) > 20 else ""),
-              "views": len(used)},
+        meta={
+            "method": f"ChArUco {spec.squares_x}x{spec.squares_y} squares {spec.square_m} m, markers "
+            f"{spec.marker_m} m, {spec.dictionary}; cv2.calibrateCamera on matched board corners",
+            "source": ", ".join(used[:20]) + (" ..." if len(used) > 20 else ""),
+            "views": len(used),
+        },
     )
-    report = {"views_used": used, "views_skipped": skipped, "corners": int(sum(len(o) for o in objs)),
-              "per_view_rms_px": per_view, "rms_px": float(rms)}
+    report = {
+        "views_used": used,
+        "views_skipped": skipped,
+        "corners": int(sum(len(o) for o in objs)),
+        "per_view_rms_px": per_view,
+        "rms_px": float(rms),
+    }
     return cam, report
 
 
-def render_charuco_views(spec: CharucoBoardSpec, camera: CameraCalibration, width: int, height: int,
-                         poses: Sequence[tuple[np.ndarray, np.ndarray]], rng: np.random.Generator | None = None,
-                         noise_sigma: float = 1.0, px_per_square: int = 80) -> list[np.ndarray]:
+def render_charuco_views(
+    spec: CharucoBoardSpec,
+    camera: CameraCalibration,
+    width: int,
+    height: int,
+    poses: Sequence[tuple[np.ndarray, np.ndarray]],
+    rng: np.random.Generator | None = None,
+    noise_sigma: float = 1.0,
+    px_per_square: int = 80,
+) -> list[np.ndarray]:
     """Synthetic views of the board (for tests): ``poses`` are (R_cam_board (3,3), t_cam_board (3,)) with
     the board's origin at its top-left corner, x right, y down the printed image, z into it."""
     import cv2

@@ -44,8 +44,15 @@ import numpy as np
 from ..core.errors import ConfigError
 from ..core.tomlfile import read_toml
 
-__all__ = ["MarkerPlacement", "RobotBoard", "MarkerMap", "load_marker_map", "marker_map_from_dict",
-           "swarm_thesis_marker_map", "marker_map_to_toml"]
+__all__ = [
+    "MarkerPlacement",
+    "RobotBoard",
+    "MarkerMap",
+    "load_marker_map",
+    "marker_map_from_dict",
+    "swarm_thesis_marker_map",
+    "marker_map_to_toml",
+]
 
 FORMAT = "swarm_fg.markers/1"
 SWARM_THESIS_MARKER_SIZE_M = 0.071
@@ -147,9 +154,16 @@ def marker_map_from_dict(data: Mapping[str, Any], where: str = "marker map") -> 
             raise ConfigError(f"{where}: robot {e['id']}: marker_size_m must be positive")
         try:
             if "layout" in e:
-                placements = tuple(MarkerPlacement(int(m["id"]), float(m.get("x_m", 0.0)), float(m.get("y_m", 0.0)),
-                                                   float(m.get("size_m", size)), float(m.get("yaw_rad", 0.0)))
-                                   for m in e["layout"])
+                placements = tuple(
+                    MarkerPlacement(
+                        int(m["id"]),
+                        float(m.get("x_m", 0.0)),
+                        float(m.get("y_m", 0.0)),
+                        float(m.get("size_m", size)),
+                        float(m.get("yaw_rad", 0.0)),
+                    )
+                    for m in e["layout"]
+                )
             else:
                 ids = [int(x) for x in e.get("markers", [])]
                 if len(ids) == 1:
@@ -157,15 +171,17 @@ def marker_map_from_dict(data: Mapping[str, Any], where: str = "marker map") -> 
                 elif len(ids) == 2:
                     placements = _pair_layout(ids, size, float(e.get("gap_m", 0.5 * size)))
                 else:
-                    raise ConfigError(f"{where}: robot {e['id']}: 'markers' must list 1 or 2 ids "
-                                      f"(use 'layout' for other boards)")
+                    raise ConfigError(
+                        f"{where}: robot {e['id']}: 'markers' must list 1 or 2 ids (use 'layout' for other boards)"
+                    )
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"{where}: robot {e['id']}: bad marker layout ({exc})") from None
         if not placements:
             raise ConfigError(f"{where}: robot {e['id']} has no markers")
         co = e.get("center_offset_m", [0.0, 0.0])
-        boards.append(RobotBoard(int(e["id"]), placements, float(e.get("heading_offset_rad", off0)),
-                                 (float(co[0]), float(co[1]))))
+        boards.append(
+            RobotBoard(int(e["id"]), placements, float(e.get("heading_offset_rad", off0)), (float(co[0]), float(co[1])))
+        )
     return MarkerMap(tuple(boards), str(data.get("dictionary", "DICT_6X6_250")))
 
 
@@ -176,9 +192,11 @@ def load_marker_map(path: str | os.PathLike[str]) -> MarkerMap:
     return marker_map_from_dict(data, str(p))
 
 
-def swarm_thesis_marker_map(robot_ids: Iterable[int] = (2, 3, 4, 5, 6),
-                            marker_size_m: float = SWARM_THESIS_MARKER_SIZE_M,
-                            gap_m: float = SWARM_THESIS_GAP_M) -> MarkerMap:
+def swarm_thesis_marker_map(
+    robot_ids: Iterable[int] = (2, 3, 4, 5, 6),
+    marker_size_m: float = SWARM_THESIS_MARKER_SIZE_M,
+    gap_m: float = SWARM_THESIS_GAP_M,
+) -> MarkerMap:
     """The original convention: robot k has markers 2(k-2) (+x) and 2(k-2)+1 (-x); forward = board -y."""
     boards = []
     for k in robot_ids:
@@ -195,11 +213,15 @@ def marker_map_to_toml(mm: MarkerMap) -> str:
 
     doc: dict[str, Any] = {"format": FORMAT, "dictionary": mm.dictionary, "robots": []}
     for b in mm.boards:
-        doc["robots"].append({
-            "id": b.robot,
-            "heading_offset_rad": b.heading_offset_rad,
-            "center_offset_m": list(b.center_offset_m),
-            "layout": [{"id": m.id, "x_m": m.x_m, "y_m": m.y_m, "size_m": m.size_m, "yaw_rad": m.yaw_rad}
-                       for m in b.markers],
-        })
+        doc["robots"].append(
+            {
+                "id": b.robot,
+                "heading_offset_rad": b.heading_offset_rad,
+                "center_offset_m": list(b.center_offset_m),
+                "layout": [
+                    {"id": m.id, "x_m": m.x_m, "y_m": m.y_m, "size_m": m.size_m, "yaw_rad": m.yaw_rad}
+                    for m in b.markers
+                ],
+            }
+        )
     return tomlkit.dumps(doc)

@@ -33,8 +33,16 @@ from .pose import (
     refine_plane_height,
 )
 
-__all__ = ["Frame", "image_frames", "video_frames", "camera_frames", "MocapSettings", "MocapTracker", "MocapResult",
-           "run_mocap"]
+__all__ = [
+    "Frame",
+    "image_frames",
+    "video_frames",
+    "camera_frames",
+    "MocapSettings",
+    "MocapTracker",
+    "MocapResult",
+    "run_mocap",
+]
 
 log = logging.getLogger(__name__)
 
@@ -58,8 +66,9 @@ def image_frames(paths: Sequence[str | os.PathLike[str]], fps: float = 1.0, t0: 
         yield Frame(t0 + i / fps, i, load_image_gray(str(p)), str(p))
 
 
-def video_frames(path: str | os.PathLike[str], fps: float | None = None, t0: float = 0.0,
-                 max_frames: int | None = None) -> Iterator[Frame]:
+def video_frames(
+    path: str | os.PathLike[str], fps: float | None = None, t0: float = 0.0, max_frames: int | None = None
+) -> Iterator[Frame]:
     """Frames of a video file, ``t = t0 + i / fps`` (fps from the file unless given)."""
     import cv2
 
@@ -84,8 +93,13 @@ def video_frames(path: str | os.PathLike[str], fps: float | None = None, t0: flo
         cap.release()
 
 
-def camera_frames(index: int, max_frames: int | None = None, duration_s: float | None = None,
-                  width: int | None = None, height: int | None = None) -> Iterator[Frame]:
+def camera_frames(
+    index: int,
+    max_frames: int | None = None,
+    duration_s: float | None = None,
+    width: int | None = None,
+    height: int | None = None,
+) -> Iterator[Frame]:
     """Frames from a live camera, time-stamped with the host clock (``time.time()``, s)."""
     import cv2
 
@@ -136,10 +150,14 @@ class MocapResult:
 
     def summary(self) -> dict:
         """JSON-able summary."""
-        return {"frames": self.frames, "frames_with_boards": self.frames_with_boards,
-                "poses": len(self.ground_truth), "detections_per_robot": self.detections_per_robot,
-                "unknown_markers": self.unknown_markers,
-                "plane": self.plane.to_dict() if self.plane else None}
+        return {
+            "frames": self.frames,
+            "frames_with_boards": self.frames_with_boards,
+            "poses": len(self.ground_truth),
+            "detections_per_robot": self.detections_per_robot,
+            "unknown_markers": self.unknown_markers,
+            "plane": self.plane.to_dict() if self.plane else None,
+        }
 
 
 class MocapTracker:
@@ -149,8 +167,13 @@ class MocapTracker:
         self.camera = camera
         self.marker_map = marker_map
         self.settings = settings or MocapSettings()
-        self.detector = ArucoMarkerDetector(marker_map.dictionary, self.settings.pad_px,
-                                            self.settings.corner_refinement, camera.camera_matrix, camera.dist_coeffs)
+        self.detector = ArucoMarkerDetector(
+            marker_map.dictionary,
+            self.settings.pad_px,
+            self.settings.corner_refinement,
+            camera.camera_matrix,
+            camera.dist_coeffs,
+        )
         self.observations: list[BoardObservation] = []
         self.plane: GroundPlane | None = None
         self.frames = 0
@@ -168,8 +191,11 @@ class MocapTracker:
         for d in dets:
             if self.marker_map.board_of(d.id) is None:
                 self.unknown[d.id] = self.unknown.get(d.id, 0) + 1
-        obs = [o for o in estimate_board_poses(dets, self.marker_map, self.camera, frame.t, frame.index, self.plane)
-               if o.reprojection_rms_px <= self.settings.max_reprojection_px]
+        obs = [
+            o
+            for o in estimate_board_poses(dets, self.marker_map, self.camera, frame.t, frame.index, self.plane)
+            if o.reprojection_rms_px <= self.settings.max_reprojection_px
+        ]
         self.frames += 1
         self.frames_with_boards += bool(obs)
         self.observations.extend(obs)
@@ -201,17 +227,28 @@ class MocapTracker:
         per: dict[int, int] = {}
         for o in self.observations:
             per[o.robot] = per.get(o.robot, 0) + 1
-        return MocapResult(ground_truth, self.observations, self.plane, self.frames, self.frames_with_boards,
-                           dict(sorted(per.items())), dict(sorted(self.unknown.items())))
+        return MocapResult(
+            ground_truth,
+            self.observations,
+            self.plane,
+            self.frames,
+            self.frames_with_boards,
+            dict(sorted(per.items())),
+            dict(sorted(self.unknown.items())),
+        )
 
 
-def run_mocap(frames: Iterable[Frame], camera: CameraCalibration, marker_map: MarkerMap,
-              settings: MocapSettings | None = None) -> MocapResult:
+def run_mocap(
+    frames: Iterable[Frame], camera: CameraCalibration, marker_map: MarkerMap, settings: MocapSettings | None = None
+) -> MocapResult:
     """Offline: observe every frame, fit the plane once from all of them, then compute poses."""
     tracker = MocapTracker(camera, marker_map, settings)
     for f in frames:
         tracker.observe(f)
     tracker.plane = tracker.current_plane()
-    gt = [] if tracker.plane is None else observations_to_ground_truth(tracker.observations, marker_map,
-                                                                        tracker.plane, camera)
+    gt = (
+        []
+        if tracker.plane is None
+        else observations_to_ground_truth(tracker.observations, marker_map, tracker.plane, camera)
+    )
     return tracker.result(gt)

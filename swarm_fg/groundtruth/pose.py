@@ -43,8 +43,17 @@ from .aruco import MarkerDetection
 from .camera import CameraCalibration
 from .markers import MarkerMap, MarkerPlacement, RobotBoard
 
-__all__ = ["BoardObservation", "GroundPlane", "estimate_board_poses", "fit_ground_plane", "refine_plane_height",
-           "board_plane_fit", "board_to_ground_truth", "observations_to_ground_truth", "marker_pose"]
+__all__ = [
+    "BoardObservation",
+    "GroundPlane",
+    "estimate_board_poses",
+    "fit_ground_plane",
+    "refine_plane_height",
+    "board_plane_fit",
+    "board_to_ground_truth",
+    "observations_to_ground_truth",
+    "marker_pose",
+]
 
 log = logging.getLogger(__name__)
 
@@ -99,9 +108,14 @@ class GroundPlane:
 
     def to_dict(self) -> dict[str, float | str | list[float]]:
         """JSON-able form."""
-        return {"normal_cam": [float(v) for v in self.normal_cam], "height_m": float(self.height_m),
-                "method": self.method, "n_points": int(self.n_points), "rms_m": float(self.rms_m),
-                "tilt_deg": self.tilt_deg()}
+        return {
+            "normal_cam": [float(v) for v in self.normal_cam],
+            "height_m": float(self.height_m),
+            "method": self.method,
+            "n_points": int(self.n_points),
+            "rms_m": float(self.rms_m),
+            "tilt_deg": self.tilt_deg(),
+        }
 
 
 def _orient(normal: np.ndarray, point: np.ndarray) -> np.ndarray:
@@ -109,9 +123,15 @@ def _orient(normal: np.ndarray, point: np.ndarray) -> np.ndarray:
     return -n if float(n @ point) > 0 else n  # toward the camera: n . p < 0 for plane points
 
 
-def estimate_board_poses(detections: Sequence[MarkerDetection], marker_map: MarkerMap, camera: CameraCalibration,
-                         t: float = 0.0, frame: int = 0, plane: GroundPlane | None = None,
-                         refine: bool = True) -> list[BoardObservation]:
+def estimate_board_poses(
+    detections: Sequence[MarkerDetection],
+    marker_map: MarkerMap,
+    camera: CameraCalibration,
+    t: float = 0.0,
+    frame: int = 0,
+    plane: GroundPlane | None = None,
+    refine: bool = True,
+) -> list[BoardObservation]:
     """PnP pose of every robot board with at least one detected marker in one frame.
 
     Uses ``cv2.solvePnPGeneric`` with ``SOLVEPNP_IPPE`` on all corners of the board's detected
@@ -165,8 +185,12 @@ def _by_plane(sols: list, plane: GroundPlane) -> list:
     return ok + [s for s in sols if all(s is not o for o in ok)]
 
 
-def fit_ground_plane(observations: Sequence[BoardObservation], mode: str = "fit", height_m: float | None = None,
-                     min_spread_m: float = 0.05) -> GroundPlane:
+def fit_ground_plane(
+    observations: Sequence[BoardObservation],
+    mode: str = "fit",
+    height_m: float | None = None,
+    min_spread_m: float = 0.05,
+) -> GroundPlane:
     """The floor plane from board poses (see the module docstring for the modes).
 
     ``fit``: total least squares through the board origins once their second principal spread
@@ -212,8 +236,9 @@ def _plane_points(corners_px: np.ndarray, plane: GroundPlane, camera: CameraCali
     import cv2
 
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-    norm = cv2.undistortPoints(np.asarray(corners_px, float).reshape(-1, 1, 2), camera.camera_matrix,
-                               camera.dist_coeffs, criteria=crit).reshape(-1, 2)
+    norm = cv2.undistortPoints(
+        np.asarray(corners_px, float).reshape(-1, 1, 2), camera.camera_matrix, camera.dist_coeffs, criteria=crit
+    ).reshape(-1, 2)
     rays = np.column_stack([norm, np.ones(len(norm))])
     denom = rays @ plane.normal_cam
     if np.any(denom >= -1e-9):
@@ -236,8 +261,9 @@ def _rigid_2d(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, floa
     return ang, md - R @ ms, scale
 
 
-def board_plane_fit(obs: BoardObservation, plane: GroundPlane, camera: CameraCalibration
-                    ) -> tuple[float, float, float, float] | None:
+def board_plane_fit(
+    obs: BoardObservation, plane: GroundPlane, camera: CameraCalibration
+) -> tuple[float, float, float, float] | None:
     """Board origin (x, y) m and board +x yaw (rad) in the world, from its corners' rays on the
     plane (a 2D rigid fit), and the similarity scale of that fit (1 = plane height consistent)."""
     if obs.corners_px is None or obs.object_xy is None:
@@ -249,8 +275,9 @@ def board_plane_fit(obs: BoardObservation, plane: GroundPlane, camera: CameraCal
     return float(t[0]), float(t[1]), ang, scale
 
 
-def refine_plane_height(plane: GroundPlane, observations: Sequence[BoardObservation],
-                        camera: CameraCalibration) -> GroundPlane:
+def refine_plane_height(
+    plane: GroundPlane, observations: Sequence[BoardObservation], camera: CameraCalibration
+) -> GroundPlane:
     """Plane at the height that makes the boards' projected size match their printed size.
 
     For a plane at the wrong height ``h`` every board's corner rays land scaled by
@@ -267,8 +294,9 @@ def refine_plane_height(plane: GroundPlane, observations: Sequence[BoardObservat
     return GroundPlane(plane.normal_cam, h, plane.method + "+scale", plane.n_points, plane.rms_m)
 
 
-def board_to_ground_truth(obs: BoardObservation, board: RobotBoard, plane: GroundPlane,
-                          camera: CameraCalibration | None = None) -> GroundTruth | None:
+def board_to_ground_truth(
+    obs: BoardObservation, board: RobotBoard, plane: GroundPlane, camera: CameraCalibration | None = None
+) -> GroundTruth | None:
     """World-frame robot pose of one board observation (None if it misses the plane).
 
     With ``camera`` (and the observation's corners) the pose is a 2D rigid fit of the board's
@@ -293,8 +321,12 @@ def board_to_ground_truth(obs: BoardObservation, board: RobotBoard, plane: Groun
     return GroundTruth(obs.t, obs.robot, float(px + c * dx - s * dy), float(py + s * dx + c * dy), theta)
 
 
-def observations_to_ground_truth(observations: Sequence[BoardObservation], marker_map: MarkerMap,
-                                 plane: GroundPlane, camera: CameraCalibration | None = None) -> list[GroundTruth]:
+def observations_to_ground_truth(
+    observations: Sequence[BoardObservation],
+    marker_map: MarkerMap,
+    plane: GroundPlane,
+    camera: CameraCalibration | None = None,
+) -> list[GroundTruth]:
     """World-frame poses for many observations, time-ordered (see :func:`board_to_ground_truth`)."""
     boards = {b.robot: b for b in marker_map.boards}
     out = []
@@ -312,7 +344,9 @@ def observations_to_ground_truth(observations: Sequence[BoardObservation], marke
     return out
 
 
-def marker_pose(detection: MarkerDetection, size_m: float, camera: CameraCalibration) -> tuple[np.ndarray, np.ndarray, float]:
+def marker_pose(
+    detection: MarkerDetection, size_m: float, camera: CameraCalibration
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Pose of one square marker of side ``size_m`` (m): ``(rvec (3,), tvec (3,) m, reprojection RMS px)``
     in the camera frame (``cv2.SOLVEPNP_IPPE_SQUARE``, then LM refinement)."""
     import cv2

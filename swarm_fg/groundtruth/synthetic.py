@@ -33,8 +33,9 @@ class BoardInScene:
     t_cam_board: np.ndarray  #: (3,) m
 
 
-def board_pose_level_camera(x_m: float, y_m: float, theta_rad: float, board: RobotBoard,
-                            height_m: float, tilt_rad: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def board_pose_level_camera(
+    x_m: float, y_m: float, theta_rad: float, board: RobotBoard, height_m: float, tilt_rad: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame pose ``(R_cam_board, t_cam_board)`` of ``board`` for a robot at world
     (x, y, theta) (the world frame of :mod:`swarm_fg.groundtruth.pose`), under a camera
     ``height_m`` above the floor, looking down and pitched by ``tilt_rad`` about its own x axis
@@ -65,10 +66,22 @@ def _marker_bits(dictionary: str, marker_id: int) -> np.ndarray:
     return (img > 127).astype(np.float64)  # (n, n), 1 = white, row 0 = marker top
 
 
-def render_boards(camera: CameraCalibration, width: int, height: int, scene: Sequence[BoardInScene],
-                  dictionary: str = "DICT_6X6_250", *, paper_margin_m: float = 0.01, supersample: int = 4,
-                  blur_sigma_px: float = 0.7, noise_sigma: float = 2.0, black: float = 25.0, white: float = 225.0,
-                  floor: float = 110.0, rng: np.random.Generator | None = None) -> np.ndarray:
+def render_boards(
+    camera: CameraCalibration,
+    width: int,
+    height: int,
+    scene: Sequence[BoardInScene],
+    dictionary: str = "DICT_6X6_250",
+    *,
+    paper_margin_m: float = 0.01,
+    supersample: int = 4,
+    blur_sigma_px: float = 0.7,
+    noise_sigma: float = 2.0,
+    black: float = 25.0,
+    white: float = 225.0,
+    floor: float = 110.0,
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
     """An 8-bit grey (height, width) image of the boards in ``scene`` seen by ``camera``."""
     import cv2
 
@@ -84,10 +97,13 @@ def render_boards(camera: CameraCalibration, width: int, height: int, scene: Seq
         corners = np.concatenate([m.object_points() for m in b.markers])[:, :2]
         lo, hi = corners.min(axis=0) - paper_margin_m, corners.max(axis=0) + paper_margin_m
         edge = np.linspace(0.0, 1.0, 9)
-        outline = np.array([[lo[0] + (hi[0] - lo[0]) * a, lo[1] + (hi[1] - lo[1]) * c] for a in edge for c in (0, 1)]
-                           + [[lo[0] + (hi[0] - lo[0]) * c, lo[1] + (hi[1] - lo[1]) * a] for a in edge for c in (0, 1)])
-        proj, _ = cv2.projectPoints(np.column_stack([outline, np.zeros(len(outline))]), cv2.Rodrigues(R)[0],
-                                    t.reshape(3, 1), K, dist)
+        outline = np.array(
+            [[lo[0] + (hi[0] - lo[0]) * a, lo[1] + (hi[1] - lo[1]) * c] for a in edge for c in (0, 1)]
+            + [[lo[0] + (hi[0] - lo[0]) * c, lo[1] + (hi[1] - lo[1]) * a] for a in edge for c in (0, 1)]
+        )
+        proj, _ = cv2.projectPoints(
+            np.column_stack([outline, np.zeros(len(outline))]), cv2.Rodrigues(R)[0], t.reshape(3, 1), K, dist
+        )
         proj = proj.reshape(-1, 2)
         x0, y0 = np.floor(proj.min(axis=0)).astype(int) - 3
         x1, y1 = np.ceil(proj.max(axis=0)).astype(int) + 3
@@ -117,12 +133,12 @@ def render_boards(camera: CameraCalibration, width: int, height: int, scene: Seq
             col = np.clip(((lx[inside] + half) / m.size_m * ncell).astype(int), 0, ncell - 1)
             row = np.clip(((half - ly[inside]) / m.size_m * ncell).astype(int), 0, ncell - 1)
             val[inside] = np.where(bits[row, col] > 0.5, white, black)
-        roi = img[y0:y1 + 1, x0:x1 + 1]
+        roi = img[y0 : y1 + 1, x0 : x1 + 1]
         h_roi, w_roi = roi.shape
         sub = val.reshape(h_roi, S, w_roi, S)
         bgs = np.repeat(np.repeat(roi, S, axis=0), S, axis=1).reshape(h_roi, S, w_roi, S)
         sub = np.where(np.isnan(sub), bgs, sub)
-        img[y0:y1 + 1, x0:x1 + 1] = sub.mean(axis=(1, 3))
+        img[y0 : y1 + 1, x0 : x1 + 1] = sub.mean(axis=(1, 3))
     if blur_sigma_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), blur_sigma_px)
     if noise_sigma > 0:

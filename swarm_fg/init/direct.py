@@ -226,7 +226,9 @@ def _residuals_and_jacobian(
     cp, sp = np.cos(phi), np.sin(phi)
     ra, rp = 2 * np.arange(m), 2 * np.arange(m) + 1
     rows = np.concatenate([ra, ra, ra, ra, ra, rp, rp, rp, rp, rp])
-    cols = np.concatenate([3 * oj, 3 * oj + 1, 3 * oi, 3 * oi + 1, 3 * oi + 2, 3 * oj, 3 * oj + 1, 3 * oi, 3 * oi + 1, 3 * oi + 2])
+    cols = np.concatenate(
+        [3 * oj, 3 * oj + 1, 3 * oi, 3 * oi + 1, 3 * oi + 2, 3 * oj, 3 * oj + 1, 3 * oi, 3 * oi + 1, 3 * oi + 2]
+    )
     vals = np.concatenate(
         [wa * cp, wa * sp, -wa * cp, -wa * sp, wa * perp, -wp * sp, wp * cp, wp * sp, -wp * cp, -wp * (along + r)]
     )

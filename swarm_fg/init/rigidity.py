@@ -160,7 +160,9 @@ def _pin_points(obs: ObservationArrays, local: np.ndarray, mask: np.ndarray) -> 
     return in_observer_body, in_target_body
 
 
-def _merge_by_pins(n: int, obs: ObservationArrays, label: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _merge_by_pins(
+    n: int, obs: ObservationArrays, label: np.ndarray, local: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Merge body pairs joined by pins at >= 2 distinct target robots until none is left."""
     label = label.copy()
     local = local.copy()

@@ -99,8 +99,11 @@ def initialize_from_scans(
         if not absent or res.status == "failed":
             return res
         return dataclasses.replace(
-            res, status="under_determined", unconstrained=tuple(sorted({*res.unconstrained, *absent})),
-            message=f"{res.message}; robots {absent} neither saw nor were seen in the first {max_window_s:g} s")
+            res,
+            status="under_determined",
+            unconstrained=tuple(sorted({*res.unconstrained, *absent})),
+            message=f"{res.message}; robots {absent} neither saw nor were seen in the first {max_window_s:g} s",
+        )
 
     last = len(window) - 1
     if gate < last:

@@ -39,4 +39,6 @@ def transform_points(pose: np.ndarray, xy: np.ndarray) -> np.ndarray:
     pose = np.asarray(pose, dtype=float)
     xy = np.asarray(xy, dtype=float)
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-    return np.stack((pose[..., 0] + c * xy[..., 0] - s * xy[..., 1], pose[..., 1] + s * xy[..., 0] + c * xy[..., 1]), axis=-1)
+    return np.stack(
+        (pose[..., 0] + c * xy[..., 0] - s * xy[..., 1], pose[..., 1] + s * xy[..., 0] + c * xy[..., 1]), axis=-1
+    )

@@ -41,8 +41,20 @@ def write_csv(estimate: SwarmEstimate, folder: str | os.PathLike[str], name: str
     for rid, tr in estimate.trajectories.items():
         for k in range(len(tr.t)):
             cov = [f"{c:.9g}" for c in tr.cov[k].ravel()] if tr.cov is not None else [""] * 9
-            rows.append((float(tr.t[k]), rid, [f"{tr.t[k]:.6f}", str(rid), f"{tr.poses[k, 0]:.6f}",
-                                                 f"{tr.poses[k, 1]:.6f}", f"{tr.poses[k, 2]:.6f}", *cov]))
+            rows.append(
+                (
+                    float(tr.t[k]),
+                    rid,
+                    [
+                        f"{tr.t[k]:.6f}",
+                        str(rid),
+                        f"{tr.poses[k, 0]:.6f}",
+                        f"{tr.poses[k, 1]:.6f}",
+                        f"{tr.poses[k, 2]:.6f}",
+                        *cov,
+                    ],
+                )
+            )
     rows.sort(key=lambda r: (r[0], r[1]))
     text = io.StringIO(newline="")
     w = csv.writer(text)

@@ -101,7 +101,7 @@ def _str_at(buf: Any, off: int, end: int) -> tuple[str, int]:
     if off + n > end:
         raise RecordError("string runs past its record")
     try:
-        return bytes(buf[off:off + n]).decode("utf-8"), off + n
+        return bytes(buf[off : off + n]).decode("utf-8"), off + n
     except UnicodeDecodeError:
         raise RecordError("string is not UTF-8") from None
 
@@ -118,7 +118,7 @@ def _schema(buf: Any, off: int, end: int) -> Schema:
     (n,) = _U32.unpack_from(buf, off)
     if off + 4 + n != end:
         raise RecordError("schema data length disagrees with its record")
-    return Schema(id=sid, name=name, encoding=encoding, data=bytes(buf[off + 4:end]))
+    return Schema(id=sid, name=name, encoding=encoding, data=bytes(buf[off + 4 : end]))
 
 
 def _channel(buf: Any, off: int, end: int) -> Channel:
@@ -159,7 +159,7 @@ def chunk_records(data: bytes) -> tuple[list[Any], int | None, int | None]:
             if length < 22:
                 raise RecordError("message record too short")
             ch, seq, lt, pt = _MSG_HEAD.unpack_from(data, body)
-            out.append(Message(channel_id=ch, sequence=seq, log_time=lt, publish_time=pt, data=data[body + 22:end]))
+            out.append(Message(channel_id=ch, sequence=seq, log_time=lt, publish_time=pt, data=data[body + 22 : end]))
             if t_min is None or lt < t_min:
                 t_min = lt
             if t_max is None or lt > t_max:
@@ -202,14 +202,14 @@ def chunk_frame(raw: bytes, pos: int, limit: int) -> _Frame | None:
     (data_len,) = _U64.unpack_from(raw, name_end)
     if name_end + 8 + data_len != end:
         return None
-    compression = raw[pos + _CHUNK_FIXED:name_end].decode("ascii", "replace")
+    compression = raw[pos + _CHUNK_FIXED : name_end].decode("ascii", "replace")
     return _Frame(pos, end, compression, name_end + 8, usize, crc)
 
 
 def _decompress(raw: bytes, frame: _Frame) -> bytes:
     """A chunk's uncompressed data. Raises RecordError for an unknown compression or data
     that does not decompress."""
-    data = raw[frame.data_start:frame.end]
+    data = raw[frame.data_start : frame.end]
     cap = max(1 << 20, _MAX_RATIO * len(data))
     if frame.compression == "":
         return data
@@ -269,7 +269,7 @@ def _summary_crc_ok(raw: bytes, start: int, crc: int) -> bool:
     """Whether the summary starting at byte ``start`` matches the footer's ``crc``."""
     fpos = len(raw) - len(MCAP_MAGIC) - _FOOTER_SIZE
     view = memoryview(raw)
-    return zlib.crc32(view[fpos:fpos + 25], zlib.crc32(view[start:fpos])) == crc
+    return zlib.crc32(view[fpos : fpos + 25], zlib.crc32(view[start:fpos])) == crc
 
 
 def _chunk_index(raw: bytes, off: int, end: int) -> ChunkIndexEntry:

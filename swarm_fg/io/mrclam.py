@@ -180,18 +180,24 @@ class ImportStats:
     def describe(self) -> str:
         """A few lines for users."""
         lines = [
-            (f"{self.folder}: {self.odometry} odometry, {self.scans} scans "
-             f"({self.robot_detections} robot + {self.landmark_detections} landmark detections), "
-             f"{self.ground_truth} ground truth"),
-            (f"dropped: {self.misread_barcodes} misread barcodes, {self.unknown_subjects} unknown subjects, "
-             f"{self.invalid_measurements} invalid, {self.before_odometry} before / {self.after_odometry} after "
-             f"the observer's odometry, {self.target_without_odometry} of robots without odometry"),
+            (
+                f"{self.folder}: {self.odometry} odometry, {self.scans} scans "
+                f"({self.robot_detections} robot + {self.landmark_detections} landmark detections), "
+                f"{self.ground_truth} ground truth"
+            ),
+            (
+                f"dropped: {self.misread_barcodes} misread barcodes, {self.unknown_subjects} unknown subjects, "
+                f"{self.invalid_measurements} invalid, {self.before_odometry} before / {self.after_odometry} after "
+                f"the observer's odometry, {self.target_without_odometry} of robots without odometry"
+            ),
         ]
         if self.skipped_lines:
             lines.append("skipped unparsable lines: " + ", ".join(f"{k} {v}" for k, v in self.skipped_lines.items()))
         for rid, (a, b) in sorted(self.truth_span_s.items()):
             gaps = self.truth_gaps_s.get(rid, [])
-            lines.append(f"robot {rid}: truth {a:.3f}..{b:.3f} s" + (f", {len(gaps)} gaps > {TRUTH_GAP_S} s" if gaps else ""))
+            lines.append(
+                f"robot {rid}: truth {a:.3f}..{b:.3f} s" + (f", {len(gaps)} gaps > {TRUTH_GAP_S} s" if gaps else "")
+            )
         return "\n".join(lines)
 
 
@@ -246,8 +252,12 @@ def _read_table_slow(path: Path, ncols: int, stats: ImportStats) -> np.ndarray:
             rows.append(vals)
     if skipped:
         stats.skipped_lines[name] = stats.skipped_lines.get(name, 0) + skipped
-        log.warning("%s: skipped %d unparsable line(s), first %s", path, skipped,
-                    next((b for b in stats.bad_lines if b.startswith(name + ":")), "?"))
+        log.warning(
+            "%s: skipped %d unparsable line(s), first %s",
+            path,
+            skipped,
+            next((b for b in stats.bad_lines if b.startswith(name + ":")), "?"),
+        )
     return np.asarray(rows, dtype=float).reshape(-1, ncols)
 
 
@@ -258,8 +268,10 @@ def _check_folder(folder: Path) -> None:
         raise InputError(f"{folder} is not a folder (expected an MRCLAM run folder)")
     missing = [n for n in required_files() if not (folder / n).is_file()]
     if len(missing) == len(required_files()):
-        raise InputError(f"{folder} is not an MRCLAM run (none of Barcodes.dat, Landmark_Groundtruth.dat, "
-                         "RobotK_Odometry/Measurement/Groundtruth.dat found)")
+        raise InputError(
+            f"{folder} is not an MRCLAM run (none of Barcodes.dat, Landmark_Groundtruth.dat, "
+            "RobotK_Odometry/Measurement/Groundtruth.dat found)"
+        )
     if missing:
         raise InputError(f"MRCLAM run {folder} misses {', '.join(missing)}")
 
@@ -295,8 +307,12 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- import
 
 
-def import_mrclam(folder: str | os.PathLike[str], start_s: float | None = None, duration_s: float | None = None,
-                  progress: Callable[[str], None] | None = None) -> tuple[RunConfig, list[Event], ImportStats]:
+def import_mrclam(
+    folder: str | os.PathLike[str],
+    start_s: float | None = None,
+    duration_s: float | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[RunConfig, list[Event], ImportStats]:
     """Read an MRCLAM run folder into a run configuration and a time-ordered event list.
 
     ``start_s``/``duration_s`` (s, run time: 0 = the run's first row) select the window
@@ -314,8 +330,12 @@ def import_mrclam(folder: str | os.PathLike[str], start_s: float | None = None, 
     return config, [all_events[i] for i in order.tolist()], stats
 
 
-def import_mrclam_run(folder: str | os.PathLike[str], start_s: float | None = None, duration_s: float | None = None,
-                      progress: Callable[[str], None] | None = None) -> tuple[RunLog, ImportStats]:
+def import_mrclam_run(
+    folder: str | os.PathLike[str],
+    start_s: float | None = None,
+    duration_s: float | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[RunLog, ImportStats]:
     """The same import as :func:`import_mrclam` as a :class:`swarm_fg.io.log.RunLog` (streams
     kept apart, each time-ordered; the odometry's per-robot columns kept for
     :meth:`RunLog.odometry_by_robot`): what the estimators read, without merging and splitting
@@ -327,8 +347,12 @@ def import_mrclam_run(folder: str | os.PathLike[str], start_s: float | None = No
     return run, stats
 
 
-def _import_streams(folder: str | os.PathLike[str], start_s: float | None, duration_s: float | None,
-                    progress: Callable[[str], None] | None):
+def _import_streams(
+    folder: str | os.PathLike[str],
+    start_s: float | None,
+    duration_s: float | None,
+    progress: Callable[[str], None] | None,
+):
     """:func:`import_mrclam`'s work: config, (odometry, scans, ground truth: each time-ordered;
     odometry columns per robot), stats."""
     root = Path(folder)
@@ -347,7 +371,9 @@ def _import_streams(folder: str | os.PathLike[str], start_s: float | None, durat
     subject_of_barcode: dict[int, int] = {}
     for subj, code in barcodes.astype(np.int64).tolist():
         if code in subject_of_barcode and subject_of_barcode[code] != subj:
-            raise InputError(f"{root / _BARCODES}: barcode {code} is listed for subjects {subject_of_barcode[code]} and {subj}")
+            raise InputError(
+                f"{root / _BARCODES}: barcode {code} is listed for subjects {subject_of_barcode[code]} and {subj}"
+            )
         subject_of_barcode[code] = subj
     missing_robots = [k for k in MRCLAM_ROBOT_SUBJECTS if k not in subject_of_barcode.values()]
     if missing_robots:
@@ -355,8 +381,7 @@ def _import_streams(folder: str | os.PathLike[str], start_s: float | None, durat
 
     lm_rows = _read_table(root / _LANDMARKS, 5, stats)
     tick(_LANDMARKS)
-    landmarks = tuple(Landmark(int(s), float(x), float(y), float(max(sx, sy)))
-                      for s, x, y, sx, sy in lm_rows.tolist())
+    landmarks = tuple(Landmark(int(s), float(x), float(y), float(max(sx, sy))) for s, x, y, sx, sy in lm_rows.tolist())
     landmark_ids = {lm.id for lm in landmarks}
     clash = landmark_ids & set(MRCLAM_ROBOT_SUBJECTS)
     if clash:
@@ -488,8 +513,9 @@ def _import_streams(folder: str | os.PathLike[str], start_s: float | None, durat
         merged = [np.concatenate(c) for c in zip(*cols)]
         order = np.argsort(merged[0], kind="stable")
         ordered = [c[order] for c in merged]
-        return LazyEvents(len(order), lambda: list(map(make, *(c.tolist() for c in ordered))),
-                          columns=dict(zip(names, ordered)))
+        return LazyEvents(
+            len(order), lambda: list(map(make, *(c.tolist() for c in ordered))), columns=dict(zip(names, ordered))
+        )
 
     odo_events = by_time(odo_cols, ("t", "robot", "v_mps", "omega_radps"), Odometry)
     truth_events = by_time(truth_cols, ("t", "robot", "x_m", "y_m", "theta_rad"), GroundTruth)
@@ -517,8 +543,9 @@ def _import_streams(folder: str | os.PathLike[str], start_s: float | None, durat
             "landmark_std_m": {str(int(s)): [float(sx), float(sy)] for s, _, _, sx, sy in lm_rows.tolist()},
             "truth_span_s": {str(k): list(v) for k, v in stats.truth_span_s.items()},
             "truth_gaps_s": {str(k): [list(g) for g in v] for k, v in stats.truth_gaps_s.items()},
-            "odometry_span_s": {str(k): [(a - start_ms) / 1000.0, (b - start_ms) / 1000.0]
-                                for k, (a, b) in odo_span_ms.items()},
+            "odometry_span_s": {
+                str(k): [(a - start_ms) / 1000.0, (b - start_ms) / 1000.0] for k, (a, b) in odo_span_ms.items()
+            },
             "sensor": {"fov_rad": [-0.6, 0.6], "range_m": [0.9, 8.6]},
             "estimator_defaults": dict(MRCLAM_ESTIMATOR_DEFAULTS),
         },

@@ -199,8 +199,10 @@ def load_registry(path: str | Path) -> RunConfig:
     for key in ("robots", "landmarks"):
         items = doc.get(key, [])
         if not isinstance(items, list) or not all(isinstance(x, dict) for x in items):
-            raise ConfigError(f"robot registry {p}: {key} must be an array of tables ([[{key}]]), "
-                              f"got {type(items).__name__ if not isinstance(items, list) else 'an array of values'}")
+            raise ConfigError(
+                f"robot registry {p}: {key} must be an array of tables ([[{key}]]), "
+                f"got {type(items).__name__ if not isinstance(items, list) else 'an array of values'}"
+            )
     robots = []
     for i, r in enumerate(doc.get("robots", [])):
         where = f"{p}: robots[{i}]"
@@ -224,16 +226,25 @@ def load_registry(path: str | Path) -> RunConfig:
             expo = 1.0 / c2
             a = power_law_cm_to_m(positive(r["sensor_calib1"], f"{where}: sensor_calib1", error=ConfigError), expo)
         wb = positive(r.get("wheel_base_m", 0.11), f"{where}: wheel_base_m", 100.0, error=ConfigError)
-        robots.append(RobotInfo(id=rid, beacon_hz=None if hz is None else float(hz), bin=b, range_a=a, range_b=expo, wheel_base_m=wb))
+        robots.append(
+            RobotInfo(
+                id=rid, beacon_hz=None if hz is None else float(hz), bin=b, range_a=a, range_b=expo, wheel_base_m=wb
+            )
+        )
     if not robots:
         raise ConfigError(f"robot registry {p} lists no [[robots]]")
     landmarks = []
     for i, lm in enumerate(doc.get("landmarks", [])):
         try:
             where = f"{p}: landmarks[{i}]"
-            landmarks.append(Landmark(int(lm["id"]), number(lm["x_m"], f"{where}: x_m", error=ConfigError),
-                                      number(lm["y_m"], f"{where}: y_m", error=ConfigError),
-                                      positive(lm.get("sigma_m", 1e-3), f"{where}: sigma_m", error=ConfigError)))
+            landmarks.append(
+                Landmark(
+                    int(lm["id"]),
+                    number(lm["x_m"], f"{where}: x_m", error=ConfigError),
+                    number(lm["y_m"], f"{where}: y_m", error=ConfigError),
+                    positive(lm.get("sigma_m", 1e-3), f"{where}: sigma_m", error=ConfigError),
+                )
+            )
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"{p}: landmarks[{i}] is invalid: {exc}") from None
     return RunConfig(robots=tuple(robots), landmarks=tuple(landmarks), source="serial", params={"registry": str(p)})
@@ -254,6 +265,13 @@ def write_registry(config: RunConfig, path: str | Path) -> None:
         lines.append(f"wheel_base_m = {r.wheel_base_m!r}")
         lines.append("")
     for lm in config.landmarks:
-        lines += ["[[landmarks]]", f"id = {lm.id}", f"x_m = {lm.x_m!r}", f"y_m = {lm.y_m!r}", f"sigma_m = {lm.sigma_m!r}", ""]
+        lines += [
+            "[[landmarks]]",
+            f"id = {lm.id}",
+            f"x_m = {lm.x_m!r}",
+            f"y_m = {lm.y_m!r}",
+            f"sigma_m = {lm.sigma_m!r}",
+            "",
+        ]
 
     write_file(path, "\n".join(lines), "registry")

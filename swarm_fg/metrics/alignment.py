@@ -25,7 +25,9 @@ def align_se2(source_xy: np.ndarray, target_xy: np.ndarray) -> tuple[float, np.n
         return 0.0, cd - cs
     a, b = s - cs, d - cd
     # for 2-D the optimal angle has a closed form: atan2(sum cross, sum dot)
-    angle = math.atan2(float(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])), float(np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])))
+    angle = math.atan2(
+        float(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])), float(np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]))
+    )
     c, sn = math.cos(angle), math.sin(angle)
     rot = np.array([[c, -sn], [sn, c]])
     return angle, cd - rot @ cs

@@ -76,7 +76,13 @@ class ErrorStats:
         if len(v) == 0:
             nan = float("nan")
             return cls(nan, nan, nan, nan, 0)
-        return cls(float(v.mean()), float(math.sqrt(float(np.mean(v * v)))), float(np.percentile(v, 95)), float(v.max()), int(len(v)))
+        return cls(
+            float(v.mean()),
+            float(math.sqrt(float(np.mean(v * v)))),
+            float(np.percentile(v, 95)),
+            float(v.max()),
+            int(len(v)),
+        )
 
 
 @dataclass
@@ -260,7 +266,9 @@ def interpolate_trajectory(tr: RobotTrajectory, t: float) -> tuple[np.ndarray, n
         return tr.poses[i].copy(), (tr.cov[i].copy() if tr.cov is not None else None)
     a = (t - ts[i]) / (ts[i + 1] - ts[i])
     p0, p1 = tr.poses[i], tr.poses[i + 1]
-    pose = np.array([p0[0] + a * (p1[0] - p0[0]), p0[1] + a * (p1[1] - p0[1]), wrap_angle(p0[2] + a * wrap_angle(p1[2] - p0[2]))])
+    pose = np.array(
+        [p0[0] + a * (p1[0] - p0[0]), p0[1] + a * (p1[1] - p0[1]), wrap_angle(p0[2] + a * wrap_angle(p1[2] - p0[2]))]
+    )
     cov = None if tr.cov is None else (1 - a) * tr.cov[i] + a * tr.cov[i + 1]
     return pose, cov
 
@@ -270,8 +278,9 @@ def _se2_matrix(pose: np.ndarray) -> np.ndarray:
     return np.array([[c, -s, float(pose[0])], [s, c, float(pose[1])], [0.0, 0.0, 1.0]])
 
 
-def gauge_transform(estimate: SwarmEstimate, gt: dict[int, tuple[np.ndarray, np.ndarray]],
-                    max_truth_gap_s: float = 0.25) -> np.ndarray | None:
+def gauge_transform(
+    estimate: SwarmEstimate, gt: dict[int, tuple[np.ndarray, np.ndarray]], max_truth_gap_s: float = 0.25
+) -> np.ndarray | None:
     """(3, 3) homogeneous SE(2) map of truth-frame points into the estimate's gauge frame, or None.
 
     The gauge is ``estimate.info["reference_robot"]``'s first estimated pose: the transform takes

@@ -49,7 +49,9 @@ def _trunc_clip(value: float, limit: int) -> int:
     return max(-limit, min(limit, v))
 
 
-def attraction_repulsion(targets: Sequence[tuple[float, float]], consts: BehaviourConstants = BehaviourConstants()) -> tuple[int, int]:
+def attraction_repulsion(
+    targets: Sequence[tuple[float, float]], consts: BehaviourConstants = BehaviourConstants()
+) -> tuple[int, int]:
     """Wheel command the firmware computes from one target list.
 
     ``targets``: sequence of ``(distance_cm, direction_deg)`` with the direction clockwise from

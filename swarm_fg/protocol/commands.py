@@ -22,7 +22,15 @@ from ..core.events import Command
 from . import legacy, v2
 from .legacy import Cmd, EepromData
 
-__all__ = ["COMMAND_NAMES", "PROTOCOLS", "check_protocol", "CommandEncoder", "CommandLink", "command_from_v2", "command_from_legacy"]
+__all__ = [
+    "COMMAND_NAMES",
+    "PROTOCOLS",
+    "check_protocol",
+    "CommandEncoder",
+    "CommandLink",
+    "command_from_v2",
+    "command_from_legacy",
+]
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +54,9 @@ class CommandEncoder:
         self.protocol = check_protocol(protocol)
         self._seq = first_seq & 0xFFFF
 
-    def encode(self, command: Command, eeprom: EepromData | None = None, t_host_s: float = 0.0) -> tuple[bytes, int | None]:
+    def encode(
+        self, command: Command, eeprom: EepromData | None = None, t_host_s: float = 0.0
+    ) -> tuple[bytes, int | None]:
         """(bytes, v2 sequence number or None) for ``command``; ProtocolError if invalid.
 
         ``eeprom`` is required for ``set_consts``; ``t_host_s`` stamps v2 frames (host clock).

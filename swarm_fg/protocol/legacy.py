@@ -128,9 +128,16 @@ class EepromData:
             if not 0 <= int(v) <= 0xFFFFFFFF:
                 raise ProtocolError(f"{name} = {v} does not fit in an unsigned 32-bit field")
         return _EEPROM.pack(
-            self.node_id, bool(self.verbose), int(self.target_separation_cm), self.attraction, self.repulsion,
-            self.sensor_calib1, self.sensor_calib2, int(self.angular_velocity_const),
-            int(self.linear_velocity_const), int(self.freq_hz),
+            self.node_id,
+            bool(self.verbose),
+            int(self.target_separation_cm),
+            self.attraction,
+            self.repulsion,
+            self.sensor_calib1,
+            self.sensor_calib2,
+            int(self.angular_velocity_const),
+            int(self.linear_velocity_const),
+            int(self.freq_hz),
         )
 
     @classmethod
@@ -400,7 +407,10 @@ class LegacyDecoder:
                 return None
             update, number, last = b[3], b[4], b[5]
             if update == TARGET_LIST:
-                return (number, last, L) in ((0, 1, STATUS_DATA_PER_PACKET + 6), (1, 1, 80 - STATUS_DATA_PER_PACKET + 6))
+                return (number, last, L) in (
+                    (0, 1, STATUS_DATA_PER_PACKET + 6),
+                    (1, 1, 80 - STATUS_DATA_PER_PACKET + 6),
+                )
             return number <= last <= 4
         return False
 

@@ -245,7 +245,9 @@ class StreamConverter:
     def _wheel_odometry(self, t: float, robot: int, right_units: int, left_units: int) -> Odometry:
         self._c["odometry"] += 1
         wb = self.config.robot(robot).wheel_base_m
-        return Odometry.from_wheels(t, robot, speed_units_to_wheel_mps(left_units), speed_units_to_wheel_mps(right_units), wb)
+        return Odometry.from_wheels(
+            t, robot, speed_units_to_wheel_mps(left_units), speed_units_to_wheel_mps(right_units), wb
+        )
 
     # ------------------------------------------------------------------ legacy
     def _on_legacy(self, f: Any, t_host: float) -> list[Event]:
@@ -286,14 +288,16 @@ class StreamConverter:
             if not math.isfinite(rng) or rng <= 0:
                 self._c["dropped_detections"] += 1
                 continue
-            dets.append(Detection(
-                t=sample_time(tg.direction_deg, forward, t_end),
-                range_m=float(rng),
-                bearing_rad=float(firmware_direction_to_bearing(tg.direction_deg)),
-                target=self._target_of_bin(tg.bin),
-                bin=int(tg.bin),
-                magnitude=mag,
-            ))
+            dets.append(
+                Detection(
+                    t=sample_time(tg.direction_deg, forward, t_end),
+                    range_m=float(rng),
+                    bearing_rad=float(firmware_direction_to_bearing(tg.direction_deg)),
+                    target=self._target_of_bin(tg.bin),
+                    bin=int(tg.bin),
+                    magnitude=mag,
+                )
+            )
         dets.sort(key=lambda d: d.t)
         self._c["scans"] += 1
         self._c["detections"] += len(dets)
@@ -304,7 +308,9 @@ class StreamConverter:
                 self._c["auto_without_consts"] += 1
                 if ("consts", robot) not in self._warned:
                     self._warned.add(("consts", robot))
-                    log.warning("robot %d is in AUTO but never answered DUMP: emulating it with the firmware defaults", robot)
+                    log.warning(
+                        "robot %d is in AUTO but never answered DUMP: emulating it with the firmware defaults", robot
+                    )
             consts = behaviour_constants(e) if e is not None else BehaviourConstants()
             right, left = attraction_repulsion([(t.magnitude_cm, t.direction_deg) for t in f.occupied], consts)
             out.append(self._wheel_odometry(t_host, robot, right, left))
@@ -359,7 +365,9 @@ class StreamConverter:
             self._c["incomplete_scans"] += 1  # its last fragment was lost: the sweep is dropped
             pending = None
         if pending is not None:
-            m = v2.ScanReport(m.sweep_id, pending.sweep_start_us, pending.forward, pending.detections + m.detections, m.more)
+            m = v2.ScanReport(
+                m.sweep_id, pending.sweep_start_us, pending.forward, pending.detections + m.detections, m.more
+            )
         if m.more:
             self._scan_frags[robot] = m
             return []
@@ -393,8 +401,12 @@ class StreamConverter:
                 self._c["detections_bad_time"] += 1
                 if ("bad_time", robot) not in self._warned:
                     self._warned.add(("bad_time", robot))
-                    log.warning("robot %d: a detection %.1f s after its sweep's start dropped (a half-sweep lasts "
-                                "~1 s; firmware before the 270-degree row fix sends such times)", robot, d.dt_us * 1e-6)
+                    log.warning(
+                        "robot %d: a detection %.1f s after its sweep's start dropped (a half-sweep lasts "
+                        "~1 s; firmware before the 270-degree row fix sends such times)",
+                        robot,
+                        d.dt_us * 1e-6,
+                    )
                 continue
             if d.range_mm == 0:
                 if info.range_a > 0 and d.magnitude > 0:
@@ -404,15 +416,17 @@ class StreamConverter:
                     continue
             else:
                 rng = d.range_mm * 1e-3
-            dets.append(Detection(
-                t=t0 + d.dt_us * 1e-6,
-                range_m=rng,
-                bearing_rad=float(firmware_direction_to_bearing(d.direction_cdeg / 100.0)),
-                target=self._target_of_bin(d.bin) if d.bin != 255 else None,
-                bin=None if d.bin == 255 else int(d.bin),
-                magnitude=float(d.magnitude),
-                quality=d.quality / 255.0,
-            ))
+            dets.append(
+                Detection(
+                    t=t0 + d.dt_us * 1e-6,
+                    range_m=rng,
+                    bearing_rad=float(firmware_direction_to_bearing(d.direction_cdeg / 100.0)),
+                    target=self._target_of_bin(d.bin) if d.bin != 255 else None,
+                    bin=None if d.bin == 255 else int(d.bin),
+                    magnitude=float(d.magnitude),
+                    quality=d.quality / 255.0,
+                )
+            )
         self._c["scans"] += 1
         self._c["detections"] += len(dets)
         return Scan(t_end, robot, tuple(dets), t0)

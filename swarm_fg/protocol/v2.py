@@ -215,7 +215,14 @@ def pack_message(msg: Message) -> tuple[int, bytes]:
         if isinstance(msg, ScanReport):
             if len(msg.detections) > MAX_DETECTIONS:
                 raise ProtocolError(f"a v2 scan carries at most {MAX_DETECTIONS} detections, got {len(msg.detections)}")
-            out = bytearray(_SCAN_HEAD.pack(msg.sweep_id & 0xFFFF, msg.sweep_start_us & 0xFFFFFFFF, int(msg.forward) | (int(msg.more) << 1), len(msg.detections)))
+            out = bytearray(
+                _SCAN_HEAD.pack(
+                    msg.sweep_id & 0xFFFF,
+                    msg.sweep_start_us & 0xFFFFFFFF,
+                    int(msg.forward) | (int(msg.more) << 1),
+                    len(msg.detections),
+                )
+            )
             for d in msg.detections:
                 out += _DET.pack(d.dt_us, d.range_mm, d.direction_cdeg, d.bin, d.quality, d.magnitude)
             return MsgType.SCAN, bytes(out)

@@ -44,8 +44,15 @@ class Detector:
     ``stats`` (the run's counters) gets ``occluded_dropped``, ``merged`` and ``truncated``.
     """
 
-    def __init__(self, settings: SimSettings, hw: RobotHardware, bins: np.ndarray, rng_meas: np.random.Generator,
-                 rng_self: np.random.Generator, stats: dict[str, Any]) -> None:
+    def __init__(
+        self,
+        settings: SimSettings,
+        hw: RobotHardware,
+        bins: np.ndarray,
+        rng_meas: np.random.Generator,
+        rng_self: np.random.Generator,
+        stats: dict[str, Any],
+    ) -> None:
         self.settings = settings
         self.noise = settings.noise
         self.hw = hw
@@ -68,8 +75,16 @@ class Detector:
                 occluded = in_blind_spot(hw, cand, sweeps.los_deg[o, cand])
             else:  # a set share of the detections, independently
                 occluded = self.rng_meas.random(len(cand)) < settings.outlier_rate
-            mag, saturated = noisy_magnitude(hw, o, cand, dist, occluded, settings.sigma_range_rel, self.rng_meas,
-                                             keep_outliers=settings.outlier_rate is not None)
+            mag, saturated = noisy_magnitude(
+                hw,
+                o,
+                cand,
+                dist,
+                occluded,
+                settings.sigma_range_rel,
+                self.rng_meas,
+                keep_outliers=settings.outlier_rate is not None,
+            )
             keep = detectable(mag)
             stats["occluded_dropped"] += int(np.count_nonzero(~keep & occluded))
             rng_m = magnitude_to_range_m(mag, hw.host_range_a[o], hw.range_b[o])
@@ -91,10 +106,16 @@ class Detector:
             row_deg = np.rint(np.degrees(-bearing)) % 360.0
         raw = ((row_deg + 90.0) % 360.0) - 90.0
         bin_list = self.bin_list
-        for j, a, tt, r, brg, outl, sat, m in zip(cand[kk].tolist(), raw.tolist(), t_det[kk].tolist(),
-                                                    np.asarray(rng_m)[kk].tolist(), bearing.tolist(),
-                                                    occluded[kk].tolist(), saturated[kk].tolist(),
-                                                    np.asarray(mag)[kk].tolist()):
+        for j, a, tt, r, brg, outl, sat, m in zip(
+            cand[kk].tolist(),
+            raw.tolist(),
+            t_det[kk].tolist(),
+            np.asarray(rng_m)[kk].tolist(),
+            bearing.tolist(),
+            occluded[kk].tolist(),
+            saturated[kk].tolist(),
+            np.asarray(mag)[kk].tolist(),
+        ):
             rows.append((bin_list[j], a, tt, r, brg, j, outl, sat, False, m))
         if noise and self.rng_self.random() < settings.self_detection_rate:
             rows.append(self_detection(o, hw, sweeps, last_sample, self.rng_self, self.bins))
@@ -117,8 +138,9 @@ def firmware_dir(angle_raw: float) -> float:
     return angle_raw % 360.0
 
 
-def self_detection(o: int, hw: RobotHardware, sweeps: SweepState, last_sample: int, rng: np.random.Generator,
-                   bins: np.ndarray) -> Row:
+def self_detection(
+    o: int, hw: RobotHardware, sweeps: SweepState, last_sample: int, rng: np.random.Generator, bins: np.ndarray
+) -> Row:
     """A robot seeing its own beacon (light leaking/reflected into its sensor): a saturated peak."""
     first = last_sample - (SAMPLES_PER_HALF_SWEEP - 1)
     samples = np.arange(first, last_sample + 1)
@@ -131,8 +153,18 @@ def self_detection(o: int, hw: RobotHardware, sweeps: SweepState, last_sample: i
     t = float(sweeps.t_start[o] + k * SAMPLE_PERIOD_S)
     mag = float(hw.saturation[o] * rng.uniform(0.97, 1.0))
     r = float(magnitude_to_range_m(mag, hw.host_range_a[o], hw.range_b[o]))
-    return (int(bins[o]), angle_raw(row_deg), t, r, float(wrap_angle(firmware_direction_to_bearing(row_deg))), o,
-            False, True, True, mag)
+    return (
+        int(bins[o]),
+        angle_raw(row_deg),
+        t,
+        r,
+        float(wrap_angle(firmware_direction_to_bearing(row_deg))),
+        o,
+        False,
+        True,
+        True,
+        mag,
+    )
 
 
 def merge_same_bin(rows: list[Row], stats: dict[str, Any]) -> list[Row]:

@@ -52,8 +52,18 @@ log = logging.getLogger(__name__)
 #: Robot ids start at 2, like the original node ids (0 = broadcast, 1 = gateway).
 FIRST_ROBOT_ID = 2
 _SMALL = 1e-9
-_STATS = ("scans", "detections", "outliers", "saturated", "self_detections", "occluded_dropped", "merged",
-          "truncated", "slip_episodes", "commands")
+_STATS = (
+    "scans",
+    "detections",
+    "outliers",
+    "saturated",
+    "self_detections",
+    "occluded_dropped",
+    "merged",
+    "truncated",
+    "slip_episodes",
+    "commands",
+)
 
 
 def _bins(settings: SimSettings) -> np.ndarray:
@@ -63,18 +73,36 @@ def _bins(settings: SimSettings) -> np.ndarray:
 
 def _config(settings: SimSettings, ids: np.ndarray, bins: np.ndarray, hw: RobotHardware) -> RunConfig:
     robots = tuple(
-        RobotInfo(id=int(ids[i]), beacon_hz=1000.0 + 200.0 * float(bins[i]), bin=int(bins[i]),
-                  range_a=float(hw.host_range_a[i]), range_b=float(hw.range_b[i]), wheel_base_m=WHEEL_BASE_M)
+        RobotInfo(
+            id=int(ids[i]),
+            beacon_hz=1000.0 + 200.0 * float(bins[i]),
+            bin=int(bins[i]),
+            range_a=float(hw.host_range_a[i]),
+            range_b=float(hw.range_b[i]),
+            wheel_base_m=WHEEL_BASE_M,
+        )
         for i in range(len(ids))
     )
     params: dict[str, Any] = settings.to_params()
-    params.update({"sample_period_s": SAMPLE_PERIOD_S, "half_sweep_s": HALF_SWEEP_S,
-                   "samples_per_half_sweep": SAMPLES_PER_HALF_SWEEP, "simulator": "swarm_fg.sim",
-                   # when each robot's sweep sample 0 was (its boot), for the virtual gateway's v2 direction flags;
-                   # the estimators do not read it (a real host does not know it)
-                   "sweep_phase_s": {str(int(ids[i])): float(hw.sweep_phase_s[i]) for i in range(len(ids))}})
-    return RunConfig(robots=robots, source="sim", scenario=settings.scenario, seed=settings.seed,
-                     duration_s=float(settings.duration_s), params=params)
+    params.update(
+        {
+            "sample_period_s": SAMPLE_PERIOD_S,
+            "half_sweep_s": HALF_SWEEP_S,
+            "samples_per_half_sweep": SAMPLES_PER_HALF_SWEEP,
+            "simulator": "swarm_fg.sim",
+            # when each robot's sweep sample 0 was (its boot), for the virtual gateway's v2 direction flags;
+            # the estimators do not read it (a real host does not know it)
+            "sweep_phase_s": {str(int(ids[i])): float(hw.sweep_phase_s[i]) for i in range(len(ids))},
+        }
+    )
+    return RunConfig(
+        robots=robots,
+        source="sim",
+        scenario=settings.scenario,
+        seed=settings.seed,
+        duration_s=float(settings.duration_s),
+        params=params,
+    )
 
 
 def _wheel_speeds(c: np.ndarray) -> tuple[float, float]:
@@ -112,11 +140,25 @@ class Simulation:
         self.id_list = [int(i) for i in self.ids]
         bins = _bins(settings)
         self.unique_bin = np.bincount(bins)[bins] == 1
-        self.hw = hw = draw_hardware(n, noise, settings.outlier_rate, settings.range_scale_error,
-                                     settings.wheel_scale_error, rng_hw, settings.servo_lag_error_deg,
-                                     settings.range_scale_bias)
-        self.scenario = make_scenario(settings.scenario, n, settings.duration_s, noise, settings.spacing_m, rng_scn,
-                                      flock_leader=settings.flock_leader)
+        self.hw = hw = draw_hardware(
+            n,
+            noise,
+            settings.outlier_rate,
+            settings.range_scale_error,
+            settings.wheel_scale_error,
+            rng_hw,
+            settings.servo_lag_error_deg,
+            settings.range_scale_bias,
+        )
+        self.scenario = make_scenario(
+            settings.scenario,
+            n,
+            settings.duration_s,
+            noise,
+            settings.spacing_m,
+            rng_scn,
+            flock_leader=settings.flock_leader,
+        )
         self.config = _config(settings, self.ids, bins, hw)
 
         self.dt = 1.0 / settings.odometry_hz
@@ -167,8 +209,11 @@ class Simulation:
             self.step(k)
         pose = self.pose
         for i in range(self.n):
-            self.events.append(GroundTruth(self.t_end, int(self.ids[i]), float(pose[i, 0]), float(pose[i, 1]),
-                                           float(wrap_angle(pose[i, 2]))))
+            self.events.append(
+                GroundTruth(
+                    self.t_end, int(self.ids[i]), float(pose[i, 0]), float(pose[i, 1]), float(wrap_angle(pose[i, 2]))
+                )
+            )
         return self.result()
 
     def step(self, k: int) -> None:
@@ -193,8 +238,9 @@ class Simulation:
         changed = np.nonzero(np.any(new != self.cmd, axis=1) | ~self.cmd_known)[0]
         for i in changed:
             if not scenario.auto[i]:
-                self.events.append(Command(t, int(self.ids[i]), "drive", right_speed=int(new[i, 0]),
-                                           left_speed=int(new[i, 1])))
+                self.events.append(
+                    Command(t, int(self.ids[i]), "drive", right_speed=int(new[i, 0]), left_speed=int(new[i, 1]))
+                )
                 self.stats["commands"] += 1
             self.exec_lr[i] = _wheel_speeds(new[i])
         self.cmd = new
@@ -250,11 +296,24 @@ class Simulation:
             if self.sweep_ok[o]:
                 self.finish_sweep(int(o), int(boundary[o] - 1))
             self.sweep_ok[o] = True
-            sweeps.reset(int(o), float(hw.sweep_phase_s[o] + boundary[o] * SAMPLE_PERIOD_S),
-                         self._sweep_offsets(int(o), int(boundary[o])))
+            sweeps.reset(
+                int(o),
+                float(hw.sweep_phase_s[o] + boundary[o] * SAMPLE_PERIOD_S),
+                self._sweep_offsets(int(o), int(boundary[o])),
+            )
         if len(done):
-            sample_range(pairs, np.where(last >= boundary, boundary, last + 1), last, hw.sweep_phase_s, t, pose, v, w,
-                         sweeps, max_range)
+            sample_range(
+                pairs,
+                np.where(last >= boundary, boundary, last + 1),
+                last,
+                hw.sweep_phase_s,
+                t,
+                pose,
+                v,
+                w,
+                sweeps,
+                max_range,
+            )
         self.next_sample = last + 1
 
     def move(self, v: np.ndarray, w: np.ndarray) -> None:
@@ -292,8 +351,18 @@ class Simulation:
         for b, _, t, r, brg, j, outl, sat, is_self, m in rows:
             target = int(ids[j]) if self.unique_bin[j] else None
             dets.append(Detection(t=t, range_m=r, bearing_rad=brg, target=target, bin=b, magnitude=m))
-            truth_rows.append((t, int(ids[o]), int(ids[j]), float(sweeps.dist[o, j]) if not is_self else 0.0,
-                               float(sweeps.bearing[o, j]) if not is_self else 0.0, outl, sat, is_self))
+            truth_rows.append(
+                (
+                    t,
+                    int(ids[o]),
+                    int(ids[j]),
+                    float(sweeps.dist[o, j]) if not is_self else 0.0,
+                    float(sweeps.bearing[o, j]) if not is_self else 0.0,
+                    outl,
+                    sat,
+                    is_self,
+                )
+            )
             stats["outliers"] += int(outl)
             stats["saturated"] += int(sat and not is_self)
             stats["self_detections"] += int(is_self)
@@ -314,12 +383,29 @@ class Simulation:
         stats["events"] = len(events)
         neighbour_dets = stats["detections"] - stats["self_detections"]
         stats["outlier_share"] = stats["outliers"] / neighbour_dets if neighbour_dets else 0.0  # of non-self detections
-        log.info("simulated %s: %d robots, %.1f s, %d events, %d detections (%.1f %% outliers)", self.settings.scenario,
-                 n, self.t_end, len(events), stats["detections"], 100.0 * stats["outlier_share"])
+        log.info(
+            "simulated %s: %d robots, %.1f s, %d events, %d detections (%.1f %% outliers)",
+            self.settings.scenario,
+            n,
+            self.t_end,
+            len(events),
+            stats["detections"],
+            100.0 * stats["outlier_share"],
+        )
         truth = {
             "hardware": self.hw,
-            "detections": np.array(truth_rows, dtype=[("t", float), ("observer", int), ("target", int),
-                                                      ("range_m", float), ("bearing_rad", float), ("outlier", bool),
-                                                      ("saturated", bool), ("self", bool)]),
+            "detections": np.array(
+                truth_rows,
+                dtype=[
+                    ("t", float),
+                    ("observer", int),
+                    ("target", int),
+                    ("range_m", float),
+                    ("bearing_rad", float),
+                    ("outlier", bool),
+                    ("saturated", bool),
+                    ("self", bool),
+                ],
+            ),
         }
         return SimResult(config=self.config, events=events, stats=stats, truth=truth)

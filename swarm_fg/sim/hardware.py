@@ -105,9 +105,16 @@ class RobotHardware:
         return (self.saturation / self.range_a) ** (1.0 / self.range_b)
 
 
-def draw_hardware(n: int, noise: bool, outlier_rate: float | None, range_scale_error: float,
-                  wheel_scale_error: float, rng: np.random.Generator, servo_lag_error_deg: float = 0.0,
-                  range_scale_bias: float = 0.0) -> RobotHardware:
+def draw_hardware(
+    n: int,
+    noise: bool,
+    outlier_rate: float | None,
+    range_scale_error: float,
+    wheel_scale_error: float,
+    rng: np.random.Generator,
+    servo_lag_error_deg: float = 0.0,
+    range_scale_bias: float = 0.0,
+) -> RobotHardware:
     """Draw the hardware of ``n`` robots. Without ``noise`` every robot is nominal and exact.
 
     Draw order is fixed, so the same generator state gives the same robots.
@@ -156,9 +163,16 @@ def in_blind_spot(hw: RobotHardware, target: np.ndarray, los_in_target_deg: np.n
     return np.any(np.abs(diff) < hw.standoff_half_width_deg, axis=-1)
 
 
-def noisy_magnitude(hw: RobotHardware, observer: int, target: np.ndarray, distance_m: np.ndarray,
-                    occluded: np.ndarray, sigma_range_rel: float, rng: np.random.Generator,
-                    keep_outliers: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def noisy_magnitude(
+    hw: RobotHardware,
+    observer: int,
+    target: np.ndarray,
+    distance_m: np.ndarray,
+    occluded: np.ndarray,
+    sigma_range_rel: float,
+    rng: np.random.Generator,
+    keep_outliers: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
     """Peak strengths an observer measures for targets at true ``distance_m`` (arrays (K,)).
 
     Log-normal noise of relative size ``sigma_range_rel`` on the implied range, the target's
@@ -182,4 +196,3 @@ def noisy_magnitude(hw: RobotHardware, observer: int, target: np.ndarray, distan
 def detectable(magnitude: np.ndarray) -> np.ndarray:
     """Peaks strong enough to pass the detector floor (centre sample ~ 1/5 of the 5-sample sum)."""
     return np.asarray(magnitude) / PEAK_WINDOW > DETECTOR_FLOOR
-

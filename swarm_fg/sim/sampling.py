@@ -56,8 +56,18 @@ def last_sample_before(phase: np.ndarray, t_limit: float) -> np.ndarray:
     return np.where(phase + k * SAMPLE_PERIOD_S >= t_limit, k - 1, k)
 
 
-def sample_range(pairs: Pairs, first: np.ndarray, last: np.ndarray, phase: np.ndarray, t_tick: float,
-                 pose: np.ndarray, v: np.ndarray, w: np.ndarray, sweeps: SweepState, max_range_m: float) -> None:
+def sample_range(
+    pairs: Pairs,
+    first: np.ndarray,
+    last: np.ndarray,
+    phase: np.ndarray,
+    t_tick: float,
+    pose: np.ndarray,
+    v: np.ndarray,
+    w: np.ndarray,
+    sweeps: SweepState,
+    max_range_m: float,
+) -> None:
     """Sweep samples ``first[i]..last[i]`` of every robot i (all in the current half-sweep of i).
 
     The samples fall in the odometry step starting at ``t_tick``, with poses ``pose`` (N, 3) and

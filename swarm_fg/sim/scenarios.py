@@ -142,8 +142,14 @@ class WaypointScenario(Scenario):
     name = "waypoints"
     update_every_ticks = 6  # 5 Hz at 30 Hz odometry
 
-    def __init__(self, poses: np.ndarray, rng: np.random.Generator, duration_s: float,
-                 forward_units: int = FORWARD_UNITS, drivers: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        poses: np.ndarray,
+        rng: np.random.Generator,
+        duration_s: float,
+        forward_units: int = FORWARD_UNITS,
+        drivers: np.ndarray | None = None,
+    ) -> None:
         super().__init__(poses, rng, duration_s)
         self.forward_units = forward_units
         self.drivers = np.ones(self.n, dtype=bool) if drivers is None else drivers
@@ -191,8 +197,15 @@ class FlockScenario(WaypointScenario):
         self.auto = ~drivers
 
 
-def make_scenario(name: str, n: int, duration_s: float, noise: bool, spacing_m: tuple[float, float],
-                  rng: np.random.Generator, flock_leader: bool = True) -> Scenario:
+def make_scenario(
+    name: str,
+    n: int,
+    duration_s: float,
+    noise: bool,
+    spacing_m: tuple[float, float],
+    rng: np.random.Generator,
+    flock_leader: bool = True,
+) -> Scenario:
     """Build scenario ``name`` for ``n`` robots (initial poses drawn from ``rng``)."""
     if name == "noise_test":
         poses = np.array([[0.0, 0.0, 0.0], [0.61, 0.0, rng.uniform(-math.pi, math.pi)]])

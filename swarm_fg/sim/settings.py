@@ -36,8 +36,12 @@ class SimSettings:
     #: share of the (non-self) detections, each independently, for controlled experiments.
     outlier_rate: float | None = None
     range_scale_error: float = 0.0  #: per-robot host calibration error, range scale drawn in [1-e, 1+e]
-    range_scale_bias: float = 0.0  #: common calibration error: every robot reads ranges (1 + bias) x too long (the paper's line formation)
-    n_bins: int | None = None  #: beacon channels; None = one per robot; fewer = frequency reuse (robot i on bin i % n_bins)
+    range_scale_bias: float = (
+        0.0  #: common calibration error: every robot reads ranges (1 + bias) x too long (the paper's line formation)
+    )
+    n_bins: int | None = (
+        None  #: beacon channels; None = one per robot; fewer = frequency reuse (robot i on bin i % n_bins)
+    )
     max_range_m: float = 1.0  #: detection limit on the true distance, m (paper: 1 m)
     wheel_scale_error: float = 0.0  #: per-wheel true/commanded speed ratio drawn in [1-e, 1+e] (truth only)
     slip_rate_per_s: float = 1.0 / 40.0  #: wheel-slip episodes per robot-second (Poisson)
@@ -52,8 +56,15 @@ class SimSettings:
     #: on-board behaviour constants of the ``flock`` scenario (separation 50 cm so that the
     #: 1.5x cut-off (75 cm) reaches neighbours at the spawned 0.4-0.8 m spacing; linear constant
     #: 4 instead of the EEPROM's 10 for the paper's typical few cm/s)
-    behaviour: BehaviourConstants = field(default_factory=lambda: BehaviourConstants(
-        target_separation_cm=50.0, attraction=1.0, repulsion=2.0, angular_velocity_const=50.0, linear_velocity_const=4.0))
+    behaviour: BehaviourConstants = field(
+        default_factory=lambda: BehaviourConstants(
+            target_separation_cm=50.0,
+            attraction=1.0,
+            repulsion=2.0,
+            angular_velocity_const=50.0,
+            linear_velocity_const=4.0,
+        )
+    )
     flock_leader: bool = True  #: flock: the first robot wanders (host-driven) and the others follow
 
     def validate(self) -> None:
@@ -87,8 +98,13 @@ class SimSettings:
         lo, hi = self.spacing_m
         if not (0 < lo <= hi):
             raise InputError(f"spacing must be 0 < min <= max, got {self.spacing_m}")
-        for name in ("slip_rate_per_s", "slip_duration_s", "sigma_range_rel", "sigma_bearing_jitter_rad",
-                     "servo_lag_error_deg"):
+        for name in (
+            "slip_rate_per_s",
+            "slip_duration_s",
+            "sigma_range_rel",
+            "sigma_bearing_jitter_rad",
+            "servo_lag_error_deg",
+        ):
             if getattr(self, name) < 0:
                 raise InputError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not (0.0 <= self.self_detection_rate <= 1.0):

@@ -76,7 +76,11 @@ def robot_eeprom(config: RunConfig, robot: int) -> EepromData:
     info = config.robot(robot)
     b = dict(config.params.get("behaviour", {}) or {})
     d = EepromData()
-    calib1, calib2 = (power_law_m_to_cm(info.range_a, info.range_b), 1.0 / info.range_b) if info.range_a > 0 and info.range_b != 0 else (1.0, 1.0)
+    calib1, calib2 = (
+        (power_law_m_to_cm(info.range_a, info.range_b), 1.0 / info.range_b)
+        if info.range_a > 0 and info.range_b != 0
+        else (1.0, 1.0)
+    )
     return EepromData(
         node_id=robot,
         verbose=True,
@@ -113,7 +117,9 @@ def _legacy_targets(config: RunConfig, scan: Scan) -> list[LegacyTarget]:
             continue
         out.append(LegacyTarget(float(m_to_cm(d.range_m)), bearing_to_firmware_direction(d.bearing_rad), int(b)))
     if len(out) > legacy.MAX_TARGETS:
-        log.debug("scan of robot %d has %d detections; the legacy list keeps %d", scan.robot, len(out), legacy.MAX_TARGETS)
+        log.debug(
+            "scan of robot %d has %d detections; the legacy list keeps %d", scan.robot, len(out), legacy.MAX_TARGETS
+        )
     return out[: legacy.MAX_TARGETS]
 
 
@@ -141,8 +147,10 @@ class _RobotState:
     def advance(self, t: float) -> None:
         if self.speeds_t is not None and t > self.speeds_t:
             dt = t - self.speeds_t
-            self.steps = (self.steps[0] + wheel_mps_to_step_rate(self.v_rl[0]) * dt,
-                          self.steps[1] + wheel_mps_to_step_rate(self.v_rl[1]) * dt)
+            self.steps = (
+                self.steps[0] + wheel_mps_to_step_rate(self.v_rl[0]) * dt,
+                self.steps[1] + wheel_mps_to_step_rate(self.v_rl[1]) * dt,
+            )
         self.speeds_t = t
 
 
@@ -212,25 +220,30 @@ class _V2Robots:
         dets = []
         for d in s.detections:
             b = _bin_of(self.config, d.bin, d.target)
-            dets.append(v2.V2Detection(
-                dt_us=int(round((d.t - start) * 1e6)),
-                range_mm=max(1, min(65535, int(round(d.range_m * 1000)))),
-                direction_cdeg=int(round(-math.degrees(d.bearing_rad) * 100)) % 36000,
-                bin=255 if b is None else int(b),
-                quality=255 if d.quality is None else max(0, min(255, int(round(d.quality * 255)))),
-                magnitude=float(d.magnitude) if d.magnitude is not None else 0.0,
-            ))
+            dets.append(
+                v2.V2Detection(
+                    dt_us=int(round((d.t - start) * 1e6)),
+                    range_mm=max(1, min(65535, int(round(d.range_m * 1000)))),
+                    direction_cdeg=int(round(-math.degrees(d.bearing_rad) * 100)) % 36000,
+                    bin=255 if b is None else int(b),
+                    quality=255 if d.quality is None else max(0, min(255, int(round(d.quality * 255)))),
+                    magnitude=float(d.magnitude) if d.magnitude is not None else 0.0,
+                )
+            )
         k = v2.MAX_DETECTIONS
         parts = [tuple(dets[i : i + k]) for i in range(0, len(dets), k)] or [()]
         forward = self._forward(s.robot, start, st.sweep_id)
-        frames = [self.frame(s.robot, v2.ScanReport(st.sweep_id, st.t_us(start), forward, part, i + 1 < len(parts)), s.t)
-                  for i, part in enumerate(parts)]
+        frames = [
+            self.frame(s.robot, v2.ScanReport(st.sweep_id, st.t_us(start), forward, part, i + 1 < len(parts)), s.t)
+            for i, part in enumerate(parts)
+        ]
         st.sweep_id = (st.sweep_id + 1) & 0xFFFF
         return b"".join(frames)
 
 
-def encode_run(config: RunConfig, events: Sequence[Event], protocol: str, latency_s: float = 0.0,
-               include_tx: bool = False) -> list[RawSerial]:
+def encode_run(
+    config: RunConfig, events: Sequence[Event], protocol: str, latency_s: float = 0.0, include_tx: bool = False
+) -> list[RawSerial]:
     """Bytes a gateway would emit for ``events`` (time-ordered), one RawSerial per frame.
 
     ``latency_s`` delays every rx chunk (radio + USB); ``include_tx`` adds the host's commands
@@ -262,11 +275,13 @@ def encode_run(config: RunConfig, events: Sequence[Event], protocol: str, latenc
                 for frame in legacy.encode_target_list(e.robot, _legacy_targets(config, e)):
                     emit(e.t, frame)
             elif isinstance(e, Command):
-                data, _ = host.encode(_sendable(e), robot_eeprom(config, e.robot) if e.name == "set_consts" else None, e.t)
+                data, _ = host.encode(
+                    _sendable(e), robot_eeprom(config, e.robot) if e.name == "set_consts" else None, e.t
+                )
                 if include_tx:
                     emit(e.t, data, "tx")
                 if e.name == "dump":
-                    for r in (config.robot_ids if e.robot == 0 else (e.robot,)):
+                    for r in config.robot_ids if e.robot == 0 else (e.robot,):
                         emit(e.t, legacy.encode_reply(r, legacy.Cmd.DUMP, robot_eeprom(config, r).pack()))
         return [r for _, _, r in sorted(out, key=lambda x: (x[0], x[1]))]
 
@@ -291,10 +306,12 @@ def encode_run(config: RunConfig, events: Sequence[Event], protocol: str, latenc
         elif isinstance(e, Scan) and e.robot in robots.state:
             emit(e.t, robots.scan(e))
         elif isinstance(e, Command):
-            data, seq = host.encode(_sendable(e), robot_eeprom(config, e.robot) if e.name == "set_consts" else None, e.t)
+            data, seq = host.encode(
+                _sendable(e), robot_eeprom(config, e.robot) if e.name == "set_consts" else None, e.t
+            )
             if include_tx:
                 emit(e.t, data, "tx")
-            for r in (config.robot_ids if e.robot == 0 else (e.robot,)):
+            for r in config.robot_ids if e.robot == 0 else (e.robot,):
                 if r not in robots.state:
                     continue
                 if e.name == "auto":
@@ -324,8 +341,15 @@ def _usps(steps_per_s: float) -> int:
 
 
 def _cmd_byte(name: str) -> int:
-    return int({"drive": legacy.Cmd.DRIVE, "stop": legacy.Cmd.STOP, "auto": legacy.Cmd.AUTO,
-                "dump": legacy.Cmd.DUMP, "set_consts": legacy.Cmd.SET_CONSTS}[name])
+    return int(
+        {
+            "drive": legacy.Cmd.DRIVE,
+            "stop": legacy.Cmd.STOP,
+            "auto": legacy.Cmd.AUTO,
+            "dump": legacy.Cmd.DUMP,
+            "set_consts": legacy.Cmd.SET_CONSTS,
+        }[name]
+    )
 
 
 def write_raw(path: str, raws: Sequence[RawSerial]) -> int:
@@ -349,8 +373,14 @@ class PtyGateway:
     the link and live == replay, not for judging estimates).
     """
 
-    def __init__(self, config: RunConfig, events: Sequence[Event], protocol: str, speed: float = 1.0,
-                 wait_for_reader: bool = True) -> None:
+    def __init__(
+        self,
+        config: RunConfig,
+        events: Sequence[Event],
+        protocol: str,
+        speed: float = 1.0,
+        wait_for_reader: bool = True,
+    ) -> None:
         import termios
 
         self.config = config
@@ -455,7 +485,7 @@ class PtyGateway:
                 if c is not None:
                     self.commands_received.append(c)
                 if f.cmd == legacy.Cmd.DUMP:
-                    for r in (self.config.robot_ids if f.target == 0 else (f.target,)):
+                    for r in self.config.robot_ids if f.target == 0 else (f.target,):
                         if r in self.config.robot_ids:
                             out.append(legacy.encode_reply(r, legacy.Cmd.DUMP, robot_eeprom(self.config, r).pack()))
             return out
@@ -466,7 +496,7 @@ class PtyGateway:
             c = command_from_v2(msg, f.dst, t)
             if c is not None and not f.duplicate:
                 self.commands_received.append(c)
-            for r in (self.config.robot_ids if f.dst == 0 else (f.dst,)):
+            for r in self.config.robot_ids if f.dst == 0 else (f.dst,):
                 if r not in self.config.robot_ids:
                     continue
                 status = v2.AckStatus.OK if c is not None else v2.AckStatus.UNSUPPORTED
@@ -480,7 +510,9 @@ class PtyGateway:
         import termios
 
         try:
-            return bool(self.commands_received) or self._replies != [] or termios.tcgetattr(self._master) != self._termios0
+            return (
+                bool(self.commands_received) or self._replies != [] or termios.tcgetattr(self._master) != self._termios0
+            )
         except (OSError, termios.error):
             return False
 

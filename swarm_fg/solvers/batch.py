@@ -30,8 +30,11 @@ __all__ = ["estimate_batch", "build_graph", "solve_lm"]
 log = logging.getLogger(__name__)
 
 
-def build_graph(run: RunLog, settings: EstimatorSettings, on_progress: Callable[[int], None] | None = None,
-                ) -> tuple[GraphBuilder, gtsam.NonlinearFactorGraph, gtsam.Values]:
+def build_graph(
+    run: RunLog,
+    settings: EstimatorSettings,
+    on_progress: Callable[[int], None] | None = None,
+) -> tuple[GraphBuilder, gtsam.NonlinearFactorGraph, gtsam.Values]:
     """Run the causal builder over a log without solving; returns it, all factors and initial values.
     ``on_progress(n)`` is told how many events were consumed since its last call (a progress bar)."""
     builder = GraphBuilder(run.config, settings)
@@ -58,8 +61,12 @@ def build_graph(run: RunLog, settings: EstimatorSettings, on_progress: Callable[
     return builder, graph, values
 
 
-def solve_lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int = 100,
-             relative_tolerance: float = 1e-7) -> tuple[gtsam.Values, dict[str, Any]]:
+def solve_lm(
+    graph: gtsam.NonlinearFactorGraph,
+    initial: gtsam.Values,
+    max_iterations: int = 100,
+    relative_tolerance: float = 1e-7,
+) -> tuple[gtsam.Values, dict[str, Any]]:
     """Levenberg-Marquardt; returns the optimum and figures (iterations, initial/final error).
     Stops after ``max_iterations`` or when an iteration lowers the error by less than
     ``relative_tolerance`` (a fraction)."""
@@ -72,12 +79,16 @@ def solve_lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_itera
         result = opt.optimize()
     except RuntimeError as exc:
         raise EstimationError(f"batch optimisation failed: {exc}") from None
-    return result, {"iterations": int(opt.iterations()), "initial_error": float(graph.error(initial)),
-                    "final_error": float(graph.error(result))}
+    return result, {
+        "iterations": int(opt.iterations()),
+        "initial_error": float(graph.error(initial)),
+        "final_error": float(graph.error(result)),
+    }
 
 
-def estimate_batch(run: RunLog, settings: EstimatorSettings | None = None, *,
-                   on_progress: Callable[[int], None] | None = None) -> SwarmEstimate:
+def estimate_batch(
+    run: RunLog, settings: EstimatorSettings | None = None, *, on_progress: Callable[[int], None] | None = None
+) -> SwarmEstimate:
     """Batch estimate of a whole run (method "batch"): keyframe poses of every placed robot with
     world-frame marginal covariances. ``info`` holds counts, LM figures and robots not placed.
     ``on_progress(n)`` is told how many events were consumed since its last call (a progress bar)."""
@@ -89,22 +100,30 @@ def estimate_batch(run: RunLog, settings: EstimatorSettings | None = None, *,
         if b.batch_init_lag_s is not None:
             interval = min(interval, 0.5 * b.batch_init_lag_s)
         causal = replace(s, isam2=replace(s.isam2, fixed_lag_s=b.batch_init_lag_s, live_covariance=False))
-        live = IncrementalSmoother(run.config, causal,
-                                   keep_graph=True, update_interval_s=interval)
+        live = IncrementalSmoother(run.config, causal, keep_graph=True, update_interval_s=interval)
         live.feed_log(run.odometry_by_robot(), run.scans, on_progress)
         live.finish()
         builder, graph = live.builder, live.all_factors
         initial = live.current_values() if live.updates else gtsam.Values()
         info: dict[str, Any] = live.info()
         if b.batch_init_lag_s is not None and info["counts"].get("dropped_outside_lag"):
-            log.warning("batch: %d detections arrived more than batch_init_lag_s (%.1f s) late and are left out; "
-                        "raise batch_init_lag_s to keep them", info["counts"]["dropped_outside_lag"], b.batch_init_lag_s)
+            log.warning(
+                "batch: %d detections arrived more than batch_init_lag_s (%.1f s) late and are left out; "
+                "raise batch_init_lag_s to keep them",
+                info["counts"]["dropped_outside_lag"],
+                b.batch_init_lag_s,
+            )
     else:
         builder, graph, initial = build_graph(run, replace(s, fixed_lag_s=None), on_progress)
         joined = builder.connected_robots()
-        info = {"counts": dict(builder.counts), "factors_added": int(graph.size()), "robots_estimated": joined,
-                "robots_not_placed": sorted(set(run.config.robot_ids) - set(joined)),
-                "reference_robot": builder.reference_robot, "pending_detections": builder.pending_count()}
+        info = {
+            "counts": dict(builder.counts),
+            "factors_added": int(graph.size()),
+            "robots_estimated": joined,
+            "robots_not_placed": sorted(set(run.config.robot_ids) - set(joined)),
+            "reference_robot": builder.reference_robot,
+            "pending_detections": builder.pending_count(),
+        }
     if graph.size() == 0:
         log.warning("batch: no robot could be placed; empty estimate")
         return SwarmEstimate("batch", {}, time.perf_counter() - t_start, info)
@@ -117,11 +136,13 @@ def estimate_batch(run: RunLog, settings: EstimatorSettings | None = None, *,
         except RuntimeError as exc:
             log.warning("batch: marginal covariances unavailable: %s", exc)
     if builder.scale_keys:  # self-calibration variables (swarm_fg.graph.selfcal)
+
         def _cov(key):
             try:
                 return np.asarray(marginals.marginalCovariance(key)) if marginals is not None else None
             except RuntimeError:
                 return None
+
         info.update(read_scales(run.config.robot_ids, result.exists, result.atVector, _cov))
     if builder.associator is not None:
         info["association"] = builder.associator.summary()

@@ -102,8 +102,13 @@ class IncrementalSmoother:
     then come per update, not per tick.
     """
 
-    def __init__(self, config: RunConfig, settings: EstimatorSettings | None = None, keep_graph: bool = False,
-                 update_interval_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        config: RunConfig,
+        settings: EstimatorSettings | None = None,
+        keep_graph: bool = False,
+        update_interval_s: float = 0.0,
+    ) -> None:
         self.config = config
         self.update_interval_s = float(update_interval_s)
         self._pending: GraphIncrement | None = None
@@ -113,8 +118,9 @@ class IncrementalSmoother:
         self._last_update_t: float | None = None
         self.settings = s = settings or EstimatorSettings()
         # an increment built at a tick reaches the smoother at the next update, up to so much later
-        self.builder = GraphBuilder(config, s, live=True,
-                                    update_delay_s=max(0.0, self.update_interval_s - s.odometry.keyframe_interval_s))
+        self.builder = GraphBuilder(
+            config, s, live=True, update_delay_s=max(0.0, self.update_interval_s - s.odometry.keyframe_interval_s)
+        )
         #: build a scan's factors as it arrives, not at the tick (settings.isam2.build_on_arrival; feed only)
         self.build_on_arrival = s.isam2.build_on_arrival
         # ... and each keyframe at its robot's last odometry sample before the tick (with an update
@@ -130,8 +136,10 @@ class IncrementalSmoother:
             params.findUnusedFactorSlots = True
             self._smoother = gtsam.IncrementalFixedLagSmoother(float(s.isam2.fixed_lag_s), params)
             self._isam = None
-            self.builder.key_exists = lambda key: (self._smoother.getISAM2().valueExists(key)
-                                                   or (self._pending is not None and self._pending.values.exists(key)))
+            self.builder.key_exists = lambda key: (
+                self._smoother.getISAM2().valueExists(key)
+                or (self._pending is not None and self._pending.values.exists(key))
+            )
         else:
             self._smoother = None
             self._isam = gtsam.ISAM2(params)
@@ -184,8 +192,12 @@ class IncrementalSmoother:
         for e in events:
             self.feed(e)
 
-    def feed_log(self, odometry: Mapping[int, tuple[np.ndarray, np.ndarray, np.ndarray]], scans: Sequence[Scan],
-                 on_progress: Callable[[int], None] | None = None) -> None:
+    def feed_log(
+        self,
+        odometry: Mapping[int, tuple[np.ndarray, np.ndarray, np.ndarray]],
+        scans: Sequence[Scan],
+        on_progress: Callable[[int], None] | None = None,
+    ) -> None:
         """Feed a whole log at once: the same updates as :meth:`feed_all` of its time-ordered
         events, with each robot's odometry between two ticks integrated as one numpy block.
 
@@ -200,16 +212,24 @@ class IncrementalSmoother:
         finally:
             self.flag_outliers = flag
 
-    def _feed_log(self, odometry: Mapping[int, tuple[np.ndarray, np.ndarray, np.ndarray]], scans: Sequence[Scan],
-                  on_progress: Callable[[int], None] | None) -> None:
+    def _feed_log(
+        self,
+        odometry: Mapping[int, tuple[np.ndarray, np.ndarray, np.ndarray]],
+        scans: Sequence[Scan],
+        on_progress: Callable[[int], None] | None,
+    ) -> None:
         eps = TIME_TOLERANCE_S
         scan_t = np.fromiter((sc.t for sc in scans), dtype=float, count=len(scans))
         if len(scan_t) > 1 and np.any(np.diff(scan_t) < 0.0):
             i = int(np.flatnonzero(np.diff(scan_t) < 0.0)[0])
-            raise InputError(f"the scans are not in time order: t={scan_t[i + 1]} s after t={scan_t[i]} s "
-                             "(each stream of a run must be sorted by time)")
-        streams = {rid: (np.asarray(t, dtype=float), np.asarray(v, dtype=float), np.asarray(w, dtype=float))
-                   for rid, (t, v, w) in odometry.items()}
+            raise InputError(
+                f"the scans are not in time order: t={scan_t[i + 1]} s after t={scan_t[i]} s "
+                "(each stream of a run must be sorted by time)"
+            )
+        streams = {
+            rid: (np.asarray(t, dtype=float), np.asarray(v, dtype=float), np.asarray(w, dtype=float))
+            for rid, (t, v, w) in odometry.items()
+        }
         shifted = {rid: st[0] + eps for rid, st in streams.items()}
         pos = {rid: 0 for rid in streams}
         n_scans, js = len(scans), 0
@@ -340,7 +360,9 @@ class IncrementalSmoother:
         if self.settings.isam2.live_covariance:
             covs, cov_age = self._live_covariances(inc.t, inc.keyframes, poses)
         outliers = self._outlier_flags(inc) if self.flag_outliers else ()
-        latency = time.perf_counter() - t0  # the tick's factors, update, estimates, covariances: until the sinks can draw
+        latency = (
+            time.perf_counter() - t0
+        )  # the tick's factors, update, estimates, covariances: until the sinks can draw
         latency_cpu = time.process_time() - c0
         status = {
             "latency_s": latency,
@@ -405,7 +427,9 @@ class IncrementalSmoother:
             return np.asarray(src.calculateEstimatePoint2(key))
         return self._pose(key)
 
-    def _live_covariances(self, t: float, keyframes: list, poses: dict[int, np.ndarray]) -> tuple[dict[int, np.ndarray], float]:
+    def _live_covariances(
+        self, t: float, keyframes: list, poses: dict[int, np.ndarray]
+    ) -> tuple[dict[int, np.ndarray], float]:
         """World-frame covariances (3, 3) of the live keyframes and the oldest one's age (s).
 
         The robots due (all with ``live_covariance_interval_s == 0``) get exact marginals from one
@@ -413,8 +437,11 @@ class IncrementalSmoother:
         tangent-frame marginal rotated to their current heading.
         """
         interval = self.settings.isam2.live_covariance_interval_s
-        due = [kf for kf in keyframes if interval <= 0.0 or kf.robot not in self._cov_cache
-               or t - self._cov_cache[kf.robot][0] >= interval - 1e-9]
+        due = [
+            kf
+            for kf in keyframes
+            if interval <= 0.0 or kf.robot not in self._cov_cache or t - self._cov_cache[kf.robot][0] >= interval - 1e-9
+        ]
         if due:
             for kf, cov in zip(due, self._marginals([kf.key for kf in due])):
                 self._cov_cache[kf.robot] = (t, cov)
@@ -507,7 +534,6 @@ class IncrementalSmoother:
         lat = [r.latency_s for r in self.results]
         info = self.info()
         if self.builder.scale_keys and self._any_update:  # self-calibration (swarm_fg.graph.selfcal)
-
             values = self.current_values()
             src = self._smoother.getISAM2() if self.fixed_lag else self._isam
 
@@ -516,6 +542,7 @@ class IncrementalSmoother:
                     return np.asarray(src.marginalCovariance(key))
                 except RuntimeError:
                     return None
+
             info.update(read_scales(self.config.robot_ids, values.exists, values.atVector, _cov))
         if self.builder.associator is not None:
             info["association"] = self.builder.associator.summary()
@@ -536,7 +563,9 @@ class IncrementalSmoother:
     def smoothed_estimate(self, method: str = "isam2_smoothed", covariance: bool = False) -> SwarmEstimate:
         """The smoother's current estimate of every keyframe in the graph (full mode: all of them)."""
         trajs = {}
-        for rid in self.builder.connected_robots() + [r for r in self.builder.robots if not self.builder.robots[r].connected]:
+        for rid in self.builder.connected_robots() + [
+            r for r in self.builder.robots if not self.builder.robots[r].connected
+        ]:
             kfs = [kf for kf in self.builder.keyframes_of(rid)]
             if self.fixed_lag:
                 isam = self._smoother.getISAM2()

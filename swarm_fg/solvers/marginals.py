@@ -21,8 +21,9 @@ from ..core.blas import single_thread_blas
 __all__ = ["window_marginals"]
 
 
-def window_marginals(factors: gtsam.NonlinearFactorGraph, linearization_point: gtsam.Values,
-                     keys: list[int]) -> list[np.ndarray]:
+def window_marginals(
+    factors: gtsam.NonlinearFactorGraph, linearization_point: gtsam.Values, keys: list[int]
+) -> list[np.ndarray]:
     """Marginal covariances of ``keys`` given all of ``factors``.
 
     ``factors``: the window's nonlinear factors (empty slots allowed); ``linearization_point``:
@@ -63,6 +64,6 @@ def window_marginals(factors: gtsam.NonlinearFactorGraph, linearization_point: g
     covariance += np.triu(covariance, 1).T
     out, start = [], 0
     for d in dims:
-        out.append(covariance[start:start + d, start:start + d].copy())
+        out.append(covariance[start : start + d, start : start + d].copy())
         start += d
     return out

@@ -103,8 +103,9 @@ class OnlineOdometryScale:
             return event
         a, b, c = corr
         # the constructor, not dataclasses.replace, which is much dearer (this runs per odometry sample)
-        return Odometry(event.t, event.robot, event.v_mps * a, event.omega_radps * b + c,
-                        event.v_left_mps, event.v_right_mps)
+        return Odometry(
+            event.t, event.robot, event.v_mps * a, event.omega_radps * b + c, event.v_left_mps, event.v_right_mps
+        )
 
     def apply_arrays(self, robot: int, v_mps: np.ndarray, omega_radps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A block of ``robot``'s twists ((N,) m/s and rad/s) scaled like :meth:`apply`."""
@@ -127,8 +128,16 @@ class OnlineOdometryScale:
             return False
         return t >= self.t_next
 
-    def update(self, t: float, robots: dict[int, tuple[list[float], Callable[[int], np.ndarray | None],
-                                                   Callable[[float, float], tuple[float, float, float]]]]) -> None:
+    def update(
+        self,
+        t: float,
+        robots: dict[
+            int,
+            tuple[
+                list[float], Callable[[int], np.ndarray | None], Callable[[float, float], tuple[float, float, float]]
+            ],
+        ],
+    ) -> None:
         """Re-estimate the scales at time ``t`` (s).
 
         ``robots`` maps a robot id to (keyframe times (K,) in s, ``pose(k) -> (3,) | None`` the
@@ -202,7 +211,7 @@ class OnlineOdometryScale:
         s = self.settings
         if not ratio > 0 or not math.isfinite(ratio):
             return current
-        factor = ratio ** s.gain
+        factor = ratio**s.gain
         factor = min(max(factor, 1.0 - s.max_step), 1.0 + s.max_step)
         return float(min(max(current * factor, s.bounds[0]), s.bounds[1]))
 
@@ -216,12 +225,18 @@ def from_settings(selfcal) -> OnlineOdometryScale | None:
     (``odometry_scale_online``), else None."""
     if not selfcal.odometry_scale_online:
         return None
-    return OnlineOdometryScale(OdometryScaleSettings(gain=float(selfcal.odometry_scale_online_gain),
-                                                     window_s=float(selfcal.odometry_scale_online_window_s)))
+    return OnlineOdometryScale(
+        OdometryScaleSettings(
+            gain=float(selfcal.odometry_scale_online_gain), window_s=float(selfcal.odometry_scale_online_window_s)
+        )
+    )
 
 
-def smoother_inputs(smoother) -> dict[int, tuple[list[float], Callable[[int], np.ndarray | None],
-                                                Callable[[float, float], tuple[float, float, float]]]]:
+def smoother_inputs(
+    smoother,
+) -> dict[
+    int, tuple[list[float], Callable[[int], np.ndarray | None], Callable[[float, float], tuple[float, float, float]]]
+]:
     """What :meth:`OnlineOdometryScale.update` needs from a live
     :class:`swarm_fg.solvers.live.IncrementalSmoother`: per robot in the graph its keyframe
     times, its smoothed keyframe poses (None for keyframes not in the graph; with a fixed lag,

@@ -32,7 +32,9 @@ class LiveTracker:
     paper); ``sinks``: :class:`swarm_fg.core.live_update.LiveSink` objects called after every update.
     """
 
-    def __init__(self, config: RunConfig, settings: EstimatorSettings | None = None, sinks: Sequence[LiveSink] = ()) -> None:
+    def __init__(
+        self, config: RunConfig, settings: EstimatorSettings | None = None, sinks: Sequence[LiveSink] = ()
+    ) -> None:
         self.config = config
         self.settings = settings or EstimatorSettings()
         self.sinks = list(sinks)
@@ -81,8 +83,15 @@ class LiveTracker:
 
     def _publish(self, res) -> None:
         update = LiveUpdate(
-            t=res.t, poses=res.poses, covs=res.covs, detections=res.detections, outliers=res.outliers,
-            truth=dict(self._truth), method="isam2", status=dict(res.status))
+            t=res.t,
+            poses=res.poses,
+            covs=res.covs,
+            detections=res.detections,
+            outliers=res.outliers,
+            truth=dict(self._truth),
+            method="isam2",
+            status=dict(res.status),
+        )
         self.updates_sent += 1
         for i, sink in enumerate(self.sinks):
             if i in self._failed_sinks:
@@ -102,7 +111,9 @@ class LiveTracker:
                 log.warning("closing sink %s: %s", type(sink).__name__, exc)
 
 
-def estimate_live(run: RunLog, settings: EstimatorSettings | None = None, sinks: Sequence[LiveSink] = ()) -> SwarmEstimate:
+def estimate_live(
+    run: RunLog, settings: EstimatorSettings | None = None, sinks: Sequence[LiveSink] = ()
+) -> SwarmEstimate:
     """Replay a run through the live tracker (iSAM2, causal); returns each robot's live pose as
     known at each update time (method "isam2"); ``info["latency_s"]`` per update."""
     tracker = LiveTracker(run.config, settings, sinks)

@@ -37,8 +37,16 @@ from ..core.live_update import LiveUpdate
 from ..io.log import LogWriter
 from .scene import RGBA, RobotGlyph, Scene, build_scene
 
-__all__ = ["FoxgloveSink", "scene_to_foxglove", "status_message", "foxglove_layout", "STATUS_SCHEMA", "SCENE_TOPIC",
-           "STATUS_TOPIC", "WORLD_FRAME"]
+__all__ = [
+    "FoxgloveSink",
+    "scene_to_foxglove",
+    "status_message",
+    "foxglove_layout",
+    "STATUS_SCHEMA",
+    "SCENE_TOPIC",
+    "STATUS_TOPIC",
+    "WORLD_FRAME",
+]
 
 log = logging.getLogger(__name__)
 
@@ -154,19 +162,46 @@ def scene_to_foxglove(scene: Scene) -> Any:
 
     def robot_entity(g: RobotGlyph, entity_id: str, z: float, main: bool) -> Any:
         r = g.radius_m
-        body = CylinderPrimitive(pose=pose(g.x_m, g.y_m, z + _BODY_HEIGHT_M / 2), size=body_size(r),
-                                 bottom_scale=1.0, top_scale=1.0, color=color(g.color))
-        arrow = ArrowPrimitive(pose=pose(g.x_m, g.y_m, z + _BODY_HEIGHT_M + 0.005, g.theta_rad), shaft_length=1.2 * r,
-                               shaft_diameter=0.25 * r, head_length=0.6 * r, head_diameter=0.6 * r,
-                               color=dark if g.color[3] == 1.0 else color((0.1, 0.1, 0.1, g.color[3])))
+        body = CylinderPrimitive(
+            pose=pose(g.x_m, g.y_m, z + _BODY_HEIGHT_M / 2),
+            size=body_size(r),
+            bottom_scale=1.0,
+            top_scale=1.0,
+            color=color(g.color),
+        )
+        arrow = ArrowPrimitive(
+            pose=pose(g.x_m, g.y_m, z + _BODY_HEIGHT_M + 0.005, g.theta_rad),
+            shaft_length=1.2 * r,
+            shaft_diameter=0.25 * r,
+            head_length=0.6 * r,
+            head_diameter=0.6 * r,
+            color=dark if g.color[3] == 1.0 else color((0.1, 0.1, 0.1, g.color[3])),
+        )
         if not main:
             return SceneEntity(timestamp=stamp, frame_id=WORLD_FRAME, id=entity_id, cylinders=[body], arrows=[arrow])
-        text = TextPrimitive(pose=pose(g.x_m, g.y_m, z + _BODY_HEIGHT_M + 0.05), billboard=True, font_size=14.0,
-                             scale_invariant=True, color=color(g.color), text=str(g.robot))
-        meta = [KeyValuePair(key="method", value=g.method), KeyValuePair(key="x_m", value=f"{g.x_m:.4f}"),
-                KeyValuePair(key="y_m", value=f"{g.y_m:.4f}"), KeyValuePair(key="theta_rad", value=f"{g.theta_rad:.4f}")]
-        return SceneEntity(timestamp=stamp, frame_id=WORLD_FRAME, id=entity_id, cylinders=[body], arrows=[arrow],
-                           texts=[text], metadata=meta)
+        text = TextPrimitive(
+            pose=pose(g.x_m, g.y_m, z + _BODY_HEIGHT_M + 0.05),
+            billboard=True,
+            font_size=14.0,
+            scale_invariant=True,
+            color=color(g.color),
+            text=str(g.robot),
+        )
+        meta = [
+            KeyValuePair(key="method", value=g.method),
+            KeyValuePair(key="x_m", value=f"{g.x_m:.4f}"),
+            KeyValuePair(key="y_m", value=f"{g.y_m:.4f}"),
+            KeyValuePair(key="theta_rad", value=f"{g.theta_rad:.4f}"),
+        ]
+        return SceneEntity(
+            timestamp=stamp,
+            frame_id=WORLD_FRAME,
+            id=entity_id,
+            cylinders=[body],
+            arrows=[arrow],
+            texts=[text],
+            metadata=meta,
+        )
 
     entities = []
     for g in scene.truth:
@@ -177,9 +212,13 @@ def scene_to_foxglove(scene: Scene) -> Any:
         entities.append(robot_entity(g, f"robot/{g.robot}", 0.004, True))
     for e in scene.ellipses:  # an elliptic disc: exact, and one primitive instead of a polyline
         c = e.color
-        disc = CylinderPrimitive(pose=pose(e.cx_m, e.cy_m, 0.001, e.angle_rad),
-                                 size=Vector3(x=2 * e.semi_major_m, y=2 * e.semi_minor_m, z=0.002),
-                                 bottom_scale=1.0, top_scale=1.0, color=color((c[0], c[1], c[2], 0.25)))
+        disc = CylinderPrimitive(
+            pose=pose(e.cx_m, e.cy_m, 0.001, e.angle_rad),
+            size=Vector3(x=2 * e.semi_major_m, y=2 * e.semi_minor_m, z=0.002),
+            bottom_scale=1.0,
+            top_scale=1.0,
+            color=color((c[0], c[1], c[2], 0.25)),
+        )
         entities.append(SceneEntity(timestamp=stamp, frame_id=WORLD_FRAME, id=f"cov/{e.robot}", cylinders=[disc]))
     lines = []
     for outlier in (False, True):
@@ -188,14 +227,41 @@ def scene_to_foxglove(scene: Scene) -> Any:
             continue
         pts = [p for r in rays for p in (Point3(x=r.x0_m, y=r.y0_m, z=0.01), Point3(x=r.x1_m, y=r.y1_m, z=0.01))]
         cols = [c for r in rays for c in (color(r.color),) * 2]
-        lines.append(LinePrimitive(type=LinePrimitiveLineType.LineList, thickness=3.0 if outlier else 1.5,
-                                   scale_invariant=True, points=pts, colors=cols))
+        lines.append(
+            LinePrimitive(
+                type=LinePrimitiveLineType.LineList,
+                thickness=3.0 if outlier else 1.5,
+                scale_invariant=True,
+                points=pts,
+                colors=cols,
+            )
+        )
     entities.append(SceneEntity(timestamp=stamp, frame_id=WORLD_FRAME, id="detections", lines=lines))
     for lm in scene.landmarks:
-        entities.append(SceneEntity(timestamp=stamp, frame_id=WORLD_FRAME, id=f"landmark/{lm.id}", cubes=[CubePrimitive(
-            pose=pose(lm.x_m, lm.y_m, 0.025), size=Vector3(x=0.05, y=0.05, z=0.05), color=Color(r=0.2, g=0.2, b=0.2, a=1.0))],
-            texts=[TextPrimitive(pose=pose(lm.x_m, lm.y_m, 0.08), billboard=True, font_size=12.0, scale_invariant=True,
-                                 color=Color(r=0.2, g=0.2, b=0.2, a=1.0), text=f"L{lm.id}")]))
+        entities.append(
+            SceneEntity(
+                timestamp=stamp,
+                frame_id=WORLD_FRAME,
+                id=f"landmark/{lm.id}",
+                cubes=[
+                    CubePrimitive(
+                        pose=pose(lm.x_m, lm.y_m, 0.025),
+                        size=Vector3(x=0.05, y=0.05, z=0.05),
+                        color=Color(r=0.2, g=0.2, b=0.2, a=1.0),
+                    )
+                ],
+                texts=[
+                    TextPrimitive(
+                        pose=pose(lm.x_m, lm.y_m, 0.08),
+                        billboard=True,
+                        font_size=12.0,
+                        scale_invariant=True,
+                        color=Color(r=0.2, g=0.2, b=0.2, a=1.0),
+                        text=f"L{lm.id}",
+                    )
+                ],
+            )
+        )
     return SceneUpdate(entities=entities)
 
 
@@ -210,26 +276,56 @@ def foxglove_layout() -> str:
     import foxglove.layouts as fl
 
     def plot(title: str, fields: list[tuple[str, str]]) -> Any:
-        return fl.PlotPanel(title=title, config=fl.PlotConfig(
-            paths=[fl.PlotSeries(value=f"{STATUS_TOPIC}.{f}", label=label, timestamp_method="receiveTime", enabled=True)
-                   for f, label in fields],
-            show_legend=True, legend_display="floating", floating_legend_position="top-left"))
+        return fl.PlotPanel(
+            title=title,
+            config=fl.PlotConfig(
+                paths=[
+                    fl.PlotSeries(
+                        value=f"{STATUS_TOPIC}.{f}", label=label, timestamp_method="receiveTime", enabled=True
+                    )
+                    for f, label in fields
+                ],
+                show_legend=True,
+                legend_display="floating",
+                floating_legend_position="top-left",
+            ),
+        )
 
-    scene = fl.ThreeDeePanel(title="swarm (top-down)", config=fl.ThreeDeeConfig(
-        follow_tf=WORLD_FRAME, fixed_frame=WORLD_FRAME, follow_mode="follow-none",
-        camera_state=fl.ThreeDeeCameraState(perspective=False, distance=4.0, phi=0.0, theta_offset=0.0,
-                                            target_offset=(0.0, 0.0, 0.0)),
-        topics={SCENE_TOPIC: fl.BaseRendererSceneUpdateTopicSettings(visible=True)},
-        layers={"grid": fl.BaseRendererGridLayerSettings(visible=True, frame_id=WORLD_FRAME, size=4.0, divisions=40,
-                                                         line_width=1.0, label="10 cm grid")}))
-    side = fl.SplitContainer(direction="column", items=[
-        fl.SplitItem(content=plot("update latency [ms]", [("latency_ms", "latency")])),
-        fl.SplitItem(content=plot("decoder errors", [(k, k.replace("_", " ")) for k in _DECODER_COUNTS])),
-        fl.SplitItem(content=plot("robots and outliers", [("robots_connected", "robots connected"),
-                                                          ("outliers", "outliers in update")])),
-    ])
-    layout = fl.Layout(content=fl.SplitContainer(direction="row", items=[
-        fl.SplitItem(proportion=2, content=scene), fl.SplitItem(proportion=1, content=side)]))
+    scene = fl.ThreeDeePanel(
+        title="swarm (top-down)",
+        config=fl.ThreeDeeConfig(
+            follow_tf=WORLD_FRAME,
+            fixed_frame=WORLD_FRAME,
+            follow_mode="follow-none",
+            camera_state=fl.ThreeDeeCameraState(
+                perspective=False, distance=4.0, phi=0.0, theta_offset=0.0, target_offset=(0.0, 0.0, 0.0)
+            ),
+            topics={SCENE_TOPIC: fl.BaseRendererSceneUpdateTopicSettings(visible=True)},
+            layers={
+                "grid": fl.BaseRendererGridLayerSettings(
+                    visible=True, frame_id=WORLD_FRAME, size=4.0, divisions=40, line_width=1.0, label="10 cm grid"
+                )
+            },
+        ),
+    )
+    side = fl.SplitContainer(
+        direction="column",
+        items=[
+            fl.SplitItem(content=plot("update latency [ms]", [("latency_ms", "latency")])),
+            fl.SplitItem(content=plot("decoder errors", [(k, k.replace("_", " ")) for k in _DECODER_COUNTS])),
+            fl.SplitItem(
+                content=plot(
+                    "robots and outliers",
+                    [("robots_connected", "robots connected"), ("outliers", "outliers in update")],
+                )
+            ),
+        ],
+    )
+    layout = fl.Layout(
+        content=fl.SplitContainer(
+            direction="row", items=[fl.SplitItem(proportion=2, content=scene), fl.SplitItem(proportion=1, content=side)]
+        )
+    )
     return json.dumps(json.loads(layout.to_json()), indent=2) + "\n"
 
 
@@ -281,10 +377,20 @@ class FoxgloveSink:
     queue the worker fills, drained at each :meth:`on_update` and at :meth:`close`.
     """
 
-    def __init__(self, config: RunConfig, host: str = "127.0.0.1", port: int = 8765, log_writer: LogWriter | None = None,
-                 wait_for_client_s: float | None = None, close_grace_s: float = 0.5, sigma_scale: float = 2.0,
-                 threaded: bool = True, name: str = "swarm_fg",
-                 status_source: Callable[[], Mapping[str, Any]] | None = None, max_rate_hz: float | None = 10.0) -> None:
+    def __init__(
+        self,
+        config: RunConfig,
+        host: str = "127.0.0.1",
+        port: int = 8765,
+        log_writer: LogWriter | None = None,
+        wait_for_client_s: float | None = None,
+        close_grace_s: float = 0.5,
+        sigma_scale: float = 2.0,
+        threaded: bool = True,
+        name: str = "swarm_fg",
+        status_source: Callable[[], Mapping[str, Any]] | None = None,
+        max_rate_hz: float | None = 10.0,
+    ) -> None:
         from foxglove.messages import SceneUpdate
 
         import foxglove
@@ -299,18 +405,23 @@ class FoxgloveSink:
         self._listener = _Subscriptions()
         self._context = foxglove.Context()
         try:
-            self._server = foxglove.start_server(name=name, host=host, port=port, context=self._context,
-                                                 server_listener=self._listener)
+            self._server = foxglove.start_server(
+                name=name, host=host, port=port, context=self._context, server_listener=self._listener
+            )
         except (RuntimeError, OSError, ValueError) as exc:
             raise InputError(f"cannot start the Foxglove server on {host}:{port}: {exc}") from None
         self.host = host
         self._scene_schema = SceneUpdate.get_schema()
-        self._scene_channel = foxglove.Channel(SCENE_TOPIC, schema=self._scene_schema, message_encoding="protobuf",
-                                               context=self._context)
+        self._scene_channel = foxglove.Channel(
+            SCENE_TOPIC, schema=self._scene_schema, message_encoding="protobuf", context=self._context
+        )
         self._status_schema_bytes = json.dumps(STATUS_SCHEMA).encode()
         self._status_channel = foxglove.Channel(
-            STATUS_TOPIC, message_encoding="json", context=self._context,
-            schema=foxglove.Schema(name=STATUS_SCHEMA["title"], encoding="jsonschema", data=self._status_schema_bytes))
+            STATUS_TOPIC,
+            message_encoding="json",
+            context=self._context,
+            schema=foxglove.Schema(name=STATUS_SCHEMA["title"], encoding="jsonschema", data=self._status_schema_bytes),
+        )
         self._latest: dict[str, LiveUpdate] = {}
         self._main_method: str | None = None
         self._previous_ids: set[str] = set()
@@ -409,8 +520,12 @@ class FoxgloveSink:
         from foxglove.messages import SceneEntityDeletion, SceneUpdate, Timestamp
 
         msg = scene_to_foxglove(scene)
-        ids = {f"robot/{g.robot}" for g in scene.robots} | {f"truth/{g.robot}" for g in scene.truth} | \
-              {f"{g.method}/{g.robot}" for g in scene.others} | {f"cov/{e.robot}" for e in scene.ellipses}
+        ids = (
+            {f"robot/{g.robot}" for g in scene.robots}
+            | {f"truth/{g.robot}" for g in scene.truth}
+            | {f"{g.method}/{g.robot}" for g in scene.others}
+            | {f"cov/{e.robot}" for e in scene.ellipses}
+        )
         gone = self._previous_ids - ids
         self._previous_ids = ids
         t_ns = _ns(scene.t)
@@ -419,8 +534,9 @@ class FoxgloveSink:
             deletions = [SceneEntityDeletion(timestamp=Timestamp(sec, nsec), id=i) for i in sorted(gone)]
             self._emit(SCENE_TOPIC, SceneUpdate(deletions=deletions).encode(), scene.t, to_ws)
         self._emit(SCENE_TOPIC, msg.encode(), scene.t, to_ws)
-        status = json.dumps(status_message(scene, self.updates_published + 1, len(self.config.robots)),
-                            separators=(",", ":")).encode()
+        status = json.dumps(
+            status_message(scene, self.updates_published + 1, len(self.config.robots)), separators=(",", ":")
+        ).encode()
         self._emit(STATUS_TOPIC, status, scene.t, to_ws)
 
     def _emit(self, topic: str, data: bytes, t: float, to_ws: bool) -> None:
@@ -438,11 +554,19 @@ class FoxgloveSink:
         while self._to_log:
             topic, data, t = self._to_log.popleft()
             if topic == SCENE_TOPIC:
-                self.log_writer.write_raw_channel(SCENE_TOPIC, self._scene_schema.name, self._scene_schema.encoding,
-                                                  self._scene_schema.data, "protobuf", data, t)
+                self.log_writer.write_raw_channel(
+                    SCENE_TOPIC,
+                    self._scene_schema.name,
+                    self._scene_schema.encoding,
+                    self._scene_schema.data,
+                    "protobuf",
+                    data,
+                    t,
+                )
             else:
-                self.log_writer.write_raw_channel(STATUS_TOPIC, STATUS_SCHEMA["title"], "jsonschema",
-                                                  self._status_schema_bytes, "json", data, t)
+                self.log_writer.write_raw_channel(
+                    STATUS_TOPIC, STATUS_SCHEMA["title"], "jsonschema", self._status_schema_bytes, "json", data, t
+                )
 
     def close(self) -> None:
         """Publish the last update, write what is queued for the log, let subscribed clients

@@ -67,9 +67,18 @@ class SceneDrawing:
         ax.set_ylabel("y [m]")
         ax.set_aspect("equal", adjustable="box")
         self._title = ax.set_title("")
-        self._status = ax.text(1.02, 0.0, "", transform=ax.transAxes, fontsize=8, family="monospace", va="bottom",
-                               ha="left", zorder=7,
-                               bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.9, "edgecolor": "0.7"})
+        self._status = ax.text(
+            1.02,
+            0.0,
+            "",
+            transform=ax.transAxes,
+            fontsize=8,
+            family="monospace",
+            va="bottom",
+            ha="left",
+            zorder=7,
+            bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.9, "edgecolor": "0.7"},
+        )
 
     def draw(self, scene: Scene, limits: tuple[float, float, float, float] | None = None) -> None:
         """Replace the previous frame by ``scene``; ``limits`` (xmin, xmax, ymin, ymax) in m, None fits it."""
@@ -86,32 +95,92 @@ class SceneDrawing:
 
         if scene.ellipses:
             es = scene.ellipses
-            add(ax.add_collection(EllipseCollection(
-                [2 * e.semi_major_m for e in es], [2 * e.semi_minor_m for e in es], [math.degrees(e.angle_rad) for e in es],
-                units="xy", offsets=[(e.cx_m, e.cy_m) for e in es], offset_transform=ax.transData,
-                facecolors=[(*e.color[:3], 0.15) for e in es], edgecolors=[e.color[:3] for e in es], linewidths=1.0,
-                zorder=1)))
+            add(
+                ax.add_collection(
+                    EllipseCollection(
+                        [2 * e.semi_major_m for e in es],
+                        [2 * e.semi_minor_m for e in es],
+                        [math.degrees(e.angle_rad) for e in es],
+                        units="xy",
+                        offsets=[(e.cx_m, e.cy_m) for e in es],
+                        offset_transform=ax.transData,
+                        facecolors=[(*e.color[:3], 0.15) for e in es],
+                        edgecolors=[e.color[:3] for e in es],
+                        linewidths=1.0,
+                        zorder=1,
+                    )
+                )
+            )
         inliers = [r for r in scene.rays if not r.outlier]
         outliers = [r for r in scene.rays if r.outlier]
         if inliers:
-            add(ax.add_collection(LineCollection([[(r.x0_m, r.y0_m), (r.x1_m, r.y1_m)] for r in inliers],
-                                                 colors=[r.color for r in inliers], linewidths=1.0, zorder=2)))
+            add(
+                ax.add_collection(
+                    LineCollection(
+                        [[(r.x0_m, r.y0_m), (r.x1_m, r.y1_m)] for r in inliers],
+                        colors=[r.color for r in inliers],
+                        linewidths=1.0,
+                        zorder=2,
+                    )
+                )
+            )
             handles.append(Line2D([], [], color="0.4", linewidth=1.0, label="detection"))
         if outliers:
-            add(ax.add_collection(LineCollection([[(r.x0_m, r.y0_m), (r.x1_m, r.y1_m)] for r in outliers],
-                                                 colors=[r.color for r in outliers], zorder=2, **_OUTLIER_STYLE)))
-            add(ax.scatter([r.x1_m for r in outliers], [r.y1_m for r in outliers], marker="x", color=outliers[0].color,
-                           zorder=2))
+            add(
+                ax.add_collection(
+                    LineCollection(
+                        [[(r.x0_m, r.y0_m), (r.x1_m, r.y1_m)] for r in outliers],
+                        colors=[r.color for r in outliers],
+                        zorder=2,
+                        **_OUTLIER_STYLE,
+                    )
+                )
+            )
+            add(
+                ax.scatter(
+                    [r.x1_m for r in outliers],
+                    [r.y1_m for r in outliers],
+                    marker="x",
+                    color=outliers[0].color,
+                    zorder=2,
+                )
+            )
             handles.append(Line2D([], [], color=outliers[0].color, marker="x", label="outlier", **_OUTLIER_STYLE))
         for glyphs, style, label in ((scene.truth, "--", "ground truth"), (scene.others, ":", None)):
             if not glyphs:
                 continue
-            add(ax.add_collection(PatchCollection([Circle((g.x_m, g.y_m), g.radius_m) for g in glyphs], facecolors="none",
-                                                  edgecolors=[g.color[:3] for g in glyphs], linestyles=style,
-                                                  linewidths=1.3, zorder=3)))
-            add(ax.add_collection(LineCollection(
-                [[(g.x_m, g.y_m), (g.x_m + 1.5 * g.radius_m * math.cos(g.theta_rad), g.y_m + 1.5 * g.radius_m * math.sin(g.theta_rad))]
-                 for g in glyphs], colors=[g.color[:3] for g in glyphs], linestyles=style, linewidths=1.1, zorder=3)))
+            add(
+                ax.add_collection(
+                    PatchCollection(
+                        [Circle((g.x_m, g.y_m), g.radius_m) for g in glyphs],
+                        facecolors="none",
+                        edgecolors=[g.color[:3] for g in glyphs],
+                        linestyles=style,
+                        linewidths=1.3,
+                        zorder=3,
+                    )
+                )
+            )
+            add(
+                ax.add_collection(
+                    LineCollection(
+                        [
+                            [
+                                (g.x_m, g.y_m),
+                                (
+                                    g.x_m + 1.5 * g.radius_m * math.cos(g.theta_rad),
+                                    g.y_m + 1.5 * g.radius_m * math.sin(g.theta_rad),
+                                ),
+                            ]
+                            for g in glyphs
+                        ],
+                        colors=[g.color[:3] for g in glyphs],
+                        linestyles=style,
+                        linewidths=1.1,
+                        zorder=3,
+                    )
+                )
+            )
             if label:
                 handles.append(Line2D([], [], color="0.3", linestyle=style, label=label))
             else:
@@ -119,22 +188,72 @@ class SceneDrawing:
                     handles.append(Line2D([], [], color="0.3", linestyle=style, label=m))
         if scene.robots:
             rs = scene.robots
-            add(ax.add_collection(PatchCollection([Circle((g.x_m, g.y_m), g.radius_m) for g in rs],
-                                                  facecolors=[g.color[:3] for g in rs], edgecolors="0.1", linewidths=0.8,
-                                                  zorder=4)))
-            add(ax.quiver([g.x_m for g in rs], [g.y_m for g in rs],
-                          [1.8 * g.radius_m * math.cos(g.theta_rad) for g in rs],
-                          [1.8 * g.radius_m * math.sin(g.theta_rad) for g in rs],
-                          angles="xy", scale_units="xy", scale=1.0, color="0.1", width=0.004, headwidth=4.0,
-                          headlength=4.5, headaxislength=4.0, zorder=5))
+            add(
+                ax.add_collection(
+                    PatchCollection(
+                        [Circle((g.x_m, g.y_m), g.radius_m) for g in rs],
+                        facecolors=[g.color[:3] for g in rs],
+                        edgecolors="0.1",
+                        linewidths=0.8,
+                        zorder=4,
+                    )
+                )
+            )
+            add(
+                ax.quiver(
+                    [g.x_m for g in rs],
+                    [g.y_m for g in rs],
+                    [1.8 * g.radius_m * math.cos(g.theta_rad) for g in rs],
+                    [1.8 * g.radius_m * math.sin(g.theta_rad) for g in rs],
+                    angles="xy",
+                    scale_units="xy",
+                    scale=1.0,
+                    color="0.1",
+                    width=0.004,
+                    headwidth=4.0,
+                    headlength=4.5,
+                    headaxislength=4.0,
+                    zorder=5,
+                )
+            )
             for g in rs:
-                add(ax.text(g.x_m + 0.9 * g.radius_m, g.y_m + 0.9 * g.radius_m, str(g.robot), ha="left", va="bottom",
-                            fontsize=8, fontweight="bold", color="0.1", zorder=6))
-            handles.insert(0, Line2D([], [], marker="o", color="w", markerfacecolor="0.5", markeredgecolor="0.1",
-                                     markersize=8, label=f"{scene.method} (2σ ellipse)" if scene.ellipses else scene.method))
+                add(
+                    ax.text(
+                        g.x_m + 0.9 * g.radius_m,
+                        g.y_m + 0.9 * g.radius_m,
+                        str(g.robot),
+                        ha="left",
+                        va="bottom",
+                        fontsize=8,
+                        fontweight="bold",
+                        color="0.1",
+                        zorder=6,
+                    )
+                )
+            handles.insert(
+                0,
+                Line2D(
+                    [],
+                    [],
+                    marker="o",
+                    color="w",
+                    markerfacecolor="0.5",
+                    markeredgecolor="0.1",
+                    markersize=8,
+                    label=f"{scene.method} (2σ ellipse)" if scene.ellipses else scene.method,
+                ),
+            )
         if scene.landmarks:
-            add(ax.scatter([lm.x_m for lm in scene.landmarks], [lm.y_m for lm in scene.landmarks], marker="s", s=40,
-                           color="0.15", zorder=4))
+            add(
+                ax.scatter(
+                    [lm.x_m for lm in scene.landmarks],
+                    [lm.y_m for lm in scene.landmarks],
+                    marker="s",
+                    s=40,
+                    color="0.15",
+                    zorder=4,
+                )
+            )
             for lm in scene.landmarks:
                 add(ax.text(lm.x_m + 0.04, lm.y_m + 0.04, f"L{lm.id}", fontsize=8, color="0.15", zorder=6))
 
@@ -147,8 +266,11 @@ class SceneDrawing:
         if key != self._legend_key:  # legend and status beside the map, never over a robot
             if self._legend is not None:
                 self._legend.remove()
-            self._legend = ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0,
-                                     fontsize=8) if handles else None
+            self._legend = (
+                ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8)
+                if handles
+                else None
+            )
             self._legend_key = key
         self._title.set_text(f"swarm at t = {scene.t:.1f} s")
         self._status.set_text(_status_text(scene))
@@ -175,19 +297,29 @@ def _square(bounds: tuple[float, float, float, float]) -> tuple[float, float, fl
 
 def _status_text(scene: Scene) -> str:
     st = scene.status
-    lines = [f"robots {int(st.get('robots_connected', len(scene.robots)))}",
-             f"detections {len(scene.rays)} ({sum(r.outlier for r in scene.rays)} outliers)"]
+    lines = [
+        f"robots {int(st.get('robots_connected', len(scene.robots)))}",
+        f"detections {len(scene.rays)} ({sum(r.outlier for r in scene.rays)} outliers)",
+    ]
     if st.get("latency_s") is not None:
         lines.append(f"update latency {1e3 * float(st['latency_s']):.1f} ms")
-    lines += [f"{k.replace('_', ' ')} {int(st[k])}" for k in ("crc_errors", "bytes_skipped", "sequence_gaps") if k in st]
+    lines += [
+        f"{k.replace('_', ' ')} {int(st[k])}" for k in ("crc_errors", "bytes_skipped", "sequence_gaps") if k in st
+    ]
     if st.get("truth_mean_error_m") is not None:
         lines.append(f"error vs truth {100 * float(st['truth_mean_error_m']):.1f} cm")
     return "\n".join(lines)
 
 
-def render_png(update: LiveUpdate, path: str | os.PathLike[str], config: RunConfig | None = None,
-               others: Sequence[LiveUpdate] = (), size_in: tuple[float, float] = (8.0, 5.6), dpi: int = 100,
-               sigma_scale: float = 2.0) -> Path:
+def render_png(
+    update: LiveUpdate,
+    path: str | os.PathLike[str],
+    config: RunConfig | None = None,
+    others: Sequence[LiveUpdate] = (),
+    size_in: tuple[float, float] = (8.0, 5.6),
+    dpi: int = 100,
+    sigma_scale: float = 2.0,
+) -> Path:
     """Draw ``update`` (and, when comparing, the latest updates of ``others``) to a PNG, headless.
 
     Uses matplotlib's Agg canvas directly (works without a display; leaves pyplot alone).
@@ -208,7 +340,9 @@ def render_png(update: LiveUpdate, path: str | os.PathLike[str], config: RunConf
     return p
 
 
-def _union(a: tuple[float, float, float, float] | None, b: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+def _union(
+    a: tuple[float, float, float, float] | None, b: tuple[float, float, float, float]
+) -> tuple[float, float, float, float]:
     if a is None:
         return b
     return (min(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), max(a[3], b[3]))
@@ -217,7 +351,8 @@ def _union(a: tuple[float, float, float, float] | None, b: tuple[float, float, f
 def _pack(update: LiveUpdate) -> tuple:
     """A LiveUpdate as nested tuples of Python scalars, which pickle much faster than the dataclass."""
     return (
-        update.t, update.method,
+        update.t,
+        update.method,
         tuple((rid, *np.asarray(p, dtype=float)[:3].tolist()) for rid, p in update.poses.items()),
         tuple((rid, *np.asarray(c, dtype=float).ravel().tolist()) for rid, c in update.covs.items()),
         tuple((obs, d.t, d.range_m, d.bearing_rad, d.target) for obs, d in update.detections),
@@ -231,7 +366,8 @@ def _unpack(packed: tuple) -> LiveUpdate:
     """Inverse of :func:`_pack` (drawing-relevant fields only)."""
     t, method, poses, covs, dets, outliers, truth, status = packed
     return LiveUpdate(
-        t=t, method=method,
+        t=t,
+        method=method,
         poses={p[0]: np.array(p[1:4]) for p in poses},
         covs={c[0]: np.array(c[1:10]).reshape(3, 3) for c in covs},
         detections=tuple((d[0], Detection(d[1], d[2], d[3], d[4])) for d in dets),
@@ -347,28 +483,38 @@ def _window_main() -> None:
 class LivePlotSink:
     """A :class:`swarm_fg.core.live_update.LiveSink` showing the swarm in a matplotlib window (own process).
 
-    ``window``: open an interactive window (needs a display; False draws off-screen with Agg).
-    ``png_path``: also (or, without a window, only) keep this PNG up to date with the newest
-    picture (replaced atomically). ``interval_s``: redraw period of the drawing process, s.
-    ``png_interval_s``: at most one PNG per this many seconds (saving costs far more than drawing),
-    plus one at the end. ``start_timeout_s``: how long to wait for the process to come up.
-    ``hold``: at :meth:`close`, keep the window open until the user closes it. ``nice``: niceness
-    added to the drawing process (POSIX), so on a busy machine the estimator gets the CPU first.
-    ``status_source``: called at each update for more status figures (e.g. the decoder's
-    ``converter.stats``), merged over ``update.status``. Raises InputError when neither a window
-    nor a PNG is asked for, or the window cannot be opened (no display).
+        ``window``: open an interactive window (needs a display; False draws off-screen with Agg).
+        ``png_path``: also (or, without a window, only) keep this PNG up to date with the newest
+        picture (replaced atomically). ``interval_s``: redraw period of the drawing process, s.
+        ``png_interval_s``: at most one PNG per this many seconds (saving costs far more than drawing),
+        plus one at the end. ``start_timeout_s``: how long to wait for the process to come up.
+        ``hold``: at :meth:`close`, keep the window open until the user closes it. ``nice``: niceness
+        added to the drawing process (POSIX), so on a busy machine the estimator gets the CPU first.
+        ``status_source``: called at each update for more status figures (e.g. the decoder's
+        ``converter.stats``), merged over ``update.status``. Raises InputError when neither a window
+        nor a PNG is asked for, or the window cannot be opened (no display).
 
-    The drawing process is a plain ``python -c`` child fed over its stdin, not
-    ``multiprocessing``: spawning would re-import the caller's ``__main__`` (breaking scripts
-    without a main guard), and forking a process that runs gtsam and server threads is unsafe.
-    :meth:`on_update` packs the snapshot into plain tuples and pickles it (cheap); a sender
-thread writes only the newest one per method (the write releases the GIL).
+        The drawing process is a plain ``python -c`` child fed over its stdin, not
+        ``multiprocessing``: spawning would re-import the caller's ``__main__`` (breaking scripts
+        without a main guard), and forking a process that runs gtsam and server threads is unsafe.
+        :meth:`on_update` packs the snapshot into plain tuples and pickles it (cheap); a sender
+    thread writes only the newest one per method (the write releases the GIL).
     """
 
-    def __init__(self, config: RunConfig, window: bool = True, png_path: str | os.PathLike[str] | None = None,
-                 interval_s: float = 0.2, sigma_scale: float = 2.0, title: str = "swarm_fg live view",
-                 start_timeout_s: float = 30.0, hold: bool = True, png_interval_s: float = 1.0,
-                 nice: int = 10, status_source: Callable[[], Mapping[str, Any]] | None = None) -> None:
+    def __init__(
+        self,
+        config: RunConfig,
+        window: bool = True,
+        png_path: str | os.PathLike[str] | None = None,
+        interval_s: float = 0.2,
+        sigma_scale: float = 2.0,
+        title: str = "swarm_fg live view",
+        start_timeout_s: float = 30.0,
+        hold: bool = True,
+        png_interval_s: float = 1.0,
+        nice: int = 10,
+        status_source: Callable[[], Mapping[str, Any]] | None = None,
+    ) -> None:
         import threading
 
         if not window and png_path is None:
@@ -383,10 +529,21 @@ thread writes only the newest one per method (the write releases the GIL).
         self.caller_cpu_s = 0.0  #: CPU time of the calling thread inside on_update, s (load-independent)
         self._process = subprocess.Popen(
             [sys.executable, "-c", "from swarm_fg.viz.live_plot import _window_main; _window_main()"],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=None)
-        opts = {"config": config.to_dict(), "window": window, "png_path": None if png_path is None else str(png_path),
-                "interval_s": interval_s, "sigma_scale": sigma_scale, "title": title, "hold": self.hold,
-                "png_interval_s": png_interval_s, "nice": nice}
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=None,
+        )
+        opts = {
+            "config": config.to_dict(),
+            "window": window,
+            "png_path": None if png_path is None else str(png_path),
+            "interval_s": interval_s,
+            "sigma_scale": sigma_scale,
+            "title": title,
+            "hold": self.hold,
+            "png_interval_s": png_interval_s,
+            "nice": nice,
+        }
         self._closed = True
         try:
             self._write(opts)

@@ -65,17 +65,26 @@ def markdown_report(summary: dict[str, Any], title: str = "Comparison") -> str:
     """The whole report.md text for a comparison ``summary``."""
     out = [f"# {title}", ""]
     mode = summary.get("mode", "relative")
-    out.append(f"Run: source `{summary.get('source')}`, scenario `{summary.get('scenario')}`, seed {summary.get('seed')}, "
-               f"robots {summary.get('robots')}. Mode: **{mode}** "
-               + ("(anchors used; absolute error beside the aligned one)." if mode == "landmark"
-                  else "(robot-to-robot only; errors after a best-fit SE(2) alignment per time)."))
-    out.append(f"Errors are evaluated every {summary.get('evaluation_interval_s')} s over all (time, robot) samples; "
-               "NEES is the position NEES (dimension 2) in the aligned frame.")
+    out.append(
+        f"Run: source `{summary.get('source')}`, scenario `{summary.get('scenario')}`, seed {summary.get('seed')}, "
+        f"robots {summary.get('robots')}. Mode: **{mode}** "
+        + (
+            "(anchors used; absolute error beside the aligned one)."
+            if mode == "landmark"
+            else "(robot-to-robot only; errors after a best-fit SE(2) alignment per time)."
+        )
+    )
+    out.append(
+        f"Errors are evaluated every {summary.get('evaluation_interval_s')} s over all (time, robot) samples; "
+        "NEES is the position NEES (dimension 2) in the aligned frame."
+    )
     out += ["", markdown_table(summary), "", "## Notes", ""]
     init = summary.get("initialisation") or {}
     if init:
         t = init.get("t_ref_s")
-        out.append(f"- Initialisation (direct estimation): {init.get('status')} at t = {_fmt(t, 2)} s: {init.get('message', '')}")
+        out.append(
+            f"- Initialisation (direct estimation): {init.get('status')} at t = {_fmt(t, 2)} s: {init.get('message', '')}"
+        )
     for name, d in summary["methods"].items():
         if d["status"] == "failed":
             out.append(f"- **{name} failed**: {d.get('message')}")
@@ -87,7 +96,7 @@ def markdown_report(summary: dict[str, Any], title: str = "Comparison") -> str:
             out.append(f"- {name} dropped detections: " + ", ".join(f"{k} {v}" for k, v in dropped.items() if v))
         counts = info.get("counts")
         if isinstance(counts, dict):
-            drops = {k[len("dropped_"):]: v for k, v in counts.items() if k.startswith("dropped_") and v}
+            drops = {k[len("dropped_") :]: v for k, v in counts.items() if k.startswith("dropped_") and v}
             if drops:
                 out.append(f"- {name} dropped detections: " + ", ".join(f"{k} {v}" for k, v in drops.items()))
         for key in ("rejected_updates", "covariance_resets", "joined_late", "never_initialised", "robots_not_placed"):
@@ -95,8 +104,10 @@ def markdown_report(summary: dict[str, Any], title: str = "Comparison") -> str:
             if v:
                 out.append(f"- {name} {key.replace('_', ' ')}: {v}")
         if name == "direct" and info:
-            out.append(f"- direct: {info.get('rounds')} rounds of {_fmt(info.get('round_s'), 2)} s: {info.get('ok')} ok, "
-                       f"{info.get('under_determined')} under-determined, {info.get('failed')} failed, {info.get('empty')} empty")
+            out.append(
+                f"- direct: {info.get('rounds')} rounds of {_fmt(info.get('round_s'), 2)} s: {info.get('ok')} ok, "
+                f"{info.get('under_determined')} under-determined, {info.get('failed')} failed, {info.get('empty')} empty"
+            )
     det = summary.get("detections") or {}
     if det:
         out.append("- Detections in the log: " + ", ".join(f"{k} {v}" for k, v in det.items()))
@@ -183,7 +194,11 @@ def _trajectories(comparison: Any, path: Path) -> bytes:
             if pts:
                 q = np.array(pts)
                 ax.plot(q[:, 0], q[:, 1], ".-", color=colors.get(rid, "k"), ms=2.5, lw=0.8, label=f"robot {rid}")
-        ax.set_title(f"{name}" + ("" if r.status == "ok" else f" ({r.status})") + (" (absolute)" if comparison.landmarks else " (aligned)"))
+        ax.set_title(
+            f"{name}"
+            + ("" if r.status == "ok" else f" ({r.status})")
+            + (" (absolute)" if comparison.landmarks else " (aligned)")
+        )
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
@@ -231,8 +246,10 @@ def write_report(comparison: Any, out_dir: str | Path, title: str | None = None)
     summary = comparison.summary()
     paths = report_paths(out)
     title = title or f"Comparison: {comparison.config.scenario or comparison.config.source}"
-    files = [(paths["summary"], json.dumps(summary, indent=2) + "\n", "summary-json"),
-             (paths["report"], markdown_report(summary, title), "report-md")]
+    files = [
+        (paths["summary"], json.dumps(summary, indent=2) + "\n", "summary-json"),
+        (paths["report"], markdown_report(summary, title), "report-md"),
+    ]
     for fname, fn in zip(FIGURES, (_error_vs_time, _trajectories, _error_distribution)):
         files.append((paths[fname], fn(comparison, paths[fname]), "figure"))
     write_files(files)

@@ -215,10 +215,15 @@ class _Style:
     def color(self, robot: int, alpha: float) -> RGBA:
         return _color_from_index(self.index.get(robot, robot), alpha)
 
-    def glyphs(self, poses: Mapping[int, tuple[float, float, float]], method: str, kind: str,
-               alpha: float) -> tuple[RobotGlyph, ...]:
-        return tuple(RobotGlyph(rid, *poses[rid], self.radius.get(rid, self.default_radius), self.color(rid, alpha),
-                                method, kind) for rid in sorted(poses))
+    def glyphs(
+        self, poses: Mapping[int, tuple[float, float, float]], method: str, kind: str, alpha: float
+    ) -> tuple[RobotGlyph, ...]:
+        return tuple(
+            RobotGlyph(
+                rid, *poses[rid], self.radius.get(rid, self.default_radius), self.color(rid, alpha), method, kind
+            )
+            for rid in sorted(poses)
+        )
 
 
 def _wrap(angle_rad: float) -> float:
@@ -235,8 +240,9 @@ def _as_tuples(poses: Mapping[int, Any]) -> dict[int, tuple[float, float, float]
     return out
 
 
-def _aligned(poses: Mapping[int, tuple[float, float, float]],
-             onto: Mapping[int, tuple[float, float, float]]) -> dict[int, tuple[float, float, float]]:
+def _aligned(
+    poses: Mapping[int, tuple[float, float, float]], onto: Mapping[int, tuple[float, float, float]]
+) -> dict[int, tuple[float, float, float]]:
     """``poses`` moved by the rigid transform that best maps them onto ``onto`` (common robots)."""
     common = sorted(set(poses) & set(onto))
     if not common:
@@ -247,8 +253,14 @@ def _aligned(poses: Mapping[int, tuple[float, float, float]],
     return {rid: (c * x - s * y + tx, s * x + c * y + ty, _wrap(th + angle)) for rid, (x, y, th) in poses.items()}
 
 
-def build_scene(update: LiveUpdate, config: RunConfig | None = None, others: Sequence[LiveUpdate] = (),
-                sigma_scale: float = 2.0, body_radius_m: float | None = None, align: bool | None = None) -> Scene:
+def build_scene(
+    update: LiveUpdate,
+    config: RunConfig | None = None,
+    others: Sequence[LiveUpdate] = (),
+    sigma_scale: float = 2.0,
+    body_radius_m: float | None = None,
+    align: bool | None = None,
+) -> Scene:
     """Turn one live update (plus, when comparing, the latest updates of other methods) into a :class:`Scene`.
 
     ``update.poses[robot]`` (3,) (x_m, y_m, theta_rad) and ``update.covs[robot]`` (3, 3) are in the
@@ -289,8 +301,19 @@ def build_scene(update: LiveUpdate, config: RunConfig | None = None, others: Seq
             color = UNKNOWN_TARGET_COLOR
         else:
             color = style.color(observer, 0.8)
-        rays.append(DetectionRay(observer, det.target, x0, y0, x0 + det.range_m * math.cos(phi),
-                                 y0 + det.range_m * math.sin(phi), det.t, outlier, color))
+        rays.append(
+            DetectionRay(
+                observer,
+                det.target,
+                x0,
+                y0,
+                x0 + det.range_m * math.cos(phi),
+                y0 + det.range_m * math.sin(phi),
+                det.t,
+                outlier,
+                color,
+            )
+        )
     status = dict(update.status)
     truth_poses = {rid: (g.x_m, g.y_m, g.theta_rad) for rid, g in update.truth.items()}
     if align and truth_poses:
@@ -298,7 +321,8 @@ def build_scene(update: LiveUpdate, config: RunConfig | None = None, others: Seq
         common = sorted(set(truth_poses) & set(poses))
         if common:
             status["truth_mean_error_m"] = sum(
-                math.hypot(truth_poses[r][0] - poses[r][0], truth_poses[r][1] - poses[r][1]) for r in common) / len(common)
+                math.hypot(truth_poses[r][0] - poses[r][0], truth_poses[r][1] - poses[r][1]) for r in common
+            ) / len(common)
     truth = style.glyphs(truth_poses, "truth", "truth", TRUTH_ALPHA)
     other_glyphs: list[RobotGlyph] = []
     for o in others:
@@ -309,5 +333,6 @@ def build_scene(update: LiveUpdate, config: RunConfig | None = None, others: Seq
             o_poses = _aligned(o_poses, poses)
         other_glyphs.extend(style.glyphs(o_poses, o.method, "other", OTHER_METHOD_ALPHA))
     landmarks = tuple(LandmarkGlyph(lm.id, lm.x_m, lm.y_m) for lm in (config.landmarks if config else ()))
-    return Scene(update.t, update.method, robots, tuple(ellipses), tuple(rays), truth, tuple(other_glyphs),
-                 landmarks, status)
+    return Scene(
+        update.t, update.method, robots, tuple(ellipses), tuple(rays), truth, tuple(other_glyphs), landmarks, status
+    )

@@ -38,16 +38,16 @@ from .job import SweepReport, plan, run_sweep
 from .plots import write_plots
 from .runners import SweepOutcome, run_dask, run_serial
 from .spec import (
-                   KEY_VERSION,
-                   RunSpec,
-                   SweepGrid,
-                   grid_from_toml,
-                   parse_int_list,
-                   parse_names,
-                   parse_param,
-                   parse_seeds,
-                   parse_value,
-                   resolve_param,
+    KEY_VERSION,
+    RunSpec,
+    SweepGrid,
+    grid_from_toml,
+    parse_int_list,
+    parse_names,
+    parse_param,
+    parse_seeds,
+    parse_value,
+    resolve_param,
 )
 from .store import ResultStore
 from .tables import METRICS, aggregate, comparable, write_tables

@@ -31,8 +31,10 @@ def write_plots(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[st
     paths: list[Path] = []
     ok_rows = [r for r in rows if math.isfinite(r["mean_position_error_m_mean"]) or math.isfinite(r["runtime_s_mean"])]
     for scenario in sorted({r["scenario"] for r in ok_rows}):
-        for metric, ylabel, name, logy in (("mean_position_error_m", "mean position error (m)", "error", False),
-                                           ("runtime_s", "runtime per run (s)", "runtime", True)):
+        for metric, ylabel, name, logy in (
+            ("mean_position_error_m", "mean position error (m)", "error", False),
+            ("runtime_s", "runtime per run (s)", "runtime", True),
+        ):
             fig, ax = plt.subplots(figsize=(6.4, 4.2))
             series: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
             for r in ok_rows:
@@ -46,7 +48,9 @@ def write_plots(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[st
                 x = [r["robots"] + dodge for r in rs]
                 y = [r[f"{metric}_mean"] for r in rs]
                 e = [0.0 if not math.isfinite(r[f"{metric}_std"]) else r[f"{metric}_std"] for r in rs]
-                ax.errorbar(x, y, yerr=e, marker="o", capsize=3, label=method if label == "defaults" else f"{method} {label}")
+                ax.errorbar(
+                    x, y, yerr=e, marker="o", capsize=3, label=method if label == "defaults" else f"{method} {label}"
+                )
             ax.set_xticks(counts)
             ax.set_xlabel("robots")
             ax.set_ylabel(ylabel)
@@ -62,8 +66,13 @@ def write_plots(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[st
             finally:
                 plt.close(fig)
             paths.append(p)
-    varying = [k for k in {k for r in ok_rows for k in r} if k not in ("scenario", "robots", "duration_s", "params",
-               "method", "runs", "ok", "diverged", "failed", "seeds") and not k.endswith(("_mean", "_std"))]
+    varying = [
+        k
+        for k in {k for r in ok_rows for k in r}
+        if k
+        not in ("scenario", "robots", "duration_s", "params", "method", "runs", "ok", "diverged", "failed", "seeds")
+        and not k.endswith(("_mean", "_std"))
+    ]
     if len(varying) == 1:
         pname = varying[0]
         pts = [r for r in ok_rows if isinstance(r[pname], (int, float)) and not isinstance(r[pname], bool)]
@@ -74,9 +83,17 @@ def write_plots(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[st
                 groups.setdefault((r["scenario"], r["robots"], r["method"]), []).append(r)
             for (sc, n, method), rs in sorted(groups.items()):
                 rs = sorted(rs, key=lambda r: r[pname])
-                ax.errorbar([r[pname] for r in rs], [r["mean_position_error_m_mean"] for r in rs],
-                            yerr=[0.0 if not math.isfinite(r["mean_position_error_m_std"]) else r["mean_position_error_m_std"] for r in rs],
-                            marker="o", capsize=3, label=f"{sc} x{n} {method}")
+                ax.errorbar(
+                    [r[pname] for r in rs],
+                    [r["mean_position_error_m_mean"] for r in rs],
+                    yerr=[
+                        0.0 if not math.isfinite(r["mean_position_error_m_std"]) else r["mean_position_error_m_std"]
+                        for r in rs
+                    ],
+                    marker="o",
+                    capsize=3,
+                    label=f"{sc} x{n} {method}",
+                )
             ax.set_xlabel(pname)
             ax.set_ylabel("mean position error (m)")
             ax.grid(True, alpha=0.3)

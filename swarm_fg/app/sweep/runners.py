@@ -41,8 +41,14 @@ def _prepare(specs: Sequence[RunSpec], store: ResultStore, retry_failed: bool) -
     return store.pending(specs, retry_failed)
 
 
-def run_serial(specs: Sequence[RunSpec], store: ResultStore, *, retry_failed: bool = True, show_progress: bool = True,
-               task: Callable[[RunSpec], dict[str, Any]] = run_task) -> SweepOutcome:
+def run_serial(
+    specs: Sequence[RunSpec],
+    store: ResultStore,
+    *,
+    retry_failed: bool = True,
+    show_progress: bool = True,
+    task: Callable[[RunSpec], dict[str, Any]] = run_task,
+) -> SweepOutcome:
     """Run the pending ``specs`` one after the other in this process, storing each record."""
     from ...core.progress import progress
 
@@ -55,13 +61,23 @@ def run_serial(specs: Sequence[RunSpec], store: ResultStore, *, retry_failed: bo
         store.save(rec)
         failed += rec.get("status") != "ok"
         keys.append(spec.key)
-    return SweepOutcome(len(specs), len(specs) - len(todo), len(todo), failed, time.perf_counter() - t0, "serial", 1, keys)
+    return SweepOutcome(
+        len(specs), len(specs) - len(todo), len(todo), failed, time.perf_counter() - t0, "serial", 1, keys
+    )
 
 
-def run_dask(specs: Sequence[RunSpec], store: ResultStore, *, workers: int = 2, scheduler: str | None = None,
-             retry_failed: bool = True, show_progress: bool = True, dashboard_address: str | None = None,
-             memory_limit: str | float | None = "auto",
-             task: Callable[[RunSpec], dict[str, Any]] = run_task) -> SweepOutcome:
+def run_dask(
+    specs: Sequence[RunSpec],
+    store: ResultStore,
+    *,
+    workers: int = 2,
+    scheduler: str | None = None,
+    retry_failed: bool = True,
+    show_progress: bool = True,
+    dashboard_address: str | None = None,
+    memory_limit: str | float | None = "auto",
+    task: Callable[[RunSpec], dict[str, Any]] = run_task,
+) -> SweepOutcome:
     """Run the pending ``specs`` on Dask, one task each, storing records here as they complete.
 
     Without ``scheduler`` a ``LocalCluster`` of ``workers`` single-threaded worker processes is
@@ -74,6 +90,7 @@ def run_dask(specs: Sequence[RunSpec], store: ResultStore, *, workers: int = 2, 
     from distributed import Client, LocalCluster, as_completed
 
     from ...core.progress import progress
+
     if scheduler is None and workers < 1:
         raise InputError(f"workers must be >= 1, got {workers}")
     todo = _prepare(specs, store, retry_failed)
@@ -84,11 +101,16 @@ def run_dask(specs: Sequence[RunSpec], store: ResultStore, *, workers: int = 2, 
     cluster = None
     try:
         if scheduler is None:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=dashboard_address, memory_limit=memory_limit,
-                                   silence_logs=logging.ERROR,
-                                   # the scheduler's HTTP server always starts; a free port avoids clashes on :8787
-                                   scheduler_kwargs=None if dashboard_address else {"dashboard_address": ":0"})
+            cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=dashboard_address,
+                memory_limit=memory_limit,
+                silence_logs=logging.ERROR,
+                # the scheduler's HTTP server always starts; a free port avoids clashes on :8787
+                scheduler_kwargs=None if dashboard_address else {"dashboard_address": ":0"},
+            )
             client = Client(cluster)
         else:
             client = Client(scheduler, timeout="20s")
@@ -104,8 +126,13 @@ def run_dask(specs: Sequence[RunSpec], store: ResultStore, *, workers: int = 2, 
         for spec in todo:
             fut = client.submit(task, spec, key=f"swarm-fg-sweep-{spec.key}", pure=False)
             futures[fut.key] = (fut, spec)
-        for fut in progress(as_completed([f for f, _ in futures.values()]), total=len(todo), desc="sweep",
-                            enabled=show_progress, unit="run"):
+        for fut in progress(
+            as_completed([f for f, _ in futures.values()]),
+            total=len(todo),
+            desc="sweep",
+            enabled=show_progress,
+            unit="run",
+        ):
             spec = futures[fut.key][1]
             try:
                 rec = fut.result()
@@ -119,5 +146,6 @@ def run_dask(specs: Sequence[RunSpec], store: ResultStore, *, workers: int = 2, 
         client.close()
         if cluster is not None:
             cluster.close()
-    return SweepOutcome(len(specs), len(specs) - len(todo), len(todo), failed, time.perf_counter() - t0, "dask",
-                        n_workers, keys)
+    return SweepOutcome(
+        len(specs), len(specs) - len(todo), len(todo), failed, time.perf_counter() - t0, "dask", n_workers, keys
+    )

@@ -38,8 +38,18 @@ from ...core.validate import (
     seed,
 )
 
-__all__ = ["KEY_VERSION", "RunSpec", "SweepGrid", "parse_seeds", "parse_int_list", "parse_names", "parse_param",
-           "parse_value", "grid_from_toml", "resolve_param"]
+__all__ = [
+    "KEY_VERSION",
+    "RunSpec",
+    "SweepGrid",
+    "parse_seeds",
+    "parse_int_list",
+    "parse_names",
+    "parse_param",
+    "parse_value",
+    "grid_from_toml",
+    "resolve_param",
+]
 
 #: Bumped when the meaning of a run's settings changes, so old stored runs are not reused.
 KEY_VERSION = 1
@@ -78,7 +88,7 @@ def parse_int_list(text: str, what: str = "value") -> tuple[int, ...]:
         try:
             if "-" in part[1:]:
                 i = part.index("-", 1)
-                lo, hi = int(part[:i]), int(part[i + 1:])
+                lo, hi = int(part[:i]), int(part[i + 1 :])
                 if hi < lo:
                     raise InputError(f"{what} range {part!r} runs backwards")
                 check_work(f"the {what} list {text!r} (items)", len(out) + hi - lo + 1, MAX_LIST_ITEMS)
@@ -154,7 +164,9 @@ def resolve_param(name: str) -> tuple[tuple[str, ...], str]:
         hits = ("sim",)
     if not hits:
         if name in _AXES:
-            raise InputError(f"{name!r} is an axis of the grid (use --scenarios/--robots/--seeds/--duration), not a --param")
+            raise InputError(
+                f"{name!r} is an axis of the grid (use --scenarios/--robots/--seeds/--duration), not a --param"
+            )
         raise InputError(f"unknown parameter {name!r}: no simulator, estimator or UKF setting has that name")
     return hits, name
 
@@ -188,24 +200,45 @@ class RunSpec:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able settings (``params`` as a name -> value mapping)."""
-        return {"scenario": self.scenario, "robots": self.robots, "seed": self.seed, "duration_s": self.duration_s,
-                "methods": list(self.methods), "params": dict(self.params), "landmarks": self.landmarks,
-                "dt_s": self.dt_s}
+        return {
+            "scenario": self.scenario,
+            "robots": self.robots,
+            "seed": self.seed,
+            "duration_s": self.duration_s,
+            "methods": list(self.methods),
+            "params": dict(self.params),
+            "landmarks": self.landmarks,
+            "dt_s": self.dt_s,
+        }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> RunSpec:
         """Inverse of :meth:`to_dict`."""
-        return cls(str(d["scenario"]), int(d["robots"]), int(d["seed"]), float(d["duration_s"]),
-                   tuple(d["methods"]), tuple(sorted(dict(d.get("params", {})).items())),
-                   bool(d.get("landmarks", False)), float(d.get("dt_s", 1.0)))
+        return cls(
+            str(d["scenario"]),
+            int(d["robots"]),
+            int(d["seed"]),
+            float(d["duration_s"]),
+            tuple(d["methods"]),
+            tuple(sorted(dict(d.get("params", {})).items())),
+            bool(d.get("landmarks", False)),
+            float(d.get("dt_s", 1.0)),
+        )
 
     @property
     def key(self) -> str:
         """Stable file-name-safe key: readable prefix + 16 hex digits of a SHA-256 of every setting."""
-        canon = {"v": KEY_VERSION, "scenario": self.scenario, "robots": int(self.robots), "seed": int(self.seed),
-                 "duration_s": float(self.duration_s), "methods": list(self.methods),
-                 "params": {k: _key_value(v) for k, v in self.params}, "landmarks": bool(self.landmarks),
-                 "dt_s": float(self.dt_s)}
+        canon = {
+            "v": KEY_VERSION,
+            "scenario": self.scenario,
+            "robots": int(self.robots),
+            "seed": int(self.seed),
+            "duration_s": float(self.duration_s),
+            "methods": list(self.methods),
+            "params": {k: _key_value(v) for k, v in self.params},
+            "landmarks": bool(self.landmarks),
+            "dt_s": float(self.dt_s),
+        }
         digest = hashlib.sha256(json.dumps(canon, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
         return f"{self.scenario}-r{self.robots}-s{self.seed}-{digest[:16]}"
 
@@ -226,8 +259,9 @@ class RunSpec:
             for t in targets:
                 kw[t][fname] = value
         try:
-            sim = SimSettings(scenario=self.scenario, robots=self.robots, duration_s=self.duration_s, seed=self.seed,
-                              **kw["sim"])
+            sim = SimSettings(
+                scenario=self.scenario, robots=self.robots, duration_s=self.duration_s, seed=self.seed, **kw["sim"]
+            )
             est = EstimatorSettings(**kw["estimator"])
             ukf = UKFSettings(**kw["ukf"])
         except TypeError as exc:
@@ -288,8 +322,16 @@ class SweepGrid:
         specs = []
         for scenario, n, point in product(self.scenarios, self.robots, self.points()):
             for i, run_seed in enumerate(self.seeds):
-                spec = RunSpec(scenario, int(n), int(run_seed), float(self.duration_s), tuple(self.methods), point,
-                               bool(self.landmarks), float(self.dt_s))
+                spec = RunSpec(
+                    scenario,
+                    int(n),
+                    int(run_seed),
+                    float(self.duration_s),
+                    tuple(self.methods),
+                    point,
+                    bool(self.landmarks),
+                    float(self.dt_s),
+                )
                 if validate and i == 0:
                     try:
                         spec.settings()
@@ -320,7 +362,10 @@ def grid_from_toml(path: str | os.PathLike[str], **overrides: Any) -> SweepGrid:
         raise ConfigError(f"grid file {p}: [params] must be a table of name = [values]")
     kw: dict[str, Any] = {
         "scenarios": parse_names(d.get("scenarios", "flock"), "scenario", SCENARIOS),
-        "robots": parse_int_list(",".join(map(str, d["robots"])) if isinstance(d.get("robots"), list) else str(d.get("robots", 5)), "robot count"),
+        "robots": parse_int_list(
+            ",".join(map(str, d["robots"])) if isinstance(d.get("robots"), list) else str(d.get("robots", 5)),
+            "robot count",
+        ),
         "seeds": parse_seeds(d.get("seeds", 1)),
         "duration_s": positive(d.get("duration_s", 60.0), f"grid file {p}: duration_s", error=ConfigError),
         "methods": parse_names(d.get("methods", "ukf,isam2,batch"), "method", METHODS),
@@ -330,5 +375,3 @@ def grid_from_toml(path: str | os.PathLike[str], **overrides: Any) -> SweepGrid:
     }
     kw.update({k: v for k, v in overrides.items() if v is not None})
     return SweepGrid(**kw)
-
-

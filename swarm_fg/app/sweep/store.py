@@ -42,8 +42,12 @@ class ResultStore:
         """Write ``record`` (its ``key`` names the file) atomically (:func:`swarm_fg.core.atomic.write_file`)."""
         from ...core.atomic import write_file
 
-        return write_file(self.path(record["key"]), json.dumps(record, indent=1, allow_nan=False, default=str),
-                          "run-json", make_parents=True)
+        return write_file(
+            self.path(record["key"]),
+            json.dumps(record, indent=1, allow_nan=False, default=str),
+            "run-json",
+            make_parents=True,
+        )
 
     def pending(self, specs: Sequence[RunSpec], retry_failed: bool = True) -> list[RunSpec]:
         """The specs still to run: no record, or (with ``retry_failed``) a failed one."""

@@ -36,8 +36,16 @@ def comparable(record: Mapping[str, Any]) -> dict[str, Any]:
     summary = record.get("summary") or {}
     methods = {}
     for name, m in (summary.get("methods") or {}).items():
-        methods[name] = {k: m.get(k) for k in ("status", *[x for x in METRICS if x != "runtime_s"], "nees_alignment_corrected",
-                                                 "evaluated_samples", "per_robot_mean_position_error_m")}
+        methods[name] = {
+            k: m.get(k)
+            for k in (
+                "status",
+                *[x for x in METRICS if x != "runtime_s"],
+                "nees_alignment_corrected",
+                "evaluated_samples",
+                "per_robot_mean_position_error_m",
+            )
+        }
     out["methods"] = methods
     out["detections"] = summary.get("detections")
     return out
@@ -66,8 +74,12 @@ def aggregate(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     for cell, recs in cells.items():
         spec = specs[cell]
         for method in spec.methods:
-            row: dict[str, Any] = {"scenario": spec.scenario, "robots": spec.robots, "duration_s": spec.duration_s,
-                                   "params": _cell_label(spec.params)}
+            row: dict[str, Any] = {
+                "scenario": spec.scenario,
+                "robots": spec.robots,
+                "duration_s": spec.duration_s,
+                "params": _cell_label(spec.params),
+            }
             pd = dict(spec.params)
             for name in param_names:
                 row[name] = pd.get(name, "")
@@ -103,8 +115,9 @@ def _fmt(v: Any, digits: int = 3) -> str:
     return str(v)
 
 
-def write_tables(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[str],
-                 header: str = "") -> dict[str, Path]:
+def write_tables(
+    rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[str], header: str = ""
+) -> dict[str, Path]:
     """Write ``sweep.csv`` (every column) and ``sweep.md`` (headline columns) into ``out_dir``."""
     import io
 
@@ -121,11 +134,18 @@ def write_tables(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[s
     md = ["# Sweep results", ""]
     if header:
         md += [header, ""]
-    md += [("Mean ± std over seeds; errors are relative (aligned) position/heading errors; runtime is the "
-            "method's own compute time per run."), "",
-           ("| scenario | robots | parameters | method | runs | ok | diverged | failed | mean pos err (m) | "
-            "p95 pos err (m) | heading err (rad) | NEES | runtime (s) |"),
-           "|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    md += [
+        (
+            "Mean ± std over seeds; errors are relative (aligned) position/heading errors; runtime is the "
+            "method's own compute time per run."
+        ),
+        "",
+        (
+            "| scenario | robots | parameters | method | runs | ok | diverged | failed | mean pos err (m) | "
+            "p95 pos err (m) | heading err (rad) | NEES | runtime (s) |"
+        ),
+        "|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
 
     def pm(r: Mapping[str, Any], k: str, digits: int = 3) -> str:
         m, s = r[f"{k}_mean"], r[f"{k}_std"]
@@ -134,9 +154,11 @@ def write_tables(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[s
         return f"{m:.{digits}f}" + (f" ± {s:.{digits}f}" if math.isfinite(s) else "")
 
     for r in rows:
-        md.append(f"| {r['scenario']} | {r['robots']} | {r['params']} | {r['method']} | {r['runs']} | {r['ok']} | "
-                  f"{r['diverged']} | {r['failed']} | {pm(r, 'mean_position_error_m')} | {pm(r, 'p95_position_error_m')} | "
-                  f"{pm(r, 'mean_heading_error_rad')} | {pm(r, 'nees_mean', 2)} | {pm(r, 'runtime_s', 2)} |")
+        md.append(
+            f"| {r['scenario']} | {r['robots']} | {r['params']} | {r['method']} | {r['runs']} | {r['ok']} | "
+            f"{r['diverged']} | {r['failed']} | {pm(r, 'mean_position_error_m')} | {pm(r, 'p95_position_error_m')} | "
+            f"{pm(r, 'mean_heading_error_rad')} | {pm(r, 'nees_mean', 2)} | {pm(r, 'runtime_s', 2)} |"
+        )
     write_files([(csv_path, fh.getvalue(), "sweep-csv"), (md_path, "\n".join(md) + "\n", "sweep-md")])
     return {"csv": csv_path, "md": md_path}
 

@@ -45,7 +45,7 @@ def _magic_gap(raw: bytes) -> Gap | None:
     """None when ``raw`` starts with the MCAP magic; a Gap over it when exactly one of its bytes
     is wrong and the rest looks like MCAP (a Header record follows, or the file ends with the
     magic). Raises LogFormatError otherwise."""
-    head = raw[:len(MCAP_MAGIC)]
+    head = raw[: len(MCAP_MAGIC)]
     if head == MCAP_MAGIC:
         return None
     wrong = sum(a != b for a, b in zip(head, MCAP_MAGIC)) + len(MCAP_MAGIC) - len(head)
@@ -75,8 +75,13 @@ def _guess_schema(data: bytes) -> str | None:
 class Collector:
     """Gathers a log's records into streams; a chunk's messages are decoded in full before any is kept."""
 
-    _KIND_OF: ClassVar[Mapping[type, str]] = {Odometry: "odometry", Scan: "scans", GroundTruth: "ground_truth", Command: "commands",
-                RawSerial: "raw_serial"}
+    _KIND_OF: ClassVar[Mapping[type, str]] = {
+        Odometry: "odometry",
+        Scan: "scans",
+        GroundTruth: "ground_truth",
+        Command: "commands",
+        RawSerial: "raw_serial",
+    }
 
     def __init__(self, path: Path, out: RunLog) -> None:
         self.path = path
@@ -151,8 +156,11 @@ class Collector:
             self.streams[kind].blocks.append((robot, cols, seq))
         else:
             ev, seq = item[1], item[2]
-            st = (self.estimates.setdefault(ev.method, EventStream()) if isinstance(ev, PoseEstimate)
-                  else self.streams[self._KIND_OF[type(ev)]])
+            st = (
+                self.estimates.setdefault(ev.method, EventStream())
+                if isinstance(ev, PoseEstimate)
+                else self.streams[self._KIND_OF[type(ev)]]
+            )
             st.events.append(ev)
             st.seqs.append(seq)
 
@@ -206,11 +214,19 @@ def _recovery(raw: bytes, scan: DataScan, summary: Summary | None, gaps: list[Ga
         reason = "summary section or footer damaged"
     complete = scan.footer_ok and not gaps and not scan.data_crc_fault and not summary_damaged
     return Recovery(
-        complete=complete, messages=got.n_messages, bytes_read=len(raw) if complete else scan.bytes_read,
-        bytes_total=len(raw), reason=reason, damaged_chunks=sum(g.chunks or 0 for g in data_gaps),
-        damaged_bytes=sum(g.length for g in data_gaps), truncated=scan.truncated, gaps=gaps,
-        messages_lost=messages_lost, summary_damaged=summary_damaged,
-        end_s=scan.last_time_s)
+        complete=complete,
+        messages=got.n_messages,
+        bytes_read=len(raw) if complete else scan.bytes_read,
+        bytes_total=len(raw),
+        reason=reason,
+        damaged_chunks=sum(g.chunks or 0 for g in data_gaps),
+        damaged_bytes=sum(g.length for g in data_gaps),
+        truncated=scan.truncated,
+        gaps=gaps,
+        messages_lost=messages_lost,
+        summary_damaged=summary_damaged,
+        end_s=scan.last_time_s,
+    )
 
 
 def read_log(path: str | os.PathLike[str]) -> RunLog:

@@ -17,8 +17,13 @@ from .writer import LogWriter
 __all__ = ["write_run"]
 
 
-def write_run(path: str | os.PathLike[str], run: RunLog, progress: Callable[[int], None] | None = None,
-              block_span_s: float = 1.0, block_max: int = 4096) -> int:
+def write_run(
+    path: str | os.PathLike[str],
+    run: RunLog,
+    progress: Callable[[int], None] | None = None,
+    block_span_s: float = 1.0,
+    block_max: int = 4096,
+) -> int:
     """Write a run's streams (not its estimates) as a block log; returns the MCAP messages written.
 
     Read back, the log equals ``write_log(path, run.config, run.all_events(), blocks=True)``'s:
@@ -41,14 +46,19 @@ def write_run(path: str | os.PathLike[str], run: RunLog, progress: Callable[[int
     # each event's running number, as the per-event writer would give it: the merged order of
     # all_events (time, then stream), after the /config message's 0
     per_event = [run.scans, run.commands, run.raw_serial]
-    times = [odo_cols["t"], np.array([e.t for e in run.scans], dtype=float), truth_cols["t"],
-             np.array([e.t for e in run.commands], dtype=float), np.array([e.t for e in run.raw_serial], dtype=float)]
+    times = [
+        odo_cols["t"],
+        np.array([e.t for e in run.scans], dtype=float),
+        truth_cols["t"],
+        np.array([e.t for e in run.commands], dtype=float),
+        np.array([e.t for e in run.raw_serial], dtype=float),
+    ]
     which = np.concatenate([np.full(len(t), i) for i, t in enumerate(times)])
     order = np.lexsort((which, np.concatenate(times)))  # stable: a stream's own order is kept
     seq_all = np.empty(len(order), dtype=np.int64)
     seq_all[order] = np.arange(1, len(order) + 1)
     bounds = np.cumsum([0] + [len(t) for t in times])
-    seqs = [seq_all[bounds[i]:bounds[i + 1]] for i in range(len(times))]
+    seqs = [seq_all[bounds[i] : bounds[i + 1]] for i in range(len(times))]
 
     messages: list[tuple[float, int, Any, Any]] = []  # (log time, first seq, event or block, its seq(s))
     for kind, cols, seq in (("odometry", odo_cols, seqs[0]), ("ground_truth", truth_cols, seqs[2])):

@@ -16,8 +16,21 @@ import numpy as np
 from ...core.errors import InputError, LogFormatError
 from ...core.events import Command, Detection, Event, GroundTruth, Odometry, PoseEstimate, RawSerial, Scan
 
-__all__ = ["MCAP_MAGIC", "PASSTHROUGH_PREFIXES", "SCHEMAS", "TOPIC_OF_TYPE", "BLOCK_FIELDS", "BLOCK_TOPIC",
-           "MAX_LOG_TIME_NS", "encode_event", "decode_event", "block_columns", "b64_array", "array_b64", "log_time_ns"]
+__all__ = [
+    "MCAP_MAGIC",
+    "PASSTHROUGH_PREFIXES",
+    "SCHEMAS",
+    "TOPIC_OF_TYPE",
+    "BLOCK_FIELDS",
+    "BLOCK_TOPIC",
+    "MAX_LOG_TIME_NS",
+    "encode_event",
+    "decode_event",
+    "block_columns",
+    "b64_array",
+    "array_b64",
+    "log_time_ns",
+]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PASSTHROUGH_PREFIXES = ("foxglove.", "swarm_fg.viz.")  # visualisation channels (swarm_fg.viz.foxglove_stream)
@@ -35,17 +48,30 @@ def _object(name: str, props: dict[str, Any], required: list[str]) -> dict[str, 
 
 _DETECTION_SCHEMA = _object(
     "swarm_fg.Detection",
-    {"t": _NUM, "range_m": _NUM, "bearing_rad": _NUM, "target": _OPT_INT, "bin": _OPT_INT,
-     "magnitude": _OPT_NUM, "quality": _OPT_NUM},
+    {
+        "t": _NUM,
+        "range_m": _NUM,
+        "bearing_rad": _NUM,
+        "target": _OPT_INT,
+        "bin": _OPT_INT,
+        "magnitude": _OPT_NUM,
+        "quality": _OPT_NUM,
+    },
     ["t", "range_m", "bearing_rad", "target"],
 )
 
 SCHEMAS: dict[str, dict[str, Any]] = {
     "swarm_fg.RunConfig": _object(
         "swarm_fg.RunConfig",
-        {"robots": {"type": "array"}, "landmarks": {"type": "array"}, "source": _STR,
-         "scenario": {"type": ["string", "null"]}, "seed": _OPT_INT, "duration_s": _OPT_NUM,
-         "params": {"type": "object"}},
+        {
+            "robots": {"type": "array"},
+            "landmarks": {"type": "array"},
+            "source": _STR,
+            "scenario": {"type": ["string", "null"]},
+            "seed": _OPT_INT,
+            "duration_s": _OPT_NUM,
+            "params": {"type": "object"},
+        },
         ["robots"],
     ),
     "swarm_fg.Odometry": _object(
@@ -75,8 +101,15 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     ),
     "swarm_fg.PoseEstimate": _object(
         "swarm_fg.PoseEstimate",
-        {"t": _NUM, "robot": _INT, "x_m": _NUM, "y_m": _NUM, "theta_rad": _NUM, "method": _STR,
-         "cov": {"type": "array", "items": _NUM}},
+        {
+            "t": _NUM,
+            "robot": _INT,
+            "x_m": _NUM,
+            "y_m": _NUM,
+            "theta_rad": _NUM,
+            "method": _STR,
+            "cov": {"type": "array", "items": _NUM},
+        },
         ["t", "robot", "x_m", "y_m", "theta_rad", "method"],
     ),
 }
@@ -95,8 +128,13 @@ def _block_schema(name: str, columns: dict[str, str], optional: tuple[str, ...] 
 
 SCHEMAS["swarm_fg.OdometryBlock"] = _block_schema(
     "swarm_fg.OdometryBlock",
-    {"t": "start of validity, s", "v_mps": "forward speed, m/s", "omega_radps": "yaw rate, rad/s CCW",
-     "v_left_mps": "left wheel speed, m/s (absent when unknown)", "v_right_mps": "right wheel speed, m/s (absent when unknown)"},
+    {
+        "t": "start of validity, s",
+        "v_mps": "forward speed, m/s",
+        "omega_radps": "yaw rate, rad/s CCW",
+        "v_left_mps": "left wheel speed, m/s (absent when unknown)",
+        "v_right_mps": "right wheel speed, m/s (absent when unknown)",
+    },
     optional=("v_left_mps", "v_right_mps"),
 )
 SCHEMAS["swarm_fg.GroundTruthBlock"] = _block_schema(
@@ -126,25 +164,53 @@ TOPIC_OF_TYPE = {
 
 
 def _detection_dict(d: Detection) -> dict[str, Any]:
-    return {"t": d.t, "range_m": d.range_m, "bearing_rad": d.bearing_rad, "target": d.target, "bin": d.bin,
-            "magnitude": d.magnitude, "quality": d.quality}
+    return {
+        "t": d.t,
+        "range_m": d.range_m,
+        "bearing_rad": d.bearing_rad,
+        "target": d.target,
+        "bin": d.bin,
+        "magnitude": d.magnitude,
+        "quality": d.quality,
+    }
 
 
 def encode_event(event: Event) -> dict[str, Any]:
     if isinstance(event, Odometry):
-        return {"t": event.t, "robot": event.robot, "v_mps": event.v_mps, "omega_radps": event.omega_radps,
-                "v_left_mps": event.v_left_mps, "v_right_mps": event.v_right_mps}
+        return {
+            "t": event.t,
+            "robot": event.robot,
+            "v_mps": event.v_mps,
+            "omega_radps": event.omega_radps,
+            "v_left_mps": event.v_left_mps,
+            "v_right_mps": event.v_right_mps,
+        }
     if isinstance(event, GroundTruth):
         return {"t": event.t, "robot": event.robot, "x_m": event.x_m, "y_m": event.y_m, "theta_rad": event.theta_rad}
     if isinstance(event, RawSerial):
-        return {"t": event.t, "data_base64": base64.b64encode(event.data).decode("ascii"),
-                "direction": event.direction, "protocol": event.protocol}
+        return {
+            "t": event.t,
+            "data_base64": base64.b64encode(event.data).decode("ascii"),
+            "direction": event.direction,
+            "protocol": event.protocol,
+        }
     if isinstance(event, Scan):
-        return {"t": event.t, "robot": event.robot, "t_start": event.t_start,
-                "detections": [_detection_dict(d) for d in event.detections]}
+        return {
+            "t": event.t,
+            "robot": event.robot,
+            "t_start": event.t_start,
+            "detections": [_detection_dict(d) for d in event.detections],
+        }
     if isinstance(event, PoseEstimate):  # (a batch writes thousands: asdict's deep copy would dominate the write)
-        return {"t": event.t, "robot": event.robot, "x_m": event.x_m, "y_m": event.y_m, "theta_rad": event.theta_rad,
-                "method": event.method, "cov": list(event.cov)}
+        return {
+            "t": event.t,
+            "robot": event.robot,
+            "x_m": event.x_m,
+            "y_m": event.y_m,
+            "theta_rad": event.theta_rad,
+            "method": event.method,
+            "cov": list(event.cov),
+        }
     return dataclasses.asdict(event)
 
 
@@ -158,9 +224,13 @@ def decode_event(schema: str, d: dict[str, Any]) -> Event:
     if schema == "swarm_fg.Command":
         return Command(**d)
     if schema == "swarm_fg.RawSerial":
-        return RawSerial(d["t"], base64.b64decode(d["data_base64"]), d.get("direction", "rx"), d.get("protocol", "legacy"))
+        return RawSerial(
+            d["t"], base64.b64decode(d["data_base64"]), d.get("direction", "rx"), d.get("protocol", "legacy")
+        )
     if schema == "swarm_fg.PoseEstimate":
-        return PoseEstimate(d["t"], d["robot"], d["x_m"], d["y_m"], d["theta_rad"], d["method"], tuple(d.get("cov", ())))
+        return PoseEstimate(
+            d["t"], d["robot"], d["x_m"], d["y_m"], d["theta_rad"], d["method"], tuple(d.get("cov", ()))
+        )
     raise LogFormatError(f"unknown schema {schema!r}")
 
 
@@ -177,10 +247,14 @@ def log_time_ns(t: float) -> int:
 
 
 #: a block message's columns per stream, in message order (the wheel speeds are optional)
-BLOCK_FIELDS = {"odometry": ("t", "v_mps", "omega_radps", "v_left_mps", "v_right_mps"),
-                 "ground_truth": ("t", "x_m", "y_m", "theta_rad")}
-BLOCK_TOPIC = {"odometry": ("/odometry_blocks", "swarm_fg.OdometryBlock"),
-                "ground_truth": ("/ground_truth_blocks", "swarm_fg.GroundTruthBlock")}
+BLOCK_FIELDS = {
+    "odometry": ("t", "v_mps", "omega_radps", "v_left_mps", "v_right_mps"),
+    "ground_truth": ("t", "x_m", "y_m", "theta_rad"),
+}
+BLOCK_TOPIC = {
+    "odometry": ("/odometry_blocks", "swarm_fg.OdometryBlock"),
+    "ground_truth": ("/ground_truth_blocks", "swarm_fg.GroundTruthBlock"),
+}
 
 
 def block_columns(schema: str, d: dict[str, Any]) -> tuple[str, int, list[np.ndarray | None], np.ndarray]:

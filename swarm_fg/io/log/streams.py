@@ -42,7 +42,10 @@ class EventStream:
         present = [j for j, missing in enumerate(next(iter(shapes))) if not missing]
         t = np.concatenate([b[1][0] for b in self.blocks])
         order = np.lexsort((np.concatenate([b[2] for b in self.blocks]), t))
-        out = {"t": t[order], "robot": np.concatenate([np.full(len(b[2]), b[0], dtype=np.int64) for b in self.blocks])[order]}
+        out = {
+            "t": t[order],
+            "robot": np.concatenate([np.full(len(b[2]), b[0], dtype=np.int64) for b in self.blocks])[order],
+        }
         for j in present[1:]:
             out[names[j]] = np.concatenate([b[1][j] for b in self.blocks])[order]
         return out
@@ -72,8 +75,10 @@ class EventStream:
         keys_s: list[np.ndarray] = []
         for group in by_shape.values():
             robots = np.concatenate([np.full(len(b[2]), b[0], dtype=np.int64) for b in group])
-            cols = [None if group[0][1][j] is None else np.concatenate([b[1][j] for b in group])
-                    for j in range(len(group[0][1]))]
+            cols = [
+                None if group[0][1][j] is None else np.concatenate([b[1][j] for b in group])
+                for j in range(len(group[0][1]))
+            ]
             built.extend(build(robots.tolist(), [None if c is None else c.tolist() for c in cols]))
             keys_t.append(cols[0])
             keys_s.append(np.concatenate([b[2] for b in group]))
@@ -90,8 +95,17 @@ class EventStream:
 def build_odometry(robots: list[int], cols: list[list[float] | None]) -> list[Odometry]:
     t, v, w, vl, vr = cols
     n = len(t)
-    return list(map(Odometry, t, robots, v, w, vl if vl is not None else repeat(None, n),
-                    vr if vr is not None else repeat(None, n)))
+    return list(
+        map(
+            Odometry,
+            t,
+            robots,
+            v,
+            w,
+            vl if vl is not None else repeat(None, n),
+            vr if vr is not None else repeat(None, n),
+        )
+    )
 
 
 def build_truth(robots: list[int], cols: list[list[float] | None]) -> list[GroundTruth]:

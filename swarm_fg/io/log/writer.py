@@ -40,9 +40,17 @@ class LogWriter:
     it finished as ``PATH.partial``. ``close(discard=True)`` throws it away.
     """
 
-    def __init__(self, path: str | os.PathLike[str], config: RunConfig, chunk_size: int = 64 * 1024,
-                 blocks: bool = False, block_span_s: float = 1.0, block_max: int = 4096,
-                 flush_interval_s: float = 2.0, live: bool = False) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        config: RunConfig,
+        chunk_size: int = 64 * 1024,
+        blocks: bool = False,
+        block_span_s: float = 1.0,
+        block_max: int = 4096,
+        flush_interval_s: float = 2.0,
+        live: bool = False,
+    ) -> None:
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
@@ -91,8 +99,13 @@ class LogWriter:
         if seq is None:
             seq = self._seq
             self._seq += 1
-        self._writer.add_message(self._channel(topic, schema), t_ns, json.dumps(payload, separators=(",", ":")).encode(),
-                                 t_ns, seq & 0xFFFFFFFF)
+        self._writer.add_message(
+            self._channel(topic, schema),
+            t_ns,
+            json.dumps(payload, separators=(",", ":")).encode(),
+            t_ns,
+            seq & 0xFFFFFFFF,
+        )
         self._file.flush()  # a no-op unless a chunk was just completed
         self.messages_written += 1
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
@@ -114,13 +127,17 @@ class LogWriter:
             if isinstance(event, Odometry) and (event.v_left_mps is None) == (event.v_right_mps is None):
                 # (a block holds both wheel speeds or neither: one alone goes out as a per-event message)
                 wheels = event.v_left_mps is not None
-                row = ((event.t, event.v_mps, event.omega_radps, event.v_left_mps, event.v_right_mps, self._seq) if wheels
-                       else (event.t, event.v_mps, event.omega_radps, self._seq))
+                row = (
+                    (event.t, event.v_mps, event.omega_radps, event.v_left_mps, event.v_right_mps, self._seq)
+                    if wheels
+                    else (event.t, event.v_mps, event.omega_radps, self._seq)
+                )
                 self._add_row(("odometry", event.robot, wheels), row)
                 return
             if isinstance(event, GroundTruth):
-                self._add_row(("ground_truth", event.robot, False),
-                              (event.t, event.x_m, event.y_m, event.theta_rad, self._seq))
+                self._add_row(
+                    ("ground_truth", event.robot, False), (event.t, event.x_m, event.y_m, event.theta_rad, self._seq)
+                )
                 return
         topic, schema = TOPIC_OF_TYPE[type(event)]
         self._write_json(topic, schema, encode_event(event), event.t)
@@ -179,8 +196,16 @@ class LogWriter:
         for e in events:
             self.write(e)
 
-    def write_raw_channel(self, topic: str, schema_name: str, schema_encoding: str, schema_data: bytes,
-                          message_encoding: str, data: bytes, t: float) -> None:
+    def write_raw_channel(
+        self,
+        topic: str,
+        schema_name: str,
+        schema_encoding: str,
+        schema_data: bytes,
+        message_encoding: str,
+        data: bytes,
+        t: float,
+    ) -> None:
         """Append a message on a channel with a foreign schema (e.g. ``foxglove.SceneUpdate``)."""
         cid = self._channel_ids.get(topic)
         if cid is None:
@@ -226,9 +251,9 @@ class LogWriter:
             self.close(discard=not self.live, keep_partial=self.live)
 
 
-
-def write_log(path: str | os.PathLike[str], config: RunConfig, events: list[Event] | Iterator[Event],
-              blocks: bool = False) -> int:
+def write_log(
+    path: str | os.PathLike[str], config: RunConfig, events: list[Event] | Iterator[Event], blocks: bool = False
+) -> int:
     """Write a whole run at once; returns the number of MCAP messages written.
 
     ``blocks=True`` stores odometry and ground truth in block messages (see :class:`LogWriter`).
