@@ -380,3 +380,46 @@ def test_good_scheduler_addresses_pass_the_check():
 
     for a in ("tcp://10.0.0.5:8786", "localhost:8786", "tls://[::1]:8786", "inproc://x/1"):
         assert check_scheduler_address(a) == a
+
+
+@pytest.mark.parametrize("reply", [b"", b"HTTP/1.0 400 Bad request\r\n\r\n" + b"\xff" * 64])
+def test_a_server_that_is_not_a_dask_scheduler_is_one_line_not_a_hang(tmp_path, capsys, monkeypatch, reply):
+    """A loopback server that accepts and stays silent, or answers garbage: one line within the
+    connect timeout (shortened here), never a hang or a traceback."""
+    import socket
+    import threading
+
+    from swarm_fg.app.sweep import runners
+
+    monkeypatch.setattr(runners, "CONNECT_TIMEOUT_S", 2.0)
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(4)
+    port = server.getsockname()[1]
+    stop = threading.Event()
+    held = []
+
+    def serve() -> None:
+        server.settimeout(0.2)
+        while not stop.is_set():
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                continue
+            held.append(conn)
+            if reply:
+                conn.sendall(reply)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    t0 = time.monotonic()
+    try:
+        rc = main(["sweep", "--scheduler", f"tcp://127.0.0.1:{port}", "--out", str(tmp_path / "sw"), "--duration", "1"])
+    finally:
+        stop.set()
+        thread.join(2)
+        for c in held:
+            c.close()
+        server.close()
+    assert rc != 0 and time.monotonic() - t0 < 15
+    assert "Dask scheduler" in _one_line(capsys.readouterr().err)

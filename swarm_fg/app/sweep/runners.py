@@ -5,6 +5,7 @@ scheduler). Both run the same task function and store each record as it arrives.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -15,9 +16,13 @@ from .spec import RunSpec
 from .store import ResultStore
 from .task import error_record, run_task
 
-__all__ = ["SweepOutcome", "run_serial", "run_dask"]
+__all__ = ["SweepOutcome", "run_serial", "run_dask", "CONNECT_TIMEOUT_S"]
 
 log = logging.getLogger(__name__)
+
+#: how long to wait for an existing scheduler to answer, s (a server that accepts the connection
+#: but does not speak Dask's protocol would otherwise hold the sweep forever)
+CONNECT_TIMEOUT_S = 20.0
 
 
 @dataclass
@@ -113,7 +118,7 @@ def run_dask(
             )
             client = Client(cluster)
         else:
-            client = Client(scheduler, timeout="20s")
+            client = _connect(Client, scheduler, CONNECT_TIMEOUT_S)
     except OSError as exc:
         if cluster is not None:
             cluster.close()
@@ -149,3 +154,28 @@ def run_dask(
     return SweepOutcome(
         len(specs), len(specs) - len(todo), len(todo), failed, time.perf_counter() - t0, "dask", n_workers, keys
     )
+
+
+def _connect(client_type: Any, scheduler: str, timeout_s: float) -> Any:
+    """A Dask client of the scheduler at ``scheduler``, or InputError when nothing answering Dask's
+    protocol is there within ``timeout_s``. The connection is made in a daemon thread: a peer that
+    accepts and then stays silent (or answers garbage) cannot hold this process."""
+    box: dict[str, Any] = {}
+
+    def connect() -> None:
+        try:
+            box["client"] = client_type(scheduler, timeout=f"{timeout_s:g}s")
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller below
+            box["error"] = exc
+
+    thread = threading.Thread(target=connect, name="dask-connect", daemon=True)
+    thread.start()
+    thread.join(timeout_s + 2.0)
+    if thread.is_alive():
+        raise InputError(f"no Dask scheduler answered at {scheduler} within {timeout_s:g} s (is it a Dask scheduler?)")
+    error = box.get("error")
+    if isinstance(error, (OSError, TimeoutError, MemoryError, ValueError, TypeError, EOFError)):
+        raise InputError(f"cannot reach the Dask scheduler {scheduler}: {type(error).__name__}: {error}") from None
+    if error is not None:
+        raise error
+    return box["client"]
