@@ -176,3 +176,24 @@ def test_devices_and_fifos_are_refused_before_reading(tmp_path):
     fifo = tmp_path / "pipe.mcap"
     os.mkfifo(fifo)
     assert "not a regular file" in _one_line_error(InputError, fifo)
+
+
+def test_a_damaged_config_chunk_keeps_the_run_through_its_metadata_copy(tmp_path):
+    """The writer stores a copy of /config in a Metadata record outside every chunk: a log whose
+    first chunk (the one holding /config) is damaged still reads, with every later event."""
+    from swarm_fg.core.run import RunLog
+    from swarm_fg.io.log import read_log, write_log
+    from swarm_fg.sim import SimSettings, simulate
+
+    sim = simulate(SimSettings("flock", 3, 10.0, seed=1))
+    path = tmp_path / "run.mcap"
+    write_log(path, sim.config, sim.events)
+    raw = bytearray(path.read_bytes())
+    first_chunk = raw.index(b"\x06", 8)  # the header record comes first, then the /config chunk
+    raw[first_chunk + 60] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    log = read_log(path)
+    assert log.config == sim.config
+    assert log.recovery.damaged_chunks == 1
+    fresh = RunLog.from_events(sim.config, sim.events)
+    assert len(log.odometry) == len(fresh.odometry) and len(log.scans) == len(fresh.scans)

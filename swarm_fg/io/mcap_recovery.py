@@ -29,7 +29,7 @@ from mcap.records import Channel, Message, Schema
 
 from ..core.run import Gap
 
-__all__ = ["GoodChunk", "Summary", "DataScan", "read_summary", "summary_expected", "MCAP_MAGIC"]
+__all__ = ["GoodChunk", "Summary", "DataScan", "read_summary", "summary_expected", "find_metadata", "MCAP_MAGIC"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -649,3 +649,49 @@ class DataScan:
                     self._scanned = (pos, good)
                     return pos
             pos += 1
+
+
+def find_metadata(raw: bytes, name: str) -> dict[str, str] | None:
+    """The key-value map of the first intact Metadata record called ``name`` anywhere in ``raw``.
+
+    Found by its name's bytes, not by walking the file, so it works whatever else is damaged: a
+    candidate counts only when the opcode, record length, name and map lengths all agree and every
+    string decodes.
+    """
+    needle = struct.pack("<I", len(name.encode())) + name.encode()
+    pos = raw.find(needle)
+    while pos >= 0:
+        start = pos - 9
+        if start >= 0 and raw[start] == 0x0C:
+            parsed = _metadata_at(raw, start, len(needle))
+            if parsed is not None:
+                return parsed
+        pos = raw.find(needle, pos + 1)
+    return None
+
+
+def _metadata_at(raw: bytes, start: int, name_bytes: int) -> dict[str, str] | None:
+    """The map of a Metadata record at ``start`` whose name field is ``name_bytes`` long, or None."""
+    (length,) = struct.unpack_from("<Q", raw, start + 1)
+    body = start + 9
+    end = body + length
+    if end > len(raw) or length < name_bytes + 4:
+        return None
+    (map_len,) = struct.unpack_from("<I", raw, body + name_bytes)
+    at, map_end = body + name_bytes + 4, body + name_bytes + 4 + map_len
+    if map_end != end:
+        return None
+    out: dict[str, str] = {}
+    try:
+        while at < map_end:
+            strings = []
+            for _ in range(2):
+                (n,) = struct.unpack_from("<I", raw, at)
+                if at + 4 + n > map_end:
+                    return None
+                strings.append(raw[at + 4 : at + 4 + n].decode())
+                at += 4 + n
+            out[strings[0]] = strings[1]
+    except (struct.error, UnicodeDecodeError):
+        return None
+    return out

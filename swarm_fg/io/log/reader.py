@@ -15,8 +15,16 @@ from mcap.records import Channel, Message, Schema
 from ...core.errors import InputError, LogFormatError, SwarmFGError
 from ...core.events import Command, GroundTruth, Odometry, PoseEstimate, RawSerial, RunConfig, Scan, event_fields_ok
 from ...core.run import Gap, Recovery, RunLog
-from ..mcap_recovery import DataScan, Summary, read_summary, summary_expected
-from .schema import BLOCK_FIELDS, MCAP_MAGIC, PASSTHROUGH_PREFIXES, SCHEMAS, block_columns, decode_event
+from ..mcap_recovery import DataScan, Summary, find_metadata, read_summary, summary_expected
+from .schema import (
+    BLOCK_FIELDS,
+    CONFIG_METADATA,
+    MCAP_MAGIC,
+    PASSTHROUGH_PREFIXES,
+    SCHEMAS,
+    block_columns,
+    decode_event,
+)
 from .streams import EventStream, build_odometry, build_truth
 
 __all__ = ["Collector", "read_log"]
@@ -229,6 +237,17 @@ def _recovery(raw: bytes, scan: DataScan, summary: Summary | None, gaps: list[Ga
     )
 
 
+def _config_copy(raw: bytes) -> RunConfig | None:
+    """The run configuration from the writer's Metadata copy, when the /config chunk is lost."""
+    found = find_metadata(raw, CONFIG_METADATA)
+    if found is None or "json" not in found:
+        return None
+    try:
+        return RunConfig.from_dict(json.loads(found["json"]))
+    except (ValueError, SwarmFGError, RecursionError):
+        return None
+
+
 def read_log(path: str | os.PathLike[str]) -> RunLog:
     """Read a run log; recovers what it can from a damaged or truncated file (see ``RunLog.recovery``).
 
@@ -259,6 +278,8 @@ def read_log(path: str | os.PathLike[str]) -> RunLog:
         if not got.take(chunk.records):
             scan.reject(chunk, "a message payload does not decode")
     got.adopt_orphans()
+    if got.config is None:
+        got.config = _config_copy(raw)
     if got.config is None:
         raise LogFormatError(f"{p}: no readable /config message; not a swarm_fg log or damaged at its start")
     out.config = got.config

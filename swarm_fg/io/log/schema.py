@@ -17,6 +17,7 @@ from ...core.errors import InputError, LogFormatError
 from ...core.events import Command, Detection, Event, GroundTruth, Odometry, PoseEstimate, RawSerial, Scan
 
 __all__ = [
+    "CONFIG_METADATA",
     "MCAP_MAGIC",
     "PASSTHROUGH_PREFIXES",
     "SCHEMAS",
@@ -33,6 +34,8 @@ __all__ = [
 ]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+#: name of the Metadata record holding a copy of the run configuration (key "json")
+CONFIG_METADATA = "swarm_fg.RunConfig"
 PASSTHROUGH_PREFIXES = ("foxglove.", "swarm_fg.viz.")  # visualisation channels (swarm_fg.viz.foxglove_stream)
 
 _NUM = {"type": "number"}

@@ -13,7 +13,16 @@ import numpy as np
 
 from ...core.atomic import AtomicOutput
 from ...core.events import Event, GroundTruth, Odometry, PoseEstimate, RunConfig
-from .schema import BLOCK_FIELDS, BLOCK_TOPIC, SCHEMAS, TOPIC_OF_TYPE, b64_array, encode_event, log_time_ns
+from .schema import (
+    BLOCK_FIELDS,
+    BLOCK_TOPIC,
+    CONFIG_METADATA,
+    SCHEMAS,
+    TOPIC_OF_TYPE,
+    b64_array,
+    encode_event,
+    log_time_ns,
+)
 
 __all__ = ["LogWriter", "write_log"]
 
@@ -79,6 +88,9 @@ class LogWriter:
         try:
             self._write_json("/config", "swarm_fg.RunConfig", config.to_dict(), 0.0)
             self._flush_chunk()
+            # a copy outside every chunk: a log whose first chunk is damaged keeps its configuration
+            self._writer.add_metadata(CONFIG_METADATA, {"json": json.dumps(config.to_dict(), separators=(",", ":"))})
+            self._file.flush()
         except BaseException:
             self.close(discard=True)
             raise
