@@ -30,6 +30,7 @@ SUBCOMMAND_MODULES = (
     "track",
     "ukf",
     "compare",
+    "export",
     "import_cmd",
     "calibrate",
     "mocap",
