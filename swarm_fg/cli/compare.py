@@ -26,8 +26,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--methods", default="ukf,isam2,batch,direct",
                    help="comma-separated methods to run (default: ukf,isam2,batch,direct; 'none' for only --estimates)")
     p.add_argument("--landmarks", action="store_true", help="landmark mode: use anchors, report absolute error too")
-    p.add_argument("--estimates", nargs="+", default=[], metavar="EST.mcap",
-                   help="ready-made estimate logs to score too (their /estimates/<method> channels)")
+    p.add_argument("--estimates", nargs="+", default=[], metavar="EST",
+                   help="ready-made estimates to score too: estimate logs (.mcap, their /estimates/<method> "
+                        "channels), TUM folders or files (NAME_robot<id>.tum, one method per NAME) and CSV files "
+                        "(t_s, x_m, y_m, theta_rad, a robot column or NAME_robot<id>.csv; cov_xx .. cov_tt optional)")
+    p.add_argument("--estimate-time", choices=("run", "unix"), default="run",
+                   help="time base of TUM / CSV estimates: s from the run's start (default; what export and "
+                        "batch --tum write) or Unix time (shifted by the run's epoch_unix_s)")
     p.add_argument("--report", default="report", metavar="DIR", help="report folder (default: ./report)")
     p.add_argument("--dt", type=v.positive_float(MAX_DURATION_S), default=1.0, help="evaluation interval, s (default: 1.0)")
     p.add_argument("--settings", metavar="FILE.toml", default=None,
@@ -67,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from ..app.compare import compare_run, parse_methods
-    from ..app.estimate_logs import load_estimates
+    from ..app.estimate_logs import load_estimates, unmatched_lines
     from ..core.errors import EstimationError, InputError
     from ..io.run import read_run
     from ..viz.report import markdown_table, write_report
@@ -78,11 +83,11 @@ def run(args: argparse.Namespace) -> int:
     if args.settings:
         input_file(args.settings, "--settings")
     for path in args.estimates:
-        input_file(path, "--estimates")
+        input_file(path, "--estimates", allow_folder=True)
     output_dir(args.report, "--report")
     _check_report_files(args)
     log = read_run(args.log, show_progress=not args.no_progress)
-    estimates = load_estimates(args.estimates, set(methods), log.config)
+    estimates = load_estimates(args.estimates, set(methods), log.config, run=log, time_base=args.estimate_time)
     if not methods and not estimates:
         raise InputError("nothing to compare: give --methods or --estimates")
     est_settings = None
@@ -104,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
                              estimator_settings=est_settings, on_method=on_method)
     paths = write_report(comparison, args.report)
     print(markdown_table(comparison.summary()))
+    for line in unmatched_lines(estimates):
+        print(line)
     for r in comparison.results.values():
         if r.status != "ok":
             print(f"{r.name} {r.status}: {r.message}")
