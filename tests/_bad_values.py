@@ -73,6 +73,7 @@ BATCH = ("batch", ["batch", "{run}", "--out", "{out}", "--no-progress", "--no-co
 TRACK = ("track", ["track", "--replay", "{run}", "--out", "{out}", "--no-progress"])
 UKF = ("ukf", ["ukf", "{run}", "--out", "{out}", "--no-progress"])
 COMPARE = ("compare", ["compare", "{run}", "--methods", "ukf", "--report", "{keep}", "--no-progress"])
+EXPORT = ("export", ["export", "{run}", "--tum", "{keep}/tum", "--no-progress"])
 MRCLAM = ("import mrclam", ["import", "mrclam", "{mrclam}", "--out", "{out}", "--no-progress"])
 RANGE = ("calibrate range", ["calibrate", "range", "{sweep}"])
 NOISE = ("calibrate noise", ["calibrate", "noise", "{noise}"])
@@ -127,6 +128,9 @@ def cases() -> list[tuple[str, list[str], str]]:
         *(_flag(COMPARE, f, k) for f, k in (("--dt", "pos"), ("--settings", "in"), ("--estimates", "in"),
                                             ("--report", "out_dir"))),
         _positional(COMPARE, 1, "LOG", "in"),
+        _flag(COMPARE, "--estimate-time", "time_base"),
+        *(_flag(EXPORT, f, k) for f, k in (("--tum", "out_dir"), ("--csv", "out_dir"))),
+        _positional(EXPORT, 1, "LOG", "in"),
         *(_flag(MRCLAM, f, k) for f, k in (("--start", "nonneg"), ("--duration", "pos"), ("--out", "out"))),
         _positional(MRCLAM, 2, "FOLDER", "in_dir"),
         *(_flag(RANGE, f, k) for f, k in (("--robot", "int_pos"), ("--plateau-tol", "frac"),
@@ -173,6 +177,7 @@ BAD.update({
     "float32": ["nan", "inf", "-inf", "1e40", "-1e40", ""],
     "seed_list": ["-1", "1-1000000000", "", "x", HUGE_INT, "5-1"],
     "int_list": ["0", "-1", "1-1000000000", HUGE_INT, "", "x"],
+    "time_base": ["", "utc", "nan"],
 })
 EXTRA.update({
     "board": ["2x2:1e308:1e307", "5x7:0.033:0.0165:DICT_NOPE", "101x2:0.03:0.01"],
