@@ -95,8 +95,11 @@ def test_inputs_are_checked(short_log):
     assert parse_methods(" ukf , batch ") == ("ukf", "batch")
     with pytest.raises(InputError):
         compare_run(short_log, ("ukf",), landmarks=True)  # no anchors in this run
-    with pytest.raises(InputError):
-        compare_run(RunLog(short_log.config, short_log.odometry, short_log.scans, []), ("direct",))
+    no_truth = RunLog(short_log.config, short_log.odometry, short_log.scans, [])
+    with pytest.raises(InputError, match="no ground truth"):
+        compare_run(no_truth, ("direct",), require_truth=True)
+    unscored = compare_run(no_truth, ("direct",))  # estimated, reported without scores
+    assert unscored.results["direct"].status == "unscored" and unscored.results["direct"].metrics is None
     census = detection_census(short_log, use_landmarks=False)
     assert census["total"] == sum(len(s.detections) for s in short_log.scans)
     assert census["total"] == sum(v for k, v in census.items() if k != "total")

@@ -56,7 +56,8 @@ METHODS: tuple[str, ...] = ("ukf", "isam2", "batch", "direct")
 
 @dataclass
 class MethodResult:
-    """One method's outcome: ``status`` is "ok", "diverged" or "failed" (then no estimate)."""
+    """One method's outcome: ``status`` is "ok", "diverged", "unscored" (a run without ground truth)
+    or "failed" (then no estimate)."""
 
     name: str
     status: str
@@ -258,6 +259,7 @@ def compare_run(
     ukf_settings: Any = None,
     divergence_error_m: float = 1.0,
     on_method: Callable[[str], None] | None = None,
+    require_truth: bool = False,
 ) -> Comparison:
     """Run ``methods`` on ``run`` (a RunLog with ground truth) and score each one.
 
@@ -267,15 +269,17 @@ def compare_run(
     with ``initializer="direct"``, the UKF's initialisation) and ``ukf_settings`` (a
     ``UKFSettings``; default: the paper's, with the run's sensor sigmas if it has some) override
     the defaults; their ``use_landmarks`` is set from ``landmarks``. ``on_method(name)`` is called before each
-    method starts (progress display). Raises InputError for a run without ground truth or an
-    unknown method; a failing method is reported, not raised.
+    method starts (progress display). A run without ground truth is estimated, not scored: each
+    method is reported with status "unscored" (with ``require_truth``: InputError instead).
+    Raises InputError for an unknown method; a failing method is reported, not raised.
     """
 
     for m in methods:
         if m not in METHODS:
             raise InputError(f"unknown method {m!r}; choose from {','.join(METHODS)}")
-    if not run.ground_truth:
-        raise InputError("the run has no ground truth: compare needs it to score the methods")
+    if not run.ground_truth and require_truth:
+        raise InputError("the run has no ground truth: the methods cannot be scored (drop --require-truth to "
+                         "report the estimates unscored)")
     if landmarks and not run.config.landmarks:
         raise InputError("--landmarks needs a run with landmarks (anchors) in its configuration")
     if not run.scans:
@@ -336,6 +340,10 @@ def compare_run(
             continue
         if not r.estimate.trajectories:
             r.status, r.message = "failed", "the method produced no poses"
+            continue
+        if not run.ground_truth:
+            n = sum(len(tr.t) for tr in r.estimate.trajectories.values())
+            r.status, r.message = "unscored", f"no ground truth: {len(r.estimate.trajectories)} robots, {n} poses, not scored"
             continue
         try:
             r.metrics = evaluate(r.estimate, run.ground_truth, dt_s=dt_s, absolute=landmarks)

@@ -44,6 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fg-init", choices=("direct", "placement"), default="direct",
                    help="how the factor-graph methods start: direct estimation like the UKF (default) or "
                         "joining robots one by one as they see each other")
+    p.add_argument("--require-truth", action="store_true",
+                   help="refuse a run without ground truth (default: its estimates are reported unscored)")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     _paths.add_force_argument(p)
     p.set_defaults(func=run)
@@ -106,7 +108,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"compare: running {name} ...", file=sys.stderr, flush=True)
 
     comparison = compare_run(log, methods, landmarks=args.landmarks, estimates=estimates, dt_s=args.dt,
-                             estimator_settings=est_settings, on_method=on_method)
+                             estimator_settings=est_settings, on_method=on_method,
+                             require_truth=args.require_truth)
     paths = write_report(comparison, args.report)
     print(markdown_table(comparison.summary()))
     for line in unmatched_lines(estimates):

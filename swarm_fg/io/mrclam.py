@@ -70,6 +70,7 @@ __all__ = [
     "MRCLAM_WHEEL_BASE_M",
     "MRCLAM_CALIBRATION_WINDOW_S",
     "required_files",
+    "truth_files",
 ]
 
 log = logging.getLogger(__name__)
@@ -142,6 +143,12 @@ def required_files(robots: Sequence[int] = MRCLAM_ROBOT_SUBJECTS) -> list[str]:
     return names
 
 
+def truth_files(robots: Sequence[int] = MRCLAM_ROBOT_SUBJECTS) -> list[str]:
+    """The ground-truth file names of an MRCLAM run folder (optional: a run without them imports
+    without ground truth)."""
+    return [_TRUTH.format(k=k) for k in robots]
+
+
 @dataclass
 class ImportStats:
     """What the importer read, kept, dropped and why (counts over the imported window)."""
@@ -169,6 +176,7 @@ class ImportStats:
     truth_duplicate_times: int = 0  #: Vicon rows with a repeated time (first kept)
     truth_span_s: dict[int, tuple[float, float]] = field(default_factory=dict)  #: per robot, window time
     truth_gaps_s: dict[int, list[tuple[float, float]]] = field(default_factory=dict)
+    truth_missing: list[int] = field(default_factory=list)  #: robots whose Groundtruth file is absent
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form."""
@@ -186,6 +194,10 @@ class ImportStats:
             f"{self.invalid_measurements} invalid, {self.before_odometry} before / {self.after_odometry} after "
             f"the observer's odometry, {self.target_without_odometry} of robots without odometry",
         ]
+        if self.truth_missing:
+            lines.append("no ground truth" + ("" if len(self.truth_missing) == len(MRCLAM_ROBOT_SUBJECTS) else
+                                              f" for robots {self.truth_missing}") +
+                         f" ({', '.join(truth_files(self.truth_missing))} missing): the run can be estimated, not scored")
         if self.skipped_lines:
             lines.append("skipped unparsable lines: " + ", ".join(f"{k} {v}" for k, v in self.skipped_lines.items()))
         for rid, (a, b) in sorted(self.truth_span_s.items()):
@@ -259,6 +271,7 @@ def _check_folder(folder: Path) -> None:
     if len(missing) == len(required_files()):
         raise InputError(f"{folder} is not an MRCLAM run (none of Barcodes.dat, Landmark_Groundtruth.dat, "
                          "RobotK_Odometry/Measurement/Groundtruth.dat found)")
+    missing = [n for n in missing if n not in truth_files()]  # a run without (some) truth is still a run
     if missing:
         raise InputError(f"MRCLAM run {folder} misses {', '.join(missing)}")
 
@@ -369,7 +382,11 @@ def _import_streams(folder: str | os.PathLike[str], start_s: float | None, durat
         tick(_ODOMETRY.format(k=k))
         raw_meas[k] = _read_table(root / _MEASUREMENT.format(k=k), 4, stats)
         tick(_MEASUREMENT.format(k=k))
-        raw_truth[k] = _read_table(root / _TRUTH.format(k=k), 4, stats)
+        if (root / _TRUTH.format(k=k)).is_file():
+            raw_truth[k] = _read_table(root / _TRUTH.format(k=k), 4, stats)
+        else:
+            raw_truth[k] = np.zeros((0, 4))
+            stats.truth_missing.append(k)
         tick(_TRUTH.format(k=k))
 
     firsts = [int(_to_ms(a[:, 0]).min()) for d in (raw_odo, raw_meas, raw_truth) for a in d.values() if len(a)]
@@ -516,6 +533,7 @@ def _import_streams(folder: str | os.PathLike[str], start_s: float | None, durat
             "landmark_std_m": {str(int(s)): [float(sx), float(sy)] for s, _, _, sx, sy in lm_rows.tolist()},
             "truth_span_s": {str(k): list(v) for k, v in stats.truth_span_s.items()},
             "truth_gaps_s": {str(k): [list(g) for g in v] for k, v in stats.truth_gaps_s.items()},
+            "truth_missing": list(stats.truth_missing),
             "odometry_span_s": {str(k): [(a - start_ms) / 1000.0, (b - start_ms) / 1000.0]
                                 for k, (a, b) in odo_span_ms.items()},
             "sensor": {"fov_rad": [-0.6, 0.6], "range_m": [0.9, 8.6]},
