@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["load_estimates", "check_same_run", "unmatched_lines", "TIME_BASES", "FILE_SUFFIXES"]
+__all__ = ["load_estimates", "check_same_run", "fed_by", "session_time_offset", "unmatched_lines", "TIME_BASES", "FILE_SUFFIXES"]
 
 #: how the times of trajectory files are read
 TIME_BASES = ("run", "unix")
@@ -21,14 +21,40 @@ TIME_BASES = ("run", "unix")
 FILE_SUFFIXES = (".tum", ".txt", ".csv")
 
 
+def fed_by(config, run_config) -> bool:
+    """Whether ``config`` is of a live session (source serial) fed by the run ``run_config``: its
+    registry, written by the run's pty gateway, named the run (``params["fed_by"]``: source,
+    scenario, seed, duration) and every field it names matches."""
+    ident = (config.params or {}).get("fed_by")
+    if config.source != "serial" or run_config.source == "serial" or not isinstance(ident, dict) or not ident:
+        return False
+    if ident.get("source") != run_config.source:
+        return False
+    for key in ("scenario", "seed"):
+        if key in ident and getattr(run_config, key) is not None and ident[key] != getattr(run_config, key):
+            return False
+    d = ident.get("duration_s")
+    return d is None or run_config.duration_s is None or abs(float(d) - float(run_config.duration_s)) < 1e-6
+
+
 def check_same_run(path: str, config, run_config) -> None:
     """InputError when the estimate log's stored run configuration ``config`` is not of the run
-    scored (``run_config``): other robots, or a different source, scenario or seed where both say."""
+    scored (``run_config``): other robots, or a different source, scenario or seed where both say.
+    A live session over a serial port is of the run only when its registry named the run
+    (:func:`fed_by`)."""
     from ..core.errors import InputError
 
     ids, run_ids = sorted(config.robot_ids), sorted(run_config.robot_ids)
     if ids != run_ids:
         raise InputError(f"{path} estimates robots {ids}, the run has robots {run_ids}: not an estimate of this run")
+    if fed_by(config, run_config):
+        return
+    ident = (config.params or {}).get("fed_by")
+    if config.source == "serial" and isinstance(ident, dict) and ident:
+        named = ", ".join(f"{k} {v!r}" for k, v in ident.items())
+        raise InputError(f"{path} is a live session fed by a run with {named}; this run has source "
+                         f"{run_config.source!r}, scenario {run_config.scenario!r}, seed {run_config.seed!r}, "
+                         f"duration {run_config.duration_s!r}: not an estimate of this run")
     for name, unset in (("source", "unknown"), ("scenario", None), ("seed", None)):
         mine, theirs = getattr(config, name), getattr(run_config, name)
         if mine != unset and theirs != unset and mine != theirs:
@@ -169,7 +195,47 @@ def load_estimates(paths: list[str], taken: set[str], run_config=None, *, run=No
             raise InputError(f"{path} holds no estimates (/estimates/<method> channels)")
         if run_config is not None:
             check_same_run(path, log.config, run_config)
+        time_map = None
+        if run is not None and fed_by(log.config, run.config):
+            time_map = session_time_offset(log, run)
         for method, events in log.estimates.items():
             name = unique(method, path)
-            out[name] = SwarmEstimate.from_pose_events(method, events)
+            est = SwarmEstimate.from_pose_events(method, events)
+            if time_map is not None:
+                est = _shifted(est, time_map["offset_s"])
+                est.info["time_map"] = dict(time_map)
+            out[name] = est
     return out
+
+
+def _shifted(est, offset_s: float):
+    """``est`` with every time minus ``offset_s``."""
+    from ..core.estimate import RobotTrajectory, SwarmEstimate
+
+    return SwarmEstimate(est.method, {r: RobotTrajectory(r, tr.t - offset_s, tr.poses, tr.cov)
+                                      for r, tr in est.trajectories.items()}, est.runtime_s, dict(est.info))
+
+
+def session_time_offset(session, run) -> dict:
+    """The host clock of a live session minus the run's time, s: how its times map onto the run's.
+
+    With the session's decoded scans (a ``track --record`` log): the median over scans of host
+    time minus run time, the i-th scan of each robot on both sides paired (a scan's time is its
+    sweep's report, on the robot's clock in the run and on the host's clock in the session).
+    Without them (``track --out`` only): 0, since the pty gateway starts its playback when the
+    host opens the port and the host's clock starts there too."""
+    import numpy as np
+
+    host: dict[int, list[float]] = {}
+    for s in session.scans:
+        host.setdefault(s.robot, []).append(s.t)
+    count: dict[int, int] = {}
+    gaps = []
+    for s in run.scans:
+        i = count.get(s.robot, 0)
+        count[s.robot] = i + 1
+        if i < len(host.get(s.robot, ())):
+            gaps.append(host[s.robot][i] - s.t)
+    if gaps:
+        return {"offset_s": float(np.median(gaps)), "from": f"{len(gaps)} scans paired"}
+    return {"offset_s": 0.0, "from": "playback started when the port opened"}

@@ -13,6 +13,7 @@ Times are host seconds on ``time.monotonic()`` since the port was opened (or sin
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from collections import deque
@@ -235,7 +236,19 @@ def load_registry(path: str | Path) -> RunConfig:
                                       positive(lm.get("sigma_m", 1e-3), f"{where}: sigma_m", error=ConfigError)))
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"{p}: landmarks[{i}] is invalid: {exc}") from None
-    return RunConfig(robots=tuple(robots), landmarks=tuple(landmarks), source="serial", params={"registry": str(p)})
+    params: dict = {"registry": str(p)}
+    fed_by = doc.get("run")
+    if fed_by is not None:  # the run a simulator's pty gateway plays (write_registry with the run's identity)
+        if not isinstance(fed_by, dict):
+            raise ConfigError(f"robot registry {p}: run must be a table ([run])")
+        ident = {}
+        for key, kinds in (("source", (str,)), ("scenario", (str,)), ("seed", (int,)), ("duration_s", (int, float))):
+            if key in fed_by:
+                if not isinstance(fed_by[key], kinds) or isinstance(fed_by[key], bool):
+                    raise ConfigError(f"robot registry {p}: run.{key} has the wrong type ({type(fed_by[key]).__name__})")
+                ident[key] = fed_by[key]
+        params["fed_by"] = ident
+    return RunConfig(robots=tuple(robots), landmarks=tuple(landmarks), source="serial", params=params)
 
 
 def write_registry(config: RunConfig, path: str | Path) -> None:
@@ -254,5 +267,16 @@ def write_registry(config: RunConfig, path: str | Path) -> None:
         lines.append("")
     for lm in config.landmarks:
         lines += ["[[landmarks]]", f"id = {lm.id}", f"x_m = {lm.x_m!r}", f"y_m = {lm.y_m!r}", f"sigma_m = {lm.sigma_m!r}", ""]
+    if config.source not in ("serial", "unknown"):
+        # the run's identity: a session tracked with this registry (track --port) stores it as
+        # params["fed_by"], so compare can score that session against this run
+        lines += ["[run]", f"source = {json.dumps(config.source)}"]
+        if config.scenario is not None:
+            lines.append(f"scenario = {json.dumps(str(config.scenario))}")
+        if config.seed is not None:
+            lines.append(f"seed = {int(config.seed)}")
+        if config.duration_s is not None:
+            lines.append(f"duration_s = {float(config.duration_s)!r}")
+        lines.append("")
 
     write_file(path, "\n".join(lines), "registry")
