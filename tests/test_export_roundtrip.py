@@ -167,3 +167,21 @@ def test_bad_trajectory_files_are_one_line_errors(logs, tmp_path, capsys):
                      "--report", str(tmp_path / "r"), "--no-progress"]) == 2, name
         err = capsys.readouterr().err
         assert len(err.strip().splitlines()) == 1 and name in err, (name, err)
+
+
+def test_self_calibration_scales_are_exported(logs, tmp_path, capsys):
+    _d, run, _full = logs
+    est = tmp_path / "sc.mcap"
+    assert main(["batch", str(run), "--out", str(est), "--self-calibrate", "both", "--no-progress"]) == 0
+    info = read_log(est).config.params["self_calibration"]["batch"]
+    assert main(["export", str(est), "--csv", str(tmp_path / "csv")]) == 0
+    rows = (tmp_path / "csv" / "batch_scales.csv").read_text().splitlines()
+    assert rows[0] == "robot,quantity,value,sigma"
+    ids = read_log(run).config.robot_ids
+    assert len(rows) == 1 + 3 * len(ids)  # range, forward and angular odometry scale per robot
+    r, q, v, s = rows[1].split(",")
+    assert q == "range_scale" and float(v) == pytest.approx(info["range_scale"][r][0], rel=1e-8)
+    # the scales file beside the trajectories is no estimate to score
+    assert main(["compare", str(run), "--methods", "none", "--estimates", str(tmp_path / "csv"),
+                 "--report", str(tmp_path / "r"), "--no-progress"]) == 0
+    assert set(_summary(tmp_path / "r")) == {"batch"}

@@ -79,8 +79,8 @@ def _file_groups(path: Path) -> dict[str, list[Path]]:
         return {(m.group("method") if m and m.group("method") else path.stem): [path]}
     groups: dict[tuple[str, str], list[Path]] = {}
     for f in sorted(path.iterdir()):
-        if f.suffix.lower() not in FILE_SUFFIXES or not f.is_file():
-            continue
+        if f.suffix.lower() not in FILE_SUFFIXES or not f.is_file() or f.name.endswith("_scales.csv"):
+            continue  # (export's self-calibration scales are no trajectory)
         m = ROBOT_FILE.match(f.name)
         method = (m.group("method") or "estimate") if m else f.stem
         if method == "truth":

@@ -4,6 +4,9 @@ A log's estimates are its ``/estimates/<method>`` channels (the live tracker's `
 ``ukf``, anything written into a log); its ground truth is exported as the method ``truth``. Each
 method gives one file per robot, ``<method>_robot<id>.tum`` / ``.csv`` (the CSV with the
 world-frame covariance where the method gives one), written by :mod:`swarm_fg.io.export`.
+Self-calibration scales a log carries (``params["self_calibration"]``, written by ``batch
+--self-calibrate``) go to ``<method>_scales.csv`` beside the CSV files (``robot, quantity, value,
+sigma``).
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from ..core.errors import InputError
 from ..core.estimate import RobotTrajectory, SwarmEstimate
 from ..core.run import RunLog
 
-__all__ = ["TRUTH", "truth_estimate", "run_estimates", "export_paths", "export_run"]
+__all__ = ["TRUTH", "truth_estimate", "run_estimates", "run_scales", "export_paths", "export_run"]
 
 #: the name the ground truth is exported under
 TRUTH = "truth"
@@ -63,12 +66,28 @@ def run_estimates(run: RunLog, methods: Sequence[str] | None = None) -> dict[str
     return out
 
 
+def run_scales(run: RunLog, methods: Sequence[str] | None = None) -> dict[str, dict]:
+    """The self-calibration scales the log carries, by method (all, or those of ``methods``)."""
+    cal = (run.config.params or {}).get("self_calibration") or {}
+    if not isinstance(cal, dict):
+        return {}
+    return {m: v for m, v in cal.items() if isinstance(v, dict) and (not methods or m in methods)}
+
+
+def _scales_path(csv_dir, method: str) -> Path:
+    from ..io.export import robot_file_name
+
+    return Path(csv_dir) / (robot_file_name(method, 0, "x")[: -len("_robot0.x")] + "_scales.csv")
+
+
 def export_paths(estimates: dict[str, SwarmEstimate], tum_dir: str | os.PathLike[str] | None,
-                 csv_dir: str | os.PathLike[str] | None) -> list[tuple[Path, str]]:
+                 csv_dir: str | os.PathLike[str] | None, scales: dict | None = None) -> list[tuple[Path, str]]:
     """The (path, kind) of every file :func:`export_run` writes (to check them before the work)."""
     from ..io.export import robot_file_name
 
     out = []
+    if csv_dir is not None:
+        out += [(_scales_path(csv_dir, m), "scales-csv") for m in (scales or {})]
     for folder, ext in ((tum_dir, "tum"), (csv_dir, "csv")):
         if folder is None:
             continue
@@ -78,12 +97,14 @@ def export_paths(estimates: dict[str, SwarmEstimate], tum_dir: str | os.PathLike
 
 
 def export_run(estimates: dict[str, SwarmEstimate], tum_dir: str | os.PathLike[str] | None = None,
-               csv_dir: str | os.PathLike[str] | None = None) -> list[Path]:
-    """Write every estimate's per-robot TUM files into ``tum_dir`` and CSV files into ``csv_dir``;
-    returns the paths written."""
-    from ..io.export import robot_file_name, write_robot_csvs, write_tum
+               csv_dir: str | os.PathLike[str] | None = None, scales: dict | None = None) -> list[Path]:
+    """Write every estimate's per-robot TUM files into ``tum_dir`` and CSV files into ``csv_dir``
+    (with the ``scales`` of :func:`run_scales` as ``<method>_scales.csv``); returns the paths written."""
+    from ..io.export import robot_file_name, write_robot_csvs, write_scales_csv, write_tum
 
     out: list[Path] = []
+    if csv_dir is not None:
+        out += [write_scales_csv(v, _scales_path(csv_dir, m)) for m, v in (scales or {}).items()]
     for name, est in estimates.items():
         prefix = Path(robot_file_name(name, 0, "x")).name[: -len("_robot0.x")]
         if tum_dir is not None:

@@ -202,7 +202,16 @@ def run(args: argparse.Namespace) -> int:
     n_events = len(log.odometry) + len(log.scans)
     with progress_bar(total=n_events, desc="batch", enabled=not args.no_progress, unit="ev") as bar:
         est = estimate_batch(log, settings, on_progress=bar.update)
-    with LogWriter(args.out, log.config) as w:
+    out_config = log.config
+    scales = {name: {str(rid): list(v) for rid, v in est.info[name].items()}
+              for name in ("range_scale", "beacon_scale", "odometry_scale") if est.info.get(name)}
+    if scales:  # the self-calibration scales travel with the estimate (swarm-fg export writes them)
+        from dataclasses import replace
+
+        cal = dict(out_config.params.get("self_calibration") or {})
+        cal["batch"] = scales
+        out_config = replace(out_config, params={**out_config.params, "self_calibration": cal})
+    with LogWriter(args.out, out_config) as w:
         w.write_all(est.to_pose_events())
     extra = []
     if args.csv:

@@ -4,8 +4,9 @@ Every estimate channel of the log (``/estimates/<method>``: the live tracker's i
 ukf, ...) and its ground truth (as the method ``truth``) become one file per robot and method:
 DIR/<method>_robot<id>.tum (t x y z qx qy qz qw, planar; ``evo_ape tum`` reads them as they are)
 and/or DIR/<method>_robot<id>.csv (t_s, robot, x_m, y_m, theta_rad and the world-frame
-covariance cov_xx .. cov_tt, empty where the method gives none). Times are the run's (s from
-its start). ``swarm-fg compare RUN --estimates DIR`` scores such files back.
+covariance cov_xx .. cov_tt, empty where the method gives none); self-calibration scales the
+log carries (``batch --self-calibrate``) go to DIR/<method>_scales.csv with --csv (robot,
+quantity, value, sigma). Times are the run's (s from its start). ``swarm-fg compare RUN --estimates DIR`` scores such files back.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..app.export_run import export_paths, export_run, run_estimates
+    from ..app.export_run import export_paths, export_run, run_estimates, run_scales
     from ..core.errors import InputError
     from ..io.run import read_run
     from ._paths import check_distinct, check_kinds, input_file, output_dir
@@ -46,11 +47,14 @@ def run(args: argparse.Namespace) -> int:
         output_dir(args.csv, "--csv")
     log = read_run(args.log, show_progress=not args.no_progress)
     estimates = run_estimates(log, args.method)
-    files = export_paths(estimates, args.tum, args.csv)
-    labels = [(f"--{kind}", path) for path, kind in files]
-    check_distinct([("the run log", args.log)], labels)
-    check_kinds([(f"--{kind}", path, kind) for path, kind in files])
-    written = export_run(estimates, args.tum, args.csv)
+    scales = run_scales(log, args.method)
+    files = export_paths(estimates, args.tum, args.csv, scales)
+    label = {"tum": "--tum", "csv": "--csv", "scales-csv": "--csv"}
+    check_distinct([("the run log", args.log)], [(label[kind], path) for path, kind in files])
+    check_kinds([(label[kind], path, kind) for path, kind in files])
+    written = export_run(estimates, args.tum, args.csv, scales)
+    for name in scales:
+        print(f"export: {name}: self-calibration scales" + ("" if args.csv else " (written with --csv only)"))
     for name, est in estimates.items():
         n = sum(len(tr.t) for tr in est.trajectories.values())
         print(f"export: {name}: {len(est.trajectories)} robots, {n} poses")

@@ -135,6 +135,7 @@ KINDS: dict[str, tuple[str, Callable[[bytes, bytes], bool]]] = {
     "tum": ("a TUM trajectory", _tum_ours),
     "csv": ("a trajectory CSV", _starts(b"t_s,robot,x_m,y_m,theta_rad")),
     "sweep-csv": ("a sweep table", _starts(b"scenario,")),
+    "scales-csv": ("a self-calibration scales CSV", _starts(b"robot,quantity,value,sigma")),
     "summary-json": ("a comparison summary", _json_with("methods")),
     "sweep-json": ("a sweep summary", _json_with("grid")),
     "run-json": ("a sweep run record", _json_with("key")),

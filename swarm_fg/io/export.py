@@ -29,7 +29,7 @@ from ..core.estimate import SwarmEstimate
 from ..core.atomic import write_file
 
 __all__ = ["write_csv", "write_tum", "write_robot_csvs", "read_tum", "tum_paths", "robot_file_name",
-           "read_trajectory_file", "ROBOT_FILE"]
+           "read_trajectory_file", "ROBOT_FILE", "write_scales_csv", "SCALE_QUANTITIES"]
 
 _COV_NAMES = ("cov_xx", "cov_xy", "cov_xt", "cov_yx", "cov_yy", "cov_yt", "cov_tx", "cov_ty", "cov_tt")
 
@@ -179,6 +179,29 @@ def read_trajectory_file(path: str | os.PathLike[str], max_rows: int = 10_000_00
         if not all(math.isfinite(v) for v in r[1:5]) or (r[5] is not None and not all(math.isfinite(v) for v in r[5])):
             raise InputError(f"{p}: a row at t = {r[1]} holds a value that is not finite")
     return rows
+
+
+#: scale name -> the quantities of its (value, sigma) pairs, in order
+SCALE_QUANTITIES = {"range_scale": ("range_scale",), "beacon_scale": ("beacon_scale",),
+                    "odometry_scale": ("odometry_scale_forward", "odometry_scale_angular")}
+
+
+def write_scales_csv(scales: dict, path: str | os.PathLike[str]) -> Path:
+    """Write self-calibration scales (``{name: {robot: [value, sigma, ...]}}``, as ``batch
+    --self-calibrate`` stores them) as ``robot,quantity,value,sigma`` rows; returns the path."""
+    p = Path(path)
+    _dir(p.parent)
+    text = io.StringIO(newline="")
+    w = csv.writer(text)
+    w.writerow(["robot", "quantity", "value", "sigma"])
+    for name, by_robot in scales.items():
+        names = SCALE_QUANTITIES.get(name, (name,))
+        for rid in sorted(by_robot, key=int):
+            v = list(by_robot[rid])
+            for i, q in enumerate(names):
+                if 2 * i + 1 < len(v):
+                    w.writerow([int(rid), q, f"{float(v[2 * i]):.9g}", f"{float(v[2 * i + 1]):.9g}"])
+    return write_file(p, text.getvalue(), "scales-csv")
 
 
 def tum_paths(folder: str | os.PathLike[str], prefix: str, robot_ids) -> list[Path]:
