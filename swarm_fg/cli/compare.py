@@ -39,8 +39,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--estimates",
         nargs="+",
         default=[],
-        metavar="EST.mcap",
-        help="ready-made estimate logs to score too (their /estimates/<method> channels)",
+        metavar="EST",
+        help="ready-made estimates to score too: estimate logs (.mcap, their /estimates/<method> "
+        "channels), TUM folders or files (NAME_robot<id>.tum, one method per NAME) and CSV files "
+        "(t_s, x_m, y_m, theta_rad, a robot column or NAME_robot<id>.csv; cov_xx .. cov_tt optional)",
+    )
+    p.add_argument(
+        "--estimate-time",
+        choices=("run", "unix"),
+        default="run",
+        help="time base of TUM / CSV estimates: s from the run's start (default; what export and "
+        "batch --tum write) or Unix time (shifted by the run's epoch_unix_s)",
     )
     p.add_argument("--report", default="report", metavar="DIR", help="report folder (default: ./report)")
     p.add_argument(
@@ -66,6 +75,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="direct",
         help="how the factor-graph methods start: direct estimation like the UKF (default) or "
         "joining robots one by one as they see each other",
+    )
+    p.add_argument(
+        "--require-truth",
+        action="store_true",
+        help="refuse a run without ground truth (default: its estimates are reported unscored)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     _paths.add_force_argument(p)
@@ -95,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from ..app.compare import compare_run, parse_methods
-    from ..app.estimate_logs import load_estimates
+    from ..app.estimate_logs import load_estimates, unmatched_lines
     from ..core.errors import EstimationError, InputError
     from ..io.run import read_run
     from ..viz.report import markdown_table, write_report
@@ -106,11 +120,11 @@ def run(args: argparse.Namespace) -> int:
     if args.settings:
         input_file(args.settings, "--settings")
     for path in args.estimates:
-        input_file(path, "--estimates")
+        input_file(path, "--estimates", allow_folder=True)
     output_dir(args.report, "--report")
     _check_report_files(args)
     log = read_run(args.log, show_progress=not args.no_progress)
-    estimates = load_estimates(args.estimates, set(methods), log.config)
+    estimates = load_estimates(args.estimates, set(methods), log.config, run=log, time_base=args.estimate_time)
     if not methods and not estimates:
         raise InputError("nothing to compare: give --methods or --estimates")
     est_settings = None
@@ -140,9 +154,12 @@ def run(args: argparse.Namespace) -> int:
         dt_s=args.dt,
         estimator_settings=est_settings,
         on_method=on_method,
+        require_truth=args.require_truth,
     )
     paths = write_report(comparison, args.report)
     print(markdown_table(comparison.summary()))
+    for line in unmatched_lines(estimates):
+        print(line)
     for r in comparison.results.values():
         if r.status != "ok":
             print(f"{r.name} {r.status}: {r.message}")
