@@ -62,6 +62,18 @@ def test_track_fixed_lag_and_settings_file(run_file, tmp_path, capsys):
     assert "3 robots" in capsys.readouterr().out
 
 
+def test_track_defaults_to_a_fixed_lag_and_full_keeps_the_full_smoother(run_file, capsys):
+    path, _ = run_file
+    assert main(["track", "--replay", str(path), "--no-progress"]) == 0
+    assert "fixed lag 3 s," in capsys.readouterr().out
+    assert main(["track", "--replay", str(path), "--full", "--no-progress"]) == 0
+    assert "full smoother," in capsys.readouterr().out
+    assert main(["track", "--replay", str(path), "--keyframe-interval", "2", "--no-progress"]) == 0
+    assert "fixed lag 4 s," in capsys.readouterr().out  # at least two keyframe intervals
+    assert main(["track", "--replay", str(path), "--full", "--fixed-lag", "3", "--no-progress"]) == 2
+    assert "not allowed with" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("argv, code", [
     (["track"], 2),
     (["track", "--replay", "x.mcap", "--port", "/dev/ttyUSB9"], 2),

@@ -1,10 +1,11 @@
 """``swarm-fg track``: live tracking with iSAM2, from a recorded run or from the gateway's serial port.
 
-  swarm-fg track --replay RUN.mcap [--out EST.mcap] [--fixed-lag S] [--foxglove] [--plot] [--realtime]
+  swarm-fg track --replay RUN.mcap [--out EST.mcap] [--fixed-lag S | --full] [--foxglove] [--plot] [--realtime]
   swarm-fg track --port DEVICE --robots ROBOTS.toml [--protocol legacy|v2] [--record RUN.mcap]
 
-One iSAM2 update per keyframe tick; the causal estimate (each robot's live pose as known at
-that time) is written to ``/estimates/isam2`` of ``--out`` (and of ``--record``) as it is made.
+One iSAM2 update per keyframe tick, over a 3 s fixed lag by default (``--full``: the whole history;
+``swarm-fg batch`` re-optimises a recording afterwards); the causal estimate (each robot's live pose
+as known at that time) is written to ``/estimates/isam2`` of ``--out`` (and of ``--record``) as it is made.
 With a serial port the raw bytes are recorded before decoding. ``--foxglove`` serves the live
 view on a WebSocket (``--host``, ``--foxglove-port``; with ``--replay``, a numeric ``--port`` is
 taken as the Foxglove port). Ctrl-C or SIGTERM ends a session cleanly at the next chunk of bytes
@@ -19,7 +20,22 @@ import argparse
 
 from .batch import add_estimator_arguments, estimator_settings
 
-__all__ = ["register", "run"]
+__all__ = ["register", "run", "DEFAULT_TRACK_LAG_S", "track_lag_s"]
+
+#: track's default fixed lag, s (docs/design-notes.md: "track's default: a 3 s fixed lag")
+DEFAULT_TRACK_LAG_S = 3.0
+
+
+def track_lag_s(args: argparse.Namespace, settings) -> float | None:
+    """The fixed lag of a track session: --fixed-lag, else a lag the settings (file, run defaults)
+    already give, else with --full none, else DEFAULT_TRACK_LAG_S (at least two keyframe intervals)."""
+    if args.fixed_lag is not None:
+        return args.fixed_lag
+    if getattr(args, "full", False):
+        return None
+    if settings.isam2.fixed_lag_s is not None:
+        return settings.isam2.fixed_lag_s
+    return max(DEFAULT_TRACK_LAG_S, 2.0 * settings.odometry.keyframe_interval_s)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,8 +52,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--robots", metavar="ROBOTS.toml", default=None, help="robot registry (ids, beacon bins, calibration); needed with --port")
     p.add_argument("--record", metavar="RUN.mcap", default=None, help="with --port: record raw bytes, events and estimates")
     p.add_argument("--out", metavar="EST.mcap", default=None, help="write the config and /estimates/isam2 here as they are made")
-    p.add_argument("--fixed-lag", type=v.positive_float(MAX_DURATION_S), default=None, metavar="S",
-                   help="fixed-lag smoothing over the last S seconds (bounded memory); default: full smoother")
+    lag = p.add_mutually_exclusive_group()
+    lag.add_argument("--fixed-lag", type=v.positive_float(MAX_DURATION_S), default=None, metavar="S",
+                     help=f"fixed-lag smoothing over the last S seconds (default {DEFAULT_TRACK_LAG_S:g} s: keeps every "
+                     "detection of a scan, which arrives up to ~2 s after its first; bounded latency and memory)")
+    lag.add_argument("--full", action="store_true",
+                     help="the full smoother instead (latency and memory grow with every keyframe; "
+                     "for short sessions; after a session, swarm-fg batch RUN.mcap re-optimises it all)")
     p.add_argument("--foxglove", action="store_true", help="serve the live view to Foxglove over a WebSocket")
     p.add_argument("--host", default="127.0.0.1", help="Foxglove server address (default: 127.0.0.1)")
     p.add_argument("--foxglove-port", type=v.port, default=None, help="Foxglove server port, 0..65535 (0: any free "
@@ -116,6 +137,12 @@ def run(args: argparse.Namespace) -> int:
 
         config = load_registry(args.robots)
     settings = estimator_settings(args, config.params.get("estimator_defaults"), fixed_lag_s=args.fixed_lag)
+    if args.full:
+        import dataclasses
+
+        settings = dataclasses.replace(settings, isam2=dataclasses.replace(settings.isam2, fixed_lag_s=None))
+    else:
+        settings = settings.with_overrides(fixed_lag_s=track_lag_s(args, settings))
     if source_log is not None:
         from ..core.run import check_run_work
 
@@ -195,7 +222,9 @@ def run(args: argparse.Namespace) -> int:
     latency = (f"latency median {float(np.median(lat)) * 1e3:.1f} ms, p95 {float(np.percentile(lat, 95)) * 1e3:.1f} ms"
                if len(lat) else "no updates")
     how = f" ({stop.signal_name or 'interrupted'})" if interrupted else ""
-    print(f"track{how}: {len(est.trajectories)} robots, "
+    lag_s = settings.isam2.fixed_lag_s
+    smoother = f"fixed lag {lag_s:g} s" if lag_s is not None else "full smoother"
+    print(f"track{how}: {len(est.trajectories)} robots, {smoother}, "
           f"{info.get('keyframes', 0)} keyframes, {tracker.factors_added} factors, {len(lat)} updates, "
           f"runtime {wall:.2f} s, {latency}"
           + (f" -> {args.out}" if args.out else "") + (f"; not placed: {missing}" if missing else ""))
