@@ -6,6 +6,11 @@ all), ``set-consts ROBOT [--field value ...]`` (dumps the robot, changes the giv
 writes them back). ROBOT 0 is broadcast. v2 commands wait for the robot's acknowledgement
 (retrying); legacy robots do not acknowledge. Invalid values are refused before anything is
 sent.
+
+While ``swarm-fg track --port DEVICE`` runs, the same command finds that session (its control
+socket, reachable by the same user only) and the session sends it: recorded in its log, and for
+legacy robots the odometry it implies fed to the tracker; a robot the session does not know is
+refused. With no session running, the port is opened here.
 """
 
 from __future__ import annotations
@@ -68,12 +73,34 @@ def _changes(args: argparse.Namespace) -> dict[str, Any]:
     return changes
 
 
+def _to_session(args: argparse.Namespace, changes: dict[str, Any]) -> int | None:
+    """Forward the command to the ``swarm-fg track`` session owning ``--port``; None if none runs."""
+    from ..core.errors import ProtocolError
+    from ..io.control_socket import request
+
+    req = {"action": args.action, "robot": args.robot, "right": getattr(args, "right", None),
+           "left": getattr(args, "left", None), "changes": changes, "timeout": args.timeout, "protocol": args.protocol}
+    reply = request(args.port, req, timeout_s=max(5.0, 3 * args.timeout + 2.0))
+    if reply is None:
+        return None
+    if not reply.get("ok"):
+        raise ProtocolError(f"the session on {args.port} refused: {reply.get('error', 'no reason given')}")
+    if args.json:
+        print(json.dumps(reply))
+    else:
+        print(f"{args.action} -> robot {args.robot}: {reply.get('message', 'sent')}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from ..app.gateway import check_command, open_link, set_constants
 
     changes = _changes(args) if args.action == "set-consts" else {}
     cmd = check_command(args.action, args.robot, args.timeout, getattr(args, "right", None),
                         getattr(args, "left", None), changes)
+    forwarded = _to_session(args, changes)  # a running session owns the port: it sends, records and derives
+    if forwarded is not None:
+        return forwarded
     ser, link = open_link(args.port, args.protocol, args.baud)
     try:
         if args.action == "dump":

@@ -17,6 +17,7 @@ session the same way, and says so (exit code 0).
 from __future__ import annotations
 
 import argparse
+import sys
 
 from .batch import add_estimator_arguments, estimator_settings
 
@@ -59,6 +60,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     lag.add_argument("--full", action="store_true",
                      help="the full smoother instead (latency and memory grow with every keyframe; "
                      "for short sessions; after a session, swarm-fg batch RUN.mcap re-optimises it all)")
+    p.add_argument("--script", metavar="FILE.toml", default=None,
+                   help="with --port: send this script's timed commands (a file, or a shipped script's name: "
+                   "line, circle, rotate, flock-auto); the session ends when it is done")
+    p.add_argument("--dead-man", type=v.positive_float(MAX_DURATION_S), default=None, metavar="S",
+                   help="with --port: stop the moving robots after S seconds without a command or an operator "
+                   "request (default: off)")
     p.add_argument("--foxglove", action="store_true", help="serve the live view to Foxglove over a WebSocket")
     p.add_argument("--host", default="127.0.0.1", help="Foxglove server address (default: 127.0.0.1)")
     p.add_argument("--foxglove-port", type=v.port, default=None, help="Foxglove server port, 0..65535 (0: any free "
@@ -136,6 +143,16 @@ def run(args: argparse.Namespace) -> int:
         from ..io.serial_transport import load_registry
 
         config = load_registry(args.robots)
+    if (args.script or args.dead_man is not None) and not (args.port and source_log is None):
+        raise InputError("--script and --dead-man are for --port sessions")
+    from ..app.session import CommandSession
+
+    session = CommandSession(None, config, dead_man_s=args.dead_man) if source_log is None else None
+    script = None
+    if args.script:
+        from ..app.script import load_script, script_path
+
+        script = load_script(script_path(args.script), check=session.check)
     settings = estimator_settings(args, config.params.get("estimator_defaults"), fixed_lag_s=args.fixed_lag)
     if args.full:
         import dataclasses
@@ -152,7 +169,8 @@ def run(args: argparse.Namespace) -> int:
     view_sinks = []
     fox_sink = None
     tracker = None
-    out_writer = record_writer = serial_source = None
+    out_writer = record_writer = serial_source = control = runner = None
+    ended_by: list[str] = []
     started = failed = False
     try:
         from ..io.log import LogWriter
@@ -185,11 +203,24 @@ def run(args: argparse.Namespace) -> int:
             fox_sink.log_writer = out_writer or record_writer  # the scene goes into whichever log this session writes
         tracker = LiveTracker(config, settings, sinks + view_sinks)
         if args.port and source_log is None:
+            from ..io.control_socket import ControlServer
             from ..io.serial_transport import SerialSource
+
+            # before the port opens: a second session on this port is refused without touching it
+            control = ControlServer(args.port, session.handle)  # swarm-fg send --port finds the session here
 
             serial_source = SerialSource(args.port, config, args.protocol)
             if fox_sink is not None:  # the decoder's error counts reach the operator's status panel
                 fox_sink.status_source = lambda: serial_source.stats
+            session.source = serial_source
+            if script is not None:
+                from ..app.script import ScriptRunner
+
+                def _script_done() -> None:
+                    ended_by.append("script done")
+                    serial_source.request_stop()
+
+                runner = ScriptRunner(script, session.command, _script_done, session._say)
         t0 = time.perf_counter()
         interrupted = False
         stop = _StopRequest(serial_source.request_stop if serial_source is not None else None)
@@ -199,9 +230,16 @@ def run(args: argparse.Namespace) -> int:
                 if source_log is not None:
                     _replay(source_log, tracker, args, lambda: stop.requested)
                 else:
+                    session.start_dead_man()
+                    if runner is not None:
+                        runner.start()
                     run_source(serial_source, tracker, record_writer, should_stop=lambda: stop.requested)
             except KeyboardInterrupt:  # a second Ctrl-C: at once, wherever it lands
                 interrupted = True
+            if serial_source is not None:
+                _safe_end(session, runner, serial_source, tracker, record_writer,
+                          stop.signal_name or ("interrupted" if interrupted else None) or (ended_by[0] if ended_by else None)
+                          or ("gateway gone" if (serial_source.ended or "").startswith("port closed") else "ended"))
         interrupted = interrupted or stop.requested
         est = tracker.finish()
         wall = time.perf_counter() - t0
@@ -213,6 +251,12 @@ def run(args: argparse.Namespace) -> int:
         if not started:  # setup failed: the views opened so far are not a running tracker's to close
             for sink in view_sinks:
                 sink.close()
+        if runner is not None:
+            runner.cancel()
+        if session is not None:
+            session.close()
+        if control is not None:
+            control.close()
         if serial_source is not None:
             serial_source.close()
         _close_logs(writers, started=started, failed=failed)
@@ -231,6 +275,26 @@ def run(args: argparse.Namespace) -> int:
     if serial_source is not None:
         _report_source(serial_source, args)
     return 130 if interrupted else 0
+
+
+def _safe_end(session, runner, source, tracker, writer, reason: str) -> None:
+    """A session's end: no more script or dead-man commands, a stop to every robot the session moved
+    (said on stderr), those stops recorded and fed like any command, v2 acknowledgements awaited up to 1 s."""
+    import time
+
+    from ..app.pipeline import run_source
+
+    if runner is not None:
+        runner.cancel()
+    session.close()
+    if session.sent:
+        print(f"swarm-fg track: {len(session.sent)} commands sent through the session", file=sys.stderr)
+    if not session.stop_moved(f"session end ({reason})"):
+        return
+    deadline = time.monotonic() + 1.0
+    source.resume()
+    run_source(source, tracker, writer,
+               should_stop=lambda: source.tx_queued == 0 and (source.pending_commands == 0 or time.monotonic() > deadline))
 
 
 def _close_logs(writers: list, started: bool, failed: bool) -> None:

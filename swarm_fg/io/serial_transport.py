@@ -29,9 +29,28 @@ from ..protocol.legacy import EepromData
 from ..protocol.stream import StreamConverter
 from ..core.atomic import write_file
 
-__all__ = ["SerialSource", "open_serial", "load_registry", "write_registry"]
+__all__ = ["SerialSource", "drain", "open_serial", "load_registry", "write_registry"]
 
 log = logging.getLogger(__name__)
+
+
+class _Request:
+    def __init__(self, command: Command, eeprom: EepromData | None) -> None:
+        import threading
+
+        self.command = command
+        self.eeprom = eeprom
+        self.done = threading.Event()
+        self.raw: RawSerial | None = None
+        self.error: BaseException | None = None
+
+
+def drain(source: "SerialSource") -> list[tuple[RawSerial, list[Event]]]:
+    """The tx records :meth:`SerialSource.send` queued and the iterator has not yielded yet."""
+    out = []
+    while source._tx:
+        out.append(source._tx.popleft())
+    return out
 
 
 def open_serial(port: str, baudrate: int = 115200, timeout_s: float = 0.05) -> Any:
@@ -84,6 +103,10 @@ class SerialSource:
         self.ended: str | None = None
         self.bytes_read = 0
         self.bytes_written = 0
+        import queue
+
+        #: commands other threads asked for (:meth:`submit`): sent by the iterating thread, the port's only writer
+        self._requests: "queue.SimpleQueue[_Request]" = queue.SimpleQueue()
 
     def now(self) -> float:
         """Host time of this source, s."""
@@ -116,6 +139,38 @@ class SerialSource:
         self._tx.append((raw, events))
         return raw
 
+    def submit(self, command: Command, eeprom: EepromData | None = None, timeout_s: float = 5.0) -> RawSerial:
+        """Have the iterating thread send ``command`` (from any other thread) and wait for it: the tx
+        record, or the ProtocolError (or InputError if the session does not get to it in ``timeout_s``)."""
+        req = _Request(command, eeprom)
+        self._requests.put(req)
+        cancel = getattr(self._serial, "cancel_read", None)
+        if cancel is not None:  # wake the read the iterator is waiting in
+            try:
+                cancel()
+            except Exception:  # noqa: BLE001 - the read times out anyway
+                pass
+        if not req.done.wait(timeout_s):
+            raise InputError(f"the session did not send the command within {timeout_s:g} s")
+        if req.error is not None:
+            raise req.error
+        assert req.raw is not None
+        return req.raw
+
+    def _serve_requests(self) -> None:
+        import queue
+
+        while True:
+            try:
+                req = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                req.raw = self.send(req.command, req.eeprom)
+            except Exception as exc:  # noqa: BLE001 - handed to the thread that asked
+                req.error = exc
+            req.done.set()
+
     def _write(self, data: bytes) -> None:
         self._serial.write(data)
         self._serial.flush()
@@ -125,6 +180,20 @@ class SerialSource:
         """Make the iterator end after the chunk it is on (safe from a signal handler; the port stays open
         until :meth:`close`)."""
         self._stop = True
+
+    def resume(self) -> None:
+        """Undo :meth:`request_stop` (the session's final stops are read back: their records and acknowledgements)."""
+        self._stop = False
+
+    @property
+    def tx_queued(self) -> int:
+        """tx records sent but not yet yielded by the iterator."""
+        return len(self._tx)
+
+    @property
+    def pending_commands(self) -> int:
+        """v2 commands still waiting for their acknowledgement."""
+        return self._link.pending
 
     def close(self) -> None:
         """Close the port (the iterator ends)."""
@@ -145,6 +214,7 @@ class SerialSource:
 
         last_data = self.now()
         while not self._closed and not self._stop:
+            self._serve_requests()
             while self._tx:
                 yield self._tx.popleft()
             for data in self._link.poll(self.now()):

@@ -206,7 +206,7 @@ class StreamConverter:
 
         Only legacy robots need this (v2 robots report what they execute). DRIVE sets the
         wheel speeds from ``command.t``; AUTO stops the robot and hands its motion to the
-        emulated behaviour; STOP is ignored by the 2018 firmware (the host sends DRIVE 0 0).
+        emulated behaviour; STOP is ignored by the 2018 firmware, so the host sends DRIVE 0 0 and ``stop`` implies zero speeds.
         """
         if self.protocol != "legacy":
             return []
@@ -217,10 +217,11 @@ class StreamConverter:
                 self._count_unknown(r)
                 continue
             self._moving_known.add(r)
-            if command.name == "drive":
+            if command.name in ("drive", "stop"):  # legacy stop is sent as DRIVE 0 0
                 self._auto[r] = False
-                self._held[r] = (command.right_speed, command.left_speed)
-                out.append(self._wheel_odometry(command.t, r, command.right_speed, command.left_speed))
+                speeds = (command.right_speed, command.left_speed) if command.name == "drive" else (0, 0)
+                self._held[r] = speeds
+                out.append(self._wheel_odometry(command.t, r, *speeds))
             elif command.name == "auto":
                 self._auto[r] = True
                 self._held.pop(r, None)

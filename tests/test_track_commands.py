@@ -1,0 +1,206 @@
+"""Commands through a live `swarm-fg track --port` session (issue 25): `swarm-fg send` to a running
+session, scripts, safe ends and the dead-man timeout, against the simulator's pty gateway."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from swarm_fg.cli.main import main
+from swarm_fg.core.events import Command, Odometry, RawSerial
+from swarm_fg.io.control_socket import request, socket_path
+from swarm_fg.io.log import read_log
+from swarm_fg.io.serial_transport import write_registry
+from swarm_fg.protocol import legacy, v2
+from swarm_fg.sim import SimSettings, simulate
+from swarm_fg.sim.virtual_gateway import PtyGateway
+
+pytestmark = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a pseudo-terminal")
+
+CLI = [sys.executable, "-m", "swarm_fg.cli.main"]
+
+
+class _Gateway:
+    """An in-process pty gateway (5 robots, ids 2..6) that notes the wall time each host command arrives."""
+
+    def __init__(self, tmp_path, protocol: str, duration_s: float = 40.0) -> None:
+        run = simulate(SimSettings("flock", 5, duration_s, seed=3))
+        self.registry = tmp_path / "robots.toml"
+        write_registry(run.config, self.registry)
+        self.gw = PtyGateway(run.config, run.events, protocol, speed=1.0)
+        self.received: list[tuple[float, Command]] = []
+        answer = self.gw._answer
+
+        def noting(data: bytes) -> list[bytes]:
+            n = len(self.gw.commands_received)
+            out = answer(data)
+            now = time.monotonic()
+            self.received += [(now, c) for c in self.gw.commands_received[n:]]
+            return out
+
+        self.gw._answer = noting
+        self.gw.start()
+
+    @property
+    def device(self) -> str:
+        return self.gw.device_path
+
+    def close(self) -> None:
+        self.gw.close()
+
+
+def _track(gw: _Gateway, tmp_path, protocol: str, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen(CLI + ["track", "--port", gw.device, "--robots", str(gw.registry), "--protocol", protocol,
+                                   "--record", str(tmp_path / "rec.mcap"), "--no-progress", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_session(device: str, proc: subprocess.Popen, timeout_s: float = 60.0) -> None:
+    end = time.time() + timeout_s
+    while time.time() < end:
+        assert proc.poll() is None, proc.communicate()
+        if socket_path(device).exists() and (request(device, {"action": "ping"}) or {}).get("ok"):
+            return
+        time.sleep(0.1)
+    raise AssertionError("the session's control socket never answered")
+
+
+def _end(proc: subprocess.Popen, sig=None) -> tuple[str, str]:
+    import signal
+
+    proc.send_signal(sig or signal.SIGINT)
+    return proc.communicate(timeout=60)
+
+
+@pytest.mark.parametrize("protocol", ["legacy", "v2"])
+def test_send_goes_through_the_running_session_and_is_recorded(tmp_path, capsys, protocol):
+    gw = _Gateway(tmp_path, protocol)
+    try:
+        track = _track(gw, tmp_path, protocol)
+        _wait_for_session(gw.device, track)
+        time.sleep(1.0)
+        lat = []
+        for right, left in ((200, 200), (150, 100), (0, 0), (120, 120)):
+            t_issued = time.monotonic()
+            assert main(["send", "--port", gw.device, "--protocol", protocol, "drive", "3", str(right), str(left)]) == 0
+            assert "sent through the session" in capsys.readouterr().out
+            end = time.monotonic() + 2.0
+            got: list = []
+            while not got and time.monotonic() < end:
+                got = [(t, c) for t, c in gw.received if c.robot == 3 and c.name == "drive" and c.right_speed == right
+                       and t >= t_issued]
+                time.sleep(0.001)
+            assert got, gw.received
+            lat.append(got[0][0] - t_issued)
+            time.sleep(0.5)
+        print(f"{protocol}: send -> gateway latency ms: {np.round(np.array(lat) * 1e3, 1)}")
+        # a robot the session does not know, and bad values: one line, nothing sent
+        n = len(gw.received)
+        assert main(["send", "--port", gw.device, "--protocol", protocol, "drive", "9", "100", "100"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "robot 9 is not in this session's registry" in err and len(err.splitlines()) == 1
+        assert main(["send", "--port", gw.device, "--protocol", protocol, "drive", "3", "5000", "0"]) == 2
+        assert len(capsys.readouterr().err.strip().splitlines()) == 1
+        other = "v2" if protocol == "legacy" else "legacy"
+        assert main(["send", "--port", gw.device, "--protocol", other, "stop", "3"]) == 2
+        assert f"speaks {protocol}" in capsys.readouterr().err
+        assert len(gw.received) == n
+        time.sleep(1.0)
+        out, err = _end(track)
+    finally:
+        if track.poll() is None:
+            track.kill()
+        gw.close()
+    assert track.returncode == 130, err
+    assert "session end (interrupted): sent stop to robots [3]" in err and "Traceback" not in err
+    assert not socket_path(gw.device).exists()
+    log = read_log(tmp_path / "rec.mcap")
+    cmds = [c for c in log.commands if c.robot == 3]
+    assert [(c.name, c.right_speed, c.left_speed) for c in cmds] == [
+        ("drive", 200, 200), ("drive", 150, 100), ("drive", 0, 0), ("drive", 120, 120), ("stop", 0, 0)]
+    tx = [r for r in log.raw_serial if r.direction == "tx"]
+    assert len(tx) >= 5
+    if protocol == "legacy":  # the odometry each command implies, at its time, in the recording
+        from swarm_fg.core.convert import speed_units_to_wheel_mps, wheel_speeds_to_twist
+
+        at = {o.t: o for o in log.odometry if o.robot == 3}
+        for c in cmds:  # the odometry a command implies starts at the command's time
+            v, w = wheel_speeds_to_twist(speed_units_to_wheel_mps(c.left_speed), speed_units_to_wheel_mps(c.right_speed), 0.11)
+            assert at[c.t].v_mps == pytest.approx(v) and at[c.t].omega_radps == pytest.approx(w)
+        assert [c for _, c in gw.received if c.robot == 3][-1].name == "drive"  # legacy stop = DRIVE 0 0
+    else:
+        assert [c for _, c in gw.received if c.robot == 3][-1].name == "stop"
+    assert max(lat) < 0.1
+
+
+def test_send_without_a_session_opens_the_port(tmp_path, capsys):
+    gw = _Gateway(tmp_path, "legacy", duration_s=5.0)
+    try:
+        assert main(["send", "--port", gw.device, "drive", "4", "100", "100"]) == 0
+        assert "sent (legacy robots do not acknowledge)" in capsys.readouterr().out
+        time.sleep(0.3)
+        assert any(c.robot == 4 and c.name == "drive" for _, c in gw.received)
+    finally:
+        gw.close()
+
+
+@pytest.mark.parametrize("protocol", ["legacy", "v2"])
+def test_a_script_runs_and_the_session_ends_with_every_robot_stopped(tmp_path, protocol):
+    script = tmp_path / "s.toml"
+    script.write_text('duration_s = 4.0\n'
+                      '[[step]]\nt_s = 0.5\ncommand = "drive"\nrobot = 2\nargs = { right = 200, left = 200 }\n'
+                      '[[step]]\nt_s = 1.0\ncommand = "drive"\nrobot = 4\nargs = { right = 100, left = -100 }\n'
+                      '[[step]]\nt_s = 2.0\ncommand = "auto"\nrobot = 5\n')
+    gw = _Gateway(tmp_path, protocol)
+    try:
+        track = _track(gw, tmp_path, protocol, "--script", str(script))
+        out, err = track.communicate(timeout=90)
+    finally:
+        gw.close()
+    assert track.returncode == 0, err
+    assert "session end (script done): sent stop to robots [2, 4, 5]" in err
+    log = read_log(tmp_path / "rec.mcap")
+    names = [(c.robot, c.name) for c in log.commands]
+    assert names == [(2, "drive"), (4, "drive"), (5, "auto"), (2, "stop"), (4, "stop"), (5, "stop")]
+    t = [c.t for c in log.commands]
+    assert t[1] - t[0] == pytest.approx(0.5, abs=0.05) and t[2] - t[0] == pytest.approx(1.5, abs=0.05)
+    assert {c.robot for _, c in gw.received} == {2, 4, 5}
+
+
+def test_the_dead_man_stops_the_moving_robots(tmp_path, capsys):
+    gw = _Gateway(tmp_path, "legacy")
+    try:
+        track = _track(gw, tmp_path, "legacy", "--dead-man", "1.5")
+        _wait_for_session(gw.device, track)
+        assert main(["send", "--port", gw.device, "drive", "6", "100", "100"]) == 0
+        time.sleep(3.0)
+        out, err = _end(track)
+    finally:
+        if track.poll() is None:
+            track.kill()
+        gw.close()
+    assert "dead-man: no command or operator for 1.5 s; sent stop to robots [6]" in err
+    cmds = [(c.robot, c.name) for c in read_log(tmp_path / "rec.mcap").commands]
+    assert cmds[:2] == [(6, "drive"), (6, "stop")]
+
+
+def test_a_second_session_on_the_port_is_refused(tmp_path):
+    gw = _Gateway(tmp_path, "legacy", duration_s=20.0)
+    try:
+        track = _track(gw, tmp_path, "legacy")
+        _wait_for_session(gw.device, track)
+        second = subprocess.run(CLI + ["track", "--port", gw.device, "--robots", str(gw.registry), "--no-progress"],
+                                capture_output=True, text=True, timeout=60)
+        _end(track)
+    finally:
+        if track.poll() is None:
+            track.kill()
+        gw.close()
+    assert second.returncode != 0 and "another swarm-fg session owns" in second.stderr
+    assert len(second.stderr.strip().splitlines()) == 1
