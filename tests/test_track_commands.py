@@ -204,3 +204,76 @@ def test_a_second_session_on_the_port_is_refused(tmp_path):
         gw.close()
     assert second.returncode != 0 and "another swarm-fg session owns" in second.stderr
     assert len(second.stderr.strip().splitlines()) == 1
+
+
+_MANOEUVRE = ('duration_s = 14.0\n'
+              '[[step]]\nt_s = 0.0\ncommand = "drive"\nrobot = 0\nargs = { right = 150, left = 150 }\n'
+              '[[step]]\nt_s = 6.0\ncommand = "drive"\nrobot = 0\nargs = { right = 100, left = -100 }\n'
+              '[[step]]\nt_s = 11.0\ncommand = "stop"\nrobot = 0\n')
+_SEND_AT_S, _SEND = 3.0, (4, 200, 120)  # a send call during the script: robot 4 onto an arc
+
+
+@pytest.mark.parametrize("protocol", ["legacy", "v2"])
+def test_robots_moved_only_through_the_session_are_tracked_against_the_truth(tmp_path, capsys, protocol):
+    """5 robots moved only by what the session sends (a script, and one `swarm-fg send` call), the
+    simulator's truth made from the same commands (the scripted scenario): the recorded live estimate's
+    aligned error, and every command in the recording with (legacy) the odometry it implies."""
+    from swarm_fg.app.script import drive_steps, load_script
+    from swarm_fg.core.estimate import SwarmEstimate
+    from swarm_fg.core.events import GroundTruth, Scan
+    from swarm_fg.metrics import evaluate
+
+    path = tmp_path / "m.toml"
+    path.write_text(_MANOEUVRE)
+    steps = drive_steps(load_script(path)) + ((_SEND_AT_S,) + _SEND,)
+    run = simulate(SimSettings("scripted", 5, 16.0, seed=3, drive_steps=steps))  # direct feed: 0.012 m
+    write_registry(run.config, tmp_path / "robots.toml")
+    gw = PtyGateway(run.config, run.events, protocol, speed=1.0)
+    gw.start()
+    try:
+        track = subprocess.Popen(CLI + ["track", "--port", gw.device_path, "--robots", str(tmp_path / "robots.toml"),
+                                        "--protocol", protocol, "--record", str(tmp_path / "rec.mcap"), "--no-progress",
+                                        "--script", str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        while not gw.reader_connected():
+            assert track.poll() is None, track.communicate()
+            time.sleep(0.002)
+        t_open = time.monotonic()
+        while time.monotonic() < t_open + _SEND_AT_S:
+            time.sleep(0.002)
+        assert main(["send", "--port", gw.device_path, "--protocol", protocol, "drive", *map(str, _SEND)]) == 0
+        out, err = track.communicate(timeout=90)
+    finally:
+        gw.close()
+    assert track.returncode == 0, err
+    assert "session end (script done): sent stop to robots [2, 3, 4, 5, 6]" in err
+    log = read_log(tmp_path / "rec.mcap")
+    sent = [(c.robot, c.name, c.right_speed, c.left_speed) for c in log.commands]
+    assert sent[:3] == [(0, "drive", 150, 150), (4, "drive", 200, 120), (0, "drive", 100, -100)]
+    assert sent[3][:2] == (0, "stop") and sorted(sent[4:]) == [(r, "stop", 0, 0) for r in (2, 3, 4, 5, 6)]
+    tx = [r for r in log.raw_serial if r.direction == "tx"]
+    assert len(tx) >= len(sent)
+    if protocol == "legacy":
+        from swarm_fg.core.convert import speed_units_to_wheel_mps, wheel_speeds_to_twist
+
+        for c in log.commands:
+            for r in ((2, 3, 4, 5, 6) if c.robot == 0 else (c.robot,)):
+                o = [o for o in log.odometry if o.robot == r and 0 <= o.t - c.t < 1e-3]  # (one robot after another: nudged apart)
+                right, left = (c.right_speed, c.left_speed) if c.name == "drive" else (0, 0)
+                v, w = wheel_speeds_to_twist(speed_units_to_wheel_mps(left), speed_units_to_wheel_mps(right), 0.11)
+                assert o and o[0].v_mps == pytest.approx(v) and o[0].omega_radps == pytest.approx(w), (c, r, o)
+    sim_scans = [e for e in run.events if isinstance(e, Scan)]
+    pairs = {}
+    for s in sim_scans:
+        pairs.setdefault(s.robot, []).append(s)
+    host = {}
+    for s in log.scans:
+        host.setdefault(s.robot, []).append(s)
+    offset = float(np.median([h.t - s.t for r in pairs for s, h in zip(pairs[r], host.get(r, []))]))
+    est = SwarmEstimate.from_pose_events("isam2", log.estimates["isam2"])
+    from swarm_fg.core.estimate import RobotTrajectory
+
+    est = SwarmEstimate(est.method, {r: RobotTrajectory(r, tr.t - offset, tr.poses, tr.cov)
+                                     for r, tr in est.trajectories.items()}, est.runtime_s, est.info)
+    err_m = evaluate(est, [e for e in run.events if isinstance(e, GroundTruth)], dt_s=0.5).mean_position_error_m
+    print(f"{protocol}: 5 robots moved through the session, live aligned error {err_m:.4f} m (offset {offset * 1e3:.1f} ms)")
+    assert err_m < 0.03

@@ -26,7 +26,7 @@ from typing import Any, Callable
 from ..core.errors import ConfigError, SwarmFGError
 from ..core.tomlfile import read_toml
 
-__all__ = ["Step", "Script", "load_script", "shipped_scripts", "script_path", "ScriptRunner", "MAX_STEPS"]
+__all__ = ["Step", "Script", "load_script", "shipped_scripts", "script_path", "ScriptRunner", "MAX_STEPS", "drive_steps"]
 
 MAX_STEPS = 100_000
 SCRIPTS_DIR = Path(__file__).with_name("scripts")
@@ -119,6 +119,18 @@ def load_script(path: str | Path, check: Callable[..., Any] | None = None) -> Sc
     if dur < steps[-1].t_s:
         raise ConfigError(f"script {p}: duration_s {dur} ends before the last step (t_s {steps[-1].t_s})")
     return Script(str(p), tuple(steps), float(dur))
+
+
+def drive_steps(script: Script) -> tuple[tuple[float, int, int, int], ...]:
+    """The script's drive and stop steps as the simulator's ``SimSettings.drive_steps`` (a stop is
+    DRIVE 0 0); ConfigError for auto and set-consts, which the scripted simulation cannot play."""
+    out = []
+    for st in script.steps:
+        if st.command not in ("drive", "stop"):
+            raise ConfigError(f"script {script.path}: the simulator plays drive and stop steps only, not {st.command}")
+        r, lft = (int(st.args["right"]), int(st.args["left"])) if st.command == "drive" else (0, 0)
+        out.append((st.t_s, st.robot, r, lft))
+    return tuple(out)
 
 
 class ScriptRunner:

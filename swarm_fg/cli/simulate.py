@@ -48,6 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="beacon frequency channels; fewer than robots = frequency reuse (default: one per robot)")
     p.add_argument("--max-targets", type=v.non_negative_int(1000), default=10,
                    help="target-list slots per scan as in the firmware; 0 = unlimited (default: 10)")
+    p.add_argument("--script", metavar="FILE.toml", default=None,
+                   help="with --scenario scripted: the robots execute this script's drive and stop steps (a file or a "
+                        "shipped script's name: line, circle, rotate), as `track --script` sends them")
     p.add_argument("--raw-out", metavar="RAW.bin", default=None,
                    help="also write the bytes a radio gateway would send to the host")
     p.add_argument("--protocol", choices=("legacy", "v2"), default="legacy",
@@ -99,7 +102,17 @@ def run(args: argparse.Namespace) -> int:
                          "--noise-free (leave one out)")
     registry = _registry_path(args)
     _check_paths(args, registry)
+    steps: tuple = ()
+    if (args.scenario == "scripted") != bool(args.script):
+        from ..core.errors import InputError
+
+        raise InputError("--scenario scripted and --script FILE.toml go together")
+    if args.script:
+        from ..app.script import drive_steps, load_script, script_path
+
+        steps = drive_steps(load_script(script_path(args.script)))
     settings = SimSettings(
+        drive_steps=steps,
         scenario=args.scenario,
         robots=args.robots,
         duration_s=args.duration,

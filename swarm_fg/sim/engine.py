@@ -116,7 +116,8 @@ class Simulation:
                                      settings.wheel_scale_error, rng_hw, settings.servo_lag_error_deg,
                                      settings.range_scale_bias)
         self.scenario = make_scenario(settings.scenario, n, settings.duration_s, noise, settings.spacing_m, rng_scn,
-                                      flock_leader=settings.flock_leader)
+                                      flock_leader=settings.flock_leader, drive_steps=settings.drive_steps,
+                                      ids=self.ids)
         self.config = _config(settings, self.ids, bins, hw)
 
         self.dt = 1.0 / settings.odometry_hz

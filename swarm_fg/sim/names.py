@@ -3,4 +3,4 @@
 __all__ = ["SCENARIOS"]
 
 #: Scenario names accepted by :func:`swarm_fg.sim.simulate`.
-SCENARIOS: tuple[str, ...] = ("static", "line", "circle", "waypoints", "flock", "noise_test", "rotating", "accordion")
+SCENARIOS: tuple[str, ...] = ("static", "line", "circle", "waypoints", "flock", "noise_test", "rotating", "accordion", "scripted")

@@ -191,8 +191,34 @@ class FlockScenario(WaypointScenario):
         self.auto = ~drivers
 
 
+class ScriptedScenario(Scenario):
+    """The host's timed drive commands ``(t_s, robot id (0 = all), right, left)``, each held until that
+    robot's next: what a session running a script (``swarm-fg track --script``) sends, so the
+    simulated truth moves as those commands say."""
+
+    name = "scripted"
+
+    def __init__(self, poses: np.ndarray, rng: np.random.Generator, duration_s: float, steps, ids) -> None:
+        super().__init__(poses, rng, duration_s)
+        index = {int(r): i for i, r in enumerate(ids)}
+        self.steps = []
+        for t, robot, right, left in sorted(steps, key=lambda s: s[0]):
+            if robot != 0 and int(robot) not in index:
+                raise InputError(f"the script drives robot {robot}, which is not simulated (robots {', '.join(map(str, ids))})")
+            rows = list(range(self.n)) if robot == 0 else [index[int(robot)]]
+            self.steps.append((float(t), rows, int(right), int(left)))
+
+    def commands(self, t: float, poses: np.ndarray) -> np.ndarray:
+        out = np.zeros((self.n, 2), dtype=int)
+        for ts, rows, right, left in self.steps:
+            if ts > t + 1e-9:
+                break
+            out[rows] = (right, left)
+        return out
+
+
 def make_scenario(name: str, n: int, duration_s: float, noise: bool, spacing_m: tuple[float, float],
-                  rng: np.random.Generator, flock_leader: bool = True) -> Scenario:
+                  rng: np.random.Generator, flock_leader: bool = True, drive_steps=(), ids=None) -> Scenario:
     """Build scenario ``name`` for ``n`` robots (initial poses drawn from ``rng``)."""
     if name == "noise_test":
         poses = np.array([[0.0, 0.0, 0.0], [0.61, 0.0, rng.uniform(-math.pi, math.pi)]])
@@ -211,6 +237,8 @@ def make_scenario(name: str, n: int, duration_s: float, noise: bool, spacing_m: 
     poses = spawn_formation(n, spacing_m, rng)
     if name == "static":
         return Scenario(poses, rng, duration_s)
+    if name == "scripted":
+        return ScriptedScenario(poses, rng, duration_s, drive_steps, ids if ids is not None else range(2, n + 2))
     if name == "circle":
         return CircleScenario(poses, rng, duration_s)
     if name == "waypoints":

@@ -55,6 +55,9 @@ class SimSettings:
     behaviour: BehaviourConstants = field(default_factory=lambda: BehaviourConstants(
         target_separation_cm=50.0, attraction=1.0, repulsion=2.0, angular_velocity_const=50.0, linear_velocity_const=4.0))
     flock_leader: bool = True  #: flock: the first robot wanders (host-driven) and the others follow
+    #: scripted: the host's drive commands ``(t_s, robot id (0 = all), right, left)``, each held until the
+    #: robot's next (a script's drive and stop steps, :func:`swarm_fg.app.script.drive_steps`); robots start still
+    drive_steps: tuple = ()
 
     def validate(self) -> None:
         """Raise InputError with a one-line message for any value out of range."""
@@ -98,6 +101,7 @@ class SimSettings:
         """JSON-able form for ``RunConfig.params``."""
         d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "behaviour"}
         d["spacing_m"] = list(self.spacing_m)
+        d["drive_steps"] = [list(x) for x in self.drive_steps]
         d["behaviour"] = dict(self.behaviour.__dict__)
         return d
 
