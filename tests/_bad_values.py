@@ -121,6 +121,8 @@ def cases() -> list[tuple[str, list[str], str]]:
         *(_flag(TRACK, f, k) for f, k in (("--fixed-lag", "pos"), ("--replay", "in"), ("--robots", "in"),
                                           ("--out", "out"))),
         _flag(TRACK, "--foxglove-port", "port", "--foxglove"),
+        *(_flag(TRACK, f, k) for f, k in (("--dead-man", "pos"), ("--script", "in"))),
+        _flag(SIM, "--script", "in", "--scenario", "scripted"),
         *(_flag(UKF, f, k) for f, k in (("--sigma-range", "pos"), ("--sigma-range-per-m", "nonneg"),
                                         ("--sigma-bearing", "pos"), ("--output-interval", "pos"), ("--out", "out"))),
         _positional(UKF, 1, "LOG", "in"),

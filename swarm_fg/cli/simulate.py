@@ -109,8 +109,11 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--scenario scripted and --script FILE.toml go together")
     if args.script:
         from ..app.script import drive_steps, load_script, script_path
+        from ._paths import input_files
 
-        steps = drive_steps(load_script(script_path(args.script)))
+        path = str(script_path(args.script))
+        input_files([("--script", path)])
+        steps = drive_steps(load_script(path))
     settings = SimSettings(
         drive_steps=steps,
         scenario=args.scenario,

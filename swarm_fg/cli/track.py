@@ -152,7 +152,9 @@ def run(args: argparse.Namespace) -> int:
     if args.script:
         from ..app.script import load_script, script_path
 
-        script = load_script(script_path(args.script), check=session.check)
+        path = str(script_path(args.script))
+        input_files([("--script", path)])
+        script = load_script(path, check=session.check)
     settings = estimator_settings(args, config.params.get("estimator_defaults"), fixed_lag_s=args.fixed_lag)
     if args.full:
         import dataclasses
