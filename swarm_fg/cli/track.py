@@ -12,6 +12,14 @@ taken as the Foxglove port). Ctrl-C or SIGTERM ends a session cleanly at the nex
 (replay: the next event), with the logs and the estimate complete up to there; a second Ctrl-C
 stops at once; an interrupted session exits with code 130. A gateway that goes away ends the
 session the same way, and says so (exit code 0).
+
+With ``--port`` the session owns the port: ``swarm-fg send --port DEVICE ...`` from another process
+(the same user) reaches it over a control socket, and the session validates the command (a robot not
+in ``--robots`` is refused), sends it, records it in ``/commands`` and ``/raw_serial`` and, for legacy
+robots, feeds the odometry it implies to the tracker. ``--script`` sends a script's timed commands.
+When the session ends (Ctrl-C, SIGTERM, the script done) every robot it moved gets a stop, said on
+stderr; ``--dead-man S`` stops the moving robots after S seconds without a command or an operator
+request.
 """
 
 from __future__ import annotations
