@@ -99,9 +99,10 @@ class SimSettings:
 
     def to_params(self) -> dict[str, Any]:
         """JSON-able form for ``RunConfig.params``."""
-        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "behaviour"}
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k not in ("behaviour", "drive_steps")}
         d["spacing_m"] = list(self.spacing_m)
-        d["drive_steps"] = [list(x) for x in self.drive_steps]
+        if self.drive_steps:  # (only the scripted scenario has them: other runs' configs stay as they were)
+            d["drive_steps"] = [list(x) for x in self.drive_steps]
         d["behaviour"] = dict(self.behaviour.__dict__)
         return d
 
