@@ -280,3 +280,28 @@ def test_robots_moved_only_through_the_session_are_tracked_against_the_truth(tmp
     print(f"{protocol}: 5 robots moved through the session, live aligned error {err_m:.4f} m (offset {offset * 1e3:.1f} ms)")
 
     assert err_m < 0.03
+
+
+def test_shipped_scripts_load_and_bad_scripts_are_one_line_errors(tmp_path, capsys):
+    from swarm_fg.app.script import drive_steps, load_script, shipped_scripts
+    from swarm_fg.app.session import CommandSession
+
+    config = simulate(SimSettings("static", 5, 1.0, seed=1)).config
+    check = CommandSession(None, config).check
+    shipped = shipped_scripts()
+    assert set(shipped) == {"line", "circle", "rotate", "flock-auto"}
+    for name, path in shipped.items():
+        script = load_script(path, check=check)
+        assert script.steps and script.duration_s >= script.steps[-1].t_s
+        if name != "flock-auto":
+            assert drive_steps(script)
+    write_registry(config, tmp_path / "robots.toml")
+    for text, why in (('[[step]]\nt_s = 0\ncommand = "drive"\nrobot = 9\nargs = { right = 1, left = 1 }\n', "robot 9"),
+                      ('[[step]]\nt_s = 0\ncommand = "drive"\nrobot = 2\nargs = { right = 5000, left = 1 }\n', "speed"),
+                      ('[[step]]\nt_s = -1\ncommand = "stop"\nrobot = 2\n', "t_s"),
+                      ('[[step]]\nt_s = 0\ncommand = "fly"\nrobot = 2\n', "command")):
+        (tmp_path / "bad.toml").write_text(text)
+        assert main(["track", "--port", str(tmp_path / "no-tty"), "--robots", str(tmp_path / "robots.toml"),
+                     "--script", str(tmp_path / "bad.toml")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert why in err and len(err.splitlines()) == 1, err
