@@ -136,7 +136,7 @@ def test_send_goes_through_the_running_session_and_is_recorded(tmp_path, capsys,
         assert [c for _, c in gw.received if c.robot == 3][-1].name == "drive"  # legacy stop = DRIVE 0 0
     else:
         assert [c for _, c in gw.received if c.robot == 3][-1].name == "stop"
-    assert max(lat) < 0.1
+    assert max(lat) < 0.5  # (a loose bound under test load; benchmarks/bench_session.py measures it)
 
 
 def test_send_without_a_session_opens_the_port(tmp_path, capsys):
