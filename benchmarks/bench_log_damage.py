@@ -251,7 +251,10 @@ def baseline_reader() -> Callable | None:
     mod = types.ModuleType("swarm_fg.io._log_baseline")
     mod.__package__ = "swarm_fg.io"
     sys.modules[mod.__name__] = mod
-    exec(compile(src, f"{BASELINE_COMMIT}:swarm_fg/io/log.py", "exec"), mod.__dict__)  # noqa: S102
+    try:
+        exec(compile(src, f"{BASELINE_COMMIT}:swarm_fg/io/log.py", "exec"), mod.__dict__)  # noqa: S102
+    except ImportError:  # that reader's own imports have moved since: no side-by-side figure
+        return None
     return mod.read_log
 
 
@@ -328,7 +331,7 @@ def _markdown(report: dict) -> str:
     sp = report["clean_read_cpu_s"]
     lines += ["", "Clean log read (best CPU time of interleaved runs): "
               + ", ".join(f"{k} {v} s" for k, v in sp.items())
-              + f" (before = reader of commit {report['baseline_commit']}); "
+              + (f" (before = reader of commit {report['baseline_commit']})" if "before" in sp else "") + "; "
               f"reference loop {report['reference_loop_s']} s. Read times in the table are wall clock on the "
               "shared 2-core machine (a read that fails counts too).", ""]
     for kind, r in report["kinds"].items():

@@ -24,8 +24,22 @@ def run_file(tmp_path_factory):
 def test_batch_writes_estimates_csv_and_tum(run_file, tmp_path, capsys):
     path, run = run_file
     out = tmp_path / "est.mcap"
-    assert main(["batch", str(path), "--out", str(out), "--csv", str(tmp_path / "csv"), "--tum", str(tmp_path / "tum"),
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "batch",
+                str(path),
+                "--out",
+                str(out),
+                "--csv",
+                str(tmp_path / "csv"),
+                "--tum",
+                str(tmp_path / "tum"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     line = capsys.readouterr().out.splitlines()[0]
     assert line.startswith("batch: 3 robots,") and "keyframes" in line and "factors" in line and "runtime" in line
     est = read_log(out)
@@ -57,17 +71,45 @@ def test_track_replay_writes_the_causal_estimate(run_file, tmp_path, capsys):
 def test_track_fixed_lag_and_settings_file(run_file, tmp_path, capsys):
     path, _ = run_file
     cfg = tmp_path / "est.toml"
-    cfg.write_text("[estimator]\nsigma_range_m = 0.05\nrobust = \"cauchy\"\n")
+    cfg.write_text('[estimator]\nsigma_range_m = 0.05\nrobust = "cauchy"\n')
     assert main(["track", "--replay", str(path), "--fixed-lag", "3", "--settings", str(cfg), "--no-progress"]) == 0
     assert "3 robots" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("argv, code", [
-    (["track"], 2),
-    (["track", "--replay", "x.mcap", "--port", "/dev/ttyUSB9"], 2),
-    (["batch", "/nonexistent/run.mcap", "--out", "e.mcap"], 2),
-    (["track", "--port", "/dev/ttyUSB9"], 2),
-])
+def test_track_defaults_to_a_fixed_lag_live_and_the_full_smoother_on_replay(run_file, capsys):
+    """A live session (--port) gets the bounded 3 s lag unless --full; a replay of a finite recording
+    gets the full smoother unless --fixed-lag."""
+    import argparse
+
+    from swarm_fg.cli.track import track_lag_s
+    from swarm_fg.solvers import EstimatorSettings
+
+    def live(**kw):
+        return argparse.Namespace(**{"fixed_lag": None, "full": False, "replay": None, "port": "/dev/x", **kw})
+
+    s = EstimatorSettings()
+    assert track_lag_s(live(), s) == 3.0
+    assert track_lag_s(live(full=True), s) is None
+    assert track_lag_s(live(), s.with_overrides(keyframe_interval_s=2.0)) == 4.0  # at least two keyframe intervals
+    assert track_lag_s(live(fixed_lag=5.0), s) == 5.0
+    path, _ = run_file
+    assert main(["track", "--replay", str(path), "--no-progress"]) == 0
+    assert "full smoother," in capsys.readouterr().out
+    assert main(["track", "--replay", str(path), "--fixed-lag", "3", "--no-progress"]) == 0
+    assert "fixed lag 3 s," in capsys.readouterr().out
+    assert main(["track", "--replay", str(path), "--full", "--fixed-lag", "3", "--no-progress"]) == 2
+    assert "not allowed with" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv, code",
+    [
+        (["track"], 2),
+        (["track", "--replay", "x.mcap", "--port", "/dev/ttyUSB9"], 2),
+        (["batch", "/nonexistent/run.mcap", "--out", "e.mcap"], 2),
+        (["track", "--port", "/dev/ttyUSB9"], 2),
+    ],
+)
 def test_bad_invocations_fail_with_one_line(argv, code, capsys):
     assert main(argv) == code
     err = capsys.readouterr().err.strip().splitlines()
@@ -77,7 +119,7 @@ def test_bad_invocations_fail_with_one_line(argv, code, capsys):
 def test_bad_settings_file_is_a_config_error(run_file, tmp_path, capsys):
     path, _ = run_file
     cfg = tmp_path / "bad.toml"
-    cfg.write_text("[estimator]\nrobust = \"tukey\"\n")
+    cfg.write_text('[estimator]\nrobust = "tukey"\n')
     assert main(["batch", str(path), "--out", str(tmp_path / "e.mcap"), "--settings", str(cfg)]) == 2
     assert "robust" in capsys.readouterr().err
 
@@ -88,7 +130,9 @@ def test_target_grid_flag(run_file, tmp_path, capsys):
     from swarm_fg.cli.batch import estimator_settings
 
     assert estimator_settings(argparse.Namespace(target_grid=0.5)).detections.target_pose_grid_s == 0.5
-    assert estimator_settings(argparse.Namespace()).detections.target_pose_grid_s is None  # auto: 0.5 s live, 0 in batch
+    assert (
+        estimator_settings(argparse.Namespace()).detections.target_pose_grid_s is None
+    )  # auto: 0.5 s live, 0 in batch
     path, _ = run_file
     assert main(["track", "--replay", str(path), "--fixed-lag", "3", "--target-grid", "0.5", "--no-progress"]) == 0
     assert "3 robots" in capsys.readouterr().out

@@ -94,6 +94,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="target-list slots per scan as in the firmware; 0 = unlimited (default: 10)",
     )
     p.add_argument(
+        "--script",
+        metavar="FILE.toml",
+        default=None,
+        help="with --scenario scripted: the robots execute this script's drive and stop steps (a file or a "
+        "shipped script's name: line, circle, rotate), as `track --script` sends them",
+    )
+    p.add_argument(
         "--raw-out", metavar="RAW.bin", default=None, help="also write the bytes a radio gateway would send to the host"
     )
     p.add_argument(
@@ -163,7 +170,20 @@ def run(args: argparse.Namespace) -> int:
         )
     registry = _registry_path(args)
     _check_paths(args, registry)
+    steps: tuple = ()
+    if (args.scenario == "scripted") != bool(args.script):
+        from ..core.errors import InputError
+
+        raise InputError("--scenario scripted and --script FILE.toml go together")
+    if args.script:
+        from ..app.script import drive_steps, load_script, script_path
+        from ._paths import input_files
+
+        path = str(script_path(args.script))
+        input_files([("--script", path)])
+        steps = drive_steps(load_script(path))
     settings = SimSettings(
+        drive_steps=steps,
         scenario=args.scenario,
         robots=args.robots,
         duration_s=args.duration,

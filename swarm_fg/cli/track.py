@@ -1,25 +1,53 @@
 """``swarm-fg track``: live tracking with iSAM2, from a recorded run or from the gateway's serial port.
 
-  swarm-fg track --replay RUN.mcap [--out EST.mcap] [--fixed-lag S] [--foxglove] [--plot] [--realtime]
+  swarm-fg track --replay RUN.mcap [--out EST.mcap] [--fixed-lag S | --full] [--foxglove] [--plot] [--realtime]
   swarm-fg track --port DEVICE --robots ROBOTS.toml [--protocol legacy|v2] [--record RUN.mcap]
 
-One iSAM2 update per keyframe tick; the causal estimate (each robot's live pose as known at
-that time) is written to ``/estimates/isam2`` of ``--out`` (and of ``--record``) as it is made.
+One iSAM2 update per keyframe tick, over a 3 s fixed lag by default (``--full``: the whole history;
+``swarm-fg batch`` re-optimises a recording afterwards); the causal estimate (each robot's live pose
+as known at that time) is written to ``/estimates/isam2`` of ``--out`` (and of ``--record``) as it is made.
 With a serial port the raw bytes are recorded before decoding. ``--foxglove`` serves the live
 view on a WebSocket (``--host``, ``--foxglove-port``; with ``--replay``, a numeric ``--port`` is
 taken as the Foxglove port). Ctrl-C or SIGTERM ends a session cleanly at the next chunk of bytes
 (replay: the next event), with the logs and the estimate complete up to there; a second Ctrl-C
 stops at once; an interrupted session exits with code 130. A gateway that goes away ends the
 session the same way, and says so (exit code 0).
+
+With ``--port`` the session owns the port: ``swarm-fg send --port DEVICE ...`` from another process
+(the same user) reaches it over a control socket, and the session validates the command (a robot not
+in ``--robots`` is refused), sends it, records it in ``/commands`` and ``/raw_serial`` and, for legacy
+robots, feeds the odometry it implies to the tracker. ``--script`` sends a script's timed commands.
+When the session ends (Ctrl-C, SIGTERM, the script done) every robot it moved gets a stop, said on
+stderr; ``--dead-man S`` stops the moving robots after S seconds without a command or an operator
+request.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 
 from .batch import add_estimator_arguments, estimator_settings
 
-__all__ = ["register", "run"]
+__all__ = ["register", "run", "DEFAULT_TRACK_LAG_S", "track_lag_s"]
+
+#: track's default fixed lag, s (docs/design-notes.md: "track's default: a 3 s fixed lag")
+DEFAULT_TRACK_LAG_S = 3.0
+
+
+def track_lag_s(args: argparse.Namespace, settings) -> float | None:
+    """The fixed lag of a track session: --fixed-lag, else a lag the settings (file, run defaults)
+    already give, else with --full or --replay none (a recorded run is finite), else, for a live
+    session on --port, DEFAULT_TRACK_LAG_S (at least two keyframe intervals)."""
+    if args.fixed_lag is not None:
+        return args.fixed_lag
+    if getattr(args, "full", False):
+        return None
+    if settings.isam2.fixed_lag_s is not None:
+        return settings.isam2.fixed_lag_s
+    if getattr(args, "replay", None):
+        return None
+    return max(DEFAULT_TRACK_LAG_S, 2.0 * settings.odometry.keyframe_interval_s)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -53,12 +81,36 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out", metavar="EST.mcap", default=None, help="write the config and /estimates/isam2 here as they are made"
     )
-    p.add_argument(
+    lag = p.add_mutually_exclusive_group()
+    lag.add_argument(
         "--fixed-lag",
         type=v.positive_float(MAX_DURATION_S),
         default=None,
         metavar="S",
-        help="fixed-lag smoothing over the last S seconds (bounded memory); default: full smoother",
+        help=f"fixed-lag smoothing over the last S seconds (default with --port {DEFAULT_TRACK_LAG_S:g} s: keeps "
+        "every detection of a scan, which arrives up to ~2 s after its first; bounded latency and memory; "
+        "with --replay the full smoother)",
+    )
+    lag.add_argument(
+        "--full",
+        action="store_true",
+        help="the full smoother instead (latency and memory grow with every keyframe; "
+        "for short sessions; after a session, swarm-fg batch RUN.mcap re-optimises it all)",
+    )
+    p.add_argument(
+        "--script",
+        metavar="FILE.toml",
+        default=None,
+        help="with --port: send this script's timed commands (a file, or a shipped script's name: "
+        "line, circle, rotate, flock-auto); the session ends when it is done",
+    )
+    p.add_argument(
+        "--dead-man",
+        type=v.positive_float(MAX_DURATION_S),
+        default=None,
+        metavar="S",
+        help="with --port: stop the moving robots after S seconds without a command or an operator "
+        "request (default: off)",
     )
     p.add_argument("--foxglove", action="store_true", help="serve the live view to Foxglove over a WebSocket")
     p.add_argument("--host", default="127.0.0.1", help="Foxglove server address (default: 127.0.0.1)")
@@ -145,7 +197,25 @@ def run(args: argparse.Namespace) -> int:
         from ..io.serial_transport import load_registry
 
         config = load_registry(args.robots)
+    if (args.script or args.dead_man is not None) and not (args.port and source_log is None):
+        raise InputError("--script and --dead-man are for --port sessions")
+    from ..app.session import CommandSession
+
+    session = CommandSession(None, config, dead_man_s=args.dead_man) if source_log is None else None
+    script = None
+    if args.script:
+        from ..app.script import load_script, script_path
+
+        path = str(script_path(args.script))
+        input_files([("--script", path)])
+        script = load_script(path, check=session.check)
     settings = estimator_settings(args, config.params.get("estimator_defaults"), fixed_lag_s=args.fixed_lag)
+    if args.full:
+        import dataclasses
+
+        settings = dataclasses.replace(settings, isam2=dataclasses.replace(settings.isam2, fixed_lag_s=None))
+    else:
+        settings = settings.with_overrides(fixed_lag_s=track_lag_s(args, settings))
     if source_log is not None:
         from ..core.run import check_run_work
 
@@ -155,7 +225,8 @@ def run(args: argparse.Namespace) -> int:
     view_sinks = []
     fox_sink = None
     tracker = None
-    out_writer = record_writer = serial_source = None
+    out_writer = record_writer = serial_source = control = runner = None
+    ended_by: list[str] = []
     started = failed = False
     try:
         from ..io.log import LogWriter
@@ -188,11 +259,24 @@ def run(args: argparse.Namespace) -> int:
             fox_sink.log_writer = out_writer or record_writer  # the scene goes into whichever log this session writes
         tracker = LiveTracker(config, settings, sinks + view_sinks)
         if args.port and source_log is None:
+            from ..io.control_socket import ControlServer
             from ..io.serial_transport import SerialSource
+
+            # before the port opens: a second session on this port is refused without touching it
+            control = ControlServer(args.port, session.handle)  # swarm-fg send --port finds the session here
 
             serial_source = SerialSource(args.port, config, args.protocol)
             if fox_sink is not None:  # the decoder's error counts reach the operator's status panel
                 fox_sink.status_source = lambda: serial_source.stats
+            session.source = serial_source
+            if script is not None:
+                from ..app.script import ScriptRunner
+
+                def _script_done() -> None:
+                    ended_by.append("script done")
+                    serial_source.request_stop()
+
+                runner = ScriptRunner(script, session.command, _script_done, session._say)  # noqa: SLF001 - the session's own message channel
         t0 = time.perf_counter()
         interrupted = False
         stop = _StopRequest(serial_source.request_stop if serial_source is not None else None)
@@ -202,9 +286,24 @@ def run(args: argparse.Namespace) -> int:
                 if source_log is not None:
                     _replay(source_log, tracker, args, lambda: stop.requested)
                 else:
+                    session.start_dead_man()
+                    if runner is not None:
+                        runner.start()
                     run_source(serial_source, tracker, record_writer, should_stop=lambda: stop.requested)
             except KeyboardInterrupt:  # a second Ctrl-C: at once, wherever it lands
                 interrupted = True
+            if serial_source is not None:
+                _safe_end(
+                    session,
+                    runner,
+                    serial_source,
+                    tracker,
+                    record_writer,
+                    stop.signal_name
+                    or ("interrupted" if interrupted else None)
+                    or (ended_by[0] if ended_by else None)
+                    or ("gateway gone" if (serial_source.ended or "").startswith("port closed") else "ended"),
+                )
         interrupted = interrupted or stop.requested
         est = tracker.finish()
         wall = time.perf_counter() - t0
@@ -216,6 +315,12 @@ def run(args: argparse.Namespace) -> int:
         if not started:  # setup failed: the views opened so far are not a running tracker's to close
             for sink in view_sinks:
                 sink.close()
+        if runner is not None:
+            runner.cancel()
+        if session is not None:
+            session.close()
+        if control is not None:
+            control.close()
         if serial_source is not None:
             serial_source.close()
         _close_logs(writers, started=started, failed=failed)
@@ -228,8 +333,10 @@ def run(args: argparse.Namespace) -> int:
         else "no updates"
     )
     how = f" ({stop.signal_name or 'interrupted'})" if interrupted else ""
+    lag_s = settings.isam2.fixed_lag_s
+    smoother = f"fixed lag {lag_s:g} s" if lag_s is not None else "full smoother"
     print(
-        f"track{how}: {len(est.trajectories)} robots, "
+        f"track{how}: {len(est.trajectories)} robots, {smoother}, "
         f"{info.get('keyframes', 0)} keyframes, {tracker.factors_added} factors, {len(lat)} updates, "
         f"runtime {wall:.2f} s, {latency}"
         + (f" -> {args.out}" if args.out else "")
@@ -238,6 +345,30 @@ def run(args: argparse.Namespace) -> int:
     if serial_source is not None:
         _report_source(serial_source, args)
     return 130 if interrupted else 0
+
+
+def _safe_end(session, runner, source, tracker, writer, reason: str) -> None:
+    """A session's end: no more script or dead-man commands, a stop to every robot the session moved
+    (said on stderr), those stops recorded and fed like any command, v2 acknowledgements awaited up to 1 s."""
+    import time
+
+    from ..app.pipeline import run_source
+
+    if runner is not None:
+        runner.cancel()
+    session.close()
+    if session.sent:
+        print(f"swarm-fg track: {len(session.sent)} commands sent through the session", file=sys.stderr)
+    if not session.stop_moved(f"session end ({reason})"):
+        return
+    deadline = time.monotonic() + 1.0
+    source.resume()
+    run_source(
+        source,
+        tracker,
+        writer,
+        should_stop=lambda: source.tx_queued == 0 and (source.pending_commands == 0 or time.monotonic() > deadline),
+    )
 
 
 def _close_logs(writers: list, started: bool, failed: bool) -> None:

@@ -158,6 +158,8 @@ class Simulation:
             settings.spacing_m,
             rng_scn,
             flock_leader=settings.flock_leader,
+            drive_steps=settings.drive_steps,
+            ids=self.ids,
         )
         self.config = _config(settings, self.ids, bins, hw)
 

@@ -66,6 +66,9 @@ class SimSettings:
         )
     )
     flock_leader: bool = True  #: flock: the first robot wanders (host-driven) and the others follow
+    #: scripted: the host's drive commands ``(t_s, robot id (0 = all), right, left)``, each held until the
+    #: robot's next (a script's drive and stop steps, :func:`swarm_fg.app.script.drive_steps`); robots start still
+    drive_steps: tuple = ()
 
     def validate(self) -> None:
         """Raise InputError with a one-line message for any value out of range."""
@@ -112,8 +115,10 @@ class SimSettings:
 
     def to_params(self) -> dict[str, Any]:
         """JSON-able form for ``RunConfig.params``."""
-        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "behaviour"}
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k not in ("behaviour", "drive_steps")}
         d["spacing_m"] = list(self.spacing_m)
+        if self.drive_steps:  # (only the scripted scenario has them: other runs' configs stay as they were)
+            d["drive_steps"] = [list(x) for x in self.drive_steps]
         d["behaviour"] = dict(self.behaviour.__dict__)
         return d
 
