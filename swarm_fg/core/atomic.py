@@ -303,13 +303,7 @@ def check_target(path: PathLike, kind: Kind) -> None:
     except OSError:
         return
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise _busy_error(target, fd) from None
-        size = os.fstat(fd).st_size
-        if kind == "mcap" and size and not _FORCE.get():
-            raise _stale_partial_error(target, part, size)
+        _lock_and_check(fd, target, part, kind)
     finally:
         os.close(fd)
 
@@ -320,6 +314,18 @@ def _foreign_error(target: Path, kind: Kind) -> InputError:
         f"{target} exists and is not {_kind(kind)[0]} written by swarm_fg: refusing to overwrite "
         "it (give --force to replace it)"
     )
+
+
+def _lock_and_check(fd: int, target: Path, part: Path, kind: Kind) -> None:
+    """Take the exclusive lock on the open partial file ``fd`` without waiting, and refuse a killed
+    writer's log left in it (unless --force): InputError naming ``target``."""
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise _busy_error(target, fd) from None
+    size = os.fstat(fd).st_size
+    if kind == "mcap" and size and not _FORCE.get():
+        raise _stale_partial_error(target, part, size)
 
 
 def _write_error(target: Path, exc: OSError) -> InputError:
@@ -574,13 +580,7 @@ class OutputSession:
         try:
             if not stat.S_ISREG(os.fstat(fd).st_mode):
                 raise InputError(f"cannot write {target}: its partial file {part} is not a regular file")
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                raise _busy_error(target, fd) from None
-            size = os.fstat(fd).st_size
-            if kind == "mcap" and size and not _FORCE.get():
-                raise _stale_partial_error(target, part, size)
+            _lock_and_check(fd, target, part, kind)
         except BaseException:
             if created:
                 with contextlib.suppress(OSError):
