@@ -27,6 +27,11 @@ end, with SIGINT and SIGTERM held off; an exception before that throws every par
 failing command leaves all its old outputs intact. :func:`check_target` inside a session also
 takes the output's lock (creating an empty ``NAME.partial``), held until the session ends: a
 second swarm-fg writing the same output is refused when it starts, not when it is done.
+
+Why one module of ~800 lines: the output kinds and their recognisers, the partial file and its
+lock, the overwrite rule and the session that commits a command's outputs together are one
+protocol over the same partial names and locks; split apart, each part would reach into the
+others' state (the session already does, within this module).
 """
 
 from __future__ import annotations

@@ -26,6 +26,10 @@ robot-to-robot detection appears. Self-detections, unidentified targets (``targe
 unknown ids, landmark detections in relative mode, detections outside a robot's odometry span
 and (fixed-lag) detections of poses already marginalised are dropped and counted in
 :attr:`GraphBuilder.counts`.
+
+Why one module of ~530 lines: it only orchestrates a tick (intake, ordering, handing detections
+to their form); keyframes, joining, shared bins, detection forms and the lag window are in their
+own modules.
 """
 
 from __future__ import annotations

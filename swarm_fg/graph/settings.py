@@ -26,6 +26,9 @@ sigma_angle = 0.15 rad, ~1 Hz scans), the hardware notes or a calibration run re
 ``EstimatorSettings(sigma_range_m=0.1)``, :meth:`EstimatorSettings.with_overrides`,
 :meth:`EstimatorSettings.to_flat`. Grouped tables (``{"noise": {"sigma_range_m": 0.1}}``) are
 turned into flat names by :func:`flatten_groups`.
+
+Why one module of ~540 lines: every estimator setting, with its unit, default and one-line why,
+in one place a user reads; the groups are small, the docstrings are most of it.
 """
 
 from __future__ import annotations

@@ -17,6 +17,9 @@ threads and never waits for a client (a slow client loses its oldest queued mess
 default the sink builds and encodes scenes on its own thread from the latest snapshot, so the
 estimator pays for a dictionary store when it has idle time to give (see :class:`FoxgloveSink`
 and ``benchmarks/bench_view.py``).
+
+Why one module of ~600 lines: the channel schemas, the scene encoding and the server thread
+that publishes them are one Foxglove stream; the scene's content comes from ``viz/scene.py``.
 """
 
 from __future__ import annotations

@@ -11,6 +11,10 @@ global backend switch).
 stall and be stalled). :meth:`LivePlotSink.on_update` packs the snapshot into plain tuples; a
 sender thread writes the newest one to the window process, which keeps the newest it has and
 redraws on its own timer, dropping the ones it had no time for.
+
+Why one module of ~670 lines: the sink (the tracker's side), the wire format of a snapshot and
+the window process's drawing loop change together; the drawing needs matplotlib only in the
+child process.
 """
 
 from __future__ import annotations
