@@ -43,12 +43,34 @@ def runs(tmp_path_factory) -> dict[str, Path]:
     """A small run (3 robots, 20 s, with raw bytes), its batch estimate, a longer run (4 robots,
     60 s: a write long enough to interrupt) and a synthetic MRCLAM folder (300 s)."""
     d = tmp_path_factory.mktemp("runs")
-    assert main(["simulate", "--robots", "3", "--duration", "20", "--seed", "2", "--out", str(d / "run.mcap"),
-                 "--raw-out", str(d / "raw.bin"), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--robots",
+                "3",
+                "--duration",
+                "20",
+                "--seed",
+                "2",
+                "--out",
+                str(d / "run.mcap"),
+                "--raw-out",
+                str(d / "raw.bin"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert main(["batch", str(d / "run.mcap"), "--out", str(d / "est.mcap"), "--no-progress", "--no-covariance"]) == 0
     assert main(["simulate", "--robots", "4", "--duration", "60", "--out", str(d / "long.mcap"), "--no-progress"]) == 0
-    return {"run": d / "run.mcap", "est": d / "est.mcap", "long": d / "long.mcap", "raw": d / "raw.bin",
-            "mrclam": _mrclam_synth.write_run(d / "MRCLAM_Synth", duration_s=300.0)}
+    return {
+        "run": d / "run.mcap",
+        "est": d / "est.mcap",
+        "long": d / "long.mcap",
+        "raw": d / "raw.bin",
+        "mrclam": _mrclam_synth.write_run(d / "MRCLAM_Synth", duration_s=300.0),
+    }
 
 
 # ------------------------------------------------------------------------ interrupts and kills
@@ -84,9 +106,11 @@ def _check_after_signal(target: Path, old: bytes, sig: int, rc: int, err: str) -
     if rc == 0:
         assert read_log(target).recovery.complete and not _leftovers(folder)
         return
-    if sig == signal.SIGKILL and target.read_bytes() != old:
-        # killed after its outputs were renamed into place (a kill cannot be held off): the new
-        # output is complete, and nothing but it remains
+    if target.read_bytes() != old:
+        # the signal came after the outputs were renamed into place: a kill cannot be held off, and a
+        # Ctrl-C after main() returned lands in the interpreter's exit. The new output is complete
+        # and nothing but it remains
+        assert rc in (-signal.SIGKILL, -signal.SIGINT), (rc, err)
         assert read_log(target).recovery.complete and set(os.listdir(folder)) == {target.name}
         return
     assert target.read_bytes() == old
@@ -108,9 +132,11 @@ def test_ctrl_c_and_kill_while_writing_keep_the_old_output(runs, tmp_path, comma
         target = folder / "existing.mcap"
         shutil.copy(runs["est"], target)
         old = target.read_bytes()
-        argv = {"simulate": ["simulate", "--robots", "4", "--duration", "60", "--no-progress"],
-                "import": ["import", "mrclam", str(runs["mrclam"]), "--no-progress"],
-                "batch": ["batch", str(runs["long"]), "--no-covariance", "--no-progress"]}[command]
+        argv = {
+            "simulate": ["simulate", "--robots", "4", "--duration", "60", "--no-progress"],
+            "import": ["import", "mrclam", str(runs["mrclam"]), "--no-progress"],
+            "batch": ["batch", str(runs["long"]), "--no-covariance", "--no-progress"],
+        }[command]
         after_partial = command != "batch"  # (batch writes its few estimates in milliseconds: any moment)
         delay = rng.uniform(0.0, 0.25) if after_partial else rng.uniform(0.8, 2.5)
         rc, err = _signal_while_writing(argv + ["--out", str(target)], target, sig, delay, after_partial)
@@ -121,8 +147,13 @@ def test_a_killed_writers_partial_log_is_kept_until_forced(runs, tmp_path, capsy
     target = tmp_path / "run.mcap"
     shutil.copy(runs["run"], target)
     old = target.read_bytes()
-    rc, _ = _signal_while_writing(["simulate", "--robots", "4", "--duration", "60", "--no-progress", "--out",
-                                   str(target)], target, signal.SIGKILL, 0.1, after_partial=True)
+    rc, _ = _signal_while_writing(
+        ["simulate", "--robots", "4", "--duration", "60", "--no-progress", "--out", str(target)],
+        target,
+        signal.SIGKILL,
+        0.1,
+        after_partial=True,
+    )
     assert rc == -signal.SIGKILL and target.read_bytes() == old
     part = partial_path(target)
     assert part.exists() and read_log(part).config.robot_ids  # a killed log is still read
@@ -159,27 +190,46 @@ def test_overwrites_of_inputs_and_foreign_files_are_refused(runs, tmp_path, caps
     r.mkdir()
     shutil.copy(runs["run"], r / "report.md")
     shutil.copy(runs["est"], r / "summary.json")
-    line = _refused(["compare", str(r / "report.md"), "--estimates", str(r / "summary.json"), "--report", str(r),
-                     "--methods", "none", "--no-progress"], [r / "report.md", r / "summary.json"], capsys)
+    line = _refused(
+        [
+            "compare",
+            str(r / "report.md"),
+            "--estimates",
+            str(r / "summary.json"),
+            "--report",
+            str(r),
+            "--methods",
+            "none",
+            "--no-progress",
+        ],
+        [r / "report.md", r / "summary.json"],
+        capsys,
+    )
     assert "refusing to overwrite" in line
 
     user_tum = d / "a.tum"
     user_tum.write_text("0.0 1.0 2.0 0.0 0.0 0.0 0.0 1.0\n")
-    line = _refused(["batch", str(runs["run"]), "--out", str(user_tum), "--tum", str(d), "--no-progress"],
-                    [user_tum, x], capsys)
+    line = _refused(
+        ["batch", str(runs["run"]), "--out", str(user_tum), "--tum", str(d), "--no-progress"], [user_tum, x], capsys
+    )
     assert "not an MCAP log written by swarm_fg" in line and "--force" in line
 
     notes = tmp_path / "notes.txt"
     notes.write_text("my notes\n")
-    for argv in (["simulate", "--robots", "3", "--duration", "5", "--no-progress"],
-                 ["ukf", str(runs["run"]), "--no-progress"],
-                 ["track", "--replay", str(runs["run"]), "--no-progress"],
-                 ["import", "mrclam", str(runs["mrclam"]), "--no-progress"]):
+    for argv in (
+        ["simulate", "--robots", "3", "--duration", "5", "--no-progress"],
+        ["ukf", str(runs["run"]), "--no-progress"],
+        ["track", "--replay", str(runs["run"]), "--no-progress"],
+        ["import", "mrclam", str(runs["mrclam"]), "--no-progress"],
+    ):
         assert "not an MCAP log" in _refused(argv + ["--out", str(notes)], [notes], capsys)
     mine = tmp_path / "batch.csv"
     mine.write_text("mine\n")
-    _refused(["batch", str(runs["run"]), "--out", str(tmp_path / "e.mcap"), "--csv", str(tmp_path), "--no-progress"],
-             [mine], capsys)
+    _refused(
+        ["batch", str(runs["run"]), "--out", str(tmp_path / "e.mcap"), "--csv", str(tmp_path), "--no-progress"],
+        [mine],
+        capsys,
+    )
     assert not (tmp_path / "e.mcap").exists()  # refused before the estimate, nothing written
 
 
@@ -200,8 +250,12 @@ def test_force_replaces_a_foreign_file(runs, tmp_path, capsys):
 
 def test_two_writers_of_one_output_one_is_refused(runs, tmp_path, capsys):
     out = tmp_path / "same.mcap"
-    first = subprocess.Popen(CLI + ["track", "--replay", str(runs["run"]), "--realtime", "--no-progress", "--out",
-                                    str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    first = subprocess.Popen(
+        CLI + ["track", "--replay", str(runs["run"]), "--realtime", "--no-progress", "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.time() + 30
         while not _has_data(partial_path(out)) and time.time() < deadline:  # (the lock's empty file comes first)
@@ -254,7 +308,10 @@ def test_a_full_disk_is_one_line_naming_the_file_and_the_old_file_stays(runs, tm
         argv, target = sim, d / "s.mcap"
         shutil.copy(runs["run"], target)
     elif case == "csv":
-        argv, target = ["batch", str(runs["run"]), "--out", str(d / "e.mcap"), "--csv", str(d), "--no-covariance"], d / "batch.csv"
+        argv, target = (
+            ["batch", str(runs["run"]), "--out", str(d / "e.mcap"), "--csv", str(d), "--no-covariance"],
+            d / "batch.csv",
+        )
         target.write_text("t_s,robot,x_m,y_m,theta_rad\n0.0,2,0.0,0.0,0.0\n")
     elif case == "report":
         argv, target = compare, d / "trajectories.png"
@@ -278,7 +335,12 @@ def test_dev_full_as_output_and_as_standard_output(runs, capsys):
     assert main(["batch", str(runs["run"]), "--out", "/dev/full", "--no-covariance", "--no-progress"]) == 2
     assert _one_line_error(capsys.readouterr().err).endswith("cannot write /dev/full: No space left on device")
     with open("/dev/full", "w") as full:
-        proc = subprocess.run(CLI + ["decode", str(runs["raw"]), "--protocol", "legacy", "--json", "--list"], stdout=full,
-                              stderr=subprocess.PIPE, text=True, timeout=60)
+        proc = subprocess.run(
+            CLI + ["decode", str(runs["raw"]), "--protocol", "legacy", "--json", "--list"],
+            stdout=full,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=60,
+        )
     assert proc.returncode != 0
     assert _one_line_error(proc.stderr).endswith("cannot write standard output: No space left on device")
