@@ -342,8 +342,6 @@ def _adversarial_fixtures(paths: dict[str, str]) -> None:
     """The inputs of the reproductions found after issue 23: a folder of FIFOs named like the
     outputs, a symlink loop, a read-only log, nested JSON, a decompression-bomb PNG and logs with
     valid CRCs but bad values (one message per event, so single events can be altered)."""
-    import copy
-    import json
     import struct
     import zlib
 
@@ -367,16 +365,10 @@ def _adversarial_fixtures(paths: dict[str, str]) -> None:
 
     Path(paths["bomb"]).write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 100000, 100000, 8, 0, 0, 0, 0))
                                     + chunk(b"IDAT", zlib.compress(b"\0" * 1000)) + chunk(b"IEND", b""))
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
-
     log = read_log(paths["run"])
     plain = Path(paths["run"]).with_name("plain.mcap")
     with LogWriter(plain, log.config) as w:
         w.write_all(sorted([*log.odometry, *log.scans, *log.ground_truth], key=lambda e: e.t))
-    with open(plain, "rb") as f:
-        msgs = [(sc.name, sc.encoding, sc.data, ch.topic, ch.message_encoding, m.log_time, m.publish_time, m.sequence,
-                 json.loads(m.data)) for sc, ch, m in make_reader(f).iter_messages()]
 
     def once(topic, key, value):
         def m(t, d, st):
@@ -397,19 +389,7 @@ def _adversarial_fixtures(paths: dict[str, str]) -> None:
     for key, mutate in (("odo_text", once("/odometry", "v_mps", "fast")), ("odo_list", once("/odometry", "v_mps", [1, 2])),
                         ("scan_nan", once("/scans", "t", float("nan"))), ("range_huge", once("/scans", "range_m", 1e308)),
                         ("many_robots", many)):
-        with open(paths[key], "wb") as f:
-            w = Writer(f)
-            w.start(profile="", library="swarm_fg")
-            sids: dict = {}
-            cids: dict = {}
-            st: dict = {}
-            for sn, se, sd, topic, me, lt, pt, seq, d in msgs:
-                if sn not in sids:
-                    sids[sn] = w.register_schema(sn, se, sd)
-                if topic not in cids:
-                    cids[topic] = w.register_channel(topic, me, sids[sn])
-                w.add_message(cids[topic], lt, json.dumps(mutate(topic, copy.deepcopy(d), st)).encode(), pt, seq)
-            w.finish()
+        crafted_log(plain, Path(paths[key]), mutate)
 
 
 def expand(argv: list[str], value: str, paths: dict[str, str], case_dir: Path) -> list[str]:
@@ -526,3 +506,31 @@ def run_case(name: str, argv: list[str], value: str, paths: dict[str, str], case
     seconds = time.perf_counter() - t0
     changed = before != {k: v for k, v in snapshot(watched).items() if k in before}
     return Outcome(name, value, full, classify(rc, err, timed_out, changed and rc != 0), rc, seconds, err)
+
+
+def crafted_log(src: Path, dst: Path, mutate) -> Path:
+    """A copy of log ``src`` with each message's JSON payload passed through ``mutate(topic, dict, state)``
+    (valid CRCs, bad values: what a hand-made or buggy writer could produce)."""
+    import copy
+    import json
+
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(src, "rb") as f:
+        msgs = [(sc.name, sc.encoding, sc.data, ch.topic, ch.message_encoding, m.log_time, m.publish_time,
+                 m.sequence, json.loads(m.data)) for sc, ch, m in make_reader(f).iter_messages()]
+    with open(dst, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="swarm_fg")
+        sids: dict = {}
+        cids: dict = {}
+        state: dict = {}
+        for sn, se, sd, topic, me, lt, pt, seq, d in msgs:
+            if sn not in sids:
+                sids[sn] = w.register_schema(sn, se, sd)
+            if topic not in cids:
+                cids[topic] = w.register_channel(topic, me, sids[sn])
+            w.add_message(cids[topic], lt, json.dumps(mutate(topic, copy.deepcopy(d), state)).encode(), pt, seq)
+        w.finish()
+    return dst

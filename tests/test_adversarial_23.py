@@ -5,8 +5,6 @@ decompression-bomb images, and logs with valid CRCs but bad values."""
 
 from __future__ import annotations
 
-import copy
-import json
 import os
 import signal
 import struct
@@ -274,27 +272,10 @@ def test_an_opencv_error_while_decoding_is_one_line(tmp_path, monkeypatch, capsy
 
 
 def _crafted(src: Path, dst: Path, mutate) -> Path:
-    """A copy of log ``src`` with each message's JSON payload passed through ``mutate(topic, dict, state)``."""
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
+    """A copy of log ``src`` with each payload passed through ``mutate`` (tests/_bad_values.py)."""
+    from _bad_values import crafted_log
 
-    with open(src, "rb") as f:
-        msgs = [(sc.name, sc.encoding, sc.data, ch.topic, ch.message_encoding, m.log_time, m.publish_time,
-                 m.sequence, json.loads(m.data)) for sc, ch, m in make_reader(f).iter_messages()]
-    with open(dst, "wb") as f:
-        w = Writer(f)
-        w.start(profile="", library="swarm_fg")
-        sids: dict = {}
-        cids: dict = {}
-        state: dict = {}
-        for sn, se, sd, topic, me, lt, pt, seq, d in msgs:
-            if sn not in sids:
-                sids[sn] = w.register_schema(sn, se, sd)
-            if topic not in cids:
-                cids[topic] = w.register_channel(topic, me, sids[sn])
-            w.add_message(cids[topic], lt, json.dumps(mutate(topic, copy.deepcopy(d), state)).encode(), pt, seq)
-        w.finish()
-    return dst
+    return crafted_log(src, dst, mutate)
 
 
 def _once(topic: str, key: str, value):
