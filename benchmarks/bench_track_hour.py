@@ -191,6 +191,7 @@ def measure(minutes: float, robots: int, speed: float, seed: int, live_covarianc
         "cpu_p95_ms": float(np.percentile(cpu_lat, 95)), "cpu_max_ms": float(cpu_lat.max()),
         "update_cpu_p50_ms": float(np.median(upd)), "update_cpu_p95_ms": float(np.percentile(upd, 95)),
         "between_updates_covariance_cpu_s": info.get("between_updates_covariance_cpu_s"),
+        "marginalize_cpu_s": info.get("marginalize_cpu_s"),
         "covariance_age_p50_s": float(np.nanmedian(cov_age)), "covariance_age_max_s": float(np.nanmax(cov_age)),
         "behind_p95_s": float(np.percentile(behind, 95)) if len(behind) else None,
         "behind_max_s": float(behind.max()) if len(behind) else None,
@@ -244,6 +245,7 @@ def write_results(r: dict, name: str = "track_hour") -> None:
         f"| update latency CPU p50 / p95 / max, ms | {r['cpu_p50_ms']:.2f} / {r['cpu_p95_ms']:.2f} / {r['cpu_max_ms']:.1f} |",
         f"| of which the iSAM2 update alone, CPU p50 / p95, ms | {r['update_cpu_p50_ms']:.2f} / {r['update_cpu_p95_ms']:.2f} |",
         f"| live covariances taken between updates (outside the latency), CPU s in all | {_opt(r['between_updates_covariance_cpu_s'], '.1f')} |",
+        f"| fixed-lag marginalisation between updates (outside the latency), CPU s in all | {_opt(r.get('marginalize_cpu_s'), '.1f')} |",
         f"| covariance age p50 / max, s | {_opt(r['covariance_age_p50_s'], '.2f')} / {_opt(r['covariance_age_max_s'], '.2f')} |",
         f"| RSS growth after the 2-minute warm-up, MB | {'-' if g_after is None else format(g_after, '.1f')} |",
         f"| RSS growth in total (from just before the port opens), MB | {r['rss_growth_total_mb']:.1f} |",
@@ -265,6 +267,7 @@ def write_results(r: dict, name: str = "track_hour") -> None:
               "tick's factors, the update, the live poses and covariances) that the sinks (the recording) then "
               "get; CPU is the process's. The live covariances are the previous update's marginals, taken "
               "after its estimate was out (track's port sessions; `isam2.live_covariance_between_updates`); "
+              "the fixed-lag marginalisation likewise runs once the estimate is out (`solvers/lag_smoother.py`); "
               "the live error is scored on the recording's `/estimates/isam2`. On this shared machine the wall clock includes "
               "waiting for a core. At N x real time a scheduling delay of d s stamps an arrival N*d host s late, "
               "so the live error here is a sanity check (the clock sync works), not the 1x figure."]

@@ -27,6 +27,20 @@ def test_help_lists_every_subcommand():
         assert "usage:" in sub.stdout
 
 
+def test_a_named_subcommand_alone_is_registered_and_parses_as_with_all():
+    def names(parser):
+        return set(parser._subparsers._group_actions[0].choices)
+
+    every = names(build_parser())
+    assert len(every) == len(SUBCOMMAND_MODULES)
+    for argv in (["send", "--port", "/dev/x", "drive", "3", "100", "-100"], ["-v", "import", "mrclam", "d", "--out", "o"]):
+        alone = build_parser(argv)
+        assert names(alone) == {argv[0] if argv[0] != "-v" else "import"}
+        assert vars(alone.parse_args(argv)) == vars(build_parser().parse_args(argv))
+    assert names(build_parser(["bogus"])) == every  # so the error lists every choice
+    assert names(build_parser(["--version"])) == every
+
+
 def test_every_listed_module_is_present():
     import importlib.util
 

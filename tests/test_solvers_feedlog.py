@@ -118,7 +118,7 @@ def test_fixed_lag_scale_loop_sees_keyframes_that_left_the_window() -> None:
     sm = IncrementalSmoother(run.config, s)
     sm.feed_all(run.sensor_events())
     inputs = smoother_inputs(sm)
-    isam = sm._smoother.getISAM2()
+    isam = sm._smoother.isam
     from swarm_fg.graph.factors import pose_key
 
     for rid, (kf_t, pose, _) in inputs.items():
@@ -300,7 +300,7 @@ def test_grouped_fixed_lag_updates_keep_every_referenced_key_in_the_window() -> 
     def checked_apply(inc, *args):
         keys = {k for i in range(inc.factors.size()) if inc.factors.at(i) is not None for k in inc.factors.at(i).keys()}
         out = apply(inc, *args)
-        referenced_then_gone.extend(k for k in keys if not sm._smoother.getISAM2().valueExists(k))
+        referenced_then_gone.extend(k for k in keys if not sm._smoother.isam.valueExists(k))
         return out
 
     sm._apply = checked_apply

@@ -52,8 +52,22 @@ class OneLineArgumentParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full argument parser with every subcommand registered."""
+#: the command name each subcommand module registers, where it differs from the module's name
+_COMMAND_NAMES = {"import_cmd": "import"}
+
+
+def _command_in(argv: list[str]) -> str | None:
+    """The subcommand module ``argv`` names (its first word that is not an option), or None."""
+    first = next((a for a in argv if not a.startswith("-")), None)
+    for name in SUBCOMMAND_MODULES:
+        if first == _COMMAND_NAMES.get(name, name):
+            return name
+    return None
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The argument parser: with ``argv`` naming a subcommand, only that one is registered (each
+    subcommand's options cost some milliseconds to build); otherwise every subcommand is."""
     parser = OneLineArgumentParser(
         prog="swarm-fg",
         description=(
@@ -64,14 +78,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"swarm-fg {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in SUBCOMMAND_MODULES:
+    only = _command_in(argv) if argv is not None else None
+    for name in SUBCOMMAND_MODULES if only is None else (only,):
         importlib.import_module(f"{__package__}.{name}").register(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``swarm-fg``; returns the process exit code."""
-    parser = build_parser()
+    parser = build_parser(sys.argv[1:] if argv is None else argv)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, or a usage error already printed in one line

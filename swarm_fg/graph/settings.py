@@ -336,7 +336,7 @@ class ISAM2Settings:
     """The live smoother (:mod:`swarm_fg.solvers.live`)."""
 
     fixed_lag_s: float | None = None
-    """None = full smoother (iSAM2 keeps everything); a number = IncrementalFixedLagSmoother lag,
+    """None = full smoother (iSAM2 keeps everything); a number = fixed-lag smoother (solvers.lag_smoother) lag,
     s (at least two keyframe intervals). A detection whose observer or target keyframe is older
     than the lag at the tick that would add it is left out (``counts["dropped_outside_lag"]``)."""
     relinearize_threshold: float = 0.01
@@ -353,6 +353,10 @@ class ISAM2Settings:
     live_covariance_interval_s: float = 0.0
     """With live_covariance: recompute a robot's marginal covariance at most every this many
     seconds, s (0 = at every update, exact); in between, its last one rotated to the current heading."""
+    marginalize_between_updates: bool = True
+    """Fixed lag: marginalise what left the window as a step of its own once an update's estimate
+    is out (:class:`~swarm_fg.solvers.lag_smoother.SplitLagSmoother`: ~0.6x the update latency,
+    ~1.1-1.4x the CPU); False: inside every update (gtsam's IncrementalFixedLagSmoother)."""
     live_covariance_between_updates: bool = False
     """With live_covariance: take each update's marginals after its estimate is out (before the
     next event is fed), outside the update's latency; an update then carries the previous

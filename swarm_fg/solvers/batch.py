@@ -112,7 +112,12 @@ def estimate_batch(
         interval = b.batch_init_update_interval_s
         if b.batch_init_lag_s is not None:
             interval = min(interval, 0.5 * b.batch_init_lag_s)
-        causal = replace(s, isam2=replace(s.isam2, fixed_lag_s=b.batch_init_lag_s, live_covariance=False))
+        causal = replace(
+            s,
+            isam2=replace(
+                s.isam2, fixed_lag_s=b.batch_init_lag_s, live_covariance=False, marginalize_between_updates=False
+            ),
+        )
         live = IncrementalSmoother(run.config, causal, keep_graph=True, update_interval_s=interval)
         live.compute_nis = False  # batch takes its own at the solution
         live.feed_log(run.odometry_by_robot(), run.scans, on_progress)

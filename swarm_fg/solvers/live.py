@@ -2,8 +2,10 @@
 
 :class:`IncrementalSmoother` feeds events to a :class:`swarm_fg.graph.builder.GraphBuilder` and
 hands each tick's increment (fresh factors and values only, never a factor twice) to
-``gtsam.ISAM2`` or, with ``settings.isam2.fixed_lag_s``, to ``gtsam.IncrementalFixedLagSmoother``
-(bounded memory). After each update it records every robot's live pose (the keyframe just
+``gtsam.ISAM2`` or, with ``settings.isam2.fixed_lag_s``, to a fixed-lag smoother
+(:mod:`swarm_fg.solvers.lag_smoother`, bounded memory) that by default marginalises what left
+the window once the update's estimate is out, before the next event is fed
+(``isam2.marginalize_between_updates``; if a tick follows with no event between, at its start). After each update it records every robot's live pose (the keyframe just
 created, i.e. the latest smoothed keyframe composed with the odometry since) with its
 world-frame covariance, and the update's wall-clock latency. The sequence of these live poses
 is the causal estimate; :meth:`IncrementalSmoother.smoothed_estimate` gives the smoother's
@@ -56,6 +58,7 @@ from ..graph.residuals import NisStats, RunningNis, nis_of
 from ..graph.selfcal import read_scales
 from ..graph.settings import EstimatorSettings
 from . import odomcal as _odomcal
+from .lag_smoother import lag_smoother
 from .marginals import window_marginals
 
 _LANDMARK_CHR = ord("l")
@@ -179,11 +182,10 @@ class IncrementalSmoother:
         if self.fixed_lag:
             # marginalised factors leave empty slots in iSAM2's graph: reuse them (bounded memory)
             params.findUnusedFactorSlots = True
-            self._smoother = gtsam.IncrementalFixedLagSmoother(float(s.isam2.fixed_lag_s), params)
+            self._smoother = lag_smoother(float(s.isam2.fixed_lag_s), params, s.isam2.marginalize_between_updates)
             self._isam = None
             self.builder.key_exists = lambda key: (
-                self._smoother.getISAM2().valueExists(key)
-                or (self._pending is not None and self._pending.values.exists(key))
+                self._smoother.value_exists(key) or (self._pending is not None and self._pending.values.exists(key))
             )
         else:
             self._smoother = None
@@ -207,6 +209,10 @@ class IncrementalSmoother:
         #: marginals are still to be taken, and the CPU s those took (outside every latency)
         self._cov_after: tuple[float, list[tuple[int, int]]] | None = None
         self.between_updates_cov_cpu_s = 0.0
+        #: fixed lag: the last update's marginalisation (SplitLagSmoother.marginalize) is still to
+        #: be done, once its estimate is out; and the CPU s those took (outside the latencies)
+        self._marginalize_due = False
+        self.marginalize_cpu_s = 0.0
         #: online odometry-scale outer loop (settings.selfcal.odometry_scale_online), None when off
         self.odometry_scale = _odomcal.from_settings(s.selfcal)
         self.builder.estimates.fetch = self._estimate_of
@@ -386,10 +392,9 @@ class IncrementalSmoother:
             cu = time.process_time()
             try:
                 if self.fixed_lag:
-                    stamps = gtsam.FixedLagSmootherKeyTimestampMap()
-                    for key, kt in inc.key_times.items():
-                        stamps.insert((key, float(kt)))
-                    self._smoother.update(inc.factors, inc.values, stamps)
+                    self._marginalize_owed()  # the last update's, if no event came between the two
+                    self._smoother.update(inc.factors, inc.values, inc.key_times)
+                    self._marginalize_due = True
                 else:
                     self._isam.update(inc.factors, inc.values)
             except RuntimeError as exc:
@@ -498,7 +503,7 @@ class IncrementalSmoother:
             self.all_values.insert(fresh)
         if self.fixed_lag:
             self._last_values.insert(fresh)
-            self._last_values.update(self._smoother.calculateEstimate())
+            self._last_values.update(self._smoother.calculate_estimate())
 
     def _pose(self, key: int) -> np.ndarray:
         """Current estimate (3,) of a pose key, cached until the next update (the outlier check of
@@ -506,7 +511,7 @@ class IncrementalSmoother:
         cached = self._pose_cache.get(key)
         if cached is not None:
             return cached
-        src = self._smoother if self.fixed_lag else self._isam
+        src = self._smoother.isam if self.fixed_lag else self._isam
         p = src.calculateEstimatePose2(key)
         out = self._pose_cache[key] = np.array([p.x(), p.y(), p.theta()])
         return out
@@ -514,7 +519,7 @@ class IncrementalSmoother:
     def _estimate_of(self, key: int) -> np.ndarray | None:
         """The smoother's current estimate of a pose ((3,)) or landmark ((2,)) key, None when it
         does not hold the key (not yet added, or marginalised out); what the builder reads."""
-        src = self._smoother.getISAM2() if self.fixed_lag else self._isam
+        src = self._smoother.isam if self.fixed_lag else self._isam
         if not src.valueExists(key):
             return None
         if gtsam.Symbol(key).chr() == _LANDMARK_CHR:
@@ -525,6 +530,7 @@ class IncrementalSmoother:
         """What the last update left, now that its estimate is out: the builder's housekeeping and
         (``isam2.live_covariance_between_updates``) the marginals of that update's keyframes."""
         self.builder.housekeep()
+        self._marginalize_owed()
         if self._cov_after is None:
             return
         (t, due), self._cov_after = self._cov_after, None
@@ -533,6 +539,21 @@ class IncrementalSmoother:
             self._cov_cache[robot] = (t, cov)
         self.covariance_updates += 1
         self.between_updates_cov_cpu_s += time.process_time() - c0
+
+    def _marginalize_owed(self) -> None:
+        """Fixed lag: marginalise what the last update left older than the window, if not done yet."""
+        if not self._marginalize_due:
+            return
+        self._marginalize_due = False
+        c0 = time.process_time()
+        try:
+            gone = self._smoother.marginalize()
+        except RuntimeError as exc:
+            raise EstimationError(f"fixed-lag marginalisation failed: {exc}") from None
+        if gone:
+            self._pose_cache = {}
+            self.builder.estimates.invalidate()
+        self.marginalize_cpu_s += time.process_time() - c0
 
     def _live_covariances(
         self, t: float, keyframes: list, poses: dict[int, np.ndarray]
@@ -579,13 +600,13 @@ class IncrementalSmoother:
         query on the Bayes tree, whose newest keys sit at its root.
         """
         if self.fixed_lag and keys:
-            isam = self._smoother.getISAM2()
+            isam = self._smoother.isam
             try:
                 return window_marginals(isam.getFactorsUnsafe(), isam.getLinearizationPoint(), keys)
             except RuntimeError:
                 pass
         if len(keys) > 1:
-            src = self._smoother.getISAM2() if self.fixed_lag else self._isam
+            src = self._smoother.isam if self.fixed_lag else self._isam
             try:
                 joint = src.jointMarginalCovariance(gtsam.KeyVector(keys))
                 return [np.asarray(joint.at(k, k)) for k in keys]
@@ -594,7 +615,7 @@ class IncrementalSmoother:
         return [self._marginal(k) for k in keys]
 
     def _marginal(self, key: int) -> np.ndarray:
-        src = self._smoother if self.fixed_lag else self._isam
+        src = self._smoother.isam if self.fixed_lag else self._isam
         try:
             return np.asarray(src.marginalCovariance(key))
         except RuntimeError:
@@ -604,9 +625,9 @@ class IncrementalSmoother:
         """The increment's detection factors whose keys the smoother still holds, one Values of the
         current estimate of every key they touch, and for each of the increment's detection factors
         whether it was kept."""
-        src = self._smoother if self.fixed_lag else self._isam
+        src = self._smoother.isam if self.fixed_lag else self._isam
         factors = [inc.factors.at(i) for i in inc.detection_factor_index]
-        held = self._smoother.getISAM2() if self.fixed_lag else self._isam
+        held = self._smoother.isam if self.fixed_lag else self._isam
         # a fixed-lag smoother marginalises a variable older than its window as it is added (a detection
         # tied to an old keyframe of a robot placed late): such a factor is not judged
         judged = [all(held.valueExists(k) for k in f.keys()) for f in factors]
@@ -638,7 +659,7 @@ class IncrementalSmoother:
     def factor_count(self) -> int:
         """Number of factors the smoother holds (equals :attr:`factors_added` in full mode)."""
         if self.fixed_lag:
-            return int(self._smoother.getFactors().nrFactors())
+            return self._smoother.factor_count()
         return int(self._isam.getFactorsUnsafe().nrFactors())
 
     def causal_estimate(self, method: str = "isam2") -> SwarmEstimate:
@@ -680,7 +701,7 @@ class IncrementalSmoother:
         info = self.info()
         if self.builder.scale_keys and self._any_update:  # self-calibration (swarm_fg.graph.selfcal)
             values = self.current_values()
-            src = self._smoother.getISAM2() if self.fixed_lag else self._isam
+            src = self._smoother.isam if self.fixed_lag else self._isam
 
             def _cov(key):
                 try:
@@ -709,7 +730,7 @@ class IncrementalSmoother:
         ]:
             kfs = [kf for kf in self.builder.keyframes_of(rid)]
             if self.fixed_lag:
-                isam = self._smoother.getISAM2()
+                isam = self._smoother.isam
                 kfs = [kf for kf in kfs if isam.valueExists(kf.key)]
             if not kfs:
                 continue
@@ -728,7 +749,7 @@ class IncrementalSmoother:
         if self.fixed_lag:
             if self.keep_graph:
                 return gtsam.Values(self._last_values)
-            return self._smoother.calculateEstimate()
+            return self._smoother.calculate_estimate()
         return self._isam.calculateEstimate()
 
     def info(self) -> dict[str, Any]:
@@ -750,6 +771,7 @@ class IncrementalSmoother:
             "covariance_updates": self.covariance_updates,
             "arrival_build_cpu_s": self.arrival_build_cpu_s,
             "between_updates_covariance_cpu_s": self.between_updates_cov_cpu_s,
+            "marginalize_cpu_s": self.marginalize_cpu_s,
             # each update's new detection factors just after that update (graph.residuals)
             "consistency": self.nis.total.summary(),
         }
