@@ -4,11 +4,12 @@ IncrementalFixedLagSmoother) against marginalisation as its own step once the es
 (``isam2.marginalize_between_updates`` False / True).
 
 Each run: the flock scenario simulated once per seed, fed event by event to a ``LiveTracker`` set
-up as ``track --port`` sets it up (3 s fixed lag, live covariances between updates, no per-update
-history, a sink that reads no outlier flags), once with each smoother, in alternating order in
-this process. Figures per update after the first 20 s: the tracker's CPU latency (tick to
-estimate), the iSAM2 update alone, the marginalisation (outside the latency), and the whole
-run's CPU and aligned error. Writes benchmarks/results/lag_update.{json,md}.
+up as ``track --port`` sets it up (3 s fixed lag, live covariances between updates, a sink that
+reads no outlier flags; unlike a port session the per-update history is kept, so the live
+estimate is scored over the whole run), once with each smoother, in alternating order in this
+process. Figures per update after the first 20 s: the tracker's CPU latency (tick to estimate),
+the iSAM2 update alone, the marginalisation (outside the latency), and the whole run's CPU and
+aligned error. Writes benchmarks/results/lag_update.{json,md}.
 
     python benchmarks/bench_lag_update.py [--robots 20] [--duration 120] [--seeds 1 2 3]
 """
@@ -54,7 +55,7 @@ def _one(res, truth, between_updates: bool) -> dict:
         live_covariance_between_updates=True,
         marginalize_between_updates=between_updates,
     )
-    tr = LiveTracker(res.config, s, [_Sink()], keep_history=False)
+    tr = LiveTracker(res.config, s, [_Sink()])  # the history, so the causal estimate is scored over the run
     c0 = time.process_time()
     for e in res.events:
         tr.feed(e)
@@ -120,7 +121,7 @@ def main() -> int:
         "# The fixed-lag update: marginalisation inside it vs after it",
         "",
         f"Flock, {args.robots} robots x {args.duration:g} s, seeds {' '.join(map(str, args.seeds))}; `LiveTracker` "
-        "as `track --port` sets it up (3 s lag, live covariances between updates), fed event by event; the two "
+        "as `track --port` sets it up (3 s lag, live covariances between updates; the history kept for scoring), fed event by event; the two "
         f"smoothers alternate in one process. Per update after the first {WARMUP_S:g} s, CPU ms. Measured "
         f"{out['measured_utc']} UTC, load average {out['load_average'][0]:.1f}, machine reference loop "
         f"{ref0:.2f} / {out['machine_ref_s'][1]:.2f} s.",

@@ -5,12 +5,14 @@ leave the window to the front of the elimination order, which re-eliminates (and
 batch threshold, relinearizes) the whole window at every update. :class:`SplitLagSmoother` does
 the same two things as two calls:
 
-* :meth:`SplitLagSmoother.update` adds factors and values as a plain iSAM2 update: only the
-  cliques the new factors touch, and their ancestors, are re-eliminated;
+* :meth:`SplitLagSmoother.update` adds factors and values as a linear iSAM2 step (the held
+  variables keep their linearization points): only the cliques the new factors touch, and their
+  ancestors, are re-eliminated;
 * :meth:`SplitLagSmoother.marginalize` (called when the estimate is out, e.g. between two
   updates) re-eliminates the window once with the leaving keys first and the others in time
-  order (newest last, at the root, where the next update's factors land) and marginalises the
-  leaving keys out (``ISAM2.marginalizeLeaves``).
+  order (newest last, at the root, where the next update's factors land), relinearizing the
+  variables that moved past iSAM2's threshold, and marginalises the leaving keys out
+  (``ISAM2.marginalizeLeaves``).
 
 The window is the same as the gtsam smoother's: a key whose latest timestamp is older than the
 newest timestamp minus the lag leaves at the next :meth:`marginalize`; between two calls the
@@ -45,12 +47,24 @@ class SplitLagSmoother:
         #: to a batch step (re-linearizing and re-ordering the whole window)
         self.last_reeliminated = 0
         self.last_batch = False
+        #: relinearize only in :meth:`marginalize` (the held keys keep their linearization points
+        #: through :meth:`update`, so the update is a linear step); False: wherever iSAM2's
+        #: relinearization threshold and interval say
+        self.relinearize_in_marginalize = True
+        self._relinearize_skip = max(1, int(params.relinearizeSkip))  # relinearize at every this many steps
+        self._steps = 0
 
     # ------------------------------------------------------------------ updating
     def update(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values, key_times: Mapping[int, float]) -> None:
         """Add ``factors`` and the new ``values``; ``key_times`` (s) sets or refreshes the
         timestamps of the keys given (every new key must have one). Nothing is marginalised."""
-        result = self.isam.update(factors, values)
+        if self.relinearize_in_marginalize and self._key_t:
+            held = gtsam.KeyList()
+            for key in self._key_t:
+                held.push_back(key)
+            result = self.isam.update(factors, values, [], None, held)
+        else:
+            result = self.isam.update(factors, values)
         self.last_reeliminated = int(result.getVariablesReeliminated())
         self.last_batch = bool(result.getBatchReorderTriggered())
         for key, t in key_times.items():
@@ -65,9 +79,14 @@ class SplitLagSmoother:
         return [k for k, t in self._key_t.items() if t < floor]
 
     def marginalize(self) -> int:
-        """Marginalise out the keys older than the window; returns how many left (0: nothing done)."""
+        """Marginalise out the keys older than the window (and relinearize, see
+        :attr:`relinearize_in_marginalize`); returns how many keys left."""
+        self._steps += 1
+        relinearize = self.relinearize_in_marginalize and self._steps % self._relinearize_skip == 0
         gone = self.leaving()
         if not gone:
+            if relinearize and self._key_t:
+                self.isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), [], None, None, None, True)
             return 0
         gone_set = set(gone)
         groups = gtsam.KeyGroupMap()
@@ -81,7 +100,7 @@ class SplitLagSmoother:
         every = gtsam.KeyList()
         for key in self._key_t:
             every.push_back(key)
-        self.isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), [], groups, None, every)
+        self.isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), [], groups, None, every, relinearize)
         leaves = gtsam.KeyList()
         for key in gone:
             leaves.push_back(key)
