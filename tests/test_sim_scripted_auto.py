@@ -37,10 +37,11 @@ def test_auto_robots_flock_and_set_consts_sets_their_spacing():
         steps = ((0.0, 0, "set-consts", {"target_separation_cm": separation_cm}), (0.0, 0, "auto"), (40.0, 0, 0, 0))
         return simulate(SimSettings("scripted", 5, 42.0, seed=3, drive_steps=steps, noise=False))
 
-    near, far = _mean_nearest_m(run_with(30.0)), _mean_nearest_m(run_with(70.0))
+    near_run = run_with(30.0)
+    near, far = _mean_nearest_m(near_run), _mean_nearest_m(run_with(70.0))
     # measured 2026-12-22: 0.454 m vs 0.699 m
     assert far - near > 0.15, (near, far)
-    cmds = [(c.robot, c.name) for c in run_with(30.0).events if isinstance(c, Command) and c.t == 0.0]
+    cmds = [(c.robot, c.name) for c in near_run.events if isinstance(c, Command) and c.t == 0.0]
     assert {(r, "auto") for r in range(2, 7)} <= set(cmds) and {(r, "set_consts") for r in range(2, 7)} <= set(cmds)
 
 

@@ -110,6 +110,11 @@ def test_send_goes_through_the_running_session_and_is_recorded(tmp_path, capsys,
         other = "v2" if protocol == "legacy" else "legacy"
         assert main(["send", "--port", gw.device, "--protocol", other, "stop", "3"]) == 2
         assert f"speaks {protocol}" in capsys.readouterr().err
+        if protocol == "legacy":  # a second session on the port is refused in one line, without touching it
+            second = subprocess.run(CLI + ["track", "--port", gw.device, "--robots", str(gw.registry), "--no-progress"],
+                                    capture_output=True, text=True, timeout=60)
+            assert second.returncode != 0 and "another swarm-fg session owns" in second.stderr
+            assert len(second.stderr.strip().splitlines()) == 1
         assert len(gw.received) == n
         time.sleep(1.0)
         out, err = _end(track)
@@ -188,22 +193,6 @@ def test_the_dead_man_stops_the_moving_robots(tmp_path, capsys):
     assert "dead-man: no command or operator for 1.5 s; sent stop to robots [6]" in err
     cmds = [(c.robot, c.name) for c in read_log(tmp_path / "rec.mcap").commands]
     assert cmds[:2] == [(6, "drive"), (6, "stop")]
-
-
-def test_a_second_session_on_the_port_is_refused(tmp_path):
-    gw = _Gateway(tmp_path, "legacy", duration_s=20.0)
-    try:
-        track = _track(gw, tmp_path, "legacy")
-        _wait_for_session(gw.device, track)
-        second = subprocess.run(CLI + ["track", "--port", gw.device, "--robots", str(gw.registry), "--no-progress"],
-                                capture_output=True, text=True, timeout=60)
-        _end(track)
-    finally:
-        if track.poll() is None:
-            track.kill()
-        gw.close()
-    assert second.returncode != 0 and "another swarm-fg session owns" in second.stderr
-    assert len(second.stderr.strip().splitlines()) == 1
 
 
 _MANOEUVRE = ('duration_s = 14.0\n'
