@@ -14,7 +14,9 @@ def _run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "swarm_fg.cli.main", *args], capture_output=True, text=True)
 
 
-def test_help_lists_every_subcommand():
+def test_help_lists_every_subcommand(capsys):
+    # one fresh interpreter: every ``--help`` builds the same full parser (build_parser imports
+    # every subcommand module, in the same order), so each subcommand's help is asked in-process
     res = _run("--help")
     assert res.returncode == 0
     parser = build_parser()
@@ -22,9 +24,9 @@ def test_help_lists_every_subcommand():
     assert "info" in names
     for name in names:
         assert name in res.stdout
-        sub = _run(name, "--help")
-        assert sub.returncode == 0, sub.stderr
-        assert "usage:" in sub.stdout
+        capsys.readouterr()
+        assert main([name, "--help"]) == 0, capsys.readouterr().err
+        assert capsys.readouterr().out.startswith(f"usage: swarm-fg {name}")
 
 
 def test_every_listed_module_is_present():
