@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -34,6 +36,9 @@ def test_views_of_the_neighbourhood_are_accurate_and_within_the_bandwidth(flock)
 
 
 def test_without_radio_contact_a_robot_knows_only_itself(flock):
-    run = run_decentral(flock, radio=RadioSettings(range_m=0.01, fade_m=0.0), seed=1)
+    # the first 6 s suffice: with the default radio every robot's view holds others from 2 s on
+    short = replace(flock, events=[e for e in flock.events if e.t < 6.0])
+    run = run_decentral(short, radio=RadioSettings(range_m=0.01, fade_m=0.0), seed=1)
     assert run.radio_stats["delivered"] == 0 and run.radio_stats["sent"] > 0
+    assert len(run.views) >= 16  # 4 robots x 5 views
     assert all(list(v.entries) == [v.observer] for v in run.views)
