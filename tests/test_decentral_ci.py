@@ -6,13 +6,14 @@ import math
 
 import numpy as np
 import pytest
+from _shared_runs import shared_run
 
 from swarm_fg.core.events import GroundTruth
 from swarm_fg.decentral.ci import TICK_S, CIRobot, ci_fuse, ci_omega, ci_update
 from swarm_fg.decentral.runner import run_decentral
 from swarm_fg.decentral.scoring import score_view, truth_lookup
 from swarm_fg.protocol import peer
-from swarm_fg.sim import SimSettings, simulate
+from swarm_fg.sim import SimSettings
 
 
 def _random_cov(rng, n):
@@ -99,7 +100,7 @@ def test_a_robot_is_placed_by_a_neighbours_estimate_and_does_not_double_count():
 
 @pytest.fixture(scope="module")
 def flock():
-    return simulate(SimSettings("flock", 4, 20.0, seed=1))
+    return shared_run(SimSettings("flock", 4, 20.0, seed=1))
 
 
 def test_small_ci_run_gives_bounded_errors_and_is_not_overconfident(flock):

@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 import pytest
+from _shared_runs import shared_run
 
 from swarm_fg.app.compare import compare_run, parse_methods
 from swarm_fg.core.errors import InputError
 from swarm_fg.core.run import RunLog
-from swarm_fg.sim import SimSettings, simulate
+from swarm_fg.sim import SimSettings
 
 
 @pytest.fixture(scope="module")
 def log() -> RunLog:
-    sim = simulate(SimSettings("flock", 4, 20.0, seed=1))
+    sim = shared_run(SimSettings("flock", 4, 20.0, seed=1))
     return RunLog.from_events(sim.config, sim.events)
 
 

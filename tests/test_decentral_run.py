@@ -6,17 +6,18 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from _shared_runs import shared_run
 
 from swarm_fg.core.events import GroundTruth
 from swarm_fg.decentral.runner import run_decentral
 from swarm_fg.decentral.scoring import score_view, truth_lookup
-from swarm_fg.sim import SimSettings, simulate
+from swarm_fg.sim import SimSettings
 from swarm_fg.sim.radio import RadioSettings
 
 
 @pytest.fixture(scope="module")
 def flock():
-    return simulate(SimSettings("flock", 4, 20.0, seed=1))
+    return shared_run(SimSettings("flock", 4, 20.0, seed=1))
 
 
 def _view_rms(sim, run, after_s=10.0):
