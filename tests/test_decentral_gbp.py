@@ -129,6 +129,19 @@ def _diff(a, b):
     return d
 
 
+def _rounds_until(step, err, tol, max_rounds, every=10):
+    """Run ``step()`` up to ``max_rounds`` times, checking ``err()`` every ``every`` rounds; the
+    first error below ``tol``, or the error after ``max_rounds``. GBP converges linearly here, so
+    stopping once below tol asks what running all ``max_rounds`` asked, in fewer rounds."""
+    done, e = 0, math.inf
+    while done < max_rounds and not e < tol:
+        for _ in range(min(every, max_rounds - done)):
+            step()
+        done += min(every, max_rounds - done)
+        e = err()
+    return e
+
+
 def _perturbed(truth, rng, pos=0.1, ang=0.15):
     return {k: v + rng.normal(size=3) * [pos, pos, ang] for k, v in truth.items()}
 
@@ -145,9 +158,10 @@ def test_centralized_gbp_matches_gauss_newton_on_a_nonlinear_swarm_graph(seed):
         node.add_variable(k, init[k])
     for fid, f in factors.items():
         node.add_factor(fid, f)
-    node.iterate(200)
-    err = max(np.max(np.abs(_diff(node.x0[k], ref[k]))) for k in keys)
-    assert err < 1e-5  # measured 1.1e-6 / 1e-6 / 1.2e-6 (seeds 0-2; 1e-5 at 150 iterations)
+    err = _rounds_until(lambda: node.iterate(1), lambda: max(np.max(np.abs(_diff(node.x0[k], ref[k]))) for k in keys),
+                        1e-5, 200)
+    # measured at 200 iterations 1.2e-6 / 4.9e-9 / 5.9e-7 (seeds 0-2); below 1e-5 from 160 / 100 / 140
+    assert err < 1e-5
     truth_err = max(np.hypot(*(ref[k][:2] - truth[k][:2])) for k in keys)
     assert truth_err < 0.08  # the solve itself is sane (noise 3 cm)
 
@@ -161,7 +175,11 @@ def test_noise_free_swarm_graph_recovers_the_truth():
         node.add_variable(k, init[k])
     for fid, f in factors.items():
         node.add_factor(fid, f)
-    node.iterate(250)
+
+    def err():
+        return max(max(np.max(np.abs(node.x0[k][:2] - truth[k][:2])), abs(wrap(node.x0[k][2] - truth[k][2]))) for k in truth)
+
+    assert _rounds_until(lambda: node.iterate(1), err, 1e-5, 250) < 1e-5  # measured 5.5e-6 at 60, 4.3e-12 at 250
     for k in truth:
         assert np.allclose(node.x0[k][:2], truth[k][:2], atol=1e-5)
         assert abs(wrap(node.x0[k][2] - truth[k][2])) < 1e-5
@@ -205,12 +223,15 @@ def test_gbp_split_over_robots_reaches_the_centralized_solution(loss, seed):
     ref, _ = _dense_solve(keys, list(factors.values()), init)
     nodes = _split(truth, factors, init, 3)
     drop = np.random.default_rng(0)
-    for _ in range(250):
+
+    def round_():
         for n in nodes.values():
             n.iterate(1)
         _exchange(nodes, lambda: drop.random() >= loss)
-    err = max(np.max(np.abs(_diff(nodes[k[0]].x0[k], ref[k]))) for k in keys)
-    assert err < 1e-5  # measured <= 1e-7 (seeds 11, 12; none and 30 % of the messages lost)
+
+    err = _rounds_until(round_, lambda: max(np.max(np.abs(_diff(nodes[k[0]].x0[k], ref[k]))) for k in keys), 1e-5, 250)
+    # measured at 250 rounds <= 1e-8 (seeds 11, 16; none and 30 % of the messages lost); below 1e-5 from 70-140
+    assert err < 1e-5
 
 
 def test_no_double_counting_a_repeated_message_changes_nothing():
