@@ -25,10 +25,6 @@ def _run(protocol: str):
     return simulate(SimSettings("circle" if protocol == "v2" else "static", 3, 10.0, seed=5))
 
 
-def _swarm_fg(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "swarm_fg.cli.main", *args], capture_output=True, text=True, timeout=timeout)
-
-
 def _live(run, protocol: str, tmp_path):
     reg = tmp_path / "robots.toml"
     write_registry(run.config, reg)
@@ -71,8 +67,9 @@ def test_simulator_pty_to_live_tracking(protocol, tmp_path):
     if protocol == "v2":
         assert len(log.odometry) > 0  # robots report odometry
         replay_out = tmp_path / "replay.mcap"
-        r = _swarm_fg("track", "--replay", str(record), "--out", str(replay_out), "--no-progress")
-        assert r.returncode == 0, r.stderr
+        from swarm_fg.cli.main import main  # in-process: the live session above is the command's subprocess run
+
+        assert main(["track", "--replay", str(record), "--out", str(replay_out), "--no-progress"]) == 0
         replay = _estimates(replay_out)
         assert replay.shape == live.shape
         np.testing.assert_allclose(replay, live, rtol=0, atol=1e-9)
