@@ -2,19 +2,22 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
+from _shared_runs import shared_run
 
 from swarm_fg.core.events import GroundTruth
 from swarm_fg.decentral.runner import run_decentral
 from swarm_fg.decentral.scoring import score_view, truth_lookup
-from swarm_fg.sim import SimSettings, simulate
+from swarm_fg.sim import SimSettings
 from swarm_fg.sim.radio import RadioSettings
 
 
 @pytest.fixture(scope="module")
 def flock():
-    return simulate(SimSettings("flock", 4, 20.0, seed=1))
+    return shared_run(SimSettings("flock", 4, 20.0, seed=1))
 
 
 def _view_rms(sim, run, after_s=10.0):
@@ -34,6 +37,9 @@ def test_views_of_the_neighbourhood_are_accurate_and_within_the_bandwidth(flock)
 
 
 def test_without_radio_contact_a_robot_knows_only_itself(flock):
-    run = run_decentral(flock, radio=RadioSettings(range_m=0.01, fade_m=0.0), seed=1)
+    # the first 6 s suffice: with the default radio every robot's view holds others from 2 s on
+    short = replace(flock, events=[e for e in flock.events if e.t < 6.0])
+    run = run_decentral(short, radio=RadioSettings(range_m=0.01, fade_m=0.0), seed=1)
     assert run.radio_stats["delivered"] == 0 and run.radio_stats["sent"] > 0
+    assert len(run.views) >= 16  # 4 robots x 5 views
     assert all(list(v.entries) == [v.observer] for v in run.views)
