@@ -15,8 +15,8 @@ def _run(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_help_lists_every_subcommand(capsys):
-    # one fresh interpreter: every ``--help`` builds the same full parser (build_parser imports
-    # every subcommand module, in the same order), so each subcommand's help is asked in-process
+    # the top-level help in a fresh interpreter (the entry point as a user runs it); each
+    # subcommand's help in-process, where main() builds that subcommand's parser as it would there
     res = _run("--help")
     assert res.returncode == 0
     parser = build_parser()
