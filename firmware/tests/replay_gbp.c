@@ -13,12 +13,37 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <time.h>
 
 #include "../core/gbp_core.h"
 
+#ifdef REPLAY_M4
+/* the Cortex-M4 harness (firmware/m4): SysTick ticks around gbp_iterate, printed raw */
+#include "../m4/m4_timer.h"
+#define TIMER_T uint64_t
+#define TIMER_NOW(t) ((t) = m4_ticks())
+#define TIMER_S(t0, t1) ((double)((t1) - (t0)))
+#else
+#include <time.h>
+#define TIMER_T struct timespec
+#define TIMER_NOW(t) clock_gettime(CLOCK_MONOTONIC, &(t))
+#define TIMER_S(t0, t1) ((double)((t1).tv_sec - (t0).tv_sec) + 1e-9 * (double)((t1).tv_nsec - (t0).tv_nsec))
+#endif
+
 static gbp_node node;
-static double tol = 1e-9, worst_mean = 0, worst_lam = 0;
+static double tol = 1e-9, worst_mean = 0, worst_lam = 0, worst_mahal = 0;
+
+/* sqrt((c - p)^T lam_p (c - p)) of a belief mean c against Python's (p, lam_p): the
+ * disagreement in the belief's own standard deviations (heading difference wrapped) */
+static void note_mahal(const gbp_real *c, const double *p, const double *lam) {
+    double d[3], q = 0;
+    int i, j;
+    for (i = 0; i < 3; i++) d[i] = (double)c[i] - p[i];
+    d[2] = fmod(d[2] + 3.0 * 3.14159265358979323846, 2.0 * 3.14159265358979323846) - 3.14159265358979323846;
+    for (i = 0; i < 3; i++)
+        for (j = 0; j < 3; j++) q += d[i] * lam[3 * i + j] * d[j];
+    q = sqrt(q > 0 ? q : 0);
+    if (q > worst_mahal) worst_mahal = q;
+}
 static long checks = 0, failures = 0, line_no = 0, iterations = 0, updates = 0;
 static double iterate_s = 0;
 
@@ -83,7 +108,7 @@ static void cmp_lam(const gbp_real *c, const double *p, const char *what) {
     }
 }
 
-#define MAX_OUT 256
+#define MAX_OUT 128
 typedef struct {
     gbp_fid fid;
     gbp_key key;
@@ -138,6 +163,7 @@ static void expect(FILE *f) {
             } else {
                 cmp_mean(node.vars[vi].x0, p, 3, "linearization point");
                 cmp_mean(node.vars[vi].belief.mean, p + 3, 3, "belief mean");
+                note_mahal(node.vars[vi].belief.mean, p + 3, p + 6);
                 cmp_lam(node.vars[vi].belief.lam, p + 6, "belief");
             }
             vi++;
@@ -178,7 +204,12 @@ static void expect(FILE *f) {
     if (ei != ov2f.count) fail("outgoing v2f count differs");
 }
 
+#ifdef REPLAY_M4
+int replay_main(int argc, char **argv);
+int replay_main(int argc, char **argv) {
+#else
 int main(int argc, char **argv) {
+#endif
     FILE *f;
     char op[8];
     if (argc < 2) {
@@ -260,11 +291,11 @@ int main(int argc, char **argv) {
             check_status(gbp_set_prior_z(&node, fid, z));
         } else if (strcmp(op, "I") == 0) {
             int n = (int)rl(f);
-            struct timespec t0, t1;
-            clock_gettime(CLOCK_MONOTONIC, &t0);
+            TIMER_T t0, t1;
+            TIMER_NOW(t0);
             gbp_iterate(&node, n);
-            clock_gettime(CLOCK_MONOTONIC, &t1);
-            iterate_s += (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec);
+            TIMER_NOW(t1);
+            iterate_s += TIMER_S(t0, t1);
             iterations += n;
             updates++;
             expect(f);
@@ -274,9 +305,15 @@ int main(int argc, char **argv) {
         }
     }
     fclose(f);
-    printf("checks %ld failures %ld worst_mean_rel %.3g worst_lam_rel %.3g iterate_calls %ld iterations %ld "
+#ifdef REPLAY_M4
+    printf("checks %ld failures %ld worst_mean_rel %.3g worst_lam_rel %.3g worst_belief_mahal %.3g iterate_calls %ld iterations %ld "
+           "ticks_in_iterate %.0f\n",
+           checks, failures, worst_mean, worst_lam, worst_mahal, updates, iterations, iterate_s);
+#else
+    printf("checks %ld failures %ld worst_mean_rel %.3g worst_lam_rel %.3g worst_belief_mahal %.3g iterate_calls %ld iterations %ld "
            "us_per_iteration %.3f\n",
-           checks, failures, worst_mean, worst_lam, updates, iterations,
+           checks, failures, worst_mean, worst_lam, worst_mahal, updates, iterations,
            iterations ? 1e6 * iterate_s / (double)iterations : 0.0);
+#endif
     return failures == 0 && checks > 0 ? 0 : 1;
 }
