@@ -4,7 +4,7 @@ feeds through gbp_core and checks.
 
 A ``flock`` of ``--robots`` robots is simulated for ``--duration`` s and run through
 ``swarm_fg.decentral.runner.run_decentral``; for the robots in ``--record`` every call on their
-GBPNode is written as one line, in call order, with every float as a C99 hex float (exact):
+GBPNode is written as one line, in call order, with every float in its shortest round-trip decimal form (exact: strtod reads back the same double):
 
     V key x                      add_variable(key, x)                 key = "robot keyframe"
     P fid key z(3) info(9)       add_factor: PriorFactor
@@ -48,7 +48,7 @@ from swarm_fg.decentral.factors import BetweenFactor, PriorFactor, RangeBearingF
 
 
 def _f(xs: Any) -> str:
-    return " ".join(float(v).hex() for v in np.asarray(xs, dtype=float).ravel())
+    return " ".join(repr(float(v)) for v in np.asarray(xs, dtype=float).ravel())
 
 
 class Recorder:
@@ -130,7 +130,7 @@ def install(rec: Recorder) -> None:
         elif isinstance(f, RangeBearingFactor):
             hk = -1.0 if f.huber_k is None else f.huber_k
             g = remote_guess.get(f.keys[1]) if remote_guess else None
-            tail = "0 0x0p+0 0x0p+0 0x0p+0" if g is None else f"1 {_f(g)}"
+            tail = "0 0.0 0.0 0.0" if g is None else f"1 {_f(g)}"
             rec.emit(
                 n,
                 f"R {i} {_key(f.keys[0])} {_key(f.keys[1])} {_f(f.z)} {_f(f.info)} {_f(f.offset)} {_f(hk)} {tail}",
