@@ -218,10 +218,17 @@ static int find_remote(const gbp_node *n, gbp_key key) {
     return -1;
 }
 
-static int find_msg(const gbp_remote_msg *t, int count, gbp_fid fid, gbp_key key) {
+static int find_v2f(const gbp_node *n, gbp_fid fid, gbp_key key) {
     int i;
-    for (i = 0; i < count; i++)
-        if (t[i].fid == fid && t[i].key == key) return i;
+    for (i = 0; i < n->n_v2f; i++)
+        if (n->v2f_in[i].fid == fid && n->v2f_in[i].key == key) return i;
+    return -1;
+}
+
+static int find_f2v(const gbp_node *n, gbp_fid fid, gbp_key key) {
+    int i;
+    for (i = 0; i < n->n_f2v; i++)
+        if (n->f2v_in[i].fid == fid && n->f2v_in[i].key == key) return i;
     return -1;
 }
 
@@ -354,16 +361,18 @@ static int in_fids(gbp_fid f, const gbp_fid *fids, int count) {
     return 0;
 }
 
-static int prune_msgs(gbp_remote_msg *t, int count, const gbp_key *gone, int n_gone, const gbp_fid *dead,
-                      int n_dead) {
-    int i, k = 0;
-    for (i = 0; i < count; i++) {
-        if (in_keys(t[i].key, gone, n_gone) || in_fids(t[i].fid, dead, n_dead)) continue;
-        if (k != i) t[k] = t[i];
-        k++;
-    }
-    return k;
-}
+/* Drop the entries of message table t (its count field `count`) whose key is gone or whose
+ * factor is dead, keeping the order (one macro for the two message types). */
+#define PRUNE(t, count, gone, n_gone, dead, n_dead)                                                 \
+    do {                                                                                            \
+        int i_, k_ = 0;                                                                             \
+        for (i_ = 0; i_ < (count); i_++) {                                                          \
+            if (in_keys((t)[i_].key, gone, n_gone) || in_fids((t)[i_].fid, dead, n_dead)) continue; \
+            if (k_ != i_) (t)[k_] = (t)[i_];                                                        \
+            k_++;                                                                                   \
+        }                                                                                           \
+        (count) = (uint16_t)k_;                                                                     \
+    } while (0)
 
 void gbp_remove_variables(gbp_node *n, const gbp_key *keys, int count) {
     gbp_fid dead[GBP_MAX_FACTORS];
@@ -386,8 +395,8 @@ void gbp_remove_variables(gbp_node *n, const gbp_key *keys, int count) {
         k++;
     }
     n->n_factors = (uint16_t)k;
-    n->n_v2f = (uint16_t)prune_msgs(n->v2f_in, n->n_v2f, keys, count, dead, n_dead);
-    n->n_f2v = (uint16_t)prune_msgs(n->f2v_in, n->n_f2v, keys, count, dead, n_dead);
+    PRUNE(n->v2f_in, n->n_v2f, keys, count, dead, n_dead);
+    PRUNE(n->f2v_in, n->n_f2v, keys, count, dead, n_dead);
     for (i = 0, k = 0; i < n->n_remote; i++) {
         int used = 0, j;
         for (j = 0; j < n->n_factors && !used; j++)
@@ -401,27 +410,21 @@ void gbp_remove_variables(gbp_node *n, const gbp_key *keys, int count) {
 
 /* ---- radio side ------------------------------------------------------------------------ */
 
-static int store_msg(gbp_remote_msg *t, uint16_t *count, gbp_fid fid, gbp_key key, const gbp_gauss *msg) {
-    int i = find_msg(t, *count, fid, key);
-    if (i < 0) {
-        if (*count >= GBP_MAX_REMOTE_MSGS) return GBP_E_FULL_REMOTE_MSGS;
-        i = (*count)++;
-        t[i].fid = fid;
-        t[i].key = key;
-        t[i].absorbed = 0;
-    }
-    t[i].msg = *msg;
-    return GBP_OK;
-}
 
 int gbp_receive_v2f(gbp_node *n, gbp_fid fid, gbp_key key, const gbp_gauss *msg) {
-    int fi = find_factor(n, fid), ri, st;
+    int fi = find_factor(n, fid), ri, i;
     const gbp_factor *f;
     if (fi < 0 || find_var(n, key) >= 0) return GBP_OK;
     f = &n->factors[fi];
     if (!in_keys(key, f->keys, f->nkeys)) return GBP_OK;
-    st = store_msg(n->v2f_in, &n->n_v2f, fid, key, msg);
-    if (st != GBP_OK) return st;
+    i = find_v2f(n, fid, key);
+    if (i < 0) {
+        if (n->n_v2f >= GBP_MAX_REMOTE_MSGS) return GBP_E_FULL_REMOTE_MSGS;
+        i = n->n_v2f++;
+        n->v2f_in[i].fid = fid;
+        n->v2f_in[i].key = key;
+    }
+    n->v2f_in[i].msg = *msg;
     ri = find_remote(n, key);
     if (ri >= 0 && !n->remote[ri].heard) memcpy(n->remote[ri].x0, msg->mean, sizeof n->remote[ri].x0);
     return GBP_OK;
@@ -441,8 +444,18 @@ void gbp_receive_belief(gbp_node *n, gbp_key key, const gbp_gauss *belief) {
 }
 
 int gbp_receive_f2v(gbp_node *n, gbp_fid fid, gbp_key key, const gbp_gauss *msg) {
+    int i;
     if (find_var(n, key) < 0) return GBP_OK;
-    return store_msg(n->f2v_in, &n->n_f2v, fid, key, msg);
+    i = find_f2v(n, fid, key);
+    if (i < 0) {
+        if (n->n_f2v >= GBP_MAX_REMOTE_MSGS) return GBP_E_FULL_REMOTE_MSGS;
+        i = n->n_f2v++;
+        n->f2v_in[i].fid = fid;
+        n->f2v_in[i].key = key;
+        n->f2v_in[i].absorbed = 0;
+    }
+    n->f2v_in[i].msg = *msg; /* an absorbed message stays absorbed_msg until the next beliefs */
+    return GBP_OK;
 }
 
 /* ---- factors (factors.py) -------------------------------------------------------------- */
@@ -546,7 +559,7 @@ static int incoming(const gbp_node *n, const gbp_factor *f, int t, gbp_gauss *ou
         gbp_subtract(&n->vars[i].belief, f->has_f2v[t] ? &f->f2v[t] : NULL, out);
         return 1;
     }
-    i = find_msg(n->v2f_in, n->n_v2f, f->fid, f->keys[t]);
+    i = find_v2f(n, f->fid, f->keys[t]);
     if (i < 0) return 0;
     *out = n->v2f_in[i].msg;
     return 1;
@@ -690,7 +703,7 @@ void gbp_outgoing_f2v(const gbp_node *n, gbp_emit_fn emit, void *ctx) {
 void gbp_outgoing_v2f(const gbp_node *n, gbp_emit_fn emit, void *ctx) {
     int i;
     for (i = 0; i < n->n_f2v; i++) {
-        const gbp_remote_msg *m = &n->f2v_in[i];
+        const gbp_f2v_in *m = &n->f2v_in[i];
         gbp_gauss out;
         int v;
         if (!m->absorbed) continue;

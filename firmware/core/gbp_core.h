@@ -88,13 +88,19 @@ typedef struct {
     gbp_real x0[3];
 } gbp_remote_var;
 
-typedef struct {
+typedef struct { /* a remote variable's last message to an own factor */
     gbp_fid fid;
     gbp_key key;
-    uint8_t absorbed; /* received f2v only: the current beliefs were made from absorbed_msg */
+    gbp_gauss msg;
+} gbp_v2f_in;
+
+typedef struct { /* a remote factor's last message to an own variable */
+    gbp_fid fid;
+    gbp_key key;
+    uint8_t absorbed; /* the current beliefs were made from absorbed_msg */
     gbp_gauss msg;
     gbp_gauss absorbed_msg;
-} gbp_remote_msg;
+} gbp_f2v_in;
 
 typedef struct {
     gbp_real max_step_m;   /* trust region per iteration, m */
@@ -103,8 +109,8 @@ typedef struct {
     gbp_var vars[GBP_MAX_VARS];
     gbp_factor factors[GBP_MAX_FACTORS];
     gbp_remote_var remote[GBP_MAX_REMOTE_VARS];
-    gbp_remote_msg v2f_in[GBP_MAX_REMOTE_MSGS]; /* remote variables' messages to own factors */
-    gbp_remote_msg f2v_in[GBP_MAX_REMOTE_MSGS]; /* remote factors' messages to own variables */
+    gbp_v2f_in v2f_in[GBP_MAX_REMOTE_MSGS];
+    gbp_f2v_in f2v_in[GBP_MAX_REMOTE_MSGS];
 } gbp_node;
 
 /* Called once per outgoing message (fid is 0 for beliefs). */

@@ -31,13 +31,16 @@ A factor id (``fid``) is a serial number per recorded node (first seen, first nu
 only; the estimator itself is unchanged.
 
     python firmware/vectors/gen_gbp_vectors.py OUT.txt [--robots 4] [--duration 20] [--record 2 3 4] [--seed 1]
+        [--stats STATS.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import json
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +61,7 @@ class Recorder:
         self.lines: dict[int, list[str]] = {}
         self.fids: dict[int, dict[Any, int]] = {}
         self.quiet: set[int] = set()
-        self.counts: dict[int, dict[str, int]] = {}
+        self.counts: dict[int, dict[str, float]] = {}
 
     def on(self, node: gbp.GBPNode) -> bool:
         return id(node) in self.lines and id(node) not in self.quiet
@@ -111,7 +114,12 @@ def install(rec: Recorder) -> None:
             on = rec.on(self)
             if on and before is not None:
                 before(self, *a, **kw)
+            t0 = time.perf_counter()
             out = orig(self, *a, **kw)
+            if on and name == "iterate":
+                c = rec.counts[id(self)]
+                c["iterate_s"] = c.get("iterate_s", 0.0) + time.perf_counter() - t0
+                c["iterations"] = c.get("iterations", 0) + (a[0] if a else kw.get("n", 1))
             if on and after is not None:
                 after(self, *a, **kw)
             return out
@@ -205,8 +213,9 @@ rec_ids: set[int] = set()
 by_robot: dict[int, int] = {}
 
 
-def record(robots: int, duration: float, record_ids: list[int], seed: int) -> tuple[str, dict[int, dict[str, int]]]:
-    """(script text, per-robot maxima of the node's sizes) of one recorded run."""
+def record(robots: int, duration: float, record_ids: list[int], seed: int) -> tuple[str, dict[int, dict[str, float]]]:
+    """(script text, per recorded robot: the maxima of its node's table sizes after any iterate,
+    ``iterate_s`` the time in GBPNode.iterate (s), ``iterations``) of one recorded run."""
     from swarm_fg.decentral.runner import run_decentral
     from swarm_fg.sim import SimSettings, simulate
 
@@ -232,11 +241,14 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
     ap.add_argument("--record", type=int, nargs="+", default=[2, 3, 4], help="robot ids to record")
     ap.add_argument("--seed", type=int, default=1, help="simulation and radio seed")
+    ap.add_argument("--stats", type=Path, help="also write the per-robot sizes and Python iterate time as JSON here")
     a = ap.parse_args()
     text, counts = record(a.robots, a.duration, a.record, a.seed)
     a.out.write_text(text)
+    if a.stats is not None:
+        a.stats.write_text(json.dumps({str(k): v for k, v in counts.items()}, indent=1))
     for rid, c in counts.items():
-        print(f"robot {rid}: max " + ", ".join(f"{k} {v}" for k, v in c.items()), file=sys.stderr)
+        print(f"robot {rid}: " + ", ".join(f"{k} {v:g}" for k, v in c.items()), file=sys.stderr)
 
 
 if __name__ == "__main__":
