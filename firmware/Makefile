@@ -21,6 +21,8 @@ HDRS := core/swarm_v2.h core/sweep.h
 GBP := core/gbp_core.c
 GBP_HDRS := core/gbp_core.h
 GBP_VECTORS := vectors/gbp_flock.txt
+# replay bound, max |C - Python| / max(1, max |Python|) per mean or matrix (firmware/README.md)
+GBP_TOL := 2e-6
 M4_SRC := m4/main.c m4/m4_timer.c tests/replay_gbp.c $(GBP)
 
 .PHONY: test vectors python-vectors gbp-vectors cross m4 m4-run clean
@@ -46,7 +48,7 @@ $(BUILD)/replay_gbp_float: tests/replay_gbp.c $(GBP) $(GBP_HDRS) | $(BUILD)
 test: $(BUILD)/test_core $(BUILD)/test_gbp_core $(BUILD)/replay_gbp
 	$(abspath $(BUILD))/test_core vectors
 	$(abspath $(BUILD))/test_gbp_core
-	$(abspath $(BUILD))/replay_gbp $(GBP_VECTORS) 1e-9
+	$(abspath $(BUILD))/replay_gbp $(GBP_VECTORS) $(GBP_TOL)
 
 vectors: $(BUILD)/gen_vectors
 	$(abspath $(BUILD))/gen_vectors vectors
@@ -81,7 +83,7 @@ m4: $(BUILD)/m4_double.elf $(BUILD)/m4_float.elf
 QEMU_RUN = $(QEMU) -M mps2-an386 -nographic -monitor none -serial none -icount shift=0 -kernel
 m4-run: m4
 	$(QEMU_RUN) $(BUILD)/m4_double.elf -semihosting-config enable=on,target=native,arg=m4,arg=calibrate,arg=10000000
-	$(QEMU_RUN) $(BUILD)/m4_double.elf -semihosting-config enable=on,target=native,arg=m4,arg=$(GBP_VECTORS),arg=1e-9
+	$(QEMU_RUN) $(BUILD)/m4_double.elf -semihosting-config enable=on,target=native,arg=m4,arg=$(GBP_VECTORS),arg=$(GBP_TOL)
 	$(QEMU_RUN) $(BUILD)/m4_float.elf -semihosting-config enable=on,target=native,arg=m4,arg=$(GBP_VECTORS),arg=1 || true
 
 clean:

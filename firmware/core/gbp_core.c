@@ -195,6 +195,28 @@ void gbp_subtract(const gbp_gauss *belief, const gbp_gauss *msg, gbp_gauss *out)
     from_information(ref, eta, lam, out);
 }
 
+/* ---- storage: upper triangles ---------------------------------------------------------- */
+
+static void pack(const gbp_gauss *g, gbp_packed *p) {
+    memcpy(p->mean, g->mean, sizeof p->mean);
+    p->lam6[0] = g->lam[0];
+    p->lam6[1] = (gbp_real)0.5 * (g->lam[1] + g->lam[3]);
+    p->lam6[2] = (gbp_real)0.5 * (g->lam[2] + g->lam[6]);
+    p->lam6[3] = g->lam[4];
+    p->lam6[4] = (gbp_real)0.5 * (g->lam[5] + g->lam[7]);
+    p->lam6[5] = g->lam[8];
+}
+
+void gbp_unpack(const gbp_packed *p, gbp_gauss *g) {
+    memcpy(g->mean, p->mean, sizeof g->mean);
+    g->lam[0] = p->lam6[0];
+    g->lam[1] = g->lam[3] = p->lam6[1];
+    g->lam[2] = g->lam[6] = p->lam6[2];
+    g->lam[4] = p->lam6[3];
+    g->lam[5] = g->lam[7] = p->lam6[4];
+    g->lam[8] = p->lam6[5];
+}
+
 /* ---- tables ---------------------------------------------------------------------------- */
 
 static int find_var(const gbp_node *n, gbp_key key) {
@@ -240,7 +262,15 @@ const gbp_var *gbp_find_var(const gbp_node *n, gbp_key key) {
 static void set_ridge_belief(gbp_var *v) {
     int i;
     memcpy(v->belief.mean, v->x0, sizeof v->x0);
-    for (i = 0; i < 9; i++) v->belief.lam[i] = (i % 4 == 0) ? VAR_RIDGE : 0;
+    for (i = 0; i < 6; i++) v->belief.lam6[i] = (i == 0 || i == 3 || i == 5) ? VAR_RIDGE : 0;
+}
+
+int gbp_get_belief(const gbp_node *n, gbp_key key, gbp_gauss *belief, gbp_real x0[3]) {
+    int i = find_var(n, key);
+    if (i < 0) return GBP_E_NOT_FOUND;
+    gbp_unpack(&n->vars[i].belief, belief);
+    if (x0 != NULL) memcpy(x0, n->vars[i].x0, 3 * sizeof x0[0]);
+    return GBP_OK;
 }
 
 void gbp_init(gbp_node *n) {
@@ -424,7 +454,7 @@ int gbp_receive_v2f(gbp_node *n, gbp_fid fid, gbp_key key, const gbp_gauss *msg)
         n->v2f_in[i].fid = fid;
         n->v2f_in[i].key = key;
     }
-    n->v2f_in[i].msg = *msg;
+    pack(msg, &n->v2f_in[i].msg);
     ri = find_remote(n, key);
     if (ri >= 0 && !n->remote[ri].heard) memcpy(n->remote[ri].x0, msg->mean, sizeof n->remote[ri].x0);
     return GBP_OK;
@@ -454,7 +484,7 @@ int gbp_receive_f2v(gbp_node *n, gbp_fid fid, gbp_key key, const gbp_gauss *msg)
         n->f2v_in[i].key = key;
         n->f2v_in[i].absorbed = 0;
     }
-    n->f2v_in[i].msg = *msg; /* an absorbed message stays absorbed_msg until the next beliefs */
+    pack(msg, &n->f2v_in[i].msg); /* an absorbed message stays absorbed_msg until the next beliefs */
     return GBP_OK;
 }
 
@@ -556,12 +586,15 @@ static const gbp_real *point(const gbp_node *n, gbp_key key) {
 static int incoming(const gbp_node *n, const gbp_factor *f, int t, gbp_gauss *out) {
     int i = find_var(n, f->keys[t]);
     if (i >= 0) {
-        gbp_subtract(&n->vars[i].belief, f->has_f2v[t] ? &f->f2v[t] : NULL, out);
+        gbp_gauss b, m;
+        gbp_unpack(&n->vars[i].belief, &b);
+        if (f->has_f2v[t]) gbp_unpack(&f->f2v[t], &m);
+        gbp_subtract(&b, f->has_f2v[t] ? &m : NULL, out);
         return 1;
     }
     i = find_v2f(n, f->fid, f->keys[t]);
     if (i < 0) return 0;
-    *out = n->v2f_in[i].msg;
+    gbp_unpack(&n->v2f_in[i].msg, out);
     return 1;
 }
 
@@ -629,7 +662,7 @@ static void update_factor(gbp_node *n, gbp_factor *f) {
         }
     }
     for (t = 0; t < nk; t++) {
-        f->f2v[t] = out[t];
+        pack(&out[t], &f->f2v[t]);
         f->has_f2v[t] = 1;
     }
 }
@@ -645,27 +678,29 @@ static void update_beliefs(gbp_node *n) {
     for (v = 0; v < n->n_vars; v++) {
         gbp_var *x = &n->vars[v];
         gbp_real ref[3], eta[3] = {0, 0, 0}, lam[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0}, step[3], e[3], sc, h;
-        gbp_gauss b;
+        gbp_gauss b, m;
         memcpy(ref, x->x0, sizeof ref);
         for (i = 0; i < n->n_factors; i++) {
             const gbp_factor *f = &n->factors[i];
             for (t = 0; t < f->nkeys; t++) {
                 if (f->keys[t] != x->key || !f->has_f2v[t]) continue;
-                eta_about(&f->f2v[t], ref, e);
+                gbp_unpack(&f->f2v[t], &m);
+                eta_about(&m, ref, e);
                 for (k = 0; k < 3; k++) eta[k] += e[k];
-                for (k = 0; k < 9; k++) lam[k] += f->f2v[t].lam[k];
+                for (k = 0; k < 9; k++) lam[k] += m.lam[k];
             }
         }
         for (i = 0; i < n->n_f2v; i++) {
             if (n->f2v_in[i].key != x->key) continue;
-            eta_about(&n->f2v_in[i].msg, ref, e);
+            gbp_unpack(&n->f2v_in[i].msg, &m);
+            eta_about(&m, ref, e);
             for (k = 0; k < 3; k++) eta[k] += e[k];
-            for (k = 0; k < 9; k++) lam[k] += n->f2v_in[i].msg.lam[k];
+            for (k = 0; k < 9; k++) lam[k] += m.lam[k];
         }
         for (k = 0; k < 3; k++) lam[4 * k] += VAR_RIDGE;
         from_information(ref, eta, lam, &b);
         b.mean[2] = wrap_pm(b.mean[2]);
-        x->belief = b;
+        pack(&b, &x->belief);
         step[0] = b.mean[0] - ref[0];
         step[1] = b.mean[1] - ref[1];
         step[2] = wrap_pm(b.mean[2] - ref[2]);
@@ -696,7 +731,11 @@ void gbp_outgoing_f2v(const gbp_node *n, gbp_emit_fn emit, void *ctx) {
     for (i = 0; i < n->n_factors; i++) {
         const gbp_factor *f = &n->factors[i];
         for (t = 0; t < f->nkeys; t++)
-            if (f->has_f2v[t] && find_var(n, f->keys[t]) < 0) emit(ctx, f->fid, f->keys[t], &f->f2v[t]);
+            if (f->has_f2v[t] && find_var(n, f->keys[t]) < 0) {
+                gbp_gauss m;
+                gbp_unpack(&f->f2v[t], &m);
+                emit(ctx, f->fid, f->keys[t], &m);
+            }
     }
 }
 
@@ -704,12 +743,14 @@ void gbp_outgoing_v2f(const gbp_node *n, gbp_emit_fn emit, void *ctx) {
     int i;
     for (i = 0; i < n->n_f2v; i++) {
         const gbp_f2v_in *m = &n->f2v_in[i];
-        gbp_gauss out;
+        gbp_gauss out, b, a;
         int v;
         if (!m->absorbed) continue;
         v = find_var(n, m->key);
         if (v < 0) continue;
-        gbp_subtract(&n->vars[v].belief, &m->absorbed_msg, &out);
+        gbp_unpack(&n->vars[v].belief, &b);
+        gbp_unpack(&m->absorbed_msg, &a);
+        gbp_subtract(&b, &a, &out);
         emit(ctx, m->fid, m->key, &out);
     }
 }
@@ -729,7 +770,11 @@ void gbp_outgoing_beliefs(const gbp_node *n, gbp_emit_fn emit, void *ctx) {
         last = n->f2v_in[best].key;
         have_last = 1;
         i = find_var(n, last);
-        if (i >= 0) emit(ctx, 0, last, &n->vars[i].belief);
+        if (i >= 0) {
+            gbp_gauss b;
+            gbp_unpack(&n->vars[i].belief, &b);
+            emit(ctx, 0, last, &b);
+        }
     }
 }
 

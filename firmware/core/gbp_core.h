@@ -63,6 +63,12 @@ typedef struct {
     gbp_real lam[9];  /* information, row-major 3x3 (m^-2, m^-1 rad^-1, rad^-2) */
 } gbp_gauss;
 
+/* How the node stores a message: the information's upper triangle (xx, xy, xt, yy, yt, tt). */
+typedef struct {
+    gbp_real mean[3];
+    gbp_real lam6[6];
+} gbp_packed;
+
 typedef struct {
     gbp_fid fid;
     uint8_t type;       /* GBP_PRIOR, GBP_BETWEEN, GBP_RANGE_BEARING */
@@ -73,13 +79,13 @@ typedef struct {
     gbp_real info[9];   /* noise information, row-major 3x3 (range-bearing: 2x2 in info[0..3]) */
     gbp_real offset[3]; /* range-bearing: sensor pose in keys[0]'s frame */
     gbp_real huber_k;   /* range-bearing: Huber threshold, Mahalanobis units; < 0: none */
-    gbp_gauss f2v[2];
+    gbp_packed f2v[2];
 } gbp_factor;
 
 typedef struct {
     gbp_key key;
     gbp_real x0[3]; /* linearization point */
-    gbp_gauss belief;
+    gbp_packed belief;
 } gbp_var;
 
 typedef struct {
@@ -91,15 +97,15 @@ typedef struct {
 typedef struct { /* a remote variable's last message to an own factor */
     gbp_fid fid;
     gbp_key key;
-    gbp_gauss msg;
+    gbp_packed msg;
 } gbp_v2f_in;
 
 typedef struct { /* a remote factor's last message to an own variable */
     gbp_fid fid;
     gbp_key key;
     uint8_t absorbed; /* the current beliefs were made from absorbed_msg */
-    gbp_gauss msg;
-    gbp_gauss absorbed_msg;
+    gbp_packed msg;
+    gbp_packed absorbed_msg;
 } gbp_f2v_in;
 
 typedef struct {
@@ -164,6 +170,12 @@ int gbp_set_remote_point(gbp_node *n, gbp_key key, const gbp_real x[3]);
 
 /* Own variable with that key, or NULL. */
 const gbp_var *gbp_find_var(const gbp_node *n, gbp_key key);
+
+/* A stored message as mean and full 3x3 information. */
+void gbp_unpack(const gbp_packed *p, gbp_gauss *out);
+
+/* Own variable's belief (and linearization point x0, if not NULL); GBP_E_NOT_FOUND if not own. */
+int gbp_get_belief(const gbp_node *n, gbp_key key, gbp_gauss *belief, gbp_real x0[3]);
 
 /* belief / msg (a belief without one incoming message), as gaussian.subtract. */
 void gbp_subtract(const gbp_gauss *belief, const gbp_gauss *msg, gbp_gauss *out);

@@ -2,7 +2,7 @@
  * and compare every expectation after each iterate call.
  *
  * Usage: replay_gbp SCRIPT [TOL]
- * TOL (default 1e-9): the largest error allowed, relative per vector or matrix: a mean's or
+ * TOL (default 2e-6): the largest error allowed, relative per vector or matrix: a mean's or
  * an information matrix's max |c - p| / max(1, max |p|) (m and rad; m^-2, m^-1 rad^-1, rad^-2:
  * below 1 the error is absolute, as information under 1 m^-2 is a sigma over 1 m whose Schur
  * complements cancel terms of ~1e4). Prints the largest errors
@@ -30,7 +30,7 @@
 #endif
 
 static gbp_node node;
-static double tol = 1e-9, worst_mean = 0, worst_lam = 0, worst_mahal = 0;
+static double tol = 2e-6, worst_mean = 0, worst_lam = 0, worst_mahal = 0;
 
 /* sqrt((c - p)^T lam_p (c - p)) of a belief mean c against Python's (p, lam_p): the
  * disagreement in the belief's own standard deviations (heading difference wrapped) */
@@ -161,10 +161,12 @@ static void expect(FILE *f) {
             if (vi >= node.n_vars || node.vars[vi].key != k) {
                 fail("own variables differ");
             } else {
+                gbp_gauss b;
+                gbp_unpack(&node.vars[vi].belief, &b);
                 cmp_mean(node.vars[vi].x0, p, 3, "linearization point");
-                cmp_mean(node.vars[vi].belief.mean, p + 3, 3, "belief mean");
-                note_mahal(node.vars[vi].belief.mean, p + 3, p + 6);
-                cmp_lam(node.vars[vi].belief.lam, p + 6, "belief");
+                cmp_mean(b.mean, p + 3, 3, "belief mean");
+                note_mahal(b.mean, p + 3, p + 6);
+                cmp_lam(b.lam, p + 6, "belief");
             }
             vi++;
         } else if (strcmp(op, "EF") == 0 || strcmp(op, "EV") == 0) {

@@ -70,7 +70,11 @@ static void test_chain_is_exact(void) {
         CHECK(fabs(v->belief.mean[0] - px) < 1e-9 && fabs(v->belief.mean[1] - py) < 1e-9);
         CHECK(fabs(v->belief.mean[2] - pth) < 1e-9);
         CHECK(fabs(v->x0[0] - px) < 1e-9 && fabs(v->x0[2] - pth) < 1e-9);
-        inv3(v->belief.lam, cov);
+        {
+            gbp_gauss b;
+            CHECK(gbp_get_belief(&node, GBP_KEY(2, k), &b, NULL) == GBP_OK);
+            inv3(b.lam, cov);
+        }
         /* heading variance: 1/100 + k/400; the ridges take off 6.8e-6 relative at most (the
          * Python GBPNode gives the same 0.0099999321497 at k = 0) */
         CHECK(fabs(cov[8] - (0.01 + k / 400.0)) < 1e-5 * (0.01 + k / 400.0));
