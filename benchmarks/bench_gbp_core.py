@@ -44,8 +44,15 @@ ROOT = Path(__file__).resolve().parents[1]
 FW = ROOT / "firmware"
 CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 ARM = ["-std=c99", "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=soft", "-Wall", "-Wextra", "-Werror"]
-ARM_SIZE = [*ARM, "-Os", "-ffunction-sections", "-fdata-sections", "--specs=nano.specs", "--specs=nosys.specs",
-            "-Wl,--gc-sections"]
+ARM_SIZE = [
+    *ARM,
+    "-Os",
+    "-ffunction-sections",
+    "-fdata-sections",
+    "--specs=nano.specs",
+    "--specs=nosys.specs",
+    "-Wl,--gc-sections",
+]
 TEENSY_RAM = 64 * 1024
 TEENSY_FLASH = 256 * 1024
 
@@ -120,17 +127,24 @@ def _qemu(tmp: Path, script: Path) -> dict[str, Any] | None:
 
     def semi(elf: Path, *args: str) -> dict[str, float]:
         cfg = "enable=on,target=native,arg=m4" + "".join(f",arg={a}" for a in args)
-        p = subprocess.run([*base, "-kernel", str(elf), "-semihosting-config", cfg], capture_output=True, text=True,
-                           timeout=3600)
+        p = subprocess.run(
+            [*base, "-kernel", str(elf), "-semihosting-config", cfg], capture_output=True, text=True, timeout=3600
+        )
         return _stats(p.stdout) | {"rc": float(p.returncode)}
 
     loops = 10_000_000
     cal = semi(build / "m4_double.elf", "calibrate", str(loops))
     insn_per_tick = 2 * loops / cal["ticks"]
-    out: dict[str, Any] = {"machine": "mps2-an386 (Cortex-M4), qemu -icount shift=0",
-                           "calibration": {"loops": loops, "instructions": 2 * loops, "ticks": cal["ticks"],
-                                           "instructions_per_tick": insn_per_tick},
-                           "version": _run([qemu, "--version"]).stdout.splitlines()[0]}
+    out: dict[str, Any] = {
+        "machine": "mps2-an386 (Cortex-M4), qemu -icount shift=0",
+        "calibration": {
+            "loops": loops,
+            "instructions": 2 * loops,
+            "ticks": cal["ticks"],
+            "instructions_per_tick": insn_per_tick,
+        },
+        "version": _run([qemu, "--version"]).stdout.splitlines()[0],
+    }
     for kind in ("double", "float"):
         r = semi(build / f"m4_{kind}.elf", str(script), "1" if kind == "float" else "2e-6")
         out[kind] = {
@@ -157,13 +171,25 @@ def main() -> None:
     ap.add_argument("--name", default="gbp_core", help="results/NAME.{json,md}")
     a = ap.parse_args()
     ref0 = reference_loop_s()
-    started = dt.datetime.now(dt.timezone.utc)
+    started = dt.datetime.now(dt.UTC)
     with tempfile.TemporaryDirectory() as td:
         tmp = Path(td)
         script, stats_path = tmp / "script.txt", tmp / "stats.json"
-        gen = [sys.executable, str(FW / "vectors" / "gen_gbp_vectors.py"), str(script), "--robots", str(a.robots),
-               "--duration", str(a.duration), "--seed", str(a.seed), "--stats", str(stats_path), "--record",
-               *map(str, a.record)]
+        gen = [
+            sys.executable,
+            str(FW / "vectors" / "gen_gbp_vectors.py"),
+            str(script),
+            "--robots",
+            str(a.robots),
+            "--duration",
+            str(a.duration),
+            "--seed",
+            str(a.seed),
+            "--stats",
+            str(stats_path),
+            "--record",
+            *map(str, a.record),
+        ]
         _run(gen, timeout=7200)
         per_robot = json.loads(stats_path.read_text())
         py_s = sum(r["iterate_s"] for r in per_robot.values())
@@ -171,16 +197,41 @@ def main() -> None:
         host: dict[str, Any] = {}
         for kind, flags in (("double", []), ("float", ["-DGBP_SINGLE"])):
             exe = tmp / f"replay_{kind}"
-            _run(["gcc", *CFLAGS, *flags, "-o", str(exe), str(FW / "tests" / "replay_gbp.c"),
-                  str(FW / "core" / "gbp_core.c"), "-lm"])
+            _run(
+                [
+                    "gcc",
+                    *CFLAGS,
+                    *flags,
+                    "-o",
+                    str(exe),
+                    str(FW / "tests" / "replay_gbp.c"),
+                    str(FW / "core" / "gbp_core.c"),
+                    "-lm",
+                ]
+            )
             runs = []
             for _ in range(a.repeats):
-                p = subprocess.run([str(exe), str(script), "2e-6" if kind == "double" else "1"], capture_output=True,
-                                   text=True, timeout=3600)
+                p = subprocess.run(
+                    [str(exe), str(script), "2e-6" if kind == "double" else "1"],
+                    capture_output=True,
+                    text=True,
+                    timeout=3600,
+                )
                 runs.append(_stats(p.stdout) | {"rc": float(p.returncode)})
             best = min(runs, key=lambda r: r["us_per_iteration"])
-            host[kind] = {k: best[k] for k in ("rc", "checks", "failures", "worst_mean_rel", "worst_lam_rel",
-                                               "worst_belief_mahal", "iterations", "us_per_iteration")}
+            host[kind] = {
+                k: best[k]
+                for k in (
+                    "rc",
+                    "checks",
+                    "failures",
+                    "worst_mean_rel",
+                    "worst_lam_rel",
+                    "worst_belief_mahal",
+                    "iterations",
+                    "us_per_iteration",
+                )
+            }
         sizes = _arm_sizes(tmp)
         qemu = None if a.no_qemu else _qemu(tmp, script)
     ref1 = reference_loop_s()
@@ -189,8 +240,12 @@ def main() -> None:
     res: dict[str, Any] = {
         "measured_utc": started.strftime("%Y-%m-%d %H:%M UTC"),
         "command": "python benchmarks/bench_gbp_core.py " + " ".join(sys.argv[1:]),
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "reference_loop_s": [ref0, ref1],
-                    "load_avg": list(os.getloadavg())},
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "reference_loop_s": [ref0, ref1],
+            "load_avg": list(os.getloadavg()),
+        },
         "run": {"robots": a.robots, "duration_s": a.duration, "seed": a.seed, "recorded": a.record},
         "limits": _limits(),
         "node_sizes_seen": per_robot,
@@ -216,22 +271,29 @@ def _markdown(r: dict[str, Any]) -> str:
     h, q, m4 = r["host_c"], r["qemu"], r["cortex_m4"]
     lim = r["limits"]
     seen = r["node_sizes_seen"]
-    mx = {k: max(int(v[k]) for v in seen.values()) for k in ("vars", "factors", "remote_vars", "remote_v2f",
-                                                               "remote_f2v")}
+    mx = {
+        k: max(int(v[k]) for v in seen.values()) for k in ("vars", "factors", "remote_vars", "remote_v2f", "remote_f2v")
+    }
     fw = r["firmware_ram_estimate"]["total_bytes"]
     lines = [
         "# The per-robot GBP core in C (issue 27 item 5)",
         "",
-        f"Measured {r['measured_utc']}: `{r['command']}`; load average "
-        f"{', '.join(f'{x:.1f}' for x in r['machine']['load_avg'])}, reference loop "
-        f"{r['machine']['reference_loop_s'][0]:.2f} / {r['machine']['reference_loop_s'][1]:.2f} s (before / after).",
-        f"Flock of {r['run']['robots']} robots, {r['run']['duration_s']:.0f} s, seed {r['run']['seed']}; "
-        f"the GBP nodes of robots {', '.join(map(str, r['run']['recorded']))} recorded and replayed.",
+        (
+            f"Measured {r['measured_utc']}: `{r['command']}`; load average "
+            f"{', '.join(f'{x:.1f}' for x in r['machine']['load_avg'])}, reference loop "
+            f"{r['machine']['reference_loop_s'][0]:.2f} / {r['machine']['reference_loop_s'][1]:.2f} s (before / after)."
+        ),
+        (
+            f"Flock of {r['run']['robots']} robots, {r['run']['duration_s']:.0f} s, seed {r['run']['seed']}; "
+            f"the GBP nodes of robots {', '.join(map(str, r['run']['recorded']))} recorded and replayed."
+        ),
         "",
         "## Agreement with the Python GBPNode and host speed",
         "",
-        "Error: max |C - Python| / max(1, max |Python|) over every mean and information matrix after every "
-        "iterate call; belief sigmas: the largest Mahalanobis distance of a C belief mean from Python's.",
+        (
+            "Error: max |C - Python| / max(1, max |Python|) over every mean and information matrix after every "
+            "iterate call; belief sigmas: the largest Mahalanobis distance of a C belief mean from Python's."
+        ),
         "",
         "| build | checks | failures | worst mean | worst information | worst belief (sigmas) | us per iteration |",
         "|---|---|---|---|---|---|---|",
@@ -239,13 +301,17 @@ def _markdown(r: dict[str, Any]) -> str:
     ]
     for kind in ("double", "float"):
         x = h[kind]
-        lines.append(f"| C {kind} (host gcc -O2) | {x['checks']:.0f} | {x['failures']:.0f} | {x['worst_mean_rel']:.2g} "
-                     f"| {x['worst_lam_rel']:.2g} | {x['worst_belief_mahal']:.2g} | {x['us_per_iteration']:.1f} |")
+        lines.append(
+            f"| C {kind} (host gcc -O2) | {x['checks']:.0f} | {x['failures']:.0f} | {x['worst_mean_rel']:.2g} "
+            f"| {x['worst_lam_rel']:.2g} | {x['worst_belief_mahal']:.2g} | {x['us_per_iteration']:.1f} |"
+        )
     lines += [
         "",
-        f"Python / C (double) time per iteration on the same {r['python']['iterations']:.0f} iterations: "
-        f"{r['python_over_c']:.0f}x. The float build's failures are against the double bound (2e-6); "
-        "it is listed for its disagreement.",
+        (
+            f"Python / C (double) time per iteration on the same {r['python']['iterations']:.0f} iterations: "
+            f"{r['python_over_c']:.0f}x. The float build's failures are against the double bound (2e-6); "
+            "it is listed for its disagreement."
+        ),
         "",
         "## Limits and the largest tables seen in this run",
         "",
@@ -258,15 +324,19 @@ def _markdown(r: dict[str, Any]) -> str:
         "",
         "## Teensy 3.2 (Cortex-M4 without FPU, 64 KB RAM, 256 KB flash)",
         "",
-        "| build | flash (core + soft-float + libm) | RAM: one gbp_node | stack of gbp_iterate | "
-        "RAM with the firmware's (estimated) |",
+        (
+            "| build | flash (core + soft-float + libm) | RAM: one gbp_node | stack of gbp_iterate | "
+            "RAM with the firmware's (estimated) |"
+        ),
         "|---|---|---|---|---|",
     ]
     for kind in ("double", "float"):
         s = m4[kind]
-        lines.append(f"| {kind} | {s['flash_bytes']} B | {s['node_ram_bytes']} B | {s['iterate_stack_bytes']} B | "
-                     f"{s['ram_with_firmware_bytes']} B of {r['teensy32']['ram_bytes']} "
-                     f"({100 * s['ram_with_firmware_bytes'] / r['teensy32']['ram_bytes']:.0f} %) |")
+        lines.append(
+            f"| {kind} | {s['flash_bytes']} B | {s['node_ram_bytes']} B | {s['iterate_stack_bytes']} B | "
+            f"{s['ram_with_firmware_bytes']} B of {r['teensy32']['ram_bytes']} "
+            f"({100 * s['ram_with_firmware_bytes'] / r['teensy32']['ram_bytes']:.0f} %) |"
+        )
     lines += ["", f"The existing firmware's RAM, estimated from robot/robot.ino (not built here): {fw} B:", ""]
     lines += [f"- {name}: {n} B" for name, n in r["firmware_ram_estimate"]["items"]]
     lines += ["", "## Emulated Cortex-M4 (QEMU)", ""]
@@ -275,19 +345,25 @@ def _markdown(r: dict[str, Any]) -> str:
     else:
         c = q["calibration"]
         lines += [
-            f"{q['version']}, {q['machine']}. Calibration: {c['instructions']} instructions of a two-instruction "
-            f"loop took {c['ticks']:.0f} SysTick ticks, {c['instructions_per_tick']:.1f} instructions per tick. "
-            "QEMU does not model cycles or the flash wait states: these are executed instructions; the time "
-            "column assumes one instruction per cycle at 96 MHz (a lower bound on the time).",
+            (
+                f"{q['version']}, {q['machine']}. Calibration: {c['instructions']} instructions of a two-instruction "
+                f"loop took {c['ticks']:.0f} SysTick ticks, {c['instructions_per_tick']:.1f} instructions per tick. "
+                "QEMU does not model cycles or the flash wait states: these are executed instructions; the time "
+                "column assumes one instruction per cycle at 96 MHz (a lower bound on the time)."
+            ),
             "",
-            "| build (-O2, soft float) | failures | worst mean | worst belief (sigmas) | instructions per iteration "
-            "| ms per iteration at 96 MHz, 1 instruction/cycle |",
+            (
+                "| build (-O2, soft float) | failures | worst mean | worst belief (sigmas) | instructions per iteration "
+                "| ms per iteration at 96 MHz, 1 instruction/cycle |"
+            ),
             "|---|---|---|---|---|---|",
         ]
         for kind in ("double", "float"):
             x = q[kind]
-            lines.append(f"| {kind} | {x['failures']:.0f} | {x['worst_mean_rel']:.2g} | {x['worst_belief_mahal']:.2g} "
-                         f"| {x['instructions_per_iteration']:.3g} | {x['ms_per_iteration_at_96mhz_1ipc']:.1f} |")
+            lines.append(
+                f"| {kind} | {x['failures']:.0f} | {x['worst_mean_rel']:.2g} | {x['worst_belief_mahal']:.2g} "
+                f"| {x['instructions_per_iteration']:.3g} | {x['ms_per_iteration_at_96mhz_1ipc']:.1f} |"
+            )
     return "\n".join(lines) + "\n"
 
 

@@ -171,7 +171,7 @@ def install(rec: Recorder) -> None:
     # add_factor is recorded after the call (the factor objects are final then)
     wrap("add_factor", after=add_factor)
 
-    rebase = robot.RobotEstimator._rebase
+    rebase = robot.RobotEstimator._rebase  # noqa: SLF001 (the recording wraps the placement)
 
     @functools.wraps(rebase)
     def rebase_w(self: robot.RobotEstimator, world_b: Any, b: int) -> None:
@@ -194,7 +194,7 @@ def install(rec: Recorder) -> None:
             for k, x in n.remote_x0.items():
                 rec.emit(n, f"G {_key(k)} {_f(x)}")
 
-    robot.RobotEstimator._rebase = rebase_w  # type: ignore[method-assign]
+    robot.RobotEstimator._rebase = rebase_w  # type: ignore[method-assign]  # noqa: SLF001
 
     post = robot.RobotEstimator.__post_init__
 
