@@ -148,6 +148,39 @@ static void eta_about(const gbp_gauss *m, const gbp_real ref[3], gbp_real out[3]
     for (i = 0; i < 3; i++) out[i] = m->lam[3 * i] * dx[0] + m->lam[3 * i + 1] * dx[1] + m->lam[3 * i + 2] * dx[2];
 }
 
+/* inv = lam^-1 (lam symmetric) if lam is positive definite with its smallest eigenvalue surely
+ * above 1e-6 of its largest: lambda_min >= 1 / trace(lam^-1) > 1e-6 trace(lam) >= 1e-6 lambda_max.
+ * Then the pseudo-inverse below keeps every axis and clips none: it is this inverse. 0 otherwise. */
+static int well_conditioned_inverse(const gbp_real a[9], gbp_real inv[9]) {
+    gbp_real l00, l10, l20, l11, l21, l22, i00, i10, i20, i11, i21, i22, tr;
+    if (!(a[0] > 0)) return 0;
+    l00 = R_SQRT(a[0]);
+    l10 = a[3] / l00;
+    l20 = a[6] / l00;
+    l11 = a[4] - l10 * l10;
+    if (!(l11 > 0)) return 0;
+    l11 = R_SQRT(l11);
+    l21 = (a[7] - l20 * l10) / l11;
+    l22 = a[8] - l20 * l20 - l21 * l21;
+    if (!(l22 > 0)) return 0;
+    l22 = R_SQRT(l22);
+    /* L^-1 (lower triangular), then lam^-1 = L^-T L^-1 */
+    i00 = 1 / l00;
+    i11 = 1 / l11;
+    i22 = 1 / l22;
+    i10 = -l10 * i00 / l11;
+    i21 = -l21 * i11 / l22;
+    i20 = -(l20 * i00 + l21 * i10) / l22;
+    inv[0] = i00 * i00 + i10 * i10 + i20 * i20;
+    inv[1] = inv[3] = i10 * i11 + i20 * i21;
+    inv[2] = inv[6] = i20 * i22;
+    inv[4] = i11 * i11 + i21 * i21;
+    inv[5] = inv[7] = i21 * i22;
+    inv[8] = i22 * i22;
+    tr = inv[0] + inv[4] + inv[8];
+    return tr > 0 && 1 / tr > (gbp_real)1e-6 * (a[0] + a[4] + a[8]);
+}
+
 /* The message with information lam and vector eta in coordinates x - ref: lam symmetrised and
  * clipped to positive semi-definite, mean = ref + pinv(lam) eta (eigenvalues at most 1e-9 of the
  * largest count as zero). */
@@ -157,6 +190,11 @@ static void from_information(const gbp_real ref[3], const gbp_real eta[3], const
     int i, j, k;
     for (i = 0; i < 3; i++)
         for (j = 0; j < 3; j++) lam[3 * i + j] = (gbp_real)0.5 * (lam_in[3 * i + j] + lam_in[3 * j + i]);
+    if (well_conditioned_inverse(lam, v)) { /* v holds lam^-1 here */
+        for (i = 0; i < 3; i++) out->mean[i] = ref[i] + v[3 * i] * eta[0] + v[3 * i + 1] * eta[1] + v[3 * i + 2] * eta[2];
+        memcpy(out->lam, lam, sizeof lam);
+        return;
+    }
     eig3(lam, w, v);
     if (w[0] < 0 || w[1] < 0 || w[2] < 0) {
         for (k = 0; k < 3; k++)
