@@ -235,24 +235,32 @@ void gbp_subtract(const gbp_gauss *belief, const gbp_gauss *msg, gbp_gauss *out)
 
 /* ---- storage: upper triangles ---------------------------------------------------------- */
 
+static void pack_info3(const gbp_real a[9], gbp_real u[6]) {
+    u[0] = a[0];
+    u[1] = (gbp_real)0.5 * (a[1] + a[3]);
+    u[2] = (gbp_real)0.5 * (a[2] + a[6]);
+    u[3] = a[4];
+    u[4] = (gbp_real)0.5 * (a[5] + a[7]);
+    u[5] = a[8];
+}
+
+static void unpack_info3(const gbp_real u[6], gbp_real a[9]) {
+    a[0] = u[0];
+    a[1] = a[3] = u[1];
+    a[2] = a[6] = u[2];
+    a[4] = u[3];
+    a[5] = a[7] = u[4];
+    a[8] = u[5];
+}
+
 static void pack(const gbp_gauss *g, gbp_packed *p) {
     memcpy(p->mean, g->mean, sizeof p->mean);
-    p->lam6[0] = g->lam[0];
-    p->lam6[1] = (gbp_real)0.5 * (g->lam[1] + g->lam[3]);
-    p->lam6[2] = (gbp_real)0.5 * (g->lam[2] + g->lam[6]);
-    p->lam6[3] = g->lam[4];
-    p->lam6[4] = (gbp_real)0.5 * (g->lam[5] + g->lam[7]);
-    p->lam6[5] = g->lam[8];
+    pack_info3(g->lam, p->lam6);
 }
 
 void gbp_unpack(const gbp_packed *p, gbp_gauss *g) {
     memcpy(g->mean, p->mean, sizeof g->mean);
-    g->lam[0] = p->lam6[0];
-    g->lam[1] = g->lam[3] = p->lam6[1];
-    g->lam[2] = g->lam[6] = p->lam6[2];
-    g->lam[4] = p->lam6[3];
-    g->lam[5] = g->lam[7] = p->lam6[4];
-    g->lam[8] = p->lam6[5];
+    unpack_info3(p->lam6, g->lam);
 }
 
 /* ---- tables ---------------------------------------------------------------------------- */
@@ -380,7 +388,7 @@ int gbp_add_prior(gbp_node *n, gbp_fid fid, gbp_key key, const gbp_real z[3], co
     f.nkeys = 1;
     f.keys[0] = key;
     memcpy(f.z, z, sizeof f.z);
-    memcpy(f.info, info, sizeof f.info);
+    pack_info3(info, f.info6);
     return add_factor(n, &f, guess);
 }
 
@@ -394,7 +402,7 @@ int gbp_add_between(gbp_node *n, gbp_fid fid, gbp_key a, gbp_key b, const gbp_re
     f.keys[0] = a;
     f.keys[1] = b;
     memcpy(f.z, z, sizeof f.z);
-    memcpy(f.info, info, sizeof f.info);
+    pack_info3(info, f.info6);
     return add_factor(n, &f, guess);
 }
 
@@ -409,7 +417,9 @@ int gbp_add_range_bearing(gbp_node *n, gbp_fid fid, gbp_key observer, gbp_key ta
     f.keys[1] = target;
     f.z[0] = z[0];
     f.z[1] = z[1];
-    memcpy(f.info, info, 4 * sizeof f.info[0]);
+    f.info6[0] = info[0]; /* the 2x2 in the xx, xy, yy places of the 3x3 packing */
+    f.info6[1] = (gbp_real)0.5 * (info[1] + info[2]);
+    f.info6[3] = info[3];
     memcpy(f.offset, offset, sizeof f.offset);
     f.huber_k = huber_k;
     return add_factor(n, &f, guess);
@@ -540,7 +550,7 @@ static int linearize(const gbp_factor *f, const gbp_real pts[2][3], gbp_real j[1
             r[i] = f->z[i] - pts[0][i];
         }
         r[2] = wrap_angle(r[2]);
-        memcpy(w, f->info, 9 * sizeof w[0]);
+        unpack_info3(f->info6, w);
         return 3;
     }
     if (f->type == GBP_BETWEEN) {
@@ -565,7 +575,7 @@ static int linearize(const gbp_factor *f, const gbp_real pts[2][3], gbp_real j[1
         r[0] = f->z[0] - d0;
         r[1] = f->z[1] - d1;
         r[2] = wrap_angle(f->z[2] - (b[2] - a[2]));
-        memcpy(w, f->info, 9 * sizeof w[0]);
+        unpack_info3(f->info6, w);
         return 3;
     }
     {
@@ -602,10 +612,13 @@ static int linearize(const gbp_factor *f, const gbp_real pts[2][3], gbp_real j[1
             for (k = 0; k < 6; k++) j[6 * a + k] = dh[2 * a] * dd[k] + dh[2 * a + 1] * dd[6 + k];
         r[0] = f->z[0] - rng;
         r[1] = wrap_angle(f->z[1] - R_ATAN2(d1, d0));
-        rr2 = r[0] * (f->info[0] * r[0] + f->info[1] * r[1]) + r[1] * (f->info[2] * r[0] + f->info[3] * r[1]);
+        w[0] = f->info6[0];
+        w[1] = w[2] = f->info6[1];
+        w[3] = f->info6[3];
+        rr2 = r[0] * (w[0] * r[0] + w[1] * r[1]) + r[1] * (w[2] * r[0] + w[3] * r[1]);
         mahal = R_SQRT(rr2 > 0 ? rr2 : 0);
         wt = (f->huber_k < 0 || mahal <= f->huber_k) ? 1 : f->huber_k / mahal;
-        for (i = 0; i < 4; i++) w[i] = f->info[i] * wt;
+        for (i = 0; i < 4; i++) w[i] *= wt;
         return 2;
     }
 }

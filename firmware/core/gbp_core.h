@@ -28,14 +28,16 @@ typedef GBP_REAL gbp_real;
 #ifndef GBP_MAX_VARS
 #define GBP_MAX_VARS 16 /* own keyframes in the window (12 s at 1 s keyframes: 13) */
 #endif
+/* The densest neighbourhood of a 20-robot simulated flock (60 s, seed 1; robots 2, 7, 12, 17) had
+ * 13 own keyframes, 115 factors, 101 remote poses, 40 received v2f and 62 received f2v messages. */
 #ifndef GBP_MAX_FACTORS
-#define GBP_MAX_FACTORS 64 /* own factors: priors, odometry, detections */
+#define GBP_MAX_FACTORS 128 /* own factors: priors, odometry, detections */
 #endif
 #ifndef GBP_MAX_REMOTE_VARS
-#define GBP_MAX_REMOTE_VARS 40 /* neighbours' poses that own factors touch */
+#define GBP_MAX_REMOTE_VARS 112 /* neighbours' poses that own factors touch */
 #endif
 #ifndef GBP_MAX_REMOTE_MSGS
-#define GBP_MAX_REMOTE_MSGS 40 /* each of: received v2f (to own factors), received f2v (to own poses) */
+#define GBP_MAX_REMOTE_MSGS 72 /* each of: received v2f (to own factors), received f2v (to own poses) */
 #endif
 
 /* Status codes (0 = success). */
@@ -76,7 +78,7 @@ typedef struct {
     uint8_t has_f2v[2]; /* whether f2v[t] holds this factor's last message to keys[t] */
     gbp_key keys[2];
     gbp_real z[3];      /* prior: pose; between: (dx, dy, dtheta) in keys[0]'s frame; range-bearing: (range m, bearing rad) */
-    gbp_real info[9];   /* noise information, row-major 3x3 (range-bearing: 2x2 in info[0..3]) */
+    gbp_real info6[6];  /* noise information, upper triangle as gbp_packed (range-bearing: the 2x2 in [0], [1], [3]) */
     gbp_real offset[3]; /* range-bearing: sensor pose in keys[0]'s frame */
     gbp_real huber_k;   /* range-bearing: Huber threshold, Mahalanobis units; < 0: none */
     gbp_packed f2v[2];
