@@ -26,7 +26,13 @@
 
 #define PI ((gbp_real)3.14159265358979323846)
 #define TWO_PI ((gbp_real)6.28318530717958647692)
-#define PINV_RCOND ((gbp_real)1e-9)   /* gaussian._RIDGE: relative eigenvalue counted as empty */
+#ifdef GBP_SINGLE
+/* float resolves ~1e-7: below 1e-6 of the largest eigenvalue an axis is rounding noise (with
+ * Python's 1e-9 the float build strayed by up to 115 sigmas on a flock seed; see README.md) */
+#define PINV_RCOND ((gbp_real)1e-6)
+#else
+#define PINV_RCOND ((gbp_real)1e-9) /* gaussian._RIDGE: relative eigenvalue counted as empty */
+#endif
 #define SCHUR_RIDGE ((gbp_real)1e-9)  /* relative ridge of the marginalised block (gbp.update_factors) */
 #define VAR_RIDGE ((gbp_real)1e-6)    /* gbp._RIDGE: information added to every belief */
 #define MIN_RANGE_M ((gbp_real)0.05)  /* factors.MIN_RANGE_M */
