@@ -169,12 +169,20 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3, help="host replays (best time kept)")
     ap.add_argument("--no-qemu", action="store_true", help="skip the emulated Cortex-M4 run")
     ap.add_argument("--name", default="gbp_core", help="results/NAME.{json,md}")
+    ap.add_argument(
+        "--script",
+        type=Path,
+        help="replay this recording (gen_gbp_vectors.py OUT --stats OUT.json, the run options as given here) "
+        "instead of recording one",
+    )
     a = ap.parse_args()
     ref0 = reference_loop_s()
     started = dt.datetime.now(dt.UTC)
     with tempfile.TemporaryDirectory() as td:
         tmp = Path(td)
         script, stats_path = tmp / "script.txt", tmp / "stats.json"
+        if a.script is not None:
+            script, stats_path = a.script, a.script.with_suffix(".json")
         gen = [
             sys.executable,
             str(FW / "vectors" / "gen_gbp_vectors.py"),
@@ -190,7 +198,8 @@ def main() -> None:
             "--record",
             *map(str, a.record),
         ]
-        _run(gen, timeout=7200)
+        if a.script is None:
+            _run(gen, timeout=7200)
         per_robot = json.loads(stats_path.read_text())
         py_s = sum(r["iterate_s"] for r in per_robot.values())
         py_it = sum(r["iterations"] for r in per_robot.values())
