@@ -17,6 +17,7 @@ from ..core.events import GroundTruth, Odometry, Scan
 from ..core.progress import progress
 from ..sim.radio import Packet, Radio, RadioSettings
 from ..sim.settings import SimResult
+from .cell_radio import send_time
 from .ci import CIRobot, CISettings
 from .robot import DecentralSettings, RobotEstimator
 
@@ -69,7 +70,6 @@ def run_decentral(
         cs = ci_settings or CISettings(round_s=s.round_s, records_per_round=s.records_per_round)
         robots = {rid: CIRobot(rid, anchor=(rid == ids[0]), settings=cs) for rid in ids}
     link = Radio(radio or RadioSettings(), seed=seed)
-    rng = np.random.default_rng(seed + 1)
     positions: dict[int, tuple[float, float]] = {}
     events = sorted(sim.events, key=lambda e: e.t)
     t_end = events[-1].t if events else 0.0
@@ -78,7 +78,7 @@ def run_decentral(
     next_view = view_every_s
     i = 0
     n_rounds = int(t_end / s.round_s)
-    for _ in progress(range(n_rounds), total=n_rounds, desc="decentral rounds", enabled=progress_bar):
+    for round_index in progress(range(n_rounds), total=n_rounds, desc="decentral rounds", enabled=progress_bar):
         t = next_round
         while i < len(events) and events[i].t <= t:
             e = events[i]
@@ -95,8 +95,8 @@ def run_decentral(
         packets = []
         for rid, r in robots.items():
             r.advance(t)
-            for p in r.step_round():
-                packets.append(Packet(t + float(rng.uniform(0, 0.9 * s.round_s)), rid, p))
+            for k, p in enumerate(r.step_round()):
+                packets.append(Packet(send_time(t, s.round_s, seed, rid, round_index, k), rid, p))
         link.send(packets, positions)
         if t >= next_view - 1e-9:
             for rid, r in robots.items():
