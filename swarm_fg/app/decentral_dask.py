@@ -39,7 +39,7 @@ from ..decentral.runner import METHODS, DecentralRun, ViewSample
 from ..sim.radio import RadioSettings
 from ..sim.settings import SimResult
 
-__all__ = ["ScaleCounters", "run_partitioned", "SCALE_JSON", "MOTION_MARGIN_M"]
+__all__ = ["ScaleCounters", "run_partitioned", "scale_summary", "SCALE_JSON", "MOTION_MARGIN_M"]
 
 log = logging.getLogger(__name__)
 
@@ -184,7 +184,7 @@ def run_partitioned(
         per_cell = _cell_events(events, members, np.array(round_times))
         cells: dict[int, Any] = {}
         for p, rids in members.items():
-            kw = dict(
+            kw: dict[str, Any] = dict(
                 anchor=ids[0],
                 settings=s,
                 radio=rs,
@@ -290,3 +290,29 @@ def _start_client(workers: int, scheduler: str | None, owned: list[Any]) -> Any:
     client = Client(cluster)
     owned.append(client)
     return client
+
+
+def scale_summary(
+    sim: SimResult, run: DecentralRun, counters: ScaleCounters, warmup_s: float, sim_s: float | None = None
+) -> dict[str, Any]:
+    """The ``simulate-decentral`` summary (JSON-able): the views' figures after ``warmup_s`` s
+    (:func:`~swarm_fg.decentral.from_log.view_figures`), the counters, the real-time factor of
+    the rounds (simulated s / wall s) and the simulation's own wall time ``sim_s`` (s)."""
+    from ..decentral.from_log import view_figures
+
+    truth = [e for e in sim.events if isinstance(e, GroundTruth)]
+    figures = view_figures(run, truth, warmup_s) if run.views else {}
+    rtf = run.duration_s / counters.rounds_wall_s if counters.rounds_wall_s > 0 else None
+    return {
+        "decentral_scale": {
+            "robots": len(sim.config.robots),
+            "duration_s": run.duration_s,
+            "method": run.info.get("method"),
+            "real_time_factor": rtf,
+            "simulation_wall_s": sim_s,
+            "warmup_s": warmup_s,
+        },
+        "counters": counters.as_dict(),
+        "radio": dict(run.radio_stats),
+        "views": {k: v for k, v in figures.items() if k not in ("bits_per_s", "radio")},
+    }

@@ -27,6 +27,7 @@ __all__ = ["main", "build_parser", "OneLineArgumentParser", "SUBCOMMAND_MODULES"
 SUBCOMMAND_MODULES = (
     "demo",
     "simulate",
+    "simulate_decentral",
     "batch",
     "track",
     "ukf",
