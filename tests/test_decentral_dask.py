@@ -195,3 +195,31 @@ def test_cli_serial_run_writes_the_summary(tmp_path):
     s = json.loads(out.read_text())
     assert s["decentral_scale"]["robots"] == 4 and s["counters"]["partitions"] == 2
     assert s["counters"]["cross_payload_bytes"] > 0 and s["decentral_scale"]["real_time_factor"] > 0
+
+
+def test_stacked_factor_messages_equal_the_per_factor_loop_during_a_run(monkeypatch):
+    import swarm_fg.decentral.gbp as gbp
+    from swarm_fg.decentral import gbp_batch
+
+    worst = {"eta": 0.0, "lam": 0.0}
+    calls = [0]
+
+    def checked(node):
+        got, want = gbp_batch.factor_messages(node), gbp_batch.factor_messages_loop(node)
+        assert list(got) == list(want)
+        for (fid, k), m in want.items():
+            p = node.point(k)
+            g = got[(fid, k)]
+            scale = 1.0 + float(np.max(np.abs(m.eta_about(p))))
+            worst["eta"] = max(worst["eta"], float(np.max(np.abs(g.eta_about(p) - m.eta_about(p)))) / scale)
+            worst["lam"] = max(
+                worst["lam"], float(np.max(np.abs(g.lam - m.lam))) / (1.0 + float(np.max(np.abs(m.lam))))
+            )
+        calls[0] += 1
+        return got
+
+    monkeypatch.setattr(gbp, "factor_messages", checked)
+    run_decentral(simulate(SimSettings("flock", 5, 8.0, seed=1)), seed=1)
+    assert calls[0] > 50
+    # measured: eta 3.1e-6 (ill-conditioned messages near the pseudo-inverse's cutoff), lam 6e-14
+    assert worst["eta"] < 1e-4 and worst["lam"] < 1e-9, worst

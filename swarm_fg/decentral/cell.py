@@ -17,6 +17,7 @@ from typing import Any
 
 from ..core.errors import InputError
 from ..core.events import Event, GroundTruth, Odometry, Scan
+from ..protocol import peer
 from ..sim.radio import RadioSettings
 from .cell_radio import CellRadio, Transmission, send_time
 from .ci import CIRobot, CISettings
@@ -90,8 +91,16 @@ class Cell:
                 self._positions[e.robot] = (e.x_m, e.y_m)
             self._i += 1
         self._link.hear(inbound)
+        decoded: dict[int, peer.PeerMessage | None] = {}  # one decode per packet, shared by its receivers
         for d in self._link.poll(t):
-            est[d.receiver].on_payload(d.payload)
+            r = est[d.receiver]
+            if isinstance(r, RobotEstimator):
+                key = id(d.payload)
+                if key not in decoded:
+                    decoded[key] = peer.decode(d.payload)
+                r.on_message(decoded[key])
+            else:
+                r.on_payload(d.payload)
         s = self.settings
         requests = []
         for rid, r in est.items():

@@ -27,7 +27,8 @@ from typing import Any
 import numpy as np
 
 from .factors import Factor
-from .gaussian import Gaussian, combine, from_information, subtract
+from .gaussian import Gaussian, combine, subtract
+from .gbp_batch import factor_messages, from_information_batch
 
 __all__ = ["GBPNode"]
 
@@ -144,7 +145,8 @@ class GBPNode:
         return [(k, self.beliefs[k]) for k in keys]
 
     # -- message passing --------------------------------------------------------------------
-    def _point(self, key: Key) -> np.ndarray:
+    def point(self, key: Key) -> np.ndarray:
+        """The linearization point (3,) of ``key``: an own variable's mean, else the remote guess."""
         return self.x0[key] if key in self.x0 else self.remote_x0[key]
 
     def _incoming(self, fid: Fid, key: Key) -> Gaussian | None:
@@ -154,37 +156,9 @@ class GBPNode:
 
     def update_factors(self) -> None:
         """Recompute every own factor's messages to its variables from their current
-        variable-to-factor messages, linearized at the current means."""
-        new: dict[tuple[Fid, Key], Gaussian] = {}
-        for fid, f in self.factors.items():
-            keys = f.keys
-            pts = [self._point(k) for k in keys]
-            j, r, w = f.linearize(pts)
-            lam_f = j.T @ w @ j
-            eta_f = j.T @ w @ r
-            n = len(keys)
-            inc = [self._incoming(fid, k) for k in keys]
-            for t, k in enumerate(keys):
-                ts = slice(3 * t, 3 * t + 3)
-                if n == 1:
-                    lt, et = lam_f, eta_f
-                else:
-                    lam, eta = lam_f.copy(), eta_f.copy()
-                    for i, m in enumerate(inc):
-                        if i != t and m is not None:
-                            sl = slice(3 * i, 3 * i + 3)
-                            lam[sl, sl] += m.lam
-                            eta[sl] += m.eta_about(pts[i])
-                    o = [q for q in range(3 * n) if not (3 * t <= q < 3 * t + 3)]
-                    loo = lam[np.ix_(o, o)]
-                    lto = lam[ts][:, o]
-                    scale = max(float(np.trace(loo)), 1e-30)
-                    sol = np.linalg.solve(loo + 1e-9 * scale * np.eye(len(o)), np.column_stack([lto.T, eta[o]]))
-                    lt = lam[ts, ts] - lto @ sol[:, :3]
-                    et = eta[ts] - lto @ sol[:, 3]
-                msg = from_information(pts[t], et, lt)
-                new[(fid, k)] = msg
-        self.f2v = new
+        variable-to-factor messages, linearized at the current means (stacked over the
+        factors: :func:`~.gbp_batch.factor_messages`)."""
+        self.f2v = factor_messages(self)
 
     def update_beliefs(self) -> None:
         """Each own variable's belief = the product of every message to it (own factors'
@@ -197,12 +171,18 @@ class GBPNode:
             if k in incoming:
                 incoming[k].append(m)
         self.absorbed = {fk: m for fk, m in self.remote_f2v.items() if fk[1] in incoming}
-        for k, msgs in incoming.items():
-            ref = self.x0[k]
-            eta, lam = combine(ref, msgs)
-            lam = lam + _RIDGE * np.eye(3)
-            b = from_information(ref, eta, lam)
-            b.mean[2] = (b.mean[2] + np.pi) % (2 * np.pi) - np.pi
+        if not incoming:
+            return
+        keys = list(incoming)
+        refs = np.array([self.x0[k] for k in keys])
+        etas, lams = np.empty((len(keys), 3)), np.empty((len(keys), 3, 3))
+        for i, k in enumerate(keys):
+            etas[i], lams[i] = combine(refs[i], incoming[k])
+        means, lams = from_information_batch(refs, etas, lams + _RIDGE * np.eye(3))
+        means[:, 2] = (means[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        for i, k in enumerate(keys):
+            ref = refs[i]
+            b = Gaussian(means[i], lams[i])
             self.beliefs[k] = b
             step = b.mean - ref
             step[2] = (step[2] + np.pi) % (2 * np.pi) - np.pi

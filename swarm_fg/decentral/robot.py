@@ -205,7 +205,11 @@ class RobotEstimator:
 
     def on_payload(self, payload: bytes) -> bool:
         """One received radio payload; False if it was not a peer message."""
-        msg = peer.decode(payload)
+        return self.on_message(peer.decode(payload))
+
+    def on_message(self, msg: peer.PeerMessage | None) -> bool:
+        """One received payload already decoded (``peer.decode``; its arrays are only read, so
+        receivers of one packet may share it); False for None or an own message."""
         if msg is None or msg.sender == self.robot:
             return False
         for r in msg.records:

@@ -1,0 +1,203 @@
+"""The factor-to-variable messages of one :class:`~.gbp.GBPNode` computed for all its one- and
+two-pose factors at once (stacked numpy arrays instead of one small solve per factor).
+
+Same messages as the per-factor loop (:func:`factor_messages_loop`, which also serves factors on
+more than two poses or with more than three residual rows): the Schur complement of each factor
+with the other variable's variable-to-factor message, moment-point form about the linearization
+point (heading unwrapped next to it), information clipped to positive semi-definite. Results
+differ from the loop only by rounding (the pseudo-inverse reuses the eigendecomposition that
+clipped the information).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .gaussian import Gaussian, from_information, subtract
+
+__all__ = ["from_information_batch", "factor_messages", "factor_messages_loop"]
+
+_RCOND = 1e-9  # as gaussian.from_information's pseudo-inverse
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _psd(lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Symmetrised ``lam`` (B, 3, 3) with negative eigenvalues clipped to 0, and its
+    eigenvalues (B, 3) and eigenvectors (B, 3, 3)."""
+    lam = 0.5 * (lam + np.swapaxes(lam, 1, 2))
+    w, v = np.linalg.eigh(lam)
+    neg = w.min(axis=1) < 0
+    if np.any(neg):
+        w = np.clip(w, 0.0, None)
+        lam = lam.copy()
+        lam[neg] = np.einsum("bij,bj,bkj->bik", v[neg], w[neg], v[neg])
+    return lam, w, v
+
+
+def from_information_batch(ref: np.ndarray, eta: np.ndarray, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~.gaussian.from_information` of a stack: points ``ref`` (B, 3), information
+    vectors ``eta`` (B, 3) in coordinates ``x - ref``, information ``lam`` (B, 3, 3); returns the
+    means (B, 3) and the clipped information (B, 3, 3)."""
+    lam, w, v = _psd(lam)
+    s = np.abs(w)
+    cutoff = _RCOND * s.max(axis=1, keepdims=True)
+    inv = np.divide(1.0, s, out=np.zeros_like(s), where=s > cutoff)
+    dx = np.einsum("bij,bj->bi", v, inv * np.einsum("bji,bj->bi", v, eta))
+    return ref + dx, lam
+
+
+def _linearized(node: Any, group: list[tuple[Any, Any]], n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Points (B, n, 3), factor information (B, 3n, 3n) and vectors (B, 3n); None if a factor
+    has more than 3 residual rows."""
+    b = len(group)
+    pts = np.empty((b, n, 3))
+    jac = np.zeros((b, 3, 3 * n))
+    res = np.zeros((b, 3))
+    wt = np.zeros((b, 3, 3))
+    for i, (_, f) in enumerate(group):
+        p = [node.point(k) for k in f.keys]
+        j, r, w = f.linearize(p)
+        m = len(r)
+        if m > 3:
+            return None
+        pts[i] = p
+        jac[i, :m] = j
+        res[i, :m] = r
+        wt[i, :m, :m] = w
+    jw = np.einsum("bmi,bmn->bin", jac, wt)
+    return pts, np.einsum("bin,bnj->bij", jw, jac), np.einsum("bin,bn->bi", jw, res)
+
+
+def _incoming(node: Any, group: list[tuple[Any, Any]], pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each two-pose factor's variable-to-factor messages, slot s of (B, 2, ...): information
+    (3, 3) and vector (3,) about the factor's linearization point of that variable (zero when
+    none has been received)."""
+    b = len(group)
+    lam_in = np.zeros((b, 2, 3, 3))
+    mean_in = pts.copy()
+    own_rows: list[tuple[int, int]] = []
+    own_b, own_m = [], []
+    for i, (fid, f) in enumerate(group):
+        for s_, k in enumerate(f.keys):
+            if k in node.x0:
+                bel = node.beliefs[k]
+                m = node.f2v.get((fid, k))
+                if m is None:
+                    lam_in[i, s_] = bel.lam
+                    mean_in[i, s_] = bel.mean
+                else:
+                    own_rows.append((i, s_))
+                    own_b.append(bel)
+                    own_m.append(m)
+            else:
+                m = node.remote_v2f.get((fid, k))
+                if m is not None:
+                    lam_in[i, s_] = m.lam
+                    mean_in[i, s_] = m.mean
+    if own_rows:  # belief / own factor's last message (gaussian.subtract, stacked)
+        bm = np.array([g.mean for g in own_b])
+        bl = np.array([g.lam for g in own_b])
+        mm = np.array([g.mean for g in own_m])
+        ml = np.array([g.lam for g in own_m])
+        d = mm - bm
+        d[:, 2] = _wrap(d[:, 2])
+        eta = -np.einsum("bij,bj->bi", ml, d)
+        lam, _, _ = _psd(bl - ml)
+        mean, lam = from_information_batch(bm, eta, lam)
+        rows = np.array(own_rows)
+        lam_in[rows[:, 0], rows[:, 1]] = lam
+        mean_in[rows[:, 0], rows[:, 1]] = mean
+    d = mean_in - pts
+    d[..., 2] = _wrap(d[..., 2])
+    return lam_in, np.einsum("bsij,bsj->bsi", lam_in, d)
+
+
+def factor_messages(node: Any) -> dict[tuple[Any, Any], Gaussian]:
+    """Every own factor's message to each of its variables, (factor id, key) -> Gaussian, in
+    the order of the factors and their keys (as :meth:`~.gbp.GBPNode.update_factors` wants)."""
+    groups: dict[int, list[tuple[Any, Any]]] = {1: [], 2: []}
+    rest: list[tuple[Any, Any]] = []
+    for fid, f in node.factors.items():
+        groups.get(len(f.keys), rest).append((fid, f))
+    msgs: dict[tuple[Any, Any], Gaussian] = {}
+    one = groups[1]
+    if one:
+        lin = _linearized(node, one, 1)
+        if lin is None:
+            rest += one
+        else:
+            pts, lam_f, eta_f = lin
+            mean, lam = from_information_batch(pts[:, 0], eta_f, lam_f)
+            for i, (fid, f) in enumerate(one):
+                msgs[(fid, f.keys[0])] = Gaussian(mean[i], lam[i])
+    two = groups[2]
+    if two:
+        lin = _linearized(node, two, 2)
+        if lin is None:
+            rest += two
+        else:
+            pts, lam_f, eta_f = lin
+            lam_in, eta_in = _incoming(node, two, pts)
+            eye = np.eye(3)
+            out = []
+            for t in (0, 1):
+                o = 1 - t
+                ts, os_ = slice(3 * t, 3 * t + 3), slice(3 * o, 3 * o + 3)
+                loo = lam_f[:, os_, os_] + lam_in[:, o]
+                lto = lam_f[:, ts, os_]
+                eo = eta_f[:, os_] + eta_in[:, o]
+                scale = np.maximum(np.trace(loo, axis1=1, axis2=2), 1e-30)
+                rhs = np.concatenate([np.swapaxes(lto, 1, 2), eo[:, :, None]], axis=2)
+                sol = np.linalg.solve(loo + 1e-9 * scale[:, None, None] * eye, rhs)
+                lt = lam_f[:, ts, ts] - lto @ sol[:, :, :3]
+                et = eta_f[:, ts] - np.einsum("bij,bj->bi", lto, sol[:, :, 3])
+                out.append(from_information_batch(pts[:, t], et, lt))
+            for i, (fid, f) in enumerate(two):
+                for t in (0, 1):
+                    msgs[(fid, f.keys[t])] = Gaussian(out[t][0][i], out[t][1][i])
+    if rest:
+        msgs.update(factor_messages_loop(node, rest))
+    return {(fid, k): msgs[(fid, k)] for fid, f in node.factors.items() for k in f.keys}
+
+
+def factor_messages_loop(node: Any, items: list[tuple[Any, Any]] | None = None) -> dict[tuple[Any, Any], Gaussian]:
+    """The same messages one factor at a time (``items``: (factor id, factor) pairs; default
+    every own factor)."""
+    new: dict[tuple[Any, Any], Gaussian] = {}
+    for fid, f in items if items is not None else node.factors.items():
+        keys = f.keys
+        pts = [node.point(k) for k in keys]
+        j, r, w = f.linearize(pts)
+        lam_f = j.T @ w @ j
+        eta_f = j.T @ w @ r
+        n = len(keys)
+        inc = [
+            subtract(node.beliefs[k], node.f2v.get((fid, k))) if k in node.x0 else node.remote_v2f.get((fid, k))
+            for k in keys
+        ]
+        for t, k in enumerate(keys):
+            ts = slice(3 * t, 3 * t + 3)
+            if n == 1:
+                lt, et = lam_f, eta_f
+            else:
+                lam, eta = lam_f.copy(), eta_f.copy()
+                for i, m in enumerate(inc):
+                    if i != t and m is not None:
+                        sl = slice(3 * i, 3 * i + 3)
+                        lam[sl, sl] += m.lam
+                        eta[sl] += m.eta_about(pts[i])
+                o = [q for q in range(3 * n) if not (3 * t <= q < 3 * t + 3)]
+                loo = lam[np.ix_(o, o)]
+                lto = lam[ts][:, o]
+                scale = max(float(np.trace(loo)), 1e-30)
+                sol = np.linalg.solve(loo + 1e-9 * scale * np.eye(len(o)), np.column_stack([lto.T, eta[o]]))
+                lt = lam[ts, ts] - lto @ sol[:, :3]
+                et = eta[ts] - lto @ sol[:, 3]
+            new[(fid, k)] = from_information(pts[t], et, lt)
+    return new
