@@ -28,7 +28,7 @@ import numpy as np
 
 from .factors import Factor
 from .gaussian import Gaussian, combine, subtract
-from .gbp_batch import factor_messages, from_information_batch
+from .gbp_batch import factor_messages, from_information_batch, subtract_batch
 
 __all__ = ["GBPNode"]
 
@@ -137,7 +137,11 @@ class GBPNode:
     def outgoing_v2f(self) -> list[tuple[Fid, Key, Gaussian]]:
         """Own variables' messages to the remote factors that have written to them: the
         belief without the message of that factor it was made from."""
-        return [(fid, k, subtract(self.beliefs[k], m)) for (fid, k), m in self.absorbed.items()]
+        if not self.absorbed:
+            return []
+        items = list(self.absorbed.items())
+        means, lams = subtract_batch([self.beliefs[k] for (_, k), _ in items], [m for _, m in items])
+        return [(fid, k, Gaussian(means[i], lams[i])) for i, ((fid, k), _) in enumerate(items)]
 
     def outgoing_beliefs(self) -> list[tuple[Key, Gaussian]]:
         """Beliefs of the own variables that remote factors touch."""

@@ -16,9 +16,10 @@ from typing import Any
 
 import numpy as np
 
+from .factors import MIN_RANGE_M, RangeBearingFactor
 from .gaussian import Gaussian, from_information, subtract
 
-__all__ = ["from_information_batch", "factor_messages", "factor_messages_loop"]
+__all__ = ["from_information_batch", "subtract_batch", "factor_messages", "factor_messages_loop"]
 
 _RCOND = 1e-9  # as gaussian.from_information's pseudo-inverse
 
@@ -52,21 +53,78 @@ def from_information_batch(ref: np.ndarray, eta: np.ndarray, lam: np.ndarray) ->
     return ref + dx, lam
 
 
+def subtract_batch(beliefs: list[Gaussian], messages: list[Gaussian]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~.gaussian.subtract` pairwise (``beliefs[i] / messages[i]``): means (B, 3) and
+    information (B, 3, 3)."""
+    bm = np.array([g.mean for g in beliefs])
+    bl = np.array([g.lam for g in beliefs])
+    mm = np.array([g.mean for g in messages])
+    ml = np.array([g.lam for g in messages])
+    d = mm - bm
+    d[:, 2] = _wrap(d[:, 2])
+    eta = -np.einsum("bij,bj->bi", ml, d)
+    lam, _, _ = _psd(bl - ml)
+    return from_information_batch(bm, eta, lam)
+
+
+def _wrap_pi(a: np.ndarray) -> np.ndarray:
+    """As core.convert.wrap_angle: to (-pi, pi]."""
+    w = np.remainder(a + math.pi, 2.0 * math.pi) - math.pi
+    return np.where(w <= -math.pi, w + 2.0 * math.pi, w)
+
+
+def _range_bearing(group: list[Any], pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:meth:`~.factors.RangeBearingFactor.linearize` of every factor of ``group`` at the
+    points ``pts`` (B, 2, 3): J (B, 2, 6), r (B, 2), W (B, 2, 2)."""
+    off = np.array([f.offset for f in group])
+    z = np.array([f.z for f in group])
+    info = np.array([f.info for f in group])
+    hk = np.array([np.inf if f.huber_k is None else f.huber_k for f in group])
+    xo, xt = pts[:, 0], pts[:, 1]
+    ca, sa = np.cos(xo[:, 2]), np.sin(xo[:, 2])
+    v = np.stack([ca * off[:, 0] - sa * off[:, 1], sa * off[:, 0] + ca * off[:, 1]], axis=1)
+    th = xo[:, 2] + off[:, 2]
+    c, s = np.cos(th), np.sin(th)
+    rt = np.stack([np.stack([c, s], axis=1), np.stack([-s, c], axis=1)], axis=1)  # (B, 2, 2)
+    d = np.einsum("bij,bj->bi", rt, xt[:, :2] - xo[:, :2] - v)
+    rng = np.hypot(d[:, 0], d[:, 1])
+    ok = rng >= MIN_RANGE_M
+    rs = np.where(ok, rng, 1.0)
+    dd = np.zeros((len(group), 2, 6))
+    dd[:, :, 0:2] = -rt
+    dd[:, :, 2] = np.stack([d[:, 1], -d[:, 0]], axis=1) - np.einsum("bij,bj->bi", rt, np.stack([-v[:, 1], v[:, 0]], 1))
+    dd[:, :, 3:5] = rt
+    dh = np.stack([np.stack([d[:, 0] / rs, d[:, 1] / rs], 1), np.stack([-d[:, 1] / rs**2, d[:, 0] / rs**2], 1)], axis=1)
+    jac = dh @ dd
+    r = z - np.stack([rng, np.arctan2(d[:, 1], d[:, 0])], axis=1)
+    r[:, 1] = _wrap_pi(r[:, 1])
+    maha = np.sqrt(np.maximum(np.einsum("bi,bij,bj->b", r, info, r), 0.0))
+    wgt = np.where(maha <= hk, 1.0, hk / np.where(maha > 0, maha, 1.0))
+    w = info * wgt[:, None, None]
+    jac[~ok], r[~ok], w[~ok] = 0.0, 0.0, 0.0
+    return jac, r, w
+
+
 def _linearized(node: Any, group: list[tuple[Any, Any]], n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Points (B, n, 3), factor information (B, 3n, 3n) and vectors (B, 3n); None if a factor
     has more than 3 residual rows."""
     b = len(group)
-    pts = np.empty((b, n, 3))
+    pts = np.array([[node.point(k) for k in f.keys] for _, f in group]).reshape(b, n, 3)
     jac = np.zeros((b, 3, 3 * n))
     res = np.zeros((b, 3))
     wt = np.zeros((b, 3, 3))
+    rb = [i for i, (_, f) in enumerate(group) if n == 2 and isinstance(f, RangeBearingFactor)]
+    if rb:
+        j, r, w = _range_bearing([group[i][1] for i in rb], pts[rb])
+        jac[rb, :2], res[rb, :2], wt[rb, :2, :2] = j, r, w
+    done = set(rb)
     for i, (_, f) in enumerate(group):
-        p = [node.point(k) for k in f.keys]
-        j, r, w = f.linearize(p)
+        if i in done:
+            continue
+        j, r, w = f.linearize(list(pts[i]))
         m = len(r)
         if m > 3:
             return None
-        pts[i] = p
         jac[i, :m] = j
         res[i, :m] = r
         wt[i, :m, :m] = w
@@ -100,16 +158,8 @@ def _incoming(node: Any, group: list[tuple[Any, Any]], pts: np.ndarray) -> tuple
                 if m is not None:
                     lam_in[i, s_] = m.lam
                     mean_in[i, s_] = m.mean
-    if own_rows:  # belief / own factor's last message (gaussian.subtract, stacked)
-        bm = np.array([g.mean for g in own_b])
-        bl = np.array([g.lam for g in own_b])
-        mm = np.array([g.mean for g in own_m])
-        ml = np.array([g.lam for g in own_m])
-        d = mm - bm
-        d[:, 2] = _wrap(d[:, 2])
-        eta = -np.einsum("bij,bj->bi", ml, d)
-        lam, _, _ = _psd(bl - ml)
-        mean, lam = from_information_batch(bm, eta, lam)
+    if own_rows:
+        mean, lam = subtract_batch(own_b, own_m)
         rows = np.array(own_rows)
         lam_in[rows[:, 0], rows[:, 1]] = lam
         mean_in[rows[:, 0], rows[:, 1]] = mean

@@ -68,8 +68,13 @@ _MAX_INFO = 4.0e9  # float16 square roots of the layout (sigma >= 16 um)
 
 
 def _sendable(r: peer.GaussRecord) -> bool:
-    ok = bool(np.all(np.isfinite(r.mean)) and np.all(np.abs(r.mean[:2]) < peer.MAX_POSITION_M))
-    return ok and bool(np.all(np.isfinite(r.matrix))) and float(np.max(np.diag(r.matrix))) < _MAX_INFO
+    x, y, th = (float(v) for v in r.mean)
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
+        return False
+    if not (abs(x) < peer.MAX_POSITION_M and abs(y) < peer.MAX_POSITION_M):
+        return False
+    # a sum of finite entries below the information limit is finite; any inf or nan makes it not
+    return math.isfinite(float(r.matrix.sum())) and float(r.matrix.diagonal().max()) < _MAX_INFO
 
 
 @dataclass
