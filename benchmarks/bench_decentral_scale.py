@@ -58,7 +58,12 @@ def main() -> None:
     ap.add_argument("--warmup", type=float, default=10.0, help="views before this time (s) are not scored")
     ap.add_argument("--name", default="decentral_scale", help="results file stem under --out")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    ap.add_argument("--render-only", action="store_true", help="only rewrite NAME.md from NAME.json")
     args = ap.parse_args()
+    if args.render_only:
+        d = json.loads((args.out / f"{args.name}.json").read_text())
+        _write_md(d["meta"], d["rows"], args.out / f"{args.name}.md", args.warmup)
+        return
 
     import logging
 
@@ -71,7 +76,10 @@ def main() -> None:
     c0 = time.process_time()
     sim = simulate(SimSettings("flock", args.robots, args.duration, seed=args.seed))
     sim_wall, sim_cpu = time.perf_counter() - t0, time.process_time() - c0
-    print(f"simulated {args.robots} robots x {args.duration:g} s in {sim_wall:.1f} s wall ({sim_cpu:.1f} s CPU)", flush=True)
+    print(
+        f"simulated {args.robots} robots x {args.duration:g} s in {sim_wall:.1f} s wall ({sim_cpu:.1f} s CPU)",
+        flush=True,
+    )
     rows, runs = [], []
     for w in args.workers:
         load0 = os.getloadavg()
@@ -128,20 +136,38 @@ def main() -> None:
     }
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{args.name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2) + "\n")
+    _write_md(meta, rows, args.out / f"{args.name}.md", args.warmup)
+
+
+def _write_md(meta: dict, rows: list[dict], path: Path, warmup: float) -> None:
+    """The Markdown table of a run (also from its JSON: ``--render-only``)."""
+    base_cpu = max(rows[0]["cell_cpu_s"])
+    for r in rows:
+        r["cpu_real_time_factor"] = r["sim_s"] / max(r["cell_cpu_s"])
+        r["cpu_speedup_vs_first"] = base_cpu / max(r["cell_cpu_s"])
+    sim_wall, sim_cpu, identical = (
+        meta["simulation_wall_s"],
+        meta["simulation_cpu_s"],
+        meta["views_identical_across_workers"],
+    )
     lines = [
         "# A large decentralized swarm on Dask, 1 vs 2 workers (bench_decentral_scale.py)",
         "",
         f"`{meta['command']}` — {meta['date_utc']}, {meta['cpus']} CPUs, reference loop {meta['reference_loop_s']} s.",
         "",
-        f"Simulation of the run (not part of the rounds): {sim_wall:.1f} s wall, {sim_cpu:.1f} s CPU. "
-        "Rounds = the decentralized simulation's message rounds (wall s; real-time factor = simulated s / that); "
-        "setup = starting the local cluster and shipping each partition its events. Crossed = packet copies handed "
-        "to another partition (payload bytes; Dask's framing not counted) vs every packet sent. View RMS = every "
-        f"robot's aligned view after {args.warmup:g} s (as bench_decentral.py). Views identical across worker counts: "
-        f"{identical}.",
+        (
+            f"Simulation of the run (not part of the rounds): {sim_wall:.1f} s wall, {sim_cpu:.1f} s CPU. "
+            "Rounds = the decentralized simulation's message rounds (wall s; real-time factor = simulated s / that); "
+            "setup = starting the local cluster and shipping each partition its events. CPU real-time factor = "
+            "simulated s / the busiest partition's CPU s (what the rounds would take with a core per worker and no "
+            "other load); CPU speed-up = the first row's busiest partition CPU / this row's. Crossed = packet copies "
+            "handed to another partition (payload bytes; Dask's framing not counted) vs every packet sent. View RMS = "
+            f"every robot's aligned view after {warmup:g} s (as bench_decentral.py). Views identical across worker "
+            f"counts: {identical}."
+        ),
         "",
-        "| workers | rounds wall (s) | real-time factor | speed-up | setup (s) | partition CPU (s) | crossed packets | crossed bytes | sent packets | sent bytes | view RMS (m) | NEES median | agreement (m) | load avg before / after | ref. loop (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| workers | rounds wall (s) | real-time factor | speed-up | CPU real-time factor | CPU speed-up | setup (s) | partition CPU (s) | crossed packets | crossed bytes | sent packets | sent bytes | view RMS (m) | NEES median | agreement (m) | load avg before / after | ref. loop (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def f(x, nd=4):
@@ -151,13 +177,14 @@ def main() -> None:
         v = r["views"]
         lines.append(
             f"| {r['workers']} | {r['rounds_wall_s']:.1f} | {f(r['real_time_factor'], 3)} | "
-            f"{f(r['speedup_vs_first'], 2)} | {r['setup_s']:.1f} | {' / '.join(f'{x:.1f}' for x in r['cell_cpu_s'])} | "
+            f"{f(r['speedup_vs_first'], 2)} | {f(r['cpu_real_time_factor'], 3)} | {f(r['cpu_speedup_vs_first'], 2)} | "
+            f"{r['setup_s']:.1f} | {' / '.join(f'{x:.1f}' for x in r['cell_cpu_s'])} | "
             f"{r['cross_packets']} | {r['cross_payload_bytes']} | {r['sent_packets']} | {r['sent_payload_bytes']} | "
             f"{f(v.get('view_rms_mean_m'))} | {f(v.get('view_nees_median'), 2)} | {f(v.get('agreement_rms_m'))} | "
             f"{r['load_avg_before'][0]:.2f} / {r['load_avg_after'][0]:.2f} | "
             f"{r['reference_loop_s'][0]:.3f} / {r['reference_loop_s'][1]:.3f} |"
         )
-    (args.out / f"{args.name}.md").write_text("\n".join(lines) + "\n")
+    path.write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":
