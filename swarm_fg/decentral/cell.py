@@ -21,6 +21,7 @@ from ..protocol import peer
 from ..sim.radio import RadioSettings
 from .cell_radio import CellRadio, Transmission, send_time
 from .ci import CIRobot, CISettings
+from .gbp import iterate_many
 from .robot import DecentralSettings, RobotEstimator
 from .runner import METHODS
 
@@ -102,10 +103,18 @@ class Cell:
             else:
                 r.on_payload(d.payload)
         s = self.settings
+        for r in est.values():
+            r.advance(t)
+        # GBP robots' rounds with their iterations stacked over the partition (same per-robot result)
+        ready = {rid for rid, r in est.items() if isinstance(r, RobotEstimator) and r.begin_round()}
+        iterate_many([est[rid].node for rid in sorted(ready)], s.iterations_per_round)  # type: ignore[union-attr]
         requests = []
         for rid, r in est.items():
-            r.advance(t)
-            for k, p in enumerate(r.step_round()):
+            if isinstance(r, RobotEstimator):
+                payloads = r.end_round() if rid in ready else []
+            else:
+                payloads = r.step_round()
+            for k, p in enumerate(payloads):
                 requests.append((send_time(t, s.round_s, self.seed, rid, round_index, k), rid, round_index, k, p))
         sent = self._link.transmit(requests, self._positions)
         outbound: dict[int, list[Transmission]] = {}

@@ -28,9 +28,9 @@ import numpy as np
 
 from .factors import Factor
 from .gaussian import Gaussian, combine, subtract
-from .gbp_batch import factor_messages, from_information_batch, subtract_batch
+from .gbp_batch import factor_messages, factor_messages_many, from_information_batch, subtract_batch
 
-__all__ = ["GBPNode"]
+__all__ = ["GBPNode", "iterate_many"]
 
 Key = Any  # hashable: (robot id, keyframe) in the estimators
 Fid = Any  # hashable factor id
@@ -167,6 +167,15 @@ class GBPNode:
     def update_beliefs(self) -> None:
         """Each own variable's belief = the product of every message to it (own factors'
         and remote factors'); its mean becomes the new linearization point."""
+        keys, refs, etas, lams = self.belief_sums()
+        if keys:
+            means, lams = from_information_batch(refs, etas, lams)
+            self.set_beliefs(keys, refs, means, lams)
+
+    def belief_sums(self) -> tuple[list[Key], np.ndarray, np.ndarray, np.ndarray]:
+        """The own variables (and the remote messages absorbed now): keys, their current means
+        (K, 3), and the summed messages to each, information vectors about those means (K, 3)
+        and information (K, 3, 3, with the small ridge)."""
         incoming: dict[Key, list[Gaussian]] = {k: [] for k in self.x0}
         for (_, k), m in self.f2v.items():
             if k in incoming:
@@ -175,14 +184,16 @@ class GBPNode:
             if k in incoming:
                 incoming[k].append(m)
         self.absorbed = {fk: m for fk, m in self.remote_f2v.items() if fk[1] in incoming}
-        if not incoming:
-            return
         keys = list(incoming)
-        refs = np.array([self.x0[k] for k in keys])
+        refs = np.array([self.x0[k] for k in keys]).reshape(len(keys), 3)
         etas, lams = np.empty((len(keys), 3)), np.empty((len(keys), 3, 3))
         for i, k in enumerate(keys):
             etas[i], lams[i] = combine(refs[i], incoming[k])
-        means, lams = from_information_batch(refs, etas, lams + _RIDGE * np.eye(3))
+        return keys, refs, etas, lams + _RIDGE * np.eye(3)
+
+    def set_beliefs(self, keys: list[Key], refs: np.ndarray, means: np.ndarray, lams: np.ndarray) -> None:
+        """New beliefs (means (K, 3), information (K, 3, 3)) of ``keys``, whose linearization
+        points were ``refs``; each point moves towards its mean within the trust region."""
         means[:, 2] = (means[:, 2] + np.pi) % (2 * np.pi) - np.pi
         for i, k in enumerate(keys):
             ref = refs[i]
@@ -206,3 +217,24 @@ class GBPNode:
     def covariance(self, key: Key) -> np.ndarray:
         """The belief's covariance of own variable ``key``, (3, 3)."""
         return np.linalg.inv(self.beliefs[key].lam)
+
+
+def iterate_many(nodes: list[GBPNode], n: int = 1) -> None:
+    """:meth:`GBPNode.iterate` of several independent nodes (robots of one process), each
+    step stacked over all their factors and variables together."""
+    for _ in range(n):
+        for node, f2v in zip(nodes, factor_messages_many(nodes)):
+            node.f2v = f2v
+        sums = [node.belief_sums() for node in nodes]
+        sizes = [len(k) for k, _, _, _ in sums]
+        if not sum(sizes):
+            continue
+        refs = np.concatenate([r for _, r, _, _ in sums])
+        means, lams = from_information_batch(
+            refs, np.concatenate([e for _, _, e, _ in sums]), np.concatenate([lm for _, _, _, lm in sums])
+        )
+        at = 0
+        for node, (keys, r, _, _), k in zip(nodes, sums, sizes):
+            if k:
+                node.set_beliefs(keys, r, means[at : at + k], lams[at : at + k])
+            at += k

@@ -19,7 +19,13 @@ import numpy as np
 from .factors import MIN_RANGE_M, RangeBearingFactor
 from .gaussian import Gaussian, from_information, subtract
 
-__all__ = ["from_information_batch", "subtract_batch", "factor_messages", "factor_messages_loop"]
+__all__ = [
+    "from_information_batch",
+    "subtract_batch",
+    "factor_messages",
+    "factor_messages_many",
+    "factor_messages_loop",
+]
 
 _RCOND = 1e-9  # as gaussian.from_information's pseudo-inverse
 
@@ -105,20 +111,20 @@ def _range_bearing(group: list[Any], pts: np.ndarray) -> tuple[np.ndarray, np.nd
     return jac, r, w
 
 
-def _linearized(node: Any, group: list[tuple[Any, Any]], n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Points (B, n, 3), factor information (B, 3n, 3n) and vectors (B, 3n); None if a factor
-    has more than 3 residual rows."""
+def _linearized(group: list[tuple[Any, Any, Any]], n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Of (node, factor id, factor) triples: points (B, n, 3), factor information (B, 3n, 3n)
+    and vectors (B, 3n); None if a factor has more than 3 residual rows."""
     b = len(group)
-    pts = np.array([[node.point(k) for k in f.keys] for _, f in group]).reshape(b, n, 3)
+    pts = np.array([[node.point(k) for k in f.keys] for node, _, f in group]).reshape(b, n, 3)
     jac = np.zeros((b, 3, 3 * n))
     res = np.zeros((b, 3))
     wt = np.zeros((b, 3, 3))
-    rb = [i for i, (_, f) in enumerate(group) if n == 2 and isinstance(f, RangeBearingFactor)]
+    rb = [i for i, (_, _, f) in enumerate(group) if n == 2 and isinstance(f, RangeBearingFactor)]
     if rb:
-        j, r, w = _range_bearing([group[i][1] for i in rb], pts[rb])
+        j, r, w = _range_bearing([group[i][2] for i in rb], pts[rb])
         jac[rb, :2], res[rb, :2], wt[rb, :2, :2] = j, r, w
     done = set(rb)
-    for i, (_, f) in enumerate(group):
+    for i, (_, _, f) in enumerate(group):
         if i in done:
             continue
         j, r, w = f.linearize(list(pts[i]))
@@ -132,7 +138,7 @@ def _linearized(node: Any, group: list[tuple[Any, Any]], n: int) -> tuple[np.nda
     return pts, np.einsum("bin,bnj->bij", jw, jac), np.einsum("bin,bn->bi", jw, res)
 
 
-def _incoming(node: Any, group: list[tuple[Any, Any]], pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _incoming(group: list[tuple[Any, Any, Any]], pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Each two-pose factor's variable-to-factor messages, slot s of (B, 2, ...): information
     (3, 3) and vector (3,) about the factor's linearization point of that variable (zero when
     none has been received)."""
@@ -141,7 +147,7 @@ def _incoming(node: Any, group: list[tuple[Any, Any]], pts: np.ndarray) -> tuple
     mean_in = pts.copy()
     own_rows: list[tuple[int, int]] = []
     own_b, own_m = [], []
-    for i, (fid, f) in enumerate(group):
+    for i, (node, fid, f) in enumerate(group):
         for s_, k in enumerate(f.keys):
             if k in node.x0:
                 bel = node.beliefs[k]
@@ -171,29 +177,35 @@ def _incoming(node: Any, group: list[tuple[Any, Any]], pts: np.ndarray) -> tuple
 def factor_messages(node: Any) -> dict[tuple[Any, Any], Gaussian]:
     """Every own factor's message to each of its variables, (factor id, key) -> Gaussian, in
     the order of the factors and their keys (as :meth:`~.gbp.GBPNode.update_factors` wants)."""
-    groups: dict[int, list[tuple[Any, Any]]] = {1: [], 2: []}
-    rest: list[tuple[Any, Any]] = []
-    for fid, f in node.factors.items():
-        groups.get(len(f.keys), rest).append((fid, f))
-    msgs: dict[tuple[Any, Any], Gaussian] = {}
+    return factor_messages_many([node])[0]
+
+
+def factor_messages_many(nodes: list[Any]) -> list[dict[tuple[Any, Any], Gaussian]]:
+    """:func:`factor_messages` of several nodes, stacked over all their factors together."""
+    groups: dict[int, list[tuple[Any, Any, Any]]] = {1: [], 2: []}
+    rest: list[tuple[Any, Any, Any]] = []
+    for node in nodes:
+        for fid, f in node.factors.items():
+            groups.get(len(f.keys), rest).append((node, fid, f))
+    msgs: dict[int, dict[tuple[Any, Any], Gaussian]] = {id(node): {} for node in nodes}
     one = groups[1]
     if one:
-        lin = _linearized(node, one, 1)
+        lin = _linearized(one, 1)
         if lin is None:
             rest += one
         else:
             pts, lam_f, eta_f = lin
             mean, lam = from_information_batch(pts[:, 0], eta_f, lam_f)
-            for i, (fid, f) in enumerate(one):
-                msgs[(fid, f.keys[0])] = Gaussian(mean[i], lam[i])
+            for i, (node, fid, f) in enumerate(one):
+                msgs[id(node)][(fid, f.keys[0])] = Gaussian(mean[i], lam[i])
     two = groups[2]
     if two:
-        lin = _linearized(node, two, 2)
+        lin = _linearized(two, 2)
         if lin is None:
             rest += two
         else:
             pts, lam_f, eta_f = lin
-            lam_in, eta_in = _incoming(node, two, pts)
+            lam_in, eta_in = _incoming(two, pts)
             eye = np.eye(3)
             out = []
             for t in (0, 1):
@@ -208,12 +220,13 @@ def factor_messages(node: Any) -> dict[tuple[Any, Any], Gaussian]:
                 lt = lam_f[:, ts, ts] - lto @ sol[:, :, :3]
                 et = eta_f[:, ts] - np.einsum("bij,bj->bi", lto, sol[:, :, 3])
                 out.append(from_information_batch(pts[:, t], et, lt))
-            for i, (fid, f) in enumerate(two):
+            for i, (node, fid, f) in enumerate(two):
+                m = msgs[id(node)]
                 for t in (0, 1):
-                    msgs[(fid, f.keys[t])] = Gaussian(out[t][0][i], out[t][1][i])
-    if rest:
-        msgs.update(factor_messages_loop(node, rest))
-    return {(fid, k): msgs[(fid, k)] for fid, f in node.factors.items() for k in f.keys}
+                    m[(fid, f.keys[t])] = Gaussian(out[t][0][i], out[t][1][i])
+    for node, fid, f in rest:
+        msgs[id(node)].update(factor_messages_loop(node, [(fid, f)]))
+    return [{(fid, k): msgs[id(n)][(fid, k)] for fid, f in n.factors.items() for k in f.keys} for n in nodes]
 
 
 def factor_messages_loop(node: Any, items: list[tuple[Any, Any]] | None = None) -> dict[tuple[Any, Any], Gaussian]:

@@ -293,11 +293,21 @@ class RobotEstimator:
         """GBP iterations, then this round's payloads (at most ``records_per_round`` records,
         the longest unsent first, newest keyframes first among equals); nothing but waiting
         for placement before the own poses are in the shared frame."""
-        s = self.settings
-        self._round += 1
-        if not self.try_place():
+        if not self.begin_round():
             return []
-        self.node.iterate(s.iterations_per_round)
+        self.node.iterate(self.settings.iterations_per_round)
+        return self.end_round()
+
+    def begin_round(self) -> bool:
+        """The first part of :meth:`step_round`: count the round and try the placement;
+        whether the GBP iterations and :meth:`end_round` follow (a caller iterating many
+        robots' nodes together runs ``settings.iterations_per_round`` of them in between)."""
+        self._round += 1
+        return self.try_place()
+
+    def end_round(self) -> list[bytes]:
+        """The last part of :meth:`step_round`: this round's payloads."""
+        s = self.settings
         cand: list[tuple[tuple, int, peer.GaussRecord]] = []
         for fid, _key, m in self.node.outgoing_f2v():
             _, _, a, j, b = fid
