@@ -20,6 +20,7 @@ their last variable-to-factor message, else the factor owner's guess).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -27,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from .factors import Factor
-from .gaussian import Gaussian, combine, subtract
+from .gaussian import Gaussian, subtract
 from .gbp_batch import factor_messages, factor_messages_many, from_information_batch, subtract_batch
 
 __all__ = ["GBPNode", "iterate_many"]
@@ -176,19 +177,29 @@ class GBPNode:
         """The own variables (and the remote messages absorbed now): keys, their current means
         (K, 3), and the summed messages to each, information vectors about those means (K, 3)
         and information (K, 3, 3, with the small ridge)."""
-        incoming: dict[Key, list[Gaussian]] = {k: [] for k in self.x0}
+        keys = list(self.x0)
+        index = {k: i for i, k in enumerate(keys)}
+        rows: list[int] = []
+        msgs: list[Gaussian] = []
         for (_, k), m in self.f2v.items():
-            if k in incoming:
-                incoming[k].append(m)
-        for (_, k), m in self.remote_f2v.items():
-            if k in incoming:
-                incoming[k].append(m)
-        self.absorbed = {fk: m for fk, m in self.remote_f2v.items() if fk[1] in incoming}
-        keys = list(incoming)
+            if k in index:
+                rows.append(index[k])
+                msgs.append(m)
+        self.absorbed = {}
+        for fk, m in self.remote_f2v.items():
+            if fk[1] in index:
+                rows.append(index[fk[1]])
+                msgs.append(m)
+                self.absorbed[fk] = m
         refs = np.array([self.x0[k] for k in keys]).reshape(len(keys), 3)
-        etas, lams = np.empty((len(keys), 3)), np.empty((len(keys), 3, 3))
-        for i, k in enumerate(keys):
-            etas[i], lams[i] = combine(refs[i], incoming[k])
+        etas, lams = np.zeros((len(keys), 3)), np.zeros((len(keys), 3, 3))
+        if msgs:  # gaussian.combine of each variable's messages, stacked
+            idx = np.array(rows)
+            ml = np.array([m.lam for m in msgs])
+            d = np.array([m.mean for m in msgs]) - refs[idx]
+            d[:, 2] = (d[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
+            np.add.at(etas, idx, np.einsum("bij,bj->bi", ml, d))
+            np.add.at(lams, idx, ml)
         return keys, refs, etas, lams + _RIDGE * np.eye(3)
 
     def set_beliefs(self, keys: list[Key], refs: np.ndarray, means: np.ndarray, lams: np.ndarray) -> None:

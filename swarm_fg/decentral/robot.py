@@ -321,9 +321,13 @@ class RobotEstimator:
             beliefs.setdefault(latest, self.node.beliefs[latest])
         for key, m in beliefs.items():
             cand.append((("b", key), peer.BELIEF, peer.GaussRecord(0, key[1], key[1], m.mean, m.lam)))
-        cand = [c for c in cand if _sendable(c[2])]
         cand.sort(key=lambda c: (self._sent.get(c[0], -1), -c[2].tgt_key))
-        chosen = cand[: s.records_per_round]
+        chosen: list[tuple[tuple, int, peer.GaussRecord]] = []
+        for c in cand:  # the first sendable ones in that order
+            if len(chosen) == s.records_per_round:
+                break
+            if _sendable(c[2]):
+                chosen.append(c)
         out: list[bytes] = []
         for kind in peer.KINDS:
             recs = [c[2] for c in chosen if c[1] == kind]
