@@ -152,6 +152,12 @@ def test_bad_input_is_one_line_errors():
         run_partitioned(sim, workers=0)
     with pytest.raises(InputError, match="view period"):
         run_partitioned(sim, 1, serial=True, view_every_s=0.0)
+    from swarm_fg.core.events import RobotInfo, RunConfig
+    from swarm_fg.sim.settings import SimResult
+
+    too_many = SimResult(RunConfig(robots=tuple(RobotInfo(i) for i in range(2, 256))), [])
+    with pytest.raises(InputError, match="at most 253 robots"):  # one-byte ids in the peer layout
+        run_partitioned(too_many, 1, serial=True)
     with pytest.raises(InputError, match="not in this partition"):
         CellRadio([1]).transmit([(0.0, 2, 0, 0, b"x")], {2: (0.0, 0.0)})
     res = subprocess.run(

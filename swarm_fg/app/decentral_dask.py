@@ -39,13 +39,16 @@ from ..decentral.runner import METHODS, DecentralRun, ViewSample
 from ..sim.radio import RadioSettings
 from ..sim.settings import SimResult
 
-__all__ = ["ScaleCounters", "run_partitioned", "scale_summary", "SCALE_JSON", "MOTION_MARGIN_M"]
+__all__ = ["ScaleCounters", "run_partitioned", "scale_summary", "SCALE_JSON", "MOTION_MARGIN_M", "PEER_IDS"]
 
 log = logging.getLogger(__name__)
 
 #: how far a robot may move in one round beyond the radio range for the routing, m (the
 #: simulator's robots drive at most a few cm/s; a round is 0.5 s)
 MOTION_MARGIN_M = 0.25
+
+#: robot ids a peer message can carry (one byte, 0 broadcast, 1 the gateway, 255 reserved)
+PEER_IDS = range(2, 255)
 
 #: the ``simulate-decentral`` summary file
 SCALE_JSON = FileKind(
@@ -155,6 +158,12 @@ def run_partitioned(
     ids = sorted(r.id for r in sim.config.robots)
     if not ids:
         raise InputError("the run has no robots")
+    bad = [i for i in ids if i not in PEER_IDS]
+    if bad:
+        raise InputError(
+            f"robot id {bad[0]} cannot send peer messages: their robot ids are one byte, "
+            f"{PEER_IDS.start}..{PEER_IDS.stop - 1} (firmware/PROTOCOL.md), so at most {len(PEER_IDS)} robots"
+        )
     t_setup = time.perf_counter()
     events = sorted(sim.events, key=lambda e: e.t)
     t_end = events[-1].t if events else 0.0

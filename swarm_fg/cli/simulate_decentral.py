@@ -35,7 +35,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--scenario", default="flock", help=f"what the robots do: {', '.join(SCENARIOS)} (default: flock)")
-    p.add_argument("--robots", type=v.positive_int(MAX_ROBOTS), default=100, help="number of robots (default: 100)")
+    p.add_argument(
+        "--robots",
+        type=v.positive_int(MAX_ROBOTS),
+        default=100,
+        help="number of robots, at most 253 (the peer messages' one-byte robot ids 2..254) (default: 100)",
+    )
     p.add_argument(
         "--duration", type=v.positive_float(MAX_DURATION_S), default=30.0, help="simulated seconds (default: 30)"
     )
@@ -82,13 +87,17 @@ def run(args: argparse.Namespace) -> int:
     """Simulate, run the partitions, print the summary (and write it); exit code 0."""
     import time
 
-    from ..app.decentral_dask import SCALE_JSON, run_partitioned, scale_summary
+    from ..app.decentral_dask import PEER_IDS, SCALE_JSON, run_partitioned, scale_summary
     from ..core.atomic import write_file
     from ..core.errors import InputError
     from ..sim import SimSettings, simulate
     from ..sim.radio import RadioSettings
     from ._paths import output_file
 
+    if args.robots > len(PEER_IDS):
+        raise InputError(
+            f"--robots {args.robots}: the peer messages carry one-byte robot ids, so at most {len(PEER_IDS)} robots"
+        )
     if args.serial and args.scheduler is not None:
         raise InputError("--serial and --scheduler exclude each other")
     if args.partitions is not None and args.partitions > args.robots:
