@@ -2,7 +2,8 @@
 
 Each robot gets only its own odometry and scans (as the events arrive) and the payloads its
 radio receives. Every ``round_s`` all robots run their GBP iterations and hand their payloads
-to the radio, spread uniformly over the round (no CSMA in the firmware); the radio uses the
+to the radio, spread uniformly over the round (no CSMA in the firmware; each robot's send times
+a counter-based draw, :func:`.cell_radio.send_time`, as in the partitioned run); the radio uses the
 robots' true positions (simulator physics, not information the estimators see).
 """
 
