@@ -39,6 +39,8 @@ def test_a_named_subcommand_alone_is_registered_and_parses_as_with_all():
         alone = build_parser(argv)
         assert names(alone) == {argv[0] if argv[0] != "-v" else "import"}
         assert vars(alone.parse_args(argv)) == vars(build_parser().parse_args(argv))
+    for name in every:  # every command is found from its own name
+        assert names(build_parser([name, "--help"])) == {name}
     assert names(build_parser(["bogus"])) == every  # so the error lists every choice
     assert names(build_parser(["--version"])) == every
 

@@ -27,6 +27,7 @@ __all__ = ["main", "build_parser", "OneLineArgumentParser", "SUBCOMMAND_MODULES"
 SUBCOMMAND_MODULES = (
     "demo",
     "simulate",
+    "simulate_decentral",
     "batch",
     "track",
     "ukf",
@@ -53,7 +54,7 @@ class OneLineArgumentParser(argparse.ArgumentParser):
 
 
 #: the command name each subcommand module registers, where it differs from the module's name
-_COMMAND_NAMES = {"import_cmd": "import"}
+_COMMAND_NAMES = {"import_cmd": "import", "simulate_decentral": "simulate-decentral"}
 
 
 def _command_in(argv: list[str]) -> str | None:

@@ -20,6 +20,7 @@ their last variable-to-factor message, else the factor owner's guess).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -27,9 +28,10 @@ from typing import Any
 import numpy as np
 
 from .factors import Factor
-from .gaussian import Gaussian, combine, from_information, subtract
+from .gaussian import Gaussian, subtract
+from .gbp_batch import factor_messages, factor_messages_many, from_information_batch, subtract_batch
 
-__all__ = ["GBPNode"]
+__all__ = ["GBPNode", "iterate_many"]
 
 Key = Any  # hashable: (robot id, keyframe) in the estimators
 Fid = Any  # hashable factor id
@@ -136,7 +138,11 @@ class GBPNode:
     def outgoing_v2f(self) -> list[tuple[Fid, Key, Gaussian]]:
         """Own variables' messages to the remote factors that have written to them: the
         belief without the message of that factor it was made from."""
-        return [(fid, k, subtract(self.beliefs[k], m)) for (fid, k), m in self.absorbed.items()]
+        if not self.absorbed:
+            return []
+        items = list(self.absorbed.items())
+        means, lams = subtract_batch([self.beliefs[k] for (_, k), _ in items], [m for _, m in items])
+        return [(fid, k, Gaussian(means[i], lams[i])) for i, ((fid, k), _) in enumerate(items)]
 
     def outgoing_beliefs(self) -> list[tuple[Key, Gaussian]]:
         """Beliefs of the own variables that remote factors touch."""
@@ -144,7 +150,8 @@ class GBPNode:
         return [(k, self.beliefs[k]) for k in keys]
 
     # -- message passing --------------------------------------------------------------------
-    def _point(self, key: Key) -> np.ndarray:
+    def point(self, key: Key) -> np.ndarray:
+        """The linearization point (3,) of ``key``: an own variable's mean, else the remote guess."""
         return self.x0[key] if key in self.x0 else self.remote_x0[key]
 
     def _incoming(self, fid: Fid, key: Key) -> Gaussian | None:
@@ -154,55 +161,54 @@ class GBPNode:
 
     def update_factors(self) -> None:
         """Recompute every own factor's messages to its variables from their current
-        variable-to-factor messages, linearized at the current means."""
-        new: dict[tuple[Fid, Key], Gaussian] = {}
-        for fid, f in self.factors.items():
-            keys = f.keys
-            pts = [self._point(k) for k in keys]
-            j, r, w = f.linearize(pts)
-            lam_f = j.T @ w @ j
-            eta_f = j.T @ w @ r
-            n = len(keys)
-            inc = [self._incoming(fid, k) for k in keys]
-            for t, k in enumerate(keys):
-                ts = slice(3 * t, 3 * t + 3)
-                if n == 1:
-                    lt, et = lam_f, eta_f
-                else:
-                    lam, eta = lam_f.copy(), eta_f.copy()
-                    for i, m in enumerate(inc):
-                        if i != t and m is not None:
-                            sl = slice(3 * i, 3 * i + 3)
-                            lam[sl, sl] += m.lam
-                            eta[sl] += m.eta_about(pts[i])
-                    o = [q for q in range(3 * n) if not (3 * t <= q < 3 * t + 3)]
-                    loo = lam[np.ix_(o, o)]
-                    lto = lam[ts][:, o]
-                    scale = max(float(np.trace(loo)), 1e-30)
-                    sol = np.linalg.solve(loo + 1e-9 * scale * np.eye(len(o)), np.column_stack([lto.T, eta[o]]))
-                    lt = lam[ts, ts] - lto @ sol[:, :3]
-                    et = eta[ts] - lto @ sol[:, 3]
-                msg = from_information(pts[t], et, lt)
-                new[(fid, k)] = msg
-        self.f2v = new
+        variable-to-factor messages, linearized at the current means (stacked over the
+        factors: :func:`~.gbp_batch.factor_messages`)."""
+        self.f2v = factor_messages(self)
 
     def update_beliefs(self) -> None:
         """Each own variable's belief = the product of every message to it (own factors'
         and remote factors'); its mean becomes the new linearization point."""
-        incoming: dict[Key, list[Gaussian]] = {k: [] for k in self.x0}
+        keys, refs, etas, lams = self.belief_sums()
+        if keys:
+            means, lams = from_information_batch(refs, etas, lams)
+            self.set_beliefs(keys, refs, means, lams)
+
+    def belief_sums(self) -> tuple[list[Key], np.ndarray, np.ndarray, np.ndarray]:
+        """The own variables (and the remote messages absorbed now): keys, their current means
+        (K, 3), and the summed messages to each, information vectors about those means (K, 3)
+        and information (K, 3, 3, with the small ridge)."""
+        keys = list(self.x0)
+        index = {k: i for i, k in enumerate(keys)}
+        rows: list[int] = []
+        msgs: list[Gaussian] = []
         for (_, k), m in self.f2v.items():
-            if k in incoming:
-                incoming[k].append(m)
-        for (_, k), m in self.remote_f2v.items():
-            if k in incoming:
-                incoming[k].append(m)
-        self.absorbed = {fk: m for fk, m in self.remote_f2v.items() if fk[1] in incoming}
-        for k, msgs in incoming.items():
-            ref = self.x0[k]
-            eta, lam = combine(ref, msgs)
-            lam = lam + _RIDGE * np.eye(3)
-            b = from_information(ref, eta, lam)
-            b.mean[2] = (b.mean[2] + np.pi) % (2 * np.pi) - np.pi
+            if k in index:
+                rows.append(index[k])
+                msgs.append(m)
+        self.absorbed = {}
+        for fk, m in self.remote_f2v.items():
+            if fk[1] in index:
+                rows.append(index[fk[1]])
+                msgs.append(m)
+                self.absorbed[fk] = m
+        refs = np.array([self.x0[k] for k in keys]).reshape(len(keys), 3)
+        etas, lams = np.zeros((len(keys), 3)), np.zeros((len(keys), 3, 3))
+        if msgs:  # gaussian.combine of each variable's messages, stacked
+            idx = np.array(rows)
+            ml = np.array([m.lam for m in msgs])
+            d = np.array([m.mean for m in msgs]) - refs[idx]
+            d[:, 2] = (d[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
+            np.add.at(etas, idx, np.einsum("bij,bj->bi", ml, d))
+            np.add.at(lams, idx, ml)
+        return keys, refs, etas, lams + _RIDGE * np.eye(3)
+
+    def set_beliefs(self, keys: list[Key], refs: np.ndarray, means: np.ndarray, lams: np.ndarray) -> None:
+        """New beliefs (means (K, 3), information (K, 3, 3)) of ``keys``, whose linearization
+        points were ``refs``; each point moves towards its mean within the trust region."""
+        means[:, 2] = (means[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        for i, k in enumerate(keys):
+            ref = refs[i]
+            b = Gaussian(means[i], lams[i])
             self.beliefs[k] = b
             step = b.mean - ref
             step[2] = (step[2] + np.pi) % (2 * np.pi) - np.pi
@@ -222,3 +228,24 @@ class GBPNode:
     def covariance(self, key: Key) -> np.ndarray:
         """The belief's covariance of own variable ``key``, (3, 3)."""
         return np.linalg.inv(self.beliefs[key].lam)
+
+
+def iterate_many(nodes: list[GBPNode], n: int = 1) -> None:
+    """:meth:`GBPNode.iterate` of several independent nodes (robots of one process), each
+    step stacked over all their factors and variables together."""
+    for _ in range(n):
+        for node, f2v in zip(nodes, factor_messages_many(nodes)):
+            node.f2v = f2v
+        sums = [node.belief_sums() for node in nodes]
+        sizes = [len(k) for k, _, _, _ in sums]
+        if not sum(sizes):
+            continue
+        refs = np.concatenate([r for _, r, _, _ in sums])
+        means, lams = from_information_batch(
+            refs, np.concatenate([e for _, _, e, _ in sums]), np.concatenate([lm for _, _, _, lm in sums])
+        )
+        at = 0
+        for node, (keys, r, _, _), k in zip(nodes, sums, sizes):
+            if k:
+                node.set_beliefs(keys, r, means[at : at + k], lams[at : at + k])
+            at += k

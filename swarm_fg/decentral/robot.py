@@ -68,8 +68,13 @@ _MAX_INFO = 4.0e9  # float16 square roots of the layout (sigma >= 16 um)
 
 
 def _sendable(r: peer.GaussRecord) -> bool:
-    ok = bool(np.all(np.isfinite(r.mean)) and np.all(np.abs(r.mean[:2]) < peer.MAX_POSITION_M))
-    return ok and bool(np.all(np.isfinite(r.matrix))) and float(np.max(np.diag(r.matrix))) < _MAX_INFO
+    x, y, th = (float(v) for v in r.mean)
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
+        return False
+    if not (abs(x) < peer.MAX_POSITION_M and abs(y) < peer.MAX_POSITION_M):
+        return False
+    # a sum of finite entries below the information limit is finite; any inf or nan makes it not
+    return math.isfinite(float(r.matrix.sum())) and float(r.matrix.diagonal().max()) < _MAX_INFO
 
 
 @dataclass
@@ -205,7 +210,11 @@ class RobotEstimator:
 
     def on_payload(self, payload: bytes) -> bool:
         """One received radio payload; False if it was not a peer message."""
-        msg = peer.decode(payload)
+        return self.on_message(peer.decode(payload))
+
+    def on_message(self, msg: peer.PeerMessage | None) -> bool:
+        """One received payload already decoded (``peer.decode``; its arrays are only read, so
+        receivers of one packet may share it); False for None or an own message."""
         if msg is None or msg.sender == self.robot:
             return False
         for r in msg.records:
@@ -284,11 +293,21 @@ class RobotEstimator:
         """GBP iterations, then this round's payloads (at most ``records_per_round`` records,
         the longest unsent first, newest keyframes first among equals); nothing but waiting
         for placement before the own poses are in the shared frame."""
-        s = self.settings
-        self._round += 1
-        if not self.try_place():
+        if not self.begin_round():
             return []
-        self.node.iterate(s.iterations_per_round)
+        self.node.iterate(self.settings.iterations_per_round)
+        return self.end_round()
+
+    def begin_round(self) -> bool:
+        """The first part of :meth:`step_round`: count the round and try the placement;
+        whether the GBP iterations and :meth:`end_round` follow (a caller iterating many
+        robots' nodes together runs ``settings.iterations_per_round`` of them in between)."""
+        self._round += 1
+        return self.try_place()
+
+    def end_round(self) -> list[bytes]:
+        """The last part of :meth:`step_round`: this round's payloads."""
+        s = self.settings
         cand: list[tuple[tuple, int, peer.GaussRecord]] = []
         for fid, _key, m in self.node.outgoing_f2v():
             _, _, a, j, b = fid
@@ -302,9 +321,13 @@ class RobotEstimator:
             beliefs.setdefault(latest, self.node.beliefs[latest])
         for key, m in beliefs.items():
             cand.append((("b", key), peer.BELIEF, peer.GaussRecord(0, key[1], key[1], m.mean, m.lam)))
-        cand = [c for c in cand if _sendable(c[2])]
         cand.sort(key=lambda c: (self._sent.get(c[0], -1), -c[2].tgt_key))
-        chosen = cand[: s.records_per_round]
+        chosen: list[tuple[tuple, int, peer.GaussRecord]] = []
+        for c in cand:  # the first sendable ones in that order
+            if len(chosen) == s.records_per_round:
+                break
+            if _sendable(c[2]):
+                chosen.append(c)
         out: list[bytes] = []
         for kind in peer.KINDS:
             recs = [c[2] for c in chosen if c[1] == kind]
