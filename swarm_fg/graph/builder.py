@@ -124,6 +124,8 @@ class GraphBuilder:
 
             self.shared_bins = SharedBins(config, s.association, s.noise, s.placement, det, st, self.joining, self.aux)
         self._per_detection = det.timing == "per_detection"
+        #: per-pair sigma factors for time-correlated measurement errors (graph.correlation)
+        self.correlation = s.noise.pair_correlation()
         self._scans: list[Scan] = []
         self._pending: list[WaitingDetection] = []
         #: the next tick's increment, begun by :meth:`build_arrived` before the tick
@@ -452,7 +454,12 @@ class GraphBuilder:
         if why is not None:
             c[why] += 1
             return
-        self._pending.append(WaitingDetection(t_eval, scan.robot, d.target, is_lm, d))
+        factors = (
+            self.correlation.sigma_factors(scan.robot, d.target, d.t)
+            if is_lm or not self.settings.noise.correlation_landmarks_only
+            else (1.0, 1.0)
+        )
+        self._pending.append(WaitingDetection(t_eval, scan.robot, d.target, is_lm, d, factors))
 
     def _add_ready_detections(self, t: float, inc: GraphIncrement) -> None:
         """The waiting detections between robots (or a robot and a landmark) in the graph become
@@ -477,6 +484,7 @@ class GraphBuilder:
                     self.counts["dropped_outside_lag"] += 1
                     continue
             sr, sb = self.settings.noise.sigmas(p.det.range_m)
+            sr, sb = sr * p.sigma_factors[0], sb * p.sigma_factors[1]
             if p.is_landmark and landmark_form is not None:
                 landmark_form.add(ReadyDetection(p, ro, ja, None, None, sr, sb, None), inc, t)
                 continue

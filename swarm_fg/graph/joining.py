@@ -33,13 +33,15 @@ _PRIOR_REGULARISER = 1e-6 * np.eye(3)
 @dataclass
 class WaitingDetection:
     """A classified detection waiting to become a factor: its evaluation time (own sample time
-    or scan arrival, s), observer, target (robot or landmark id) and the detection."""
+    or scan arrival, s), observer, target (robot or landmark id), the detection and the factors on
+    its (range, bearing) sigmas for errors correlated in time (:mod:`swarm_fg.graph.correlation`)."""
 
     t: float
     observer: int
     target: int
     is_landmark: bool
     det: Detection
+    sigma_factors: tuple[float, float] = (1.0, 1.0)
 
 
 class Joining:

@@ -135,6 +135,19 @@ class NoiseSettings:
     """Width of the robust kernel in whitened units (sigmas): Huber's threshold, the Cauchy or
     Geman-McClure scale, Tukey's cut-off (2.385: the Cauchy kernel's 95 % efficiency under
     Gaussian noise; Huber's is 1.345, Tukey's 4.685)."""
+    range_correlation_time_s: float = 0.0
+    """Time constant of the range errors' correlation between detections of one (observer,
+    target) pair, s; 0 = white errors. A detection soon after its pair's previous one gets a
+    larger sigma (:mod:`swarm_fg.graph.correlation`)."""
+    range_correlated_share: float = 1.0
+    """Share of the range error variance that is correlated with that time constant, in [0, 1]."""
+    bearing_correlation_time_s: float = 0.0
+    """The same for the bearing errors, s; 0 = white."""
+    bearing_correlated_share: float = 1.0
+    """Share of the bearing error variance that is correlated, in [0, 1]."""
+    correlation_landmarks_only: bool = False
+    """Apply that correlation model to detections of landmarks only (robot-to-robot detections
+    stay white)."""
     covariance_scale: float = 1.0
     """Factor on every reported marginal covariance (live and batch) of a run estimated without
     anchors: a consistency calibration for what white-noise factors cannot describe (errors
@@ -146,7 +159,10 @@ class NoiseSettings:
     def __post_init__(self) -> None:
         check_numeric_fields(self, error=ConfigError)
         _sigmas(self, "sigma_range_m", "sigma_bearing_rad")
-        _non_negative(self, "sigma_range_per_m")
+        _non_negative(self, "sigma_range_per_m", "range_correlation_time_s", "bearing_correlation_time_s")
+        for name in ("range_correlated_share", "bearing_correlated_share"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
         _choice(self, "robust", ROBUST_KERNELS)
         _positive(
             self, "sigma_range_m", "sigma_bearing_rad", "huber_k", "covariance_scale", "covariance_scale_landmarks"
@@ -155,6 +171,17 @@ class NoiseSettings:
     def covariance_scale_for(self, anchored: bool) -> float:
         """The reported-covariance factor of a run estimated with (``anchored``) or without anchors."""
         return self.covariance_scale_landmarks if anchored else self.covariance_scale
+
+    def pair_correlation(self):
+        """A fresh :class:`~swarm_fg.graph.correlation.PairCorrelation` of these settings."""
+        from .correlation import PairCorrelation
+
+        return PairCorrelation(
+            self.range_correlation_time_s,
+            self.range_correlated_share,
+            self.bearing_correlation_time_s,
+            self.bearing_correlated_share,
+        )
 
     def sigmas(self, range_m: float) -> tuple[float, float]:
         """(range sigma m, bearing sigma rad) of a detection at ``range_m``."""
