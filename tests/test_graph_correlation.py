@@ -58,3 +58,37 @@ def test_settings_reject_a_share_outside_0_1_and_negative_times():
         EstimatorSettings(range_correlated_share=1.5)
     with pytest.raises(ConfigError, match="bearing_correlation_time_s"):
         EstimatorSettings(bearing_correlation_time_s=-1.0)
+
+
+def _landmark_sigmas(tmp_path, **overrides):
+    """(range sigma, bearing sigma) of every landmark detection factor of a synthetic MRCLAM run
+    (landmarks seen 4 times a second), in the graph's order; anchors as constants, whose factor
+    keeps the measurement's own sigmas (plus the anchor's 3e-4 m)."""
+    from _mrclam_synth import write_run
+
+    from swarm_fg.core.run import RunLog
+    from swarm_fg.io.mrclam import import_mrclam
+    from swarm_fg.solvers.batch import _build_graph
+
+    config, events, _ = import_mrclam(write_run(tmp_path / "run", duration_s=30.0))
+    run = RunLog.from_events(config, events)
+    s = EstimatorSettings(
+        sigma_range_m=0.03, sigma_range_per_m=0.03, sigma_bearing_rad=0.01, landmark_model="constant", **overrides
+    )
+    _, graph, _, index = _build_graph(run, s)
+    return np.array([graph.at(i).noiseModel().noise().sigmas() for i in index])
+
+
+def test_repeated_landmark_detections_get_the_inflated_range_sigma(tmp_path):
+    """The builder gives a landmark detection 0.25 s after its pair's previous one the range sigma
+    times sqrt(variance_factor(0.25, tau)), its pair's first detection the base sigma, and leaves
+    the bearing sigma alone; with the model off every detection keeps the base sigmas."""
+    white = _landmark_sigmas(tmp_path)
+    model = _landmark_sigmas(tmp_path, range_correlation_time_s=3.2, correlation_landmarks_only=True)
+    assert white.shape == model.shape and len(white) > 50
+    np.testing.assert_allclose(model[:, 1], white[:, 1], rtol=1e-12)
+    ratio = model[:, 0] / white[:, 0]
+    repeat = math.sqrt(variance_factor(0.25, 3.2))  # 5.10
+    assert ratio.max() == pytest.approx(repeat, rel=1e-3)
+    assert ratio.min() == pytest.approx(1.0, abs=1e-6)
+    assert np.mean(np.isclose(ratio, repeat, rtol=1e-3)) > 0.8  # most detections follow their pair's previous one

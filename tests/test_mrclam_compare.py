@@ -23,7 +23,9 @@ pytestmark = pytest.mark.skipif(not (SHARED_MRCLAM / "Barcodes.dat").is_file(), 
 WINDOW = (300.0, 120.0)
 #: mean position error limits, m (landmark: absolute; relative: aligned), ~1.1x what was measured
 LIMITS = {
-    "landmark": {"isam2": 0.105, "batch": 0.075, "ukf": 0.16},  # measured 0.0962 / 0.0676 / 0.144
+    # measured 0.1004 / 0.0634 / 0.144; batch 0.0692 without the landmark range-correlation model
+    # (graph.correlation, MRCLAM default), so its limit sits between the two
+    "landmark": {"isam2": 0.11, "batch": 0.066, "ukf": 0.16},
     "relative": {"isam2": 0.135, "batch": 0.102},  # measured 0.1234 / 0.0926 (UKF diverges: 0.271)
 }
 

@@ -90,13 +90,22 @@ TRUTH_GAP_S = 0.5
 #: fit and the choices with their evidence in docs/design-notes.md, "MRCLAM sensor-model
 #: defaults"): range sigma = sigma_range_m + sigma_range_per_m * range; bearing sigma floored at
 #: 0.01 rad above the per-detection fit (detections of one landmark are correlated through the
-#: camera/Vicon time alignment); the estimator's default robust kernel (Cauchy at 2.385 sigmas).
+#: camera/Vicon time alignment); the estimator's default robust kernel (Cauchy at 2.385 sigmas);
+#: the landmark ranges' correlation in time (``range_correlation_time_s``, graph.correlation).
 MRCLAM_ESTIMATOR_DEFAULTS: dict[str, Any] = {
     "sigma_range_m": 0.03,
     "sigma_range_per_m": 0.03,
     "sigma_bearing_rad": 0.01,
     "robust": "cauchy",
     "huber_k": 2.385,
+    # the range errors of one robot's detections of one landmark are correlated over seconds
+    # (autocorrelation fitted on the calibration window, benchmarks/bench_mrclam_model.py: share
+    # 0.99, tau 3.24 s) while the camera sees a landmark ~4 times a second: a detection soon after
+    # the pair's previous one gets a larger range sigma (swarm_fg.graph.correlation). Robot-to-robot
+    # detections stay white (the model on them too costs accuracy, design notes "MRCLAM accuracy")
+    "range_correlation_time_s": 3.2,
+    "range_correlated_share": 1.0,
+    "correlation_landmarks_only": True,
     # MRCLAM odometry is the Creates' own v/omega estimate, biased long, unlike the swarm's
     # stepper odometry (exact but for slip), which the swarm defaults are fitted to; MRCLAM uses
     # the generic random-walk odometry model with its gauge and floors (design notes, "MRCLAM
@@ -127,13 +136,13 @@ MRCLAM_ESTIMATOR_DEFAULTS: dict[str, Any] = {
     # "Relinearize threshold 0.003 for a long-range camera")
     "relinearize_threshold": 0.003,
     # the camera's errors are correlated over seconds (4 detections a second), which white-noise
-    # factors cannot describe: the landmark-mode marginals are ~9x too small in variance. The
-    # reported covariances are scaled by the factor that makes the absolute NEES 2 on the
-    # calibration window (swarm_fg.app.covcal; with the default Cauchy kernel live 20.5 and batch
-    # 15.0 there with factor 1: 8.88); the estimate itself does not change. Relative mode keeps 1: its window NEES
-    # (alignment-corrected 3.6 / 2.9) is inside the consistency band already (design notes,
-    # "Consistency on MRCLAM")
-    "covariance_scale_landmarks": 8.9,
+    # factors cannot describe (the range-correlation model above covers the landmark ranges only):
+    # the landmark-mode marginals are ~6x too small in variance. The reported covariances are
+    # scaled by the factor that makes the absolute NEES 2 on the calibration window
+    # (swarm_fg.app.covcal; with the defaults above live 13.5 and batch 10.8 there with factor 1:
+    # 6.07); the estimate itself does not change. Relative mode keeps 1 (design notes,
+    # "Consistency on MRCLAM" and "MRCLAM accuracy")
+    "covariance_scale_landmarks": 6.1,
 }
 
 _ODOMETRY = "Robot{k}_Odometry.dat"
