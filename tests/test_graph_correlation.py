@@ -88,7 +88,7 @@ def test_repeated_landmark_detections_get_the_inflated_range_sigma(tmp_path):
     assert white.shape == model.shape and len(white) > 50
     np.testing.assert_allclose(model[:, 1], white[:, 1], rtol=1e-12)
     ratio = model[:, 0] / white[:, 0]
-    repeat = math.sqrt(variance_factor(0.25, 3.2))  # 5.10
+    repeat = math.sqrt(variance_factor(0.25, 3.2))  # 5.06
     assert ratio.max() == pytest.approx(repeat, rel=1e-3)
     assert ratio.min() == pytest.approx(1.0, abs=1e-6)
     assert np.mean(np.isclose(ratio, repeat, rtol=1e-3)) > 0.8  # most detections follow their pair's previous one
