@@ -2,12 +2,12 @@
 simulator's pty gateway has it, both protocols. Writes benchmarks/results/session.json and session.md.
 
 A `track --port` subprocess runs against an in-process PtyGateway (5 robots, the flock scenario, real
-time); commands are issued from this process alternately over the control socket
-(`swarm_fg.io.control_socket.request`, what `swarm-fg send` does once parsed) and through the whole
-`swarm-fg send` command line in-process (argparse of every subcommand included; a new process adds
-Python's start-up on top).
+time); commands are issued from this process in turn over the control socket
+(`swarm_fg.io.control_socket.request`, what `swarm-fg send` does once parsed), through the whole
+`swarm-fg send` command line in-process (`main([...])`: its parser built, the command validated, the
+request made), and as a new `swarm-fg send` process (Python's start-up and the imports on top).
 
-    python benchmarks/bench_session.py [--commands 40]
+    python benchmarks/bench_session.py [--commands 60]
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import contextlib
 import io
 import json
 import platform
+import subprocess
 import sys
 import tempfile
 import time
@@ -37,23 +38,31 @@ def _measure(protocol: str, n: int) -> dict[str, list[float]]:
     tmp = Path(tempfile.mkdtemp())
     gw = _Gateway(tmp, protocol, duration_s=max(30.0, n * 0.25 + 20.0))
     track = _track(gw, tmp, protocol)
-    out: dict[str, list[float]] = {"socket": [], "send": []}
+    out: dict[str, list[float]] = {"socket": [], "send": [], "process": []}
+    script = Path(sys.executable).with_name("swarm-fg")
+    entry = [str(script)] if script.exists() else [sys.executable, "-m", "swarm_fg.cli.main"]
     try:
         _wait_for_session(gw.device, track)
         time.sleep(1.0)
         for k in range(n):
             right = 100 + k
+            kind = ("socket", "send", "process")[k % 3]
+            argv = ["send", "--port", gw.device, "--protocol", protocol, "drive", "3", str(right), "100"]
             t0 = time.monotonic()
-            if k % 2:
+            if kind == "socket":
                 assert request(gw.device, {"action": "drive", "robot": 3, "right": right, "left": 100})["ok"]
-            else:
+            elif kind == "send":
                 with contextlib.redirect_stdout(io.StringIO()):
-                    assert cli(["send", "--port", gw.device, "--protocol", protocol, "drive", "3", str(right), "100"]) == 0
+                    assert cli(argv) == 0
+            else:
+                proc = subprocess.Popen([*entry, *argv], stdout=subprocess.DEVNULL)
             got: list[float] = []
             while not got and time.monotonic() < t0 + 2.0:
                 got = [t for t, c in gw.received if c.robot == 3 and c.right_speed == right and t >= t0]
                 time.sleep(0.0005)
-            out["socket" if k % 2 else "send"].append(got[0] - t0)
+            if kind == "process":
+                assert proc.wait(10) == 0
+            out[kind].append(got[0] - t0)
             time.sleep(0.2)
     finally:
         _end(track)
@@ -63,7 +72,7 @@ def _measure(protocol: str, n: int) -> dict[str, list[float]]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--commands", type=int, default=40, help="commands per protocol (half of each kind)")
+    ap.add_argument("--commands", type=int, default=60, help="commands per protocol (a third of each kind)")
     args = ap.parse_args()
     rows = []
     for protocol in ("legacy", "v2"):
@@ -77,7 +86,8 @@ def main() -> int:
              "From issuing a command until the simulator's pty gateway has it (5 robots, flock, real time; "
              "`track --port` in a subprocess, its default 3 s fixed lag). `socket`: the control-socket request "
              "`swarm-fg send` makes once its arguments are parsed; `send`: the whole `swarm-fg send` command line "
-             "in-process (argparse of every subcommand included; a new process adds Python's start-up).", "",
+             "in-process (its parser built, the command validated, the request made); `process`: a new `swarm-fg send` "
+             "process (Python's start-up and imports included).", "",
              "| protocol | issued by | commands | median ms | p95 ms | max ms |", "|---|---|---:|---:|---:|---:|"]
     lines += [f"| {r['protocol']} | {r['issued by']} | {r['commands']} | {r['median_ms']:.1f} | {r['p95_ms']:.1f} | "
               f"{r['max_ms']:.1f} |" for r in rows]

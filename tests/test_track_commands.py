@@ -100,6 +100,13 @@ def test_send_goes_through_the_running_session_and_is_recorded(tmp_path, capsys,
             lat.append(got[0][0] - t_issued)
             time.sleep(0.5)
         print(f"{protocol}: send -> gateway latency ms: {np.round(np.array(lat) * 1e3, 1)}")
+        # a new send process hands the command to the session without the gateway's imports (numpy, serial)
+        probe = ("import sys; from swarm_fg.cli.main import main; rc = main(sys.argv[1:]); "
+                 "print('heavy', sorted(m for m in ('numpy', 'serial', 'gtsam') if m in sys.modules)); sys.exit(rc)")
+        res = subprocess.run([sys.executable, "-c", probe, "send", "--port", gw.device, "--protocol", protocol,
+                              "drive", "3", "120", "120"], capture_output=True, text=True, timeout=60)
+        assert res.returncode == 0 and "heavy []" in res.stdout, (res.stdout, res.stderr)
+        time.sleep(0.5)
         # a robot the session does not know, and bad values: one line, nothing sent
         n = len(gw.received)
         assert main(["send", "--port", gw.device, "--protocol", protocol, "drive", "9", "100", "100"]) == 2
@@ -128,7 +135,8 @@ def test_send_goes_through_the_running_session_and_is_recorded(tmp_path, capsys,
     log = read_log(tmp_path / "rec.mcap")
     cmds = [c for c in log.commands if c.robot == 3]
     assert [(c.name, c.right_speed, c.left_speed) for c in cmds] == [
-        ("drive", 200, 200), ("drive", 150, 100), ("drive", 0, 0), ("drive", 120, 120), ("stop", 0, 0)]
+        ("drive", 200, 200), ("drive", 150, 100), ("drive", 0, 0), ("drive", 120, 120), ("drive", 120, 120),
+        ("stop", 0, 0)]
     tx = [r for r in log.raw_serial if r.direction == "tx"]
     assert len(tx) >= 5
     if protocol == "legacy":  # the odometry each command implies, at its time, in the recording

@@ -117,15 +117,17 @@ def _to_session(args: argparse.Namespace, changes: dict[str, Any]) -> int | None
 
 
 def run(args: argparse.Namespace) -> int:
+    changes = _changes(args) if args.action == "set-consts" else {}
+    # a running session owns the port: it validates (app.gateway.check_command, as below), sends,
+    # records and derives; asking it first keeps the gateway and numpy imports off this path
+    forwarded = _to_session(args, changes)
+    if forwarded is not None:
+        return forwarded
     from ..app.gateway import check_command, open_link, set_constants
 
-    changes = _changes(args) if args.action == "set-consts" else {}
     cmd = check_command(
         args.action, args.robot, args.timeout, getattr(args, "right", None), getattr(args, "left", None), changes
     )
-    forwarded = _to_session(args, changes)  # a running session owns the port: it sends, records and derives
-    if forwarded is not None:
-        return forwarded
     ser, link = open_link(args.port, args.protocol, args.baud)
     try:
         if args.action == "dump":
