@@ -88,11 +88,9 @@ def main() -> int:
 
     from swarm_fg.core.run import RunLog
     from swarm_fg.sim import SimSettings, simulate
-    from swarm_fg.solvers.lag_smoother import SplitLagSmoother
-
-    kinds = {
-        "inline (gtsam IncrementalFixedLagSmoother)": InlineLagSmoother,
-        "split (SplitLagSmoother)": SplitLagSmoother,
+    kinds = {  # isam2.marginalize_between_updates
+        "inline (gtsam IncrementalFixedLagSmoother)": False,
+        "split (SplitLagSmoother)": True,
     }
     ref0 = reference_loop_s()
     rows = []

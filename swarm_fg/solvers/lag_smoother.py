@@ -17,8 +17,8 @@ the same two things as two calls:
 The window is the same as the gtsam smoother's: a key whose latest timestamp is older than the
 newest timestamp minus the lag leaves at the next :meth:`marginalize`; between two calls the
 window holds up to one update more. The latency of an update (tick to estimate) is about 0.6x
-the gtsam smoother's, the CPU of update and marginalisation together about 1.1-1.4x
-(benchmarks/results/lag_update.md), so :class:`InlineLagSmoother` (gtsam's smoother behind the
+the gtsam smoother's; update and marginalisation together cost about 1.5x its update's CPU, a
+whole live run about 1.1x (benchmarks/results/lag_update.md), so :class:`InlineLagSmoother` (gtsam's smoother behind the
 same interface) serves where only the total counts (the causal pass that starts batch LM).
 """
 
