@@ -51,6 +51,8 @@ DESCRIPTIONS = {
     "consistency": "NEES (gauge, aligned, alignment-corrected, absolute) and NIS of live and batch: flock seeds, MRCLAM modes",
     "track_hour": "20 robots for a simulated hour through the default `track --port` session (pty gateway, v2): "
                   "update latency per 5-minute block, RSS growth",
+    "session": "commands through a running track session: issue to gateway over the control socket, the send "
+               "command line in-process, a new send process",
     "crb": "UKF / iSAM2 / batch aligned RMSE against the Cramér–Rao bound of each simulated run; ablations of the gap",
     "kernel": "robust kernels (Huber, Cauchy, Geman-McClure, Tukey) on the simulated outlier sweep and MRCLAM dataset 6",
     "colo": "MRCLAM dataset 6 on the CoLo benchmark's protocol (600 s, 1 s bins, absolute error) beside ours",
@@ -241,6 +243,23 @@ def _track_hour_rows(d: dict[str, Any]) -> list[Row]:
     ]
 
 
+def _session_rows(d: dict[str, Any]) -> list[Row]:
+    """Issue 25's send target per protocol: the send command issued (parsed, validated, forwarded) to
+    the gateway; a new process's figure beside it (Python's start-up and imports, no target)."""
+    rows = []
+    for r in d.get("rows", []):
+        figure = f"p95 {r['p95_ms']:.1f} ms, median {r['median_ms']:.1f} ms ({r['commands']} commands)"
+        if r["issued by"] == "send":
+            rows.append({"target": f"issue 25: send to a session ({r['protocol']}): the command reaches the gateway "
+                                   "within 20 ms (p95) of being issued",
+                         "measured": figure, "met": r["p95_ms"] <= 20.0, "source": "session"})
+        elif r["issued by"] == "process":
+            rows.append({"target": f"a new `swarm-fg send` process to a session ({r['protocol']}), interpreter "
+                                   "start-up and imports included",
+                         "measured": figure, "met": None, "source": "session"})
+    return rows
+
+
 def _crb_rows(d: dict[str, Any]) -> list[Row]:
     """Issue 26's accuracy targets on the flock rows with the paper's sigmas (bound: true stepper odometry)."""
     rows = [r for r in d.get("rows", []) if r["scenario"] == "flock"]
@@ -267,7 +286,7 @@ def _crb_rows(d: dict[str, Any]) -> list[Row]:
 EXTRACTORS: dict[str, Callable[[dict[str, Any]], list[Row]]] = {
     "live": _live_rows, "realtime": _realtime_rows, "direct": _direct_rows, "mrclam": _mrclam_rows,
     "protocol": _protocol_rows, "sweep": _sweep_rows, "consistency": _consistency_rows,
-    "track_hour": _track_hour_rows, "crb": _crb_rows,
+    "track_hour": _track_hour_rows, "crb": _crb_rows, "session": _session_rows,
 }
 #: The targets of issue 10 that must appear (as "not measured" if no result has them).
 REQUIRED = [
