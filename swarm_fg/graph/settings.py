@@ -383,7 +383,7 @@ class ISAM2Settings:
     marginalize_between_updates: bool = True
     """Fixed lag: marginalise what left the window as a step of its own once an update's estimate
     is out (:class:`~swarm_fg.solvers.lag_smoother.SplitLagSmoother`: ~0.6x the update latency,
-    ~1.1-1.4x the CPU); False: inside every update (gtsam's IncrementalFixedLagSmoother)."""
+    ~1.1x a run's CPU); False: inside every update (gtsam's IncrementalFixedLagSmoother)."""
     live_covariance_between_updates: bool = False
     """With live_covariance: take each update's marginals after its estimate is out (before the
     next event is fed), outside the update's latency; an update then carries the previous
