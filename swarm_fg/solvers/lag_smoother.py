@@ -32,7 +32,24 @@ import gtsam
 __all__ = ["InlineLagSmoother", "SplitLagSmoother", "lag_smoother"]
 
 
-class SplitLagSmoother:
+class _HeldWindow:
+    """What both smoothers read from the iSAM2 instance holding the window."""
+
+    @property
+    def isam(self) -> gtsam.ISAM2:
+        """The iSAM2 instance holding the window."""
+        raise NotImplementedError
+
+    def value_exists(self, key: int) -> bool:
+        """Whether the smoother holds ``key``."""
+        return bool(self.isam.valueExists(key))
+
+    def size(self) -> int:
+        """Number of variables held."""
+        return int(self.isam.getLinearizationPoint().size())
+
+
+class SplitLagSmoother(_HeldWindow):
     """iSAM2 with a fixed lag ``lag_s`` (s), marginalisation separate from the update.
 
     ``params``: the ``gtsam.ISAM2Params`` (``findUnusedFactorSlots`` should be on: the marginalised
@@ -40,7 +57,7 @@ class SplitLagSmoother:
 
     def __init__(self, lag_s: float, params: gtsam.ISAM2Params) -> None:
         self.lag_s = float(lag_s)
-        self.isam = gtsam.ISAM2(params)
+        self._isam = gtsam.ISAM2(params)
         self._key_t: dict[int, float] = {}  #: every held key's latest timestamp, s
         self._newest_t = -math.inf
         #: how many variables the last :meth:`update` re-eliminated, and whether iSAM2 fell back
@@ -53,6 +70,11 @@ class SplitLagSmoother:
         self.relinearize_in_marginalize = True
         self._relinearize_skip = max(1, int(params.relinearizeSkip))  # relinearize at every this many steps
         self._steps = 0
+
+    @property
+    def isam(self) -> gtsam.ISAM2:
+        """The iSAM2 instance holding the window."""
+        return self._isam
 
     # ------------------------------------------------------------------ updating
     def update(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values, key_times: Mapping[int, float]) -> None:
@@ -110,24 +132,16 @@ class SplitLagSmoother:
         return len(gone)
 
     # ------------------------------------------------------------------ reading
-    def value_exists(self, key: int) -> bool:
-        """Whether the smoother holds ``key``."""
-        return bool(self.isam.valueExists(key))
-
     def calculate_estimate(self) -> gtsam.Values:
         """The current estimate of every held variable."""
         return self.isam.calculateEstimate()
-
-    def size(self) -> int:
-        """Number of variables held."""
-        return int(self.isam.getLinearizationPoint().size())
 
     def factor_count(self) -> int:
         """Number of factors held (marginalised ones' slots excluded)."""
         return int(self.isam.getFactorsUnsafe().nrFactors())
 
 
-class InlineLagSmoother:
+class InlineLagSmoother(_HeldWindow):
     """gtsam's ``IncrementalFixedLagSmoother`` behind :class:`SplitLagSmoother`'s interface: every
     :meth:`update` marginalises what left the window, so :meth:`marginalize` has nothing to do."""
 
@@ -152,17 +166,9 @@ class InlineLagSmoother:
         """Nothing left to marginalise (done in :meth:`update`): 0."""
         return 0
 
-    def value_exists(self, key: int) -> bool:
-        """Whether the smoother holds ``key``."""
-        return bool(self.isam.valueExists(key))
-
     def calculate_estimate(self) -> gtsam.Values:
         """The current estimate of every held variable."""
         return self._smoother.calculateEstimate()
-
-    def size(self) -> int:
-        """Number of variables held."""
-        return int(self.isam.getLinearizationPoint().size())
 
     def factor_count(self) -> int:
         """Number of factors held."""
