@@ -251,3 +251,71 @@ def test_no_double_counting_a_repeated_message_changes_nothing():
             n.iterate(1)
     for k in truth:
         assert np.allclose(nodes[k[0]].covariance(k), before[k], rtol=1e-6, atol=1e-12)
+
+
+def _far_heading_message():
+    # information along heading ~1e-4 of the position's, and an information vector that puts
+    # the moment-form mean's heading ~300 turns from the point it was computed at
+    from swarm_fg.decentral.gaussian import from_information
+
+    ref = np.array([0.3, -0.2, 3.0])
+    lam = np.array([[200.0, 0.0, 1.5], [0.0, 150.0, -1.0], [1.5, -1.0, 0.03]])
+    eta = np.array([5.0, -3.0, 60.0])
+    return ref, eta, lam, from_information(ref, eta, lam)
+
+
+def test_a_barely_determined_message_keeps_its_information_vector_about_nearby_points():
+    # a Schur complement with a barely known variable leaves such messages; re-expressing one
+    # about a point next to where it was computed must move its information vector by lam @ dx
+    # only (wrapping the whole heading difference adds 2 pi k lam[:, 2] and threw beliefs 40 m off)
+    from swarm_fg.decentral.gaussian import subtract
+    from swarm_fg.decentral.gbp_batch import subtract_batch
+
+    ref, eta, lam, m = _far_heading_message()
+    assert abs(m.mean[2] - ref[2]) > 100 * 2 * math.pi  # the case: many turns away
+    assert np.allclose(m.eta_about(ref), eta, rtol=1e-9, atol=1e-9)
+    near = ref + np.array([0.01, -0.02, 0.05])
+    assert np.allclose(m.eta_about(near), eta - lam @ (near - ref), rtol=1e-9, atol=1e-9)
+    # across the +-pi seam: a point 2 pi - 0.05 rad away in raw numbers is 0.05 rad away
+    seam = ref + np.array([0.0, 0.0, 0.05 - 2 * math.pi])
+    assert np.allclose(m.eta_about(seam), eta - lam @ np.array([0.0, 0.0, 0.05]), rtol=1e-9, atol=1e-9)
+    # the cavity of a belief without that message, one at a time and stacked, agree
+    from swarm_fg.decentral.gaussian import Gaussian
+
+    belief = Gaussian(np.array([0.31, -0.21, 3.02]), lam + np.diag([400.0, 400.0, 50.0]))
+    one = subtract(belief, m)
+    means, lams = subtract_batch([belief], [m])
+    assert np.allclose(one.mean, means[0], atol=1e-9) and np.allclose(one.lam, lams[0])
+    assert np.allclose(one.lam, np.diag([400.0, 400.0, 50.0]), atol=1e-9)
+    assert np.linalg.norm(one.mean[:2] - belief.mean[:2]) < 0.5  # the cavity stays near the belief
+
+
+def test_a_node_sums_a_barely_determined_message_by_its_information_vector():
+    # belief_sums (the stacked product) re-expresses each message about the variable's point
+    ref, eta, lam, m = _far_heading_message()
+    node = GBPNode()
+    key = (2, 0)
+    node.add_variable(key, ref + np.array([0.02, 0.01, -0.03]))
+    node.f2v[(("f",), key)] = m
+    _, refs, etas, lams = node.belief_sums()
+    assert np.allclose(etas[0], eta - lam @ (refs[0] - ref), rtol=1e-9, atol=1e-9)
+
+
+def test_a_message_whose_heading_cannot_be_carried_is_not_sent():
+    # the radio layout wraps headings: a message a turn or more from its point stays home, a
+    # message near its point goes out
+    from swarm_fg.decentral.gaussian import Gaussian
+    from swarm_fg.decentral.robot import RobotEstimator
+    from swarm_fg.protocol import peer
+
+    lam = np.diag([200.0, 150.0, 0.03])
+
+    def sent(heading_offset_rad):
+        r = RobotEstimator(3)
+        r.node.add_variable((3, 0), np.zeros(3))
+        msg = Gaussian(np.array([0.4, 0.1, 1.0 + heading_offset_rad]), lam, 1.0)
+        r.node.f2v[(("det", 3, 0, 4, 0), (4, 0))] = msg
+        return [m for p in r.end_round() if (m := peer.decode(p)) is not None and m.kind == peer.F2V]
+
+    assert len(sent(0.2)) == 1
+    assert sent(300 * 2 * math.pi + 0.2) == []

@@ -144,13 +144,14 @@ static void solve3x4(gbp_real a[9], gbp_real b[12]) {
 
 /* ---- Gaussian messages (gaussian.py) --------------------------------------------------- */
 
-/* m.lam @ (m.mean - ref), heading difference wrapped to [-pi, pi) */
-static void eta_about(const gbp_gauss *m, const gbp_real ref[3], gbp_real out[3]) {
+/* m.lam @ (m.mean - ref); the mean's heading is unwrapped next to at: its offset from at as it
+ * is, plus at - ref wrapped to [-pi, pi) */
+static void eta_about(const gbp_gauss *m, gbp_real at, const gbp_real ref[3], gbp_real out[3]) {
     gbp_real dx[3];
     int i;
     dx[0] = m->mean[0] - ref[0];
     dx[1] = m->mean[1] - ref[1];
-    dx[2] = wrap_pm(m->mean[2] - ref[2]);
+    dx[2] = (m->mean[2] - at) + wrap_pm(at - ref[2]);
     for (i = 0; i < 3; i++) out[i] = m->lam[3 * i] * dx[0] + m->lam[3 * i + 1] * dx[1] + m->lam[3 * i + 2] * dx[2];
 }
 
@@ -225,7 +226,8 @@ static void from_information(const gbp_real ref[3], const gbp_real eta[3], const
     memcpy(out->lam, lam, sizeof lam);
 }
 
-void gbp_subtract(const gbp_gauss *belief, const gbp_gauss *msg, gbp_gauss *out) {
+/* belief / msg, msg's heading unwrapped next to msg_at; the result's next to the belief's */
+static void subtract_at(const gbp_gauss *belief, const gbp_gauss *msg, gbp_real msg_at, gbp_gauss *out) {
     gbp_real lam[9], eta[3], ref[3];
     int i;
     if (msg == NULL) {
@@ -234,9 +236,13 @@ void gbp_subtract(const gbp_gauss *belief, const gbp_gauss *msg, gbp_gauss *out)
     }
     memcpy(ref, belief->mean, sizeof ref);
     for (i = 0; i < 9; i++) lam[i] = belief->lam[i] - msg->lam[i];
-    eta_about(msg, ref, eta);
+    eta_about(msg, msg_at, ref, eta);
     for (i = 0; i < 3; i++) eta[i] = -eta[i];
     from_information(ref, eta, lam, out);
+}
+
+void gbp_subtract(const gbp_gauss *belief, const gbp_gauss *msg, gbp_gauss *out) {
+    subtract_at(belief, msg, msg != NULL ? msg->mean[2] : 0, out);
 }
 
 /* ---- storage: upper triangles ---------------------------------------------------------- */
@@ -259,8 +265,9 @@ static void unpack_info3(const gbp_real u[6], gbp_real a[9]) {
     a[8] = u[5];
 }
 
-static void pack(const gbp_gauss *g, gbp_packed *p) {
+static void pack(const gbp_gauss *g, gbp_real at, gbp_packed *p) {
     memcpy(p->mean, g->mean, sizeof p->mean);
+    p->at = at;
     pack_info3(g->lam, p->lam6);
 }
 
@@ -314,6 +321,7 @@ const gbp_var *gbp_find_var(const gbp_node *n, gbp_key key) {
 static void set_ridge_belief(gbp_var *v) {
     int i;
     memcpy(v->belief.mean, v->x0, sizeof v->x0);
+    v->belief.at = v->x0[2];
     for (i = 0; i < 6; i++) v->belief.lam6[i] = (i == 0 || i == 3 || i == 5) ? VAR_RIDGE : 0;
 }
 
@@ -508,7 +516,7 @@ int gbp_receive_v2f(gbp_node *n, gbp_fid fid, gbp_key key, const gbp_gauss *msg)
         n->v2f_in[i].fid = fid;
         n->v2f_in[i].key = key;
     }
-    pack(msg, &n->v2f_in[i].msg);
+    pack(msg, msg->mean[2], &n->v2f_in[i].msg);
     ri = find_remote(n, key);
     if (ri >= 0 && !n->remote[ri].heard) memcpy(n->remote[ri].x0, msg->mean, sizeof n->remote[ri].x0);
     return GBP_OK;
@@ -538,7 +546,7 @@ int gbp_receive_f2v(gbp_node *n, gbp_fid fid, gbp_key key, const gbp_gauss *msg)
         n->f2v_in[i].key = key;
         n->f2v_in[i].absorbed = 0;
     }
-    pack(msg, &n->f2v_in[i].msg); /* an absorbed message stays absorbed_msg until the next beliefs */
+    pack(msg, msg->mean[2], &n->f2v_in[i].msg); /* an absorbed message stays absorbed_msg until the next beliefs */
     return GBP_OK;
 }
 
@@ -639,25 +647,29 @@ static const gbp_real *point(const gbp_node *n, gbp_key key) {
 }
 
 /* The variable-to-factor message into factor f's key slot t: an own variable's belief without
- * f's last message to it, a remote variable's last received v2f; 0 if there is none. */
-static int incoming(const gbp_node *n, const gbp_factor *f, int t, gbp_gauss *out) {
+ * f's last message to it, a remote variable's last received v2f; 0 if there is none. *at: the
+ * heading its mean's heading is unwrapped next to. */
+static int incoming(const gbp_node *n, const gbp_factor *f, int t, gbp_gauss *out, gbp_real *at) {
     int i = find_var(n, f->keys[t]);
     if (i >= 0) {
         gbp_gauss b, m;
         gbp_unpack(&n->vars[i].belief, &b);
         if (f->has_f2v[t]) gbp_unpack(&f->f2v[t], &m);
-        gbp_subtract(&b, f->has_f2v[t] ? &m : NULL, out);
+        subtract_at(&b, f->has_f2v[t] ? &m : NULL, f->f2v[t].at, out);
+        *at = b.mean[2];
         return 1;
     }
     i = find_v2f(n, f->fid, f->keys[t]);
     if (i < 0) return 0;
     gbp_unpack(&n->v2f_in[i].msg, out);
+    *at = n->v2f_in[i].msg.at;
     return 1;
 }
 
 static void update_factor(gbp_node *n, gbp_factor *f) {
     gbp_real pts[2][3], j[18], r[3], w[9], jtw[18], lam_f[36], eta_f[6];
     gbp_gauss inc[2], out[2];
+    gbp_real inc_at[2] = {0, 0};
     int has_inc[2] = {0, 0}, m, nk = f->nkeys, cols = 3 * nk, a, b, k, t;
     for (t = 0; t < nk; t++) memcpy(pts[t], point(n, f->keys[t]), sizeof pts[t]);
     m = linearize(f, (const gbp_real(*)[3])pts, j, r, w);
@@ -681,7 +693,7 @@ static void update_factor(gbp_node *n, gbp_factor *f) {
     if (nk == 1) {
         from_information(pts[0], eta_f, lam_f, &out[0]);
     } else {
-        for (t = 0; t < 2; t++) has_inc[t] = incoming(n, f, t, &inc[t]);
+        for (t = 0; t < 2; t++) has_inc[t] = incoming(n, f, t, &inc[t], &inc_at[t]);
         for (t = 0; t < 2; t++) {
             int o = 1 - t;
             gbp_real loo[9], lto[9], rhs[12], lt[9], et[3], eo[3], tr;
@@ -693,7 +705,7 @@ static void update_factor(gbp_node *n, gbp_factor *f) {
             for (a = 0; a < 3; a++) eo[a] = eta_f[3 * o + a];
             if (has_inc[o]) {
                 gbp_real e[3];
-                eta_about(&inc[o], pts[o], e);
+                eta_about(&inc[o], inc_at[o], pts[o], e);
                 for (a = 0; a < 9; a++) loo[a] += inc[o].lam[a];
                 for (a = 0; a < 3; a++) eo[a] += e[a];
             }
@@ -719,7 +731,7 @@ static void update_factor(gbp_node *n, gbp_factor *f) {
         }
     }
     for (t = 0; t < nk; t++) {
-        pack(&out[t], &f->f2v[t]);
+        pack(&out[t], pts[t][2], &f->f2v[t]); /* computed at the linearization point */
         f->has_f2v[t] = 1;
     }
 }
@@ -742,7 +754,7 @@ static void update_beliefs(gbp_node *n) {
             for (t = 0; t < f->nkeys; t++) {
                 if (f->keys[t] != x->key || !f->has_f2v[t]) continue;
                 gbp_unpack(&f->f2v[t], &m);
-                eta_about(&m, ref, e);
+                eta_about(&m, f->f2v[t].at, ref, e);
                 for (k = 0; k < 3; k++) eta[k] += e[k];
                 for (k = 0; k < 9; k++) lam[k] += m.lam[k];
             }
@@ -750,14 +762,14 @@ static void update_beliefs(gbp_node *n) {
         for (i = 0; i < n->n_f2v; i++) {
             if (n->f2v_in[i].key != x->key) continue;
             gbp_unpack(&n->f2v_in[i].msg, &m);
-            eta_about(&m, ref, e);
+            eta_about(&m, n->f2v_in[i].msg.at, ref, e);
             for (k = 0; k < 3; k++) eta[k] += e[k];
             for (k = 0; k < 9; k++) lam[k] += m.lam[k];
         }
         for (k = 0; k < 3; k++) lam[4 * k] += VAR_RIDGE;
         from_information(ref, eta, lam, &b);
         b.mean[2] = wrap_pm(b.mean[2]);
-        pack(&b, &x->belief);
+        pack(&b, b.mean[2], &x->belief);
         step[0] = b.mean[0] - ref[0];
         step[1] = b.mean[1] - ref[1];
         step[2] = wrap_pm(b.mean[2] - ref[2]);
@@ -807,7 +819,7 @@ void gbp_outgoing_v2f(const gbp_node *n, gbp_emit_fn emit, void *ctx) {
         if (v < 0) continue;
         gbp_unpack(&n->vars[v].belief, &b);
         gbp_unpack(&m->absorbed_msg, &a);
-        gbp_subtract(&b, &a, &out);
+        subtract_at(&b, &a, m->absorbed_msg.at, &out);
         emit(ctx, m->fid, m->key, &out);
     }
 }

@@ -65,9 +65,14 @@ typedef struct {
     gbp_real lam[9];  /* information, row-major 3x3 (m^-2, m^-1 rad^-1, rad^-2) */
 } gbp_gauss;
 
-/* How the node stores a message: the information's upper triangle (xx, xy, xt, yy, yt, tt). */
+/* How the node stores a message: the information's upper triangle (xx, xy, xt, yy, yt, tt), and
+ * the heading the mean's heading is unwrapped next to (rad; a factor's message: its
+ * linearization point's; a belief or a received message: the mean's own). A barely determined
+ * message's mean can lie many turns away: only at - ref is wrapped when it is re-expressed about
+ * a point ref (gaussian.py heading_offset). */
 typedef struct {
     gbp_real mean[3];
+    gbp_real at;
     gbp_real lam6[6];
 } gbp_packed;
 

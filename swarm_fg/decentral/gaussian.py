@@ -10,25 +10,42 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-__all__ = ["Gaussian", "combine", "subtract", "from_information"]
+__all__ = ["Gaussian", "combine", "subtract", "from_information", "heading_offset"]
 
 _RIDGE = 1e-9  # relative eigenvalue below which an information axis counts as empty
 
 
+def heading_offset(mean_th: Any, at_th: Any, ref_th: Any) -> Any:
+    """``mean_th - ref_th`` (rad) for a mean heading unwrapped next to ``at_th``: the offset
+    from ``at_th`` as it is, plus ``at_th - ref_th`` wrapped to [-pi, pi) (arrays alike)."""
+    return (mean_th - at_th) + ((at_th - ref_th + math.pi) % (2.0 * math.pi) - math.pi)
+
+
 @dataclass(frozen=True)
 class Gaussian:
-    """A Gaussian message over one pose: ``mean`` (3,), information ``lam`` (3, 3)."""
+    """A Gaussian message over one pose: ``mean`` (3,), information ``lam`` (3, 3); ``at``
+    (rad): the heading the mean's heading is unwrapped next to (the point a message was computed
+    at; None: the mean's own heading, i.e. the mean is taken as wrapped)."""
 
     mean: np.ndarray
     lam: np.ndarray
+    at: float | None = None
+
+    @property
+    def at_heading(self) -> float:
+        """``at``, or the mean's heading when there is none."""
+        return float(self.mean[2]) if self.at is None else self.at
 
     def eta_about(self, ref: np.ndarray) -> np.ndarray:
-        """Information vector in coordinates ``x - ref`` (3,), heading unwrapped near ``ref``."""
+        """Information vector in coordinates ``x - ref`` (3,): the heading's offset unwrapped
+        near ``at`` (a barely determined message's mean can lie many turns away; only the
+        points' difference is wrapped)."""
         dx = self.mean - ref
-        dx[2] = (dx[2] + math.pi) % (2.0 * math.pi) - math.pi
+        dx[2] = heading_offset(self.mean[2], self.at_heading, ref[2])
         return self.lam @ dx
 
 
@@ -40,7 +57,7 @@ def from_information(ref: np.ndarray, eta: np.ndarray, lam: np.ndarray) -> Gauss
         lam = (v * np.clip(w, 0.0, None)) @ v.T
     # pseudo-inverse: along axes the message says nothing about, the point stays at ref
     dx = np.linalg.pinv(lam, rcond=_RIDGE, hermitian=True) @ eta
-    return Gaussian(ref + dx, lam)
+    return Gaussian(ref + dx, lam, float(ref[2]))
 
 
 def combine(ref: np.ndarray, messages: list[Gaussian]) -> tuple[np.ndarray, np.ndarray]:

@@ -20,7 +20,6 @@ their last variable-to-factor message, else the factor owner's guess).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -28,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from .factors import Factor
-from .gaussian import Gaussian, subtract
+from .gaussian import Gaussian, heading_offset, subtract
 from .gbp_batch import factor_messages, factor_messages_many, from_information_batch, subtract_batch
 
 __all__ = ["GBPNode", "iterate_many"]
@@ -141,8 +140,11 @@ class GBPNode:
         if not self.absorbed:
             return []
         items = list(self.absorbed.items())
-        means, lams = subtract_batch([self.beliefs[k] for (_, k), _ in items], [m for _, m in items])
-        return [(fid, k, Gaussian(means[i], lams[i])) for i, ((fid, k), _) in enumerate(items)]
+        beliefs = [self.beliefs[k] for (_, k), _ in items]
+        means, lams = subtract_batch(beliefs, [m for _, m in items])
+        return [
+            (fid, k, Gaussian(means[i], lams[i], float(beliefs[i].mean[2]))) for i, ((fid, k), _) in enumerate(items)
+        ]
 
     def outgoing_beliefs(self) -> list[tuple[Key, Gaussian]]:
         """Beliefs of the own variables that remote factors touch."""
@@ -196,8 +198,9 @@ class GBPNode:
         if msgs:  # gaussian.combine of each variable's messages, stacked
             idx = np.array(rows)
             ml = np.array([m.lam for m in msgs])
-            d = np.array([m.mean for m in msgs]) - refs[idx]
-            d[:, 2] = (d[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
+            mm = np.array([m.mean for m in msgs])
+            d = mm - refs[idx]
+            d[:, 2] = heading_offset(mm[:, 2], np.array([m.at_heading for m in msgs]), refs[idx, 2])
             np.add.at(etas, idx, np.einsum("bij,bj->bi", ml, d))
             np.add.at(lams, idx, ml)
         return keys, refs, etas, lams + _RIDGE * np.eye(3)

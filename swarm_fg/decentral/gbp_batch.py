@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from .factors import MIN_RANGE_M, RangeBearingFactor
-from .gaussian import Gaussian, from_information, subtract
+from .gaussian import Gaussian, from_information, heading_offset, subtract
 
 __all__ = [
     "from_information_batch",
@@ -66,8 +66,9 @@ def subtract_batch(beliefs: list[Gaussian], messages: list[Gaussian]) -> tuple[n
     bl = np.array([g.lam for g in beliefs])
     mm = np.array([g.mean for g in messages])
     ml = np.array([g.lam for g in messages])
+    am = np.array([g.at_heading for g in messages])
     d = mm - bm
-    d[:, 2] = _wrap(d[:, 2])
+    d[:, 2] = heading_offset(mm[:, 2], am, bm[:, 2])
     eta = -np.einsum("bij,bj->bi", ml, d)
     lam, _, _ = _psd(bl - ml)
     return from_information_batch(bm, eta, lam)
@@ -145,6 +146,7 @@ def _incoming(group: list[tuple[Any, Any, Any]], pts: np.ndarray) -> tuple[np.nd
     b = len(group)
     lam_in = np.zeros((b, 2, 3, 3))
     mean_in = pts.copy()
+    at_in = pts[..., 2].copy()  # the headings the means are unwrapped next to
     own_rows: list[tuple[int, int]] = []
     own_b, own_m = [], []
     for i, (node, fid, f) in enumerate(group):
@@ -155,6 +157,7 @@ def _incoming(group: list[tuple[Any, Any, Any]], pts: np.ndarray) -> tuple[np.nd
                 if m is None:
                     lam_in[i, s_] = bel.lam
                     mean_in[i, s_] = bel.mean
+                    at_in[i, s_] = bel.at_heading
                 else:
                     own_rows.append((i, s_))
                     own_b.append(bel)
@@ -164,13 +167,15 @@ def _incoming(group: list[tuple[Any, Any, Any]], pts: np.ndarray) -> tuple[np.nd
                 if m is not None:
                     lam_in[i, s_] = m.lam
                     mean_in[i, s_] = m.mean
+                    at_in[i, s_] = m.at_heading
     if own_rows:
         mean, lam = subtract_batch(own_b, own_m)
         rows = np.array(own_rows)
         lam_in[rows[:, 0], rows[:, 1]] = lam
         mean_in[rows[:, 0], rows[:, 1]] = mean
+        at_in[rows[:, 0], rows[:, 1]] = [b.mean[2] for b in own_b]  # a cavity is computed at its belief
     d = mean_in - pts
-    d[..., 2] = _wrap(d[..., 2])
+    d[..., 2] = heading_offset(mean_in[..., 2], at_in, pts[..., 2])
     return lam_in, np.einsum("bsij,bsj->bsi", lam_in, d)
 
 
@@ -197,7 +202,7 @@ def factor_messages_many(nodes: list[Any]) -> list[dict[tuple[Any, Any], Gaussia
             pts, lam_f, eta_f = lin
             mean, lam = from_information_batch(pts[:, 0], eta_f, lam_f)
             for i, (node, fid, f) in enumerate(one):
-                msgs[id(node)][(fid, f.keys[0])] = Gaussian(mean[i], lam[i])
+                msgs[id(node)][(fid, f.keys[0])] = Gaussian(mean[i], lam[i], float(pts[i, 0, 2]))
     two = groups[2]
     if two:
         lin = _linearized(two, 2)
@@ -223,7 +228,7 @@ def factor_messages_many(nodes: list[Any]) -> list[dict[tuple[Any, Any], Gaussia
             for i, (node, fid, f) in enumerate(two):
                 m = msgs[id(node)]
                 for t in (0, 1):
-                    m[(fid, f.keys[t])] = Gaussian(out[t][0][i], out[t][1][i])
+                    m[(fid, f.keys[t])] = Gaussian(out[t][0][i], out[t][1][i], float(pts[i, t, 2]))
     for node, fid, f in rest:
         msgs[id(node)].update(factor_messages_loop(node, [(fid, f)]))
     return [{(fid, k): msgs[id(n)][(fid, k)] for fid, f in n.factors.items() for k in f.keys} for n in nodes]

@@ -309,12 +309,16 @@ class RobotEstimator:
         """The last part of :meth:`step_round`: this round's payloads."""
         s = self.settings
         cand: list[tuple[tuple, int, peer.GaussRecord]] = []
+        # a message whose mean heading lies a turn or more from where it was computed cannot be
+        # carried: the layout wraps headings, and the receiver would re-express it a turn off
         for fid, _key, m in self.node.outgoing_f2v():
             _, _, a, j, b = fid
-            cand.append((("f", fid), peer.F2V, peer.GaussRecord(j, a, b, m.mean, m.lam)))
+            if abs(float(m.mean[2]) - m.at_heading) < math.pi:
+                cand.append((("f", fid), peer.F2V, peer.GaussRecord(j, a, b, m.mean, m.lam)))
         for fid, _key, m in self.node.outgoing_v2f():
             _, i, a, _, b = fid
-            cand.append((("v", fid), peer.V2F, peer.GaussRecord(i, a, b, m.mean, m.lam)))
+            if abs(float(m.mean[2]) - m.at_heading) < math.pi:
+                cand.append((("v", fid), peer.V2F, peer.GaussRecord(i, a, b, m.mean, m.lam)))
         beliefs = dict(self.node.outgoing_beliefs())
         if self._keys:
             latest = (self.robot, self._keys[-1])
