@@ -77,6 +77,12 @@ def _sendable(r: peer.GaussRecord) -> bool:
     return math.isfinite(float(r.matrix.sum())) and float(r.matrix.diagonal().max()) < _MAX_INFO
 
 
+def _heading_carried(m: Gaussian) -> bool:
+    """Whether the peer layout can carry ``m``: it wraps headings, so a message whose mean heading
+    lies a turn or more from where it was computed would reach the receiver a turn off."""
+    return abs(float(m.mean[2]) - m.at_heading) < math.pi
+
+
 @dataclass
 class RobotEstimator:
     """One robot: feed :meth:`on_odometry`, :meth:`on_scan`, :meth:`on_payload`; call
@@ -309,15 +315,13 @@ class RobotEstimator:
         """The last part of :meth:`step_round`: this round's payloads."""
         s = self.settings
         cand: list[tuple[tuple, int, peer.GaussRecord]] = []
-        # a message whose mean heading lies a turn or more from where it was computed cannot be
-        # carried: the layout wraps headings, and the receiver would re-express it a turn off
         for fid, _key, m in self.node.outgoing_f2v():
             _, _, a, j, b = fid
-            if abs(float(m.mean[2]) - m.at_heading) < math.pi:
+            if _heading_carried(m):
                 cand.append((("f", fid), peer.F2V, peer.GaussRecord(j, a, b, m.mean, m.lam)))
         for fid, _key, m in self.node.outgoing_v2f():
             _, i, a, _, b = fid
-            if abs(float(m.mean[2]) - m.at_heading) < math.pi:
+            if _heading_carried(m):
                 cand.append((("v", fid), peer.V2F, peer.GaussRecord(i, a, b, m.mean, m.lam)))
         beliefs = dict(self.node.outgoing_beliefs())
         if self._keys:

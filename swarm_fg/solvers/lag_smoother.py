@@ -18,8 +18,9 @@ The window is the same as the gtsam smoother's: a key whose latest timestamp is 
 newest timestamp minus the lag leaves at the next :meth:`marginalize`; between two calls the
 window holds up to one update more. The latency of an update (tick to estimate) is about 0.6x
 the gtsam smoother's; update and marginalisation together cost about 1.5x its update's CPU, a
-whole live run about 1.1x (benchmarks/results/lag_update.md), so :class:`InlineLagSmoother` (gtsam's smoother behind the
-same interface) serves where only the total counts (the causal pass that starts batch LM).
+whole live run about 1.1x (benchmarks/results/lag_update.md), so :class:`InlineLagSmoother`
+(gtsam's smoother behind the same interface) serves where only the total counts (the causal pass
+that starts batch LM).
 """
 
 from __future__ import annotations
@@ -60,14 +61,6 @@ class SplitLagSmoother(_HeldWindow):
         self._isam = gtsam.ISAM2(params)
         self._key_t: dict[int, float] = {}  #: every held key's latest timestamp, s
         self._newest_t = -math.inf
-        #: how many variables the last :meth:`update` re-eliminated, and whether iSAM2 fell back
-        #: to a batch step (re-linearizing and re-ordering the whole window)
-        self.last_reeliminated = 0
-        self.last_batch = False
-        #: relinearize only in :meth:`marginalize` (the held keys keep their linearization points
-        #: through :meth:`update`, so the update is a linear step); False: wherever iSAM2's
-        #: relinearization threshold and interval say
-        self.relinearize_in_marginalize = True
         self._relinearize_skip = max(1, int(params.relinearizeSkip))  # relinearize at every this many steps
         self._steps = 0
 
@@ -79,16 +72,12 @@ class SplitLagSmoother(_HeldWindow):
     # ------------------------------------------------------------------ updating
     def update(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values, key_times: Mapping[int, float]) -> None:
         """Add ``factors`` and the new ``values``; ``key_times`` (s) sets or refreshes the
-        timestamps of the keys given (every new key must have one). Nothing is marginalised."""
-        if self.relinearize_in_marginalize and self._key_t:
-            held = gtsam.KeyList()
-            for key in self._key_t:
-                held.push_back(key)
-            result = self.isam.update(factors, values, [], None, held)
-        else:
-            result = self.isam.update(factors, values)
-        self.last_reeliminated = int(result.getVariablesReeliminated())
-        self.last_batch = bool(result.getBatchReorderTriggered())
+        timestamps of the keys given (every new key must have one). Nothing is marginalised, and
+        the held keys keep their linearization points (relinearizing is :meth:`marginalize`'s)."""
+        held = gtsam.KeyList()
+        for key in self._key_t:
+            held.push_back(key)
+        self.isam.update(factors, values, [], None, held)
         for key, t in key_times.items():
             t = float(t)
             self._key_t[key] = t
@@ -101,10 +90,10 @@ class SplitLagSmoother(_HeldWindow):
         return [k for k, t in self._key_t.items() if t < floor]
 
     def marginalize(self) -> int:
-        """Marginalise out the keys older than the window (and relinearize, see
-        :attr:`relinearize_in_marginalize`); returns how many keys left."""
+        """Marginalise out the keys older than the window, relinearizing the variables past iSAM2's
+        threshold at every ``relinearizeSkip``-th call; returns how many keys left."""
         self._steps += 1
-        relinearize = self.relinearize_in_marginalize and self._steps % self._relinearize_skip == 0
+        relinearize = self._steps % self._relinearize_skip == 0
         gone = self.leaving()
         if not gone:
             if relinearize and self._key_t:

@@ -505,13 +505,21 @@ class IncrementalSmoother:
             self._last_values.insert(fresh)
             self._last_values.update(self._smoother.calculate_estimate())
 
+    @property
+    def _held(self) -> gtsam.ISAM2:
+        """The iSAM2 instance holding the graph: the fixed-lag smoother's window, or the full one."""
+        if self.fixed_lag:
+            return self._smoother.isam
+        assert self._isam is not None  # full mode always has one
+        return self._isam
+
     def _pose(self, key: int) -> np.ndarray:
         """Current estimate (3,) of a pose key, cached until the next update (the outlier check of
         every new detection asks for the same few keyframes again and again)."""
         cached = self._pose_cache.get(key)
         if cached is not None:
             return cached
-        src = self._smoother.isam if self.fixed_lag else self._isam
+        src = self._held
         p = src.calculateEstimatePose2(key)
         out = self._pose_cache[key] = np.array([p.x(), p.y(), p.theta()])
         return out
@@ -519,7 +527,7 @@ class IncrementalSmoother:
     def _estimate_of(self, key: int) -> np.ndarray | None:
         """The smoother's current estimate of a pose ((3,)) or landmark ((2,)) key, None when it
         does not hold the key (not yet added, or marginalised out); what the builder reads."""
-        src = self._smoother.isam if self.fixed_lag else self._isam
+        src = self._held
         if not src.valueExists(key):
             return None
         if gtsam.Symbol(key).chr() == _LANDMARK_CHR:
@@ -600,13 +608,13 @@ class IncrementalSmoother:
         query on the Bayes tree, whose newest keys sit at its root.
         """
         if self.fixed_lag and keys:
-            isam = self._smoother.isam
+            isam = self._held
             try:
                 return window_marginals(isam.getFactorsUnsafe(), isam.getLinearizationPoint(), keys)
             except RuntimeError:
                 pass
         if len(keys) > 1:
-            src = self._smoother.isam if self.fixed_lag else self._isam
+            src = self._held
             try:
                 joint = src.jointMarginalCovariance(gtsam.KeyVector(keys))
                 return [np.asarray(joint.at(k, k)) for k in keys]
@@ -615,7 +623,7 @@ class IncrementalSmoother:
         return [self._marginal(k) for k in keys]
 
     def _marginal(self, key: int) -> np.ndarray:
-        src = self._smoother.isam if self.fixed_lag else self._isam
+        src = self._held
         try:
             return np.asarray(src.marginalCovariance(key))
         except RuntimeError:
@@ -625,12 +633,11 @@ class IncrementalSmoother:
         """The increment's detection factors whose keys the smoother still holds, one Values of the
         current estimate of every key they touch, and for each of the increment's detection factors
         whether it was kept."""
-        src = self._smoother.isam if self.fixed_lag else self._isam
+        src = self._held
         factors = [inc.factors.at(i) for i in inc.detection_factor_index]
-        held = self._smoother.isam if self.fixed_lag else self._isam
         # a fixed-lag smoother marginalises a variable older than its window as it is added (a detection
         # tied to an old keyframe of a robot placed late): such a factor is not judged
-        judged = [all(held.valueExists(k) for k in f.keys()) for f in factors]
+        judged = [all(src.valueExists(k) for k in f.keys()) for f in factors]
         factors = [f for f, ok in zip(factors, judged) if ok]
         v = gtsam.Values()
         for f in factors:
@@ -701,7 +708,7 @@ class IncrementalSmoother:
         info = self.info()
         if self.builder.scale_keys and self._any_update:  # self-calibration (swarm_fg.graph.selfcal)
             values = self.current_values()
-            src = self._smoother.isam if self.fixed_lag else self._isam
+            src = self._held
 
             def _cov(key):
                 try:
@@ -730,7 +737,7 @@ class IncrementalSmoother:
         ]:
             kfs = [kf for kf in self.builder.keyframes_of(rid)]
             if self.fixed_lag:
-                isam = self._smoother.isam
+                isam = self._held
                 kfs = [kf for kf in kfs if isam.valueExists(kf.key)]
             if not kfs:
                 continue
