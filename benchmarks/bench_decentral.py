@@ -56,16 +56,18 @@ def _isam2_view(est, entries):
     return out
 
 
-def _method(sim, est_isam2, method: str, loss: float, seed: int, warmup: float):
+def _method(sim, est_isam2, method: str, loss: float, seed: int, warmup: float, overrides: dict | None = None):
     from collections import defaultdict
 
     from swarm_fg.core.events import GroundTruth
+    from swarm_fg.decentral.robot import DecentralSettings
     from swarm_fg.decentral.runner import run_decentral
     from swarm_fg.decentral.scoring import neighbour_agreement, score_view, truth_lookup
     from swarm_fg.sim.radio import RadioSettings
 
     c0 = time.process_time()
-    run = run_decentral(sim, radio=RadioSettings(loss_rate=loss), seed=seed, method=method)
+    settings = DecentralSettings(**(overrides or {}))
+    run = run_decentral(sim, settings=settings, radio=RadioSettings(loss_rate=loss), seed=seed, method=method)
     cpu = time.process_time() - c0
     at = truth_lookup([e for e in sim.events if isinstance(e, GroundTruth)])
     g_err, i_err, nees, sizes = [], [], [], []
@@ -114,9 +116,24 @@ def main() -> None:
     ap.add_argument("--losses", type=float, nargs="+", default=[0.0, 0.2], help="extra packet loss rates")
     ap.add_argument("--methods", nargs="+", default=["gbp", "ci"], choices=["gbp", "ci"])
     ap.add_argument("--name", default="decentral", help="results file stem under --out")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a DecentralSettings field for the gbp robots, e.g. damping=0.5 (repeatable)",
+    )
     ap.add_argument("--warmup", type=float, default=20.0, help="views before this time (s) are not scored")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args()
+    overrides = {}
+    for kv in args.set:
+        name, _, value = kv.partition("=")
+        if not value:
+            ap.error(f"--set wants NAME=VALUE, got {kv!r}")
+        overrides[name] = json.loads(value)  # numbers, true/false, [a, b] for tuples
+        if isinstance(overrides[name], list):
+            overrides[name] = tuple(overrides[name])
 
     from swarm_fg.core.run import RunLog
     from swarm_fg.sim import SimSettings, simulate
@@ -132,7 +149,7 @@ def main() -> None:
             isam2_cpu = time.process_time() - c0
             for loss in args.losses:
                 for method in args.methods:
-                    r = _method(sim, est, method, loss, seed, args.warmup)
+                    r = _method(sim, est, method, loss, seed, args.warmup, overrides)
                     r.update(method=method, robots=n, seed=seed, loss=loss, duration_s=args.duration)
                     r["isam2_cpu_s"] = isam2_cpu
                     rows.append(r)
@@ -162,6 +179,7 @@ def main() -> None:
                 f"{args.warmup:g}",
                 "--name",
                 args.name,
+                *(x for kv in args.set for x in ("--set", kv)),
             ]
         ),
         "date_utc": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),

@@ -56,6 +56,8 @@ DESCRIPTIONS = {
     "crb": "UKF / iSAM2 / batch aligned RMSE against the Cramér–Rao bound of each simulated run; ablations of the gap",
     "kernel": "robust kernels (Huber, Cauchy, Geman-McClure, Tukey) on the simulated outlier sweep and MRCLAM dataset 6",
     "colo": "MRCLAM dataset 6 on the CoLo benchmark's protocol (600 s, 1 s bins, absolute error) beside ours",
+    "decentral_mrclam": "MRCLAM dataset 6 with every robot a GBP node on its own data plus radio messages, vs the "
+                        "centralized live iSAM2, landmark and relative mode",
 }
 
 

@@ -42,4 +42,6 @@ def test_without_radio_contact_a_robot_knows_only_itself(flock):
     run = run_decentral(short, radio=RadioSettings(range_m=0.01, fade_m=0.0), seed=1)
     assert run.radio_stats["delivered"] == 0 and run.radio_stats["sent"] > 0
     assert len(run.views) >= 16  # 4 robots x 5 views
-    assert all(list(v.entries) == [v.observer] for v in run.views)
+    anchor = min(r.id for r in flock.config.robots)
+    # the anchor knows itself; the others, never placed in the shared frame, report nothing
+    assert all(list(v.entries) == ([v.observer] if v.observer == anchor else []) for v in run.views)

@@ -397,7 +397,7 @@ def compare_run(
             elif name == "batch":
                 est = estimate_batch(run, estimator_settings)
             elif name in DECENTRAL_METHODS:
-                est = estimate_decentral(run, name)
+                est = estimate_decentral(run, name, landmarks=landmarks)
             else:
                 est = estimate_direct_rounds(run)
         except (SwarmFGError, RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:

@@ -3,7 +3,7 @@
 Runs the chosen methods (ukf: the paper's UKF; isam2: live factor-graph smoother; batch:
 batch factor graph; direct: direct estimation per round of scans; and, when asked, gbp / ci:
 every robot on its own data plus messages over the simulated RFM69 radio, by Gaussian belief
-propagation or covariance intersection, the radio's range taken from the log's ground truth) on
+propagation or covariance intersection, who hears whom taken from the log's ground truth) on
 the same log with the same initialisation, and writes DIR/summary.json, DIR/report.md and figures (error vs time,
 trajectories, error distribution). Relative mode (default) scores the aligned relative
 positions; --landmarks uses the run's anchors and also reports the absolute error.
@@ -36,7 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="ukf,isam2,batch,direct",
         help="comma-separated methods to run: ukf,isam2,batch,direct (the default) and the decentralized "
         "gbp,ci (need ground truth for the radio; also print each robot's view error, bandwidth and "
-        "neighbours' agreement); 'none' for only --estimates",
+        "neighbours' agreement; with --landmarks gbp uses each robot's own landmark detections, ci has no "
+        "landmark mode); 'none' for only --estimates",
     )
     p.add_argument("--landmarks", action="store_true", help="landmark mode: use anchors, report absolute error too")
     p.add_argument(

@@ -3,7 +3,7 @@
 World frame x forward, y left, theta CCW. Each factor gives, at a linearization point, its
 residual ``r = z - h(x0)`` (angles wrapped), its Jacobian ``J`` (m x 3n, one 3-column block per
 pose, in the order of ``keys``) and its weight ``W`` (m x m, the inverse noise covariance,
-scaled down by the Huber kernel when ``huber_k`` is set: Robot Web's robust factors).
+scaled down by the robust kernel, Huber or Cauchy, when ``huber_k`` is set: Robot Web's robust factors).
 """
 
 from __future__ import annotations
@@ -16,10 +16,21 @@ import numpy as np
 
 from ..core.convert import wrap_angle
 
-__all__ = ["Factor", "LinearFactor", "PriorFactor", "BetweenFactor", "RangeBearingFactor", "huber_weight"]
+__all__ = [
+    "Factor",
+    "LinearFactor",
+    "PriorFactor",
+    "BetweenFactor",
+    "RangeBearingFactor",
+    "KnownPointFactor",
+    "KERNELS",
+    "huber_weight",
+    "robust_weight",
+]
 
 Key = Any  # hashable: (robot id, keyframe) in the estimators
 MIN_RANGE_M = 0.05  #: predicted ranges below this (bodies overlapping) linearize to no information
+KERNELS = ("huber", "cauchy")  #: robust kernels of the detection factors
 
 
 def huber_weight(mahalanobis: float, k: float | None) -> float:
@@ -28,6 +39,15 @@ def huber_weight(mahalanobis: float, k: float | None) -> float:
     if k is None or mahalanobis <= k:
         return 1.0
     return k / mahalanobis
+
+
+def robust_weight(mahalanobis: float, k: float | None, kernel: str = "huber") -> float:
+    """IRLS weight of a residual with Mahalanobis norm ``mahalanobis`` under ``kernel``
+    (:data:`KERNELS`) with threshold ``k``: Huber as :func:`huber_weight`, Cauchy
+    ``1 / (1 + (norm / k)^2)``; ``k`` None: always 1."""
+    if kernel == "cauchy":
+        return 1.0 if k is None else 1.0 / (1.0 + (mahalanobis / k) ** 2)
+    return huber_weight(mahalanobis, k)
 
 
 class Factor(Protocol):
@@ -40,9 +60,9 @@ class Factor(Protocol):
         ...
 
 
-def _robust(r: np.ndarray, info: np.ndarray, k: float | None) -> np.ndarray:
+def _robust(r: np.ndarray, info: np.ndarray, k: float | None, kernel: str = "huber") -> np.ndarray:
     m = float(math.sqrt(max(float(r @ info @ r), 0.0)))
-    return info * huber_weight(m, k)
+    return info * robust_weight(m, k, kernel)
 
 
 @dataclass
@@ -106,13 +126,15 @@ class RangeBearingFactor:
     """A detection: range (m) and bearing (rad, CCW from forward) of the target pose ``keys[1]``
     from the observer, whose sensor pose is its keyframe pose ``keys[0]`` composed with
     ``offset`` (3,) (odometry from the keyframe to the detection's time, in the keyframe's
-    frame). ``info`` (2, 2); ``huber_k`` the robust kernel's threshold (Mahalanobis units)."""
+    frame). ``info`` (2, 2); ``huber_k`` the robust kernel's threshold (Mahalanobis units),
+    ``kernel`` which kernel (:data:`KERNELS`)."""
 
     keys: tuple[Key, ...]
     z: np.ndarray
     info: np.ndarray
     offset: np.ndarray
     huber_k: float | None = 1.345
+    kernel: str = "huber"
 
     def predict(self, xo: np.ndarray, xt: np.ndarray) -> np.ndarray:
         """(range_m, bearing_rad) of pose ``xt`` from keyframe pose ``xo`` (both (3,))."""
@@ -143,4 +165,26 @@ class RangeBearingFactor:
         j = dh @ dd
         r = self.z - np.array([rng, math.atan2(d[1], d[0])])
         r[1] = wrap_angle(r[1])
-        return j, r, _robust(r, self.info, self.huber_k)
+        return j, r, _robust(r, self.info, self.huber_k, self.kernel)
+
+
+@dataclass
+class KnownPointFactor:
+    """A detection of a landmark at the known world position ``point`` (2,), m: range and
+    bearing from the observer's sensor pose (its keyframe pose ``keys[0]`` composed with
+    ``offset`` (3,), as :class:`RangeBearingFactor`); a factor on that one pose. ``info``
+    (2, 2) includes the landmark's position uncertainty."""
+
+    keys: tuple[Key, ...]
+    z: np.ndarray
+    info: np.ndarray
+    offset: np.ndarray
+    point: np.ndarray
+    huber_k: float | None = 1.345
+    kernel: str = "huber"
+
+    def linearize(self, xs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """See :class:`Factor`."""
+        pair = RangeBearingFactor(self.keys, self.z, self.info, self.offset, self.huber_k, self.kernel)
+        j, r, w = pair.linearize([xs[0], np.array([self.point[0], self.point[1], 0.0])])
+        return j[:, :3], r, w

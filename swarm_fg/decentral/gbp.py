@@ -30,7 +30,7 @@ from .factors import Factor
 from .gaussian import Gaussian, heading_offset, subtract
 from .gbp_batch import factor_messages, factor_messages_many, from_information_batch, subtract_batch
 
-__all__ = ["GBPNode", "iterate_many"]
+__all__ = ["GBPNode", "damped", "iterate_many"]
 
 Key = Any  # hashable: (robot id, keyframe) in the estimators
 Fid = Any  # hashable factor id
@@ -45,10 +45,16 @@ class GBPNode:
     ``max_step_m`` / ``max_step_rad``: the most a variable's linearization point moves per
     iteration (a trust region against wild steps of barely determined variables; on the
     converged graph the steps are far smaller and the fixed point is unchanged).
+    ``damping`` in [0, 1): each new factor-to-variable message is mixed with the previous one,
+    ``(1 - damping) new + damping old`` in information form (:func:`damped`; 0: none). It stops
+    the period-two oscillation of synchronous updates along a weakly determined direction that
+    the factors' relinearization bends (a chain seeing one landmark at a time); the fixed point
+    is unchanged.
     """
 
     max_step_m: float = 0.25
     max_step_rad: float = 0.5
+    damping: float = 0.0
 
     x0: dict[Key, np.ndarray] = field(default_factory=dict)  #: own variables' current means (3,)
     beliefs: dict[Key, Gaussian] = field(default_factory=dict)
@@ -165,7 +171,7 @@ class GBPNode:
         """Recompute every own factor's messages to its variables from their current
         variable-to-factor messages, linearized at the current means (stacked over the
         factors: :func:`~.gbp_batch.factor_messages`)."""
-        self.f2v = factor_messages(self)
+        self.f2v = damped(self.f2v, factor_messages(self), self.damping)
 
     def update_beliefs(self) -> None:
         """Each own variable's belief = the product of every message to it (own factors'
@@ -238,7 +244,7 @@ def iterate_many(nodes: list[GBPNode], n: int = 1) -> None:
     step stacked over all their factors and variables together."""
     for _ in range(n):
         for node, f2v in zip(nodes, factor_messages_many(nodes)):
-            node.f2v = f2v
+            node.f2v = damped(node.f2v, f2v, node.damping)
         sums = [node.belief_sums() for node in nodes]
         sizes = [len(k) for k, _, _, _ in sums]
         if not sum(sizes):
@@ -252,3 +258,27 @@ def iterate_many(nodes: list[GBPNode], n: int = 1) -> None:
             if k:
                 node.set_beliefs(keys, r, means[at : at + k], lams[at : at + k])
             at += k
+
+
+def damped(old: dict[tuple[Fid, Key], Gaussian], new: dict[tuple[Fid, Key], Gaussian], damping: float) -> dict:
+    """``new`` factor-to-variable messages, each mixed with its ``old`` one when there is one:
+    information ``(1 - damping) new + damping old`` and likewise the information vectors, about
+    the new message's point (its position, its heading unwrapped where it was computed);
+    ``damping`` 0 returns ``new`` itself."""
+    both = [fk for fk in new if fk in old] if damping > 0.0 else []
+    if not both:
+        return new
+    nm = [new[fk] for fk in both]
+    om = [old[fk] for fk in both]
+    ref = np.array([m.mean for m in nm])
+    ref[:, 2] = [m.at_heading for m in nm]
+    nl, ol = np.array([m.lam for m in nm]), np.array([m.lam for m in om])
+    dn, do = np.array([m.mean for m in nm]) - ref, np.array([m.mean for m in om]) - ref
+    dn[:, 2] = heading_offset(dn[:, 2] + ref[:, 2], ref[:, 2], ref[:, 2])
+    do[:, 2] = heading_offset(do[:, 2] + ref[:, 2], np.array([m.at_heading for m in om]), ref[:, 2])
+    eta = (1.0 - damping) * np.einsum("bij,bj->bi", nl, dn) + damping * np.einsum("bij,bj->bi", ol, do)
+    means, lams = from_information_batch(ref, eta, (1.0 - damping) * nl + damping * ol)
+    out = dict(new)
+    for i, fk in enumerate(both):
+        out[fk] = Gaussian(means[i], lams[i], float(ref[i, 2]))
+    return out

@@ -106,7 +106,9 @@ def _range_bearing(group: list[Any], pts: np.ndarray) -> tuple[np.ndarray, np.nd
     r = z - np.stack([rng, np.arctan2(d[:, 1], d[:, 0])], axis=1)
     r[:, 1] = _wrap_pi(r[:, 1])
     maha = np.sqrt(np.maximum(np.einsum("bi,bij,bj->b", r, info, r), 0.0))
-    wgt = np.where(maha <= hk, 1.0, hk / np.where(maha > 0, maha, 1.0))
+    huber = np.where(maha <= hk, 1.0, hk / np.where(maha > 0, maha, 1.0))
+    cauchy = 1.0 / (1.0 + (maha / hk) ** 2)
+    wgt = np.where(np.array([f.kernel == "cauchy" for f in group]), cauchy, huber)
     w = info * wgt[:, None, None]
     jac[~ok], r[~ok], w[~ok] = 0.0, 0.0, 0.0
     return jac, r, w

@@ -12,24 +12,36 @@ message to the oldest kept keyframe behind as a prior.
 
 Poses (x_m, y_m, theta_rad) in the swarm's shared world frame (x forward, y left, CCW), fixed by
 the ``anchor`` robot's first keyframe at the origin; the other robots start from their own
-odometry frame with a weak prior and are pulled into place by the messages.
+odometry frame with a weak prior and are pulled into place by the messages. With ``landmarks``
+(known points, e.g. MRCLAM's surveyed barcodes) the frame is theirs instead: no robot is the
+anchor, a detection of a landmark is a factor on the observer's keyframe alone
+(``("lm", observer, obs_key, landmark)``), and a robot places itself from its own landmark
+detections (a rigid fit of where its odometry frame sees them onto where they are).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ..core.convert import wrap_angle
 from ..core.events import Odometry, Scan
+from ..graph.correlation import PairCorrelation
 from ..protocol import peer
-from .factors import BetweenFactor, PriorFactor, RangeBearingFactor
+from .factors import KERNELS, BetweenFactor, KnownPointFactor, PriorFactor, RangeBearingFactor
 from .gaussian import Gaussian
 from .gbp import GBPNode
 
-__all__ = ["DecentralSettings", "RobotEstimator"]
+__all__ = ["DecentralSettings", "RobotEstimator", "LANDMARK_MODE"]
+
+
+#: what landmark mode changes in the settings: a robot that sees one landmark at a time has a
+#: weakly determined rotation about it, along which undamped synchronous GBP oscillates (period
+#: two, growing until the trust region holds it); damped messages and one more iteration a
+#: round converge (tests/test_decentral_landmarks.py; docs/decentralized.md, "Landmark mode")
+LANDMARK_MODE: dict = {"damping": 0.3, "iterations_per_round": 3}
 
 
 @dataclass(frozen=True)
@@ -40,17 +52,72 @@ class DecentralSettings:
     window_s: float = 12.0  #: keyframes kept, s
     round_s: float = 0.5  #: message round: GBP iterations, then sending, s
     iterations_per_round: int = 2  #: GBP iterations each round
+    damping: float = 0.0  #: factor-to-variable message damping in [0, 1) (GBPNode.damping)
     records_per_round: int = 8  #: records sent per round (2 per packet): the bandwidth budget
     sigma_odo_xy_m: float = 0.01  #: odometry noise per keyframe, m (plus sigma_odo_rel of the distance)
     sigma_odo_rel: float = 0.05  #: odometry noise per metre travelled
     sigma_odo_theta_rad: float = 0.02  #: heading noise per keyframe, rad
+    #: random-walk odometry noise, added in quadrature to the above: m per sqrt(m) driven,
+    #: rad per sqrt(rad) turned, rad per sqrt(m) driven
+    sigma_odo_per_sqrt_m: float = 0.0
+    sigma_odo_rad_per_sqrt_rad: float = 0.0
+    sigma_odo_rad_per_sqrt_m: float = 0.0
     sigma_range_rel: float = 0.12  #: relative range noise (the IR power law's log-normal error)
+    sigma_range_m: float = 0.0  #: range noise independent of the range, m (added to sigma_range_rel * range)
     sigma_bearing_rad: float = math.radians(2.0)  #: bearing noise, rad
     target_speed_mps: float = 0.05  #: assumed target speed for the keyframe gap, m/s
     huber_k: float = 1.345  #: robust kernel threshold, Mahalanobis units
+    robust: str = "huber"  #: robust kernel of the detection factors (factors.KERNELS)
+    #: error correlation time (s) and share of the landmark ranges (graph.correlation; 0: white)
+    landmark_range_correlation_s: float = 0.0
+    landmark_range_correlated_share: float = 1.0
+    covariance_scale: float = 1.0  #: factor on the covariances a view reports (the estimate does not change)
     weak_prior_sigma: tuple[float, float] = (100.0, 10.0)  #: first-keyframe prior of non-anchors, (m, rad)
     #: prior at the pose a robot places itself at (from a neighbour's message and its own bearing), (m, rad)
     placement_sigma: tuple[float, float] = (0.5, 0.5)
+    #: a landmark placement is taken when its rigid fit leaves at most this RMS residual, m
+    landmark_fit_rms_m: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.damping < 1.0):
+            raise ValueError(f"message damping must be in [0, 1), got {self.damping}")
+        if self.robust not in KERNELS:
+            raise ValueError(f"unknown robust kernel {self.robust!r}; choose from {', '.join(KERNELS)}")
+
+    @classmethod
+    def from_estimator_defaults(cls, defaults: dict | None, landmarks: bool = False) -> DecentralSettings:
+        """The settings for a run whose configuration carries its own sensor and odometry model
+        (``config.params["estimator_defaults"]``, keyed by ``EstimatorSettings`` names, e.g.
+        MRCLAM's camera): range sigma ``sigma_range_m + sigma_range_per_m * range``, bearing
+        sigma, kernel, the random-walk odometry model with its floors, the landmark ranges'
+        correlation and, in landmark mode (``landmarks``), ``covariance_scale_landmarks`` and
+        :data:`LANDMARK_MODE`. Keys it does not name keep this class's defaults."""
+        d = defaults or {}
+        kw: dict = {}
+        for ours, theirs in (
+            ("sigma_range_m", "sigma_range_m"),
+            ("sigma_range_rel", "sigma_range_per_m"),
+            ("sigma_bearing_rad", "sigma_bearing_rad"),
+            ("huber_k", "huber_k"),
+            ("sigma_odo_per_sqrt_m", "odom_sigma_per_sqrt_m"),
+            ("sigma_odo_rad_per_sqrt_rad", "odom_sigma_rad_per_sqrt_rad"),
+            ("sigma_odo_rad_per_sqrt_m", "odom_sigma_rad_per_sqrt_m"),
+            ("sigma_odo_xy_m", "odom_sigma_floor_m"),
+            ("sigma_odo_theta_rad", "odom_sigma_floor_rad"),
+            ("landmark_range_correlation_s", "range_correlation_time_s"),
+            ("landmark_range_correlated_share", "range_correlated_share"),
+        ):
+            if d.get(theirs) is not None:
+                kw[ours] = float(d[theirs])
+        if d.get("robust") in KERNELS:
+            kw["robust"] = d["robust"]
+        if "sigma_odo_per_sqrt_m" in kw:
+            kw["sigma_odo_rel"] = 0.0  # the random walk replaces the linear per-metre term
+        if landmarks:
+            kw.update(LANDMARK_MODE)
+            if d.get("covariance_scale_landmarks") is not None:
+                kw["covariance_scale"] = float(d["covariance_scale_landmarks"])
+        return replace(cls(), **kw)
 
 
 def _between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -92,6 +159,10 @@ class RobotEstimator:
     anchor: bool = False
     settings: DecentralSettings = field(default_factory=DecentralSettings)
     node: GBPNode = field(default_factory=GBPNode)
+    #: known points: id -> (x_m, y_m, sigma_m) in the world frame (landmark mode; empty: none)
+    landmarks: dict[int, tuple[float, float, float]] = field(default_factory=dict)
+    #: ids of the swarm's robots (detections of other ids are dropped); None: any id
+    robots: frozenset[int] | None = None
 
     def __post_init__(self) -> None:
         self._odo: list[tuple[float, np.ndarray, float, float]] = []  # (t, pose, v, w) own odometry frame
@@ -102,6 +173,11 @@ class RobotEstimator:
         self.heard: dict[int, tuple[int, Gaussian]] = {}  #: robot -> (its keyframe, its belief)
         self.records_sent = 0
         self.placed = self.anchor  #: whether the own poses are in the shared frame yet
+        s = self.settings
+        self.node.damping = s.damping
+        self._landmark_corr = PairCorrelation(
+            s.landmark_range_correlation_s, s.landmark_range_correlated_share, 0.0, 0.0
+        )
 
     # -- inputs -----------------------------------------------------------------------------
     def _odo_at(self, t: float) -> np.ndarray | None:
@@ -158,8 +234,14 @@ class RobotEstimator:
             z = _between(self._key_odo[prev], p)
             x0 = _compose(self.node.x0[(self.robot, prev)], z)
             self.node.add_variable(key, x0)
-            sxy = s.sigma_odo_xy_m + s.sigma_odo_rel * math.hypot(z[0], z[1])
-            info = np.diag([sxy**-2, sxy**-2, s.sigma_odo_theta_rad**-2])
+            dist = math.hypot(z[0], z[1])
+            sxy = math.sqrt((s.sigma_odo_xy_m + s.sigma_odo_rel * dist) ** 2 + s.sigma_odo_per_sqrt_m**2 * dist)
+            sth = math.sqrt(
+                s.sigma_odo_theta_rad**2
+                + s.sigma_odo_rad_per_sqrt_rad**2 * abs(z[2])
+                + s.sigma_odo_rad_per_sqrt_m**2 * dist
+            )
+            info = np.diag([sxy**-2, sxy**-2, sth**-2])
             self.node.add_factor(("odo", self.robot, prev), BetweenFactor(((self.robot, prev), key), z, info))
         self._keys.append(k)
 
@@ -178,13 +260,18 @@ class RobotEstimator:
             self._odo.pop(0)
 
     def on_scan(self, scan: Scan) -> int:
-        """Add a factor per usable detection of another robot (one per keyframe pair);
-        returns how many were added."""
+        """Add a factor per usable detection of another robot (one per keyframe pair) or of a
+        landmark (one per keyframe and landmark); returns how many were added."""
         s = self.settings
         added = 0
         for d in scan.detections:
             j = d.target
             if j is None or j == self.robot or not d.is_usable():
+                continue
+            if j in self.landmarks:
+                added += self._add_landmark_detection(d.t, j, d.range_m, d.bearing_rad)
+                continue
+            if self.robots is not None and j not in self.robots:
                 continue
             a = math.floor(d.t / s.keyframe_s + 1e-9)
             b = round(d.t / s.keyframe_s)
@@ -196,7 +283,7 @@ class RobotEstimator:
                 continue
             off = _between(po, pt)
             gap = abs(d.t - b * s.keyframe_s) * s.target_speed_mps
-            sr2 = (s.sigma_range_rel * d.range_m) ** 2 + gap**2
+            sr2 = (s.sigma_range_m + s.sigma_range_rel * d.range_m) ** 2 + gap**2
             sb2 = s.sigma_bearing_rad**2 + (gap / d.range_m) ** 2
             f = RangeBearingFactor(
                 ((self.robot, a), (j, b)),
@@ -204,6 +291,7 @@ class RobotEstimator:
                 np.diag([1.0 / sr2, 1.0 / sb2]),
                 off,
                 s.huber_k,
+                s.robust,
             )
             sensor = _compose(self.node.x0[(self.robot, a)], off)
             ang = sensor[2] + d.bearing_rad
@@ -213,6 +301,35 @@ class RobotEstimator:
             self.node.add_factor(fid, f, {(j, b): guess})
             added += 1
         return added
+
+    def _add_landmark_detection(self, t: float, j: int, range_m: float, bearing_rad: float) -> int:
+        """A factor on the keyframe ``floor(t / keyframe_s)`` from a detection of landmark
+        ``j`` at ``t`` (s; range m, bearing rad); 1 if added, 0 if that keyframe is not held
+        or already has one of ``j``. The range sigma grows with the pair's error correlation
+        (graph.correlation) since its previous factor."""
+        s = self.settings
+        a = math.floor(t / s.keyframe_s + 1e-9)
+        fid = ("lm", self.robot, a, j)
+        if (self.robot, a) not in self.node.x0 or fid in self.node.factors:
+            return 0
+        pt = self._odo_at(t)
+        if pt is None:
+            return 0
+        x, y, sl = self.landmarks[j]
+        fr, _ = self._landmark_corr.sigma_factors(self.robot, j, t)
+        sr2 = ((s.sigma_range_m + s.sigma_range_rel * range_m) * fr) ** 2 + sl**2
+        sb2 = s.sigma_bearing_rad**2 + (sl / range_m) ** 2
+        f = KnownPointFactor(
+            ((self.robot, a),),
+            np.array([range_m, bearing_rad]),
+            np.diag([1.0 / sr2, 1.0 / sb2]),
+            _between(self._key_odo[a], pt),
+            np.array([x, y]),
+            s.huber_k,
+            s.robust,
+        )
+        self.node.add_factor(fid, f)
+        return 1
 
     def on_payload(self, payload: bytes) -> bool:
         """One received radio payload; False if it was not a peer message."""
@@ -243,6 +360,8 @@ class RobotEstimator:
         known belief gives the heading there: theta = direction to it - measured bearing."""
         if self.placed:
             return True
+        if self.landmarks and self._place_by_landmarks():
+            return True
         for (_, key), m in self.node.remote_f2v.items():
             w = np.linalg.eigvalsh(m.lam[:2, :2])
             if w.min() < 1.0 / 0.3**2:
@@ -263,6 +382,38 @@ class RobotEstimator:
                 self._rebase(world_b, b)
                 return True
         return False
+
+    def _place_by_landmarks(self) -> bool:
+        """Place the own poses by a rigid fit (rotation and translation, least squares) of where
+        the landmark factors in the window put their landmarks in the own odometry frame onto
+        their known positions; needs landmarks at least 0.5 m apart and a fit within
+        ``landmark_fit_rms_m``."""
+        seen, known = [], []
+        for fid, f in self.node.factors.items():
+            if fid[0] != "lm" or fid[2] not in self._key_odo:
+                continue
+            assert isinstance(f, KnownPointFactor)
+            sensor = _compose(self._key_odo[fid[2]], f.offset)
+            ang = sensor[2] + float(f.z[1])
+            seen.append((sensor[0] + float(f.z[0]) * math.cos(ang), sensor[1] + float(f.z[0]) * math.sin(ang)))
+            known.append(f.point)
+        if len(seen) < 2:
+            return False
+        q, p = np.array(seen), np.array(known)
+        if float(np.max(np.linalg.norm(p - p[0], axis=1))) < 0.5:
+            return False
+        qc, pc = q - q.mean(axis=0), p - p.mean(axis=0)
+        rot = math.atan2(float(np.sum(qc[:, 0] * pc[:, 1] - qc[:, 1] * pc[:, 0])), float(np.sum(qc * pc)))
+        c, s_ = math.cos(rot), math.sin(rot)
+        r = np.array([[c, -s_], [s_, c]])
+        shift = p.mean(axis=0) - r @ q.mean(axis=0)
+        if float(np.sqrt(np.mean(np.sum((q @ r.T + shift - p) ** 2, axis=1)))) > self.settings.landmark_fit_rms_m:
+            return False
+        b = self._keys[-1]
+        ob = self._key_odo[b]
+        xy = r @ ob[:2] + shift
+        self._rebase(np.array([xy[0], xy[1], ob[2] + rot]), b)
+        return True
 
     def _rebase(self, world_b: np.ndarray, b: int) -> None:
         ob = self._key_odo[b]
@@ -348,12 +499,14 @@ class RobotEstimator:
 
     def view(self) -> dict[int, tuple[int, np.ndarray, np.ndarray]]:
         """The neighbourhood as known now: robot -> (keyframe, mean (3,), covariance (3, 3));
-        itself at its latest keyframe, the others at their latest belief heard."""
+        itself at its latest keyframe once placed in the shared frame, the others at their
+        latest belief heard."""
         out: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
-        if self._keys:
+        scale = self.settings.covariance_scale
+        if self._keys and self.placed:
             k = self._keys[-1]
-            out[self.robot] = (k, self.node.x0[(self.robot, k)].copy(), self.node.covariance((self.robot, k)))
+            out[self.robot] = (k, self.node.x0[(self.robot, k)].copy(), scale * self.node.covariance((self.robot, k)))
         for j, (k, g) in self.heard.items():
             cov = np.linalg.pinv(g.lam, rcond=1e-9, hermitian=True)
-            out[j] = (k, g.mean.copy(), cov)
+            out[j] = (k, g.mean.copy(), scale * cov)
         return out

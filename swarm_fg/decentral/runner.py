@@ -14,13 +14,14 @@ from typing import Any
 
 import numpy as np
 
+from ..core.errors import InputError
 from ..core.events import GroundTruth, Odometry, Scan
 from ..core.progress import progress
 from ..sim.radio import Packet, Radio, RadioSettings
 from ..sim.settings import SimResult
 from .cell_radio import send_time
 from .ci import CIRobot, CISettings
-from .robot import DecentralSettings, RobotEstimator
+from .robot import LANDMARK_MODE, DecentralSettings, RobotEstimator
 
 __all__ = ["METHODS", "ViewSample", "DecentralRun", "run_decentral"]
 
@@ -56,17 +57,31 @@ def run_decentral(
     progress_bar: bool = False,
     method: str = "gbp",
     ci_settings: CISettings | None = None,
+    landmarks: bool = False,
 ) -> DecentralRun:
     """Run every robot of ``sim`` on its own data plus radio messages with the per-robot
-    estimator ``method`` (one of :data:`METHODS`); the lowest robot id anchors the shared frame.
-    Views are sampled every ``view_every_s`` (s); message rounds every ``settings.round_s``."""
+    estimator ``method`` (one of :data:`METHODS`); the lowest robot id anchors the shared frame,
+    or with ``landmarks`` (gbp only) the run's known landmarks do (``sim.config.landmarks``:
+    each robot uses its own detections of them; default settings then with
+    :data:`~.robot.LANDMARK_MODE`). Views are sampled every ``view_every_s`` (s);
+    message rounds every ``settings.round_s``."""
     if method not in METHODS:
         raise ValueError(f"unknown decentralized method {method!r}; known: {', '.join(METHODS)}")
-    s = settings or DecentralSettings()
+    if landmarks and method != "gbp":
+        raise InputError(f"the {method} robots have no landmark mode; run it without landmarks")
+    if landmarks and not sim.config.landmarks:
+        raise InputError("landmark mode needs a run with landmarks in its configuration")
+    s = settings or (DecentralSettings(**LANDMARK_MODE) if landmarks else DecentralSettings())
     ids = sorted(r.id for r in sim.config.robots)
     robots: dict[int, RobotEstimator | CIRobot]
     if method == "gbp":
-        robots = {rid: RobotEstimator(rid, anchor=(rid == ids[0]), settings=s) for rid in ids}
+        known = {lm.id: (lm.x_m, lm.y_m, lm.sigma_m) for lm in sim.config.landmarks} if landmarks else {}
+        robots = {
+            rid: RobotEstimator(
+                rid, anchor=(rid == ids[0] and not landmarks), settings=s, landmarks=known, robots=frozenset(ids)
+            )
+            for rid in ids
+        }
     else:
         cs = ci_settings or CISettings(round_s=s.round_s, records_per_round=s.records_per_round)
         robots = {rid: CIRobot(rid, anchor=(rid == ids[0]), settings=cs) for rid in ids}
@@ -118,4 +133,5 @@ def run_decentral(
     out.info["capacity_bps"] = link.settings.capacity_bps
     out.info["range_m"] = link.settings.range_m
     out.info["loss_rate"] = link.settings.loss_rate
+    out.info["landmarks"] = landmarks
     return out
