@@ -35,7 +35,7 @@ from ..decentral.cell_radio import Transmission
 from ..decentral.ci import CISettings
 from ..decentral.partition import bisect_partition, edge_routes, partition_members
 from ..decentral.robot import DecentralSettings
-from ..decentral.runner import METHODS, DecentralRun, ViewSample
+from ..decentral.runner import METHODS, DecentralRun, ViewSample, check_slots
 from ..sim.radio import RadioSettings
 from ..sim.settings import SimResult
 
@@ -155,6 +155,7 @@ def run_partitioned(
     s = settings or DecentralSettings()
     rs = radio or RadioSettings()
     rs.validate()
+    check_slots(s, rs)
     ids = sorted(r.id for r in sim.config.robots)
     if not ids:
         raise InputError("the run has no robots")

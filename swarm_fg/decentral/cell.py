@@ -3,8 +3,8 @@ radio (:class:`~.cell_radio.CellRadio`) and their events, advanced one message r
 
 A round at time ``t`` does what :func:`~.runner.run_decentral` does for every robot, for the
 partition's robots: take their events up to ``t``, deliver the packets they received, run each
-estimator's round and put its packets on the air at ``t`` plus a per-robot jitter in
-``[0, 0.9 round_s)``. Packets of robots near another partition are handed back for it
+estimator's round and put its packets on the air in the robot's time slot or at a jitter in
+``[0, 0.9 round_s)`` (:func:`~.cell_radio.send_time`). Packets of robots near another partition are handed back for it
 (:attr:`CellStep.outbound`); the other partitions' packets in range come in with the next round.
 """
 
@@ -115,7 +115,9 @@ class Cell:
             else:
                 payloads = r.step_round()
             for k, p in enumerate(payloads):
-                requests.append((send_time(t, s.round_s, self.seed, rid, round_index, k), rid, round_index, k, p))
+                requests.append(
+                    (send_time(t, s.round_s, self.seed, rid, round_index, k, s.tdma_slots), rid, round_index, k, p)
+                )
         sent = self._link.transmit(requests, self._positions)
         outbound: dict[int, list[Transmission]] = {}
         for tx in sent:

@@ -66,10 +66,14 @@ def unit_hash_array(*keys: np.ndarray | int) -> np.ndarray:
     return (h >> np.uint64(11)).astype(np.float64) * 2.0**-53
 
 
-def send_time(t: float, round_s: float, seed: int, robot: int, round_index: int, k: int) -> float:
+def send_time(t: float, round_s: float, seed: int, robot: int, round_index: int, k: int, slots: int = 0) -> float:
     """When robot ``robot`` asks its radio to send its ``k``-th packet of round ``round_index``
-    (the round at ``t`` s): ``t`` plus a uniform jitter in [0, 0.9 ``round_s``) drawn from
-    (``seed``, robot, round, k) alone (no carrier sense in the firmware: the jitter spreads load)."""
+    (the round at ``t`` s). ``slots`` 0: ``t`` plus a uniform jitter in [0, 0.9 ``round_s``)
+    drawn from (``seed``, robot, round, k) alone (no carrier sense: the jitter spreads load).
+    ``slots`` > 0 (time slots, ``firmware/PROTOCOL.md`` §4.1): every packet at the start of the
+    robot's slot, ``t + round_s * (robot % slots) / slots``; the radio sends them back to back."""
+    if slots > 0:
+        return t + round_s * (robot % slots) / slots
     return t + 0.9 * round_s * unit_hash(seed, JITTER, robot, round_index, k)
 
 

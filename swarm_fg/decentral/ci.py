@@ -40,7 +40,7 @@ class CISettings:
     """The CI robots' constants (noise as the GBP robots' :class:`~.robot.DecentralSettings`)."""
 
     round_s: float = 0.5  #: message round, s
-    records_per_round: int = 8  #: records sent per round (2 per packet): the bandwidth budget
+    records_per_round: int = 16  #: records sent per round (2 per packet): the bandwidth budget
     sigma_odo_xy_m: float = 0.01  #: odometry position noise per second, m
     sigma_odo_rel: float = 0.05  #: odometry noise per metre travelled
     sigma_odo_theta_rad: float = 0.02  #: heading noise per second, rad

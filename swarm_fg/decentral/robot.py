@@ -53,7 +53,10 @@ class DecentralSettings:
     round_s: float = 0.5  #: message round: GBP iterations, then sending, s
     iterations_per_round: int = 2  #: GBP iterations each round
     damping: float = 0.0  #: factor-to-variable message damping in [0, 1) (GBPNode.damping)
-    records_per_round: int = 8  #: records sent per round (2 per packet): the bandwidth budget
+    records_per_round: int = 16  #: records sent per round (2 per packet): the bandwidth budget
+    #: time slots per round (firmware/PROTOCOL.md §4.1): robot r sends in slot r mod tdma_slots;
+    #: 0: at random instants of the round (pure ALOHA)
+    tdma_slots: int = 32
     sigma_odo_xy_m: float = 0.01  #: odometry noise per keyframe, m (plus sigma_odo_rel of the distance)
     sigma_odo_rel: float = 0.05  #: odometry noise per metre travelled
     sigma_odo_theta_rad: float = 0.02  #: heading noise per keyframe, rad

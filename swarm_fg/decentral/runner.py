@@ -2,9 +2,9 @@
 
 Each robot gets only its own odometry and scans (as the events arrive) and the payloads its
 radio receives. Every ``round_s`` all robots run their GBP iterations and hand their payloads
-to the radio, spread uniformly over the round (no CSMA in the firmware; each robot's send times
-a counter-based draw, :func:`.cell_radio.send_time`, as in the partitioned run); the radio uses the
-robots' true positions (simulator physics, not information the estimators see).
+to the radio, in their time slot of the round or at random instants of it (no CSMA in the
+firmware; :func:`.cell_radio.send_time`, as in the partitioned run); the radio uses the robots'
+true positions (simulator physics, not information the estimators see).
 """
 
 from __future__ import annotations
@@ -17,13 +17,14 @@ import numpy as np
 from ..core.errors import InputError
 from ..core.events import GroundTruth, Odometry, Scan
 from ..core.progress import progress
-from ..sim.radio import Packet, Radio, RadioSettings
+from ..protocol import peer
+from ..sim.radio import Packet, Radio, RadioSettings, airtime_s
 from ..sim.settings import SimResult
 from .cell_radio import send_time
 from .ci import CIRobot, CISettings
 from .robot import LANDMARK_MODE, DecentralSettings, RobotEstimator
 
-__all__ = ["METHODS", "ViewSample", "DecentralRun", "run_decentral"]
+__all__ = ["METHODS", "ViewSample", "DecentralRun", "check_slots", "run_decentral"]
 
 METHODS = ("gbp", "ci")  #: per-robot estimators: Gaussian belief propagation, covariance intersection
 
@@ -46,6 +47,22 @@ class DecentralRun:
     bits_per_s: dict[int, float] = field(default_factory=dict)  #: on-air bit/s per robot
     duration_s: float = 0.0
     info: dict[str, Any] = field(default_factory=dict)
+
+
+def check_slots(settings: DecentralSettings, radio: RadioSettings) -> None:
+    """InputError when a robot's packets of one round (``records_per_round``, 2 per packet, at
+    the largest peer payload) do not fit its time slot (``round_s / tdma_slots``); nothing
+    without slots."""
+    if settings.tdma_slots <= 0:
+        return
+    packets = -(-settings.records_per_round // peer.MAX_RECORDS)
+    need = packets * airtime_s(peer.HEADER_BYTES + peer.MAX_RECORDS * peer.RECORD_BYTES, radio)
+    slot = settings.round_s / settings.tdma_slots
+    if need > slot:
+        raise InputError(
+            f"{settings.records_per_round} records a round take {need * 1e3:.1f} ms on the air, more than a "
+            f"{slot * 1e3:.1f} ms slot ({settings.tdma_slots} slots of a {settings.round_s:g} s round)"
+        )
 
 
 def run_decentral(
@@ -86,6 +103,7 @@ def run_decentral(
         cs = ci_settings or CISettings(round_s=s.round_s, records_per_round=s.records_per_round)
         robots = {rid: CIRobot(rid, anchor=(rid == ids[0]), settings=cs) for rid in ids}
     link = Radio(radio or RadioSettings(), seed=seed)
+    check_slots(s, link.settings)
     positions: dict[int, tuple[float, float]] = {}
     events = sorted(sim.events, key=lambda e: e.t)
     t_end = events[-1].t if events else 0.0
@@ -112,7 +130,7 @@ def run_decentral(
         for rid, r in robots.items():
             r.advance(t)
             for k, p in enumerate(r.step_round()):
-                packets.append(Packet(send_time(t, s.round_s, seed, rid, round_index, k), rid, p))
+                packets.append(Packet(send_time(t, s.round_s, seed, rid, round_index, k, s.tdma_slots), rid, p))
         link.send(packets, positions)
         if t >= next_view - 1e-9:
             for rid, r in robots.items():
