@@ -20,17 +20,17 @@ def log() -> RunLog:
 def test_gbp_and_ci_are_scored_with_their_view_figures(log):
     s = compare_run(log, ("gbp", "ci")).summary()["methods"]
     # measured over seeds 1-3 (mean error of the robots' self-estimates, aligned; mean view RMS):
-    # gbp 0.069 / 0.056 / 0.099 and 0.047 / 0.044 / 0.076 m; ci 0.095 / 0.072 / 0.076 and
-    # 0.072 / 0.056 / 0.064 m; the whole run is scored, placement included
-    for name, err, view in (("gbp", 0.099, 0.076), ("ci", 0.095, 0.072)):
+    # gbp 0.027 / 0.014 / 0.036 and 0.029 / 0.017 / 0.037 m; ci 0.103 / 0.072 / 0.075 and
+    # 0.080 / 0.055 / 0.061 m; the whole run is scored once a robot is placed
+    for name, err, view in (("gbp", 0.036, 0.037), ("ci", 0.103, 0.080)):
         d = s[name]
         assert d["status"] == "ok", d["message"]
         assert d["mean_position_error_m"] < 1.5 * err
         info = d["info"]
         assert set(info["view_rms_m"]) == {"2", "3", "4", "5"}
         assert info["view_rms_mean_m"] < 1.5 * view
-        assert info["agreement_pairs"] > 50 and info["agreement_rms_m"] < 0.06  # measured 0.012-0.041 m
-        assert 0 < info["bits_per_s_max"] < info["budget_bps"]  # measured 3.8 (gbp) / 1.9 (ci) kbit/s of 75
+        assert info["agreement_pairs"] > 50 and info["agreement_rms_m"] < 0.05  # measured 0.012-0.032 m
+        assert 0 < info["bits_per_s_max"] < info["budget_bps"]  # measured 7.1 (gbp) / 1.9 (ci) kbit/s of 75
     assert s["ci"]["info"]["bits_per_s_max"] < s["gbp"]["info"]["bits_per_s_max"]  # fewer records per round
 
 
@@ -44,3 +44,15 @@ def test_parse_methods_knows_the_decentral_methods():
     assert parse_methods("isam2,gbp,ci") == ("isam2", "gbp", "ci")
     with pytest.raises(InputError):
         parse_methods("gbp,dgp")
+
+
+def test_the_report_shows_each_robots_view_error_and_bandwidth(log):
+    from swarm_fg.viz.report import markdown_report
+
+    summary = compare_run(log, ("isam2", "gbp")).summary()
+    md = markdown_report(summary)
+    assert "## gbp: each robot's own view" in md and "## isam2: each robot's own view" not in md
+    info = summary["methods"]["gbp"]["info"]
+    for rid, rms in info["view_rms_m"].items():
+        assert f"| {rid} | {rms:.4f} | {info['bits_per_s'][rid]:.0f} |" in md
+    assert f"against a budget of {info['budget_bps']:.0f} bit/s" in md

@@ -27,7 +27,15 @@ from ..core.errors import InputError
 from ..metrics import interpolate_trajectory, truth_arrays
 from ..metrics.alignment import apply_se2
 
-__all__ = ["write_report", "report_paths", "REPORT_KINDS", "markdown_table", "markdown_report", "FIGURES"]
+__all__ = [
+    "write_report",
+    "report_paths",
+    "REPORT_KINDS",
+    "markdown_table",
+    "markdown_report",
+    "decentral_section",
+    "FIGURES",
+]
 
 #: Figure files written by :func:`write_report`.
 FIGURES = ("error_vs_time.png", "trajectories.png", "error_distribution.png")
@@ -120,9 +128,48 @@ def markdown_report(summary: dict[str, Any], title: str = "Comparison") -> str:
     det = summary.get("detections") or {}
     if det:
         out.append("- Detections in the log: " + ", ".join(f"{k} {v}" for k, v in det.items()))
+    out += decentral_section(summary)
     out += ["", "## Figures", ""]
     out += [f"![{f}]({f})" for f in FIGURES]
     return "\n".join(out) + "\n"
+
+
+def decentral_section(summary: dict[str, Any]) -> list[str]:
+    """report.md lines for the decentralized methods of ``summary`` (those whose info has the
+    view figures of :func:`swarm_fg.decentral.from_log.view_figures`): per robot, the RMS error
+    of its aligned view of its neighbourhood (m) and its bit rate on air (bit/s), then the
+    neighbours' agreement and the bandwidth budget; no lines without such a method."""
+    out: list[str] = []
+    for name, d in summary["methods"].items():
+        info = d.get("info") or {}
+        views, bits = info.get("view_rms_m"), info.get("bits_per_s") or {}
+        if not isinstance(views, dict):
+            continue
+        out += [
+            "",
+            f"## {name}: each robot's own view",
+            "",
+            (
+                "Each robot's view of its neighbourhood (itself and the robots it has heard of), aligned to the truth "
+                "at every view instant: RMS error over the view's robots, mean over the views; its bit rate on air "
+                "(framing included)."
+            ),
+            "",
+            "| robot | view RMS [m] | on air [bit/s] |",
+            "|---|---:|---:|",
+        ]
+        for rid in sorted(set(views) | set(bits), key=lambda r: int(r)):
+            out.append(f"| {rid} | {_fmt(views.get(rid), 4)} | {_fmt(bits.get(rid), 0)} |")
+        out += [
+            "",
+            (
+                f"Neighbours' agreement {_fmt(info.get('agreement_rms_m'), 4)} m RMS over {info.get('agreement_pairs', 0)} "
+                f"pairs of views; at most {_fmt(info.get('bits_per_s_max'), 0)} bit/s per robot against a budget of "
+                f"{_fmt(info.get('budget_bps'), 0)} bit/s (the channel / robots). Who hears whom: "
+                f"{info.get('radio_positions', 'the log ground truth')}."
+            ),
+        ]
+    return out
 
 
 def _new_figure(w: float, h: float, ncols: int = 1, nrows: int = 1) -> tuple[Any, Any]:
