@@ -502,6 +502,19 @@ void gbp_remove_variables(gbp_node *n, const gbp_key *keys, int count) {
 
 /* ---- radio side ------------------------------------------------------------------------ */
 
+/* A full table of received messages makes room for a new one by dropping the held message of
+ * the oldest keyframe (the first held of those); a new message older than every held one is not
+ * kept. Python: GBPNode._make_room. Returns whether the new message is to be kept. */
+#define MAKE_ROOM(arr, count, key)                                                        \
+    do {                                                                                   \
+        int o_ = 0, i_;                                                                    \
+        for (i_ = 1; i_ < (count); i_++)                                                   \
+            if (GBP_KEY_FRAME((arr)[i_].key) < GBP_KEY_FRAME((arr)[o_].key)) o_ = i_;      \
+        if (GBP_KEY_FRAME(key) < GBP_KEY_FRAME((arr)[o_].key)) return GBP_OK;              \
+        memmove(&(arr)[o_], &(arr)[o_ + 1], (size_t)((count) - o_ - 1) * sizeof (arr)[0]); \
+        (count)--;                                                                         \
+    } while (0)
+
 
 int gbp_receive_v2f(gbp_node *n, gbp_fid fid, gbp_key key, const gbp_gauss *msg) {
     int fi = find_factor(n, fid), ri, i;
@@ -511,7 +524,7 @@ int gbp_receive_v2f(gbp_node *n, gbp_fid fid, gbp_key key, const gbp_gauss *msg)
     if (!in_keys(key, f->keys, f->nkeys)) return GBP_OK;
     i = find_v2f(n, fid, key);
     if (i < 0) {
-        if (n->n_v2f >= GBP_MAX_REMOTE_MSGS) return GBP_E_FULL_REMOTE_MSGS;
+        if (n->n_v2f >= GBP_MAX_REMOTE_MSGS) MAKE_ROOM(n->v2f_in, n->n_v2f, key);
         i = n->n_v2f++;
         n->v2f_in[i].fid = fid;
         n->v2f_in[i].key = key;
@@ -540,7 +553,7 @@ int gbp_receive_f2v(gbp_node *n, gbp_fid fid, gbp_key key, const gbp_gauss *msg)
     if (find_var(n, key) < 0) return GBP_OK;
     i = find_f2v(n, fid, key);
     if (i < 0) {
-        if (n->n_f2v >= GBP_MAX_REMOTE_MSGS) return GBP_E_FULL_REMOTE_MSGS;
+        if (n->n_f2v >= GBP_MAX_REMOTE_MSGS) MAKE_ROOM(n->f2v_in, n->n_f2v, key);
         i = n->n_f2v++;
         n->f2v_in[i].fid = fid;
         n->f2v_in[i].key = key;

@@ -151,7 +151,8 @@ int gbp_add_range_bearing(gbp_node *n, gbp_fid fid, gbp_key observer, gbp_key ta
 void gbp_remove_variables(gbp_node *n, const gbp_key *keys, int count);
 
 /* Radio side, as GBPNode.receive_v2f / receive_belief / receive_f2v (messages the node cannot
- * use are ignored: GBP_OK; a full table: GBP_E_FULL_REMOTE_MSGS). */
+ * use are ignored: GBP_OK). A full table of received messages drops the held message of the
+ * oldest keyframe for a new one, or does not keep a new one older than all it holds. */
 int gbp_receive_v2f(gbp_node *n, gbp_fid fid, gbp_key key, const gbp_gauss *msg);
 void gbp_receive_belief(gbp_node *n, gbp_key key, const gbp_gauss *belief);
 int gbp_receive_f2v(gbp_node *n, gbp_fid fid, gbp_key key, const gbp_gauss *msg);

@@ -240,8 +240,10 @@ static void test_limits_and_removal(void) {
     memset(&m, 0, sizeof m);
     for (k = 0; k < GBP_MAX_REMOTE_MSGS; k++) st |= gbp_receive_f2v(&node, 50000 + k, GBP_KEY(2, k % 2), &m);
     CHECK(st == GBP_OK && node.n_f2v == GBP_MAX_REMOTE_MSGS);
-    CHECK(gbp_receive_f2v(&node, 99999, GBP_KEY(2, 0), &m) == GBP_E_FULL_REMOTE_MSGS);
-    CHECK(gbp_receive_f2v(&node, 99999, GBP_KEY(7, 0), &m) == GBP_OK && node.n_f2v == GBP_MAX_REMOTE_MSGS);
+    /* full: a message of the oldest keyframe held replaces the first held of it */
+    CHECK(gbp_receive_f2v(&node, 99999, GBP_KEY(2, 0), &m) == GBP_OK && node.n_f2v == GBP_MAX_REMOTE_MSGS);
+    CHECK(node.f2v_in[0].fid == 50001 && node.f2v_in[GBP_MAX_REMOTE_MSGS - 1].fid == 99999);
+    CHECK(gbp_receive_f2v(&node, 99998, GBP_KEY(7, 0), &m) == GBP_OK && node.n_f2v == GBP_MAX_REMOTE_MSGS);
     CHECK(gbp_receive_v2f(&node, 10, GBP_KEY(3, 0), &m) == GBP_OK && node.n_v2f == 1);
     CHECK(gbp_receive_v2f(&node, 10, GBP_KEY(3, 1), &m) == GBP_OK && node.n_v2f == 1); /* not that factor's key */
     gone[0] = GBP_KEY(2, 0);

@@ -45,6 +45,8 @@ class GBPNode:
     ``max_step_m`` / ``max_step_rad``: the most a variable's linearization point moves per
     iteration (a trust region against wild steps of barely determined variables; on the
     converged graph the steps are far smaller and the fixed point is unchanged).
+    ``max_received``: how many received messages of each direction are held; when a new one
+    arrives at a full table the one of the oldest keyframe goes (:meth:`_make_room`).
     ``damping`` in [0, 1): each new factor-to-variable message is mixed with the previous one,
     ``(1 - damping) new + damping old`` in information form (:func:`damped`; 0: none). It stops
     the period-two oscillation of synchronous updates along a weakly determined direction that
@@ -55,6 +57,9 @@ class GBPNode:
     max_step_m: float = 0.25
     max_step_rad: float = 0.5
     damping: float = 0.0
+    #: most received messages held, each of v2f and f2v (the C core's GBP_MAX_REMOTE_MSGS: a
+    #: robot's memory is fixed); a full table drops the message of the oldest keyframe
+    max_received: int = 72
 
     x0: dict[Key, np.ndarray] = field(default_factory=dict)  #: own variables' current means (3,)
     beliefs: dict[Key, Gaussian] = field(default_factory=dict)
@@ -117,6 +122,8 @@ class GBPNode:
     def receive_v2f(self, fid: Fid, key: Key, msg: Gaussian) -> None:
         """A remote variable's message to an own factor (ignored if the factor is gone)."""
         if fid in self.factors and key in self.factors[fid].keys and key not in self.x0:
+            if not self._make_room(self.remote_v2f, (fid, key)):
+                return
             self.remote_v2f[(fid, key)] = msg
             if key not in self._heard_belief:
                 self.remote_x0[key] = msg.mean.copy()
@@ -133,8 +140,21 @@ class GBPNode:
 
     def receive_f2v(self, fid: Fid, key: Key, msg: Gaussian) -> None:
         """A remote factor's message to an own variable (ignored if the variable is gone)."""
-        if key in self.x0:
+        if key in self.x0 and self._make_room(self.remote_f2v, (fid, key)):
             self.remote_f2v[(fid, key)] = msg
+
+    def _make_room(self, held: dict[tuple[Fid, Key], Gaussian], fk: tuple[Fid, Key]) -> bool:
+        """Whether a received message ``fk`` can be held in ``held``: yes if it replaces one or
+        the table has room; at ``max_received`` the held message of the oldest keyframe (the
+        first held of those) is dropped, unless ``fk``'s keyframe is older than all (then no)."""
+        if fk in held or len(held) < self.max_received:
+            return True
+        oldest = min(held, key=lambda k: k[1][1])
+        if fk[1][1] < oldest[1][1]:
+            return False
+        del held[oldest]
+        self.absorbed.pop(oldest, None)
+        return True
 
     def outgoing_f2v(self) -> list[tuple[Fid, Key, Gaussian]]:
         """Own factors' current messages to remote variables."""
