@@ -319,3 +319,25 @@ def test_a_message_whose_heading_cannot_be_carried_is_not_sent():
 
     assert len(sent(0.2)) == 1
     assert sent(300 * 2 * math.pi + 0.2) == []
+
+
+def test_a_full_table_of_received_messages_drops_the_oldest_keyframes():
+    from swarm_fg.decentral.gaussian import Gaussian
+
+    node = GBPNode(max_received=3)
+    for k in (4, 5, 6):
+        node.add_variable((2, k), np.zeros(3))
+    m = Gaussian(np.zeros(3), np.eye(3))
+    node.receive_f2v("a", (2, 5), m)
+    node.receive_f2v("b", (2, 4), m)
+    node.receive_f2v("c", (2, 4), m)
+    node.receive_f2v("a", (2, 5), m)  # a newer copy replaces, the table is not fuller
+    assert list(node.remote_f2v) == [("a", (2, 5)), ("b", (2, 4)), ("c", (2, 4))]
+    node.receive_f2v("d", (2, 6), m)  # full: the first held of the oldest keyframe goes
+    assert list(node.remote_f2v) == [("a", (2, 5)), ("c", (2, 4)), ("d", (2, 6))]
+    node.iterate(1)
+    assert ("c", (2, 4)) in node.absorbed
+    node.receive_f2v("e", (2, 5), m)
+    assert ("c", (2, 4)) not in node.remote_f2v and ("c", (2, 4)) not in node.absorbed
+    node.receive_f2v("f", (2, 4), m)  # older than everything held: not kept
+    assert ("f", (2, 4)) not in node.remote_f2v and len(node.remote_f2v) == 3
