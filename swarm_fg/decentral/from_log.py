@@ -79,7 +79,7 @@ def radio_addresses(config: RunConfig) -> tuple[dict[int, int], dict[int, int]] 
     """Radio addresses for a log whose robot ids the peer layout cannot carry (it takes 2..254;
     MRCLAM's robots are 1..5): (robot id -> address 2, 3, ... in id order, landmark id -> an id
     above every address, so that no landmark shares a robot's), or None when the ids fit as
-    they are. ValueError for more robots than the layout has addresses."""
+    they are. InputError for more robots than the layout has addresses."""
     ids = sorted(r.id for r in config.robots)
     if all(2 <= i <= 254 for i in ids):
         return None

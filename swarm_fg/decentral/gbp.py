@@ -293,9 +293,10 @@ def damped(old: dict[tuple[Fid, Key], Gaussian], new: dict[tuple[Fid, Key], Gaus
     ref = np.array([m.mean for m in nm])
     ref[:, 2] = [m.at_heading for m in nm]
     nl, ol = np.array([m.lam for m in nm]), np.array([m.lam for m in om])
-    dn, do = np.array([m.mean for m in nm]) - ref, np.array([m.mean for m in om]) - ref
-    dn[:, 2] = heading_offset(dn[:, 2] + ref[:, 2], ref[:, 2], ref[:, 2])
-    do[:, 2] = heading_offset(do[:, 2] + ref[:, 2], np.array([m.at_heading for m in om]), ref[:, 2])
+    old_means = np.array([m.mean for m in om])
+    dn = np.array([m.mean for m in nm]) - ref  # the new messages' headings are unwrapped at ref already
+    do = old_means - ref
+    do[:, 2] = heading_offset(old_means[:, 2], np.array([m.at_heading for m in om]), ref[:, 2])
     eta = (1.0 - damping) * np.einsum("bij,bj->bi", nl, dn) + damping * np.einsum("bij,bj->bi", ol, do)
     means, lams = from_information_batch(ref, eta, (1.0 - damping) * nl + damping * ol)
     out = dict(new)

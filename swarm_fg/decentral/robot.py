@@ -29,6 +29,7 @@ import numpy as np
 from ..core.convert import wrap_angle
 from ..core.events import Odometry, Scan
 from ..graph.correlation import PairCorrelation
+from ..metrics.alignment import align_se2, apply_se2
 from ..protocol import peer
 from .factors import KERNELS, BetweenFactor, KnownPointFactor, PriorFactor, RangeBearingFactor
 from .gaussian import Gaussian
@@ -132,6 +133,15 @@ def _between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _compose(a: np.ndarray, d: np.ndarray) -> np.ndarray:
     c, s = math.cos(a[2]), math.sin(a[2])
     return np.array([a[0] + c * d[0] - s * d[1], a[1] + s * d[0] + c * d[1], a[2] + d[2]])
+
+
+def _sighted(keyframe_pose: np.ndarray, offset: np.ndarray, range_m: float, bearing_rad: float) -> np.ndarray:
+    """Where a detection (range m, bearing rad CCW from forward) puts its target, as a pose
+    (x_m, y_m, 0) in the frame of ``keyframe_pose`` (3,): seen from that pose composed with the
+    sensor ``offset`` (3,)."""
+    sensor = _compose(keyframe_pose, offset)
+    ang = sensor[2] + bearing_rad
+    return np.array([sensor[0] + range_m * math.cos(ang), sensor[1] + range_m * math.sin(ang), 0.0])
 
 
 _MAX_INFO = 4.0e9  # float16 square roots of the layout (sigma >= 16 um)
@@ -296,9 +306,7 @@ class RobotEstimator:
                 s.huber_k,
                 s.robust,
             )
-            sensor = _compose(self.node.x0[(self.robot, a)], off)
-            ang = sensor[2] + d.bearing_rad
-            guess = np.array([sensor[0] + d.range_m * math.cos(ang), sensor[1] + d.range_m * math.sin(ang), 0.0])
+            guess = _sighted(self.node.x0[(self.robot, a)], off, d.range_m, d.bearing_rad)
             if (j, b) in self.node.remote_x0:
                 guess = self.node.remote_x0[(j, b)]
             self.node.add_factor(fid, f, {(j, b): guess})
@@ -396,25 +404,22 @@ class RobotEstimator:
             if fid[0] != "lm" or fid[2] not in self._key_odo:
                 continue
             assert isinstance(f, KnownPointFactor)
-            sensor = _compose(self._key_odo[fid[2]], f.offset)
-            ang = sensor[2] + float(f.z[1])
-            seen.append((sensor[0] + float(f.z[0]) * math.cos(ang), sensor[1] + float(f.z[0]) * math.sin(ang)))
+            seen.append(_sighted(self._key_odo[fid[2]], f.offset, float(f.z[0]), float(f.z[1]))[:2])
             known.append(f.point)
         if len(seen) < 2:
             return False
         q, p = np.array(seen), np.array(known)
         if float(np.max(np.linalg.norm(p - p[0], axis=1))) < 0.5:
             return False
-        qc, pc = q - q.mean(axis=0), p - p.mean(axis=0)
-        rot = math.atan2(float(np.sum(qc[:, 0] * pc[:, 1] - qc[:, 1] * pc[:, 0])), float(np.sum(qc * pc)))
-        c, s_ = math.cos(rot), math.sin(rot)
-        r = np.array([[c, -s_], [s_, c]])
-        shift = p.mean(axis=0) - r @ q.mean(axis=0)
-        if float(np.sqrt(np.mean(np.sum((q @ r.T + shift - p) ** 2, axis=1)))) > self.settings.landmark_fit_rms_m:
+        rot, shift = align_se2(q, p)
+        if (
+            float(np.sqrt(np.mean(np.sum((apply_se2(rot, shift, q) - p) ** 2, axis=1))))
+            > self.settings.landmark_fit_rms_m
+        ):
             return False
         b = self._keys[-1]
         ob = self._key_odo[b]
-        xy = r @ ob[:2] + shift
+        xy = apply_se2(rot, shift, ob[None, :2])[0]
         self._rebase(np.array([xy[0], xy[1], ob[2] + rot]), b)
         return True
 
@@ -440,11 +445,8 @@ class RobotEstimator:
             if isinstance(f, PriorFactor):
                 f.z = self.node.x0[f.keys[0]].copy()
             elif isinstance(f, RangeBearingFactor) and f.keys[1] not in self.node.heard_beliefs:
-                sensor = _compose(self.node.x0[f.keys[0]], f.offset)
-                ang = sensor[2] + float(f.z[1])
-                r = float(f.z[0])
-                self.node.remote_x0[f.keys[1]] = np.array(
-                    [sensor[0] + r * math.cos(ang), sensor[1] + r * math.sin(ang), 0.0]
+                self.node.remote_x0[f.keys[1]] = _sighted(
+                    self.node.x0[f.keys[0]], f.offset, float(f.z[0]), float(f.z[1])
                 )
         self.placed = True
 
