@@ -126,11 +126,13 @@ def test_live_status_carries_nis_and_compare_reports_every_consistency_figure():
         for k in ("nees_mean", "nees_gauge_mean", "nees_aligned_mean", "nees_alignment_corrected", "nis_mean",
                   "nis_inlier_fraction"):
             assert s[m][k] is not None and math.isfinite(s[m][k]), (m, k)
-    # measured on this run (seed 1, 30 s, the paper's sigmas, the default Cauchy 2.385 kernel): gauge
-    # NEES isam2 0.97, batch 2.31; NIS 0.25 / 0.24; within 1.5x either way
-    for m, nees in (("isam2", 0.97), ("batch", 2.31)):
+    # measured on this run (seed 1, 30 s, the paper's sigmas, the default Cauchy 2.385 kernel; batch
+    # re-solved with the sigmas fitted to its own residuals, the live tracker's first online fit is
+    # due after the run): gauge NEES isam2 0.97, batch 0.89; NIS 0.25 / 0.71 (seeds 2, 3: batch NIS
+    # 0.68, 0.67); within 1.5x either way
+    for m, nees, nis in (("isam2", 0.97, 0.25), ("batch", 0.89, 0.71)):
         assert nees / 1.5 < s[m]["nees_gauge_mean"] < nees * 1.5, (m, s[m]["nees_gauge_mean"])
-        assert 0.24 / 1.5 < s[m]["nis_mean"] < 0.24 * 1.5, (m, s[m]["nis_mean"])
+        assert nis / 1.5 < s[m]["nis_mean"] < nis * 1.5, (m, s[m]["nis_mean"])
 
 
 def test_covariance_factor_scales_reported_covariances_only():

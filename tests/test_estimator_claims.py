@@ -24,9 +24,11 @@ from swarm_fg.solvers import EstimatorSettings, estimate_batch, estimate_live  #
 
 SEEDS = (1, 2, 3)
 
-#: the noise calibration ``swarm-fg demo`` measures on its separate noise-test run (README)
+#: the noise calibration ``swarm-fg demo`` measures on its separate noise-test run (README), kept
+#: throughout (not re-fitted to the run's residuals: tests/test_sigma_learning.py measures that)
 CALIBRATED = EstimatorSettings(initializer="direct", use_landmarks=False, sigma_range_m=0.066, robust="cauchy", huber_k=2.385,
-                               sigma_bearing_rad=0.0205, live_covariance=True)
+                               sigma_bearing_rad=0.0205, live_covariance=True, learn_sigmas=False,
+                               learn_sigmas_every_s=0.0)
 VARIANTS = {
     "shipped": CALIBRATED,
     "snap": replace(CALIBRATED, timing="snap"),

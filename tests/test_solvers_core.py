@@ -77,13 +77,13 @@ def test_snap_timing_is_exact_only_when_nothing_moves_during_the_sweep():
 
 @pytest.mark.parametrize("factor, tol", [("keyframe", 1e-4), ("compact", 1e-3), ("keyframe-grid", 1e-3)])
 def test_noisy_live_final_equals_batch_solution(factor, tol):
-    """Same factors: the full live smoother ends where batch LM does (0.1 mm). With the compact
+    """Same factors (the sigmas not learned): the full live smoother ends where batch LM does (0.1 mm). With the compact
     detections or the live tracker's default target-pose grid (target motion rotated by the
     heading estimated when added): within 1 mm on 5 cm noise."""
     run, truth = make_run(4, 20.0, seed=3, sigma_range_m=0.05, sigma_bearing_rad=0.05)
     # iSAM2 relinearizes only variables whose delta exceeds the threshold, so where it ends is
     # that converged; a tight one here, so that the comparison is about the factors
-    tight = {"relinearize_threshold": 1e-4}
+    tight = {"relinearize_threshold": 1e-4, "learn_sigmas": False, "learn_sigmas_every_s": 0.0}
     if factor == "keyframe-grid":  # the defaults: the grid live, exact poses in batch
         s = EstimatorSettings(**tight)
     else:

@@ -31,16 +31,17 @@ def test_noise_free_simulated_run_is_recovered_exactly(scenario):
 
 
 def test_flock_with_the_papers_noise_meets_the_accuracy_targets():
-    """Issue 3: flock, 5 robots, 120 s, seed 1 (the worst of seeds 1-3), the paper's sigmas:
-    batch mean aligned error under the 3 cm target and live within 1.5x of what it measures;
-    NEES within 1.5x either way of the measured values."""
+    """Issue 3: flock, 5 robots, 120 s, seed 1 (the worst of seeds 1-3), the paper's sigmas to
+    start from (batch re-solves with sigmas fitted to its own residuals, live re-fits them every
+    30 s): errors and NEES within 1.5x of the measured values (issue 3's targets: 0.03 / 0.05 m)."""
     run = _run("flock", 5, 120.0, seed=1, noise=True)
     s = EstimatorSettings()
     batch = evaluate(estimate_batch(run, s), run.ground_truth)
     live = evaluate(estimate_live(run, s), run.ground_truth)
-    # seeds 1-3 (mean error m, NEES): batch 0.0219/5.94, 0.0119/1.34, 0.0093/1.25;
-    # live 0.0207/3.85, 0.0116/0.90, 0.0094/0.94
-    assert batch.mean_position_error_m < 0.03  # issue 3's target, 1.37x seed 1's 0.0219
-    assert live.mean_position_error_m < 0.031  # 1.5x seed 1's 0.0207 (issue 3's target: 0.05)
-    assert 5.94 / 1.5 < batch.nees_mean < 5.94 * 1.5
-    assert 3.85 / 1.5 < live.nees_mean < 3.85 * 1.5
+    # seeds 1-3 (mean error m, NEES): batch 0.0070/2.58, 0.0066/1.05, 0.0031/0.64; live
+    # 0.0120/2.70, 0.0070/0.31, 0.0049/0.38 (the paper's sigmas throughout: batch 0.0207/5.41,
+    # 0.0104/1.01, 0.0081/0.99; live 0.0194/3.50, 0.0102/0.68, 0.0084/0.75)
+    assert batch.mean_position_error_m < 1.5 * 0.0070
+    assert live.mean_position_error_m < 1.5 * 0.0120
+    assert 2.58 / 1.5 < batch.nees_mean < 2.58 * 1.5
+    assert 2.70 / 1.5 < live.nees_mean < 2.70 * 1.5

@@ -453,6 +453,8 @@ def compare_run(
                 "use_landmarks",
                 "initializer",
                 "detection_factor",
+                "learn_sigmas",
+                "learn_sigmas_every_s",
             )
         }
     if ukf_settings is not None:

@@ -95,6 +95,19 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-landmarks", action="store_true", help="ignore the run's landmarks/anchors (relative mode)")
 
 
+def add_learn_sigmas_argument(p: argparse.ArgumentParser) -> None:
+    """Add ``--learn-sigmas`` / ``--no-learn-sigmas`` (batch's sensor sigmas fitted to its own residuals), shared by ``batch`` and ``compare``."""
+    p.add_argument(
+        "--learn-sigmas",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="batch: solve, fit the range/bearing sigmas (range sigma = a + b * range) to the "
+        "solution's own detection residuals, and solve again with them (no ground truth; about "
+        "twice the time; the fit is in the estimate's info, learned_sigmas). Default: on, but off "
+        "for runs whose sigmas were calibrated (MRCLAM)",
+    )
+
+
 def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = None, **extra):
     """EstimatorSettings: defaults, then the run's own ``params["estimator_defaults"]`` (e.g. the
     MRCLAM camera model), then ``--settings``, then the flags; ConfigError on bad values."""
@@ -116,6 +129,7 @@ def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = Non
         detection_factor=flag("detections"),
         target_pose_grid_s=flag("target_grid"),
         use_landmarks=False if flag("no_landmarks") else None,
+        learn_sigmas=flag("learn_sigmas"),
     )
     overrides.update(extra)
     return base.with_overrides(**overrides)
@@ -181,6 +195,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(safer on long real runs) (default: dead_reckoning)",
     )
     p.add_argument("--no-covariance", action="store_true", help="skip the marginal covariances (faster)")
+    add_learn_sigmas_argument(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--self-calibrate",

@@ -89,6 +89,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="how the factor-graph methods start: direct estimation like the UKF (default) or "
         "joining robots one by one as they see each other",
     )
+    from .batch import add_learn_sigmas_argument
+
+    add_learn_sigmas_argument(p)
     p.add_argument(
         "--require-truth",
         action="store_true",

@@ -35,6 +35,7 @@ own modules.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -45,7 +46,8 @@ from .fixed_lag import LagWindow
 from .increment import TIME_TOLERANCE_S, GraphIncrement, KeyframeRef
 from .joining import Joining, WaitingDetection
 from .keyframes import AuxiliaryPoses, Keyframes
-from .settings import EstimatorSettings
+from .odometry import OdometryTrack
+from .settings import EstimatorSettings, NoiseSettings
 from .state import GraphState, RobotState
 
 __all__ = [
@@ -534,6 +536,18 @@ class GraphBuilder:
     def pending_count(self) -> int:
         """Detections still waiting for a robot to join."""
         return len(self._pending)
+
+    def set_sensor_noise(self, noise: NoiseSettings) -> None:
+        """Build the detections from now on with ``noise``'s sigmas (the factors already built keep
+        theirs); frequency-reuse association keeps gating with the sigmas it started with."""
+        self.settings = replace(self.settings, noise=noise)
+        for part in (self.joining, self.form, self.landmark_form, self.shared_bins):
+            if part is not None:
+                part.noise = noise
+
+    def odometry_tracks(self) -> dict[int, OdometryTrack]:
+        """Each robot's odometry track (robot id -> :class:`~swarm_fg.graph.odometry.OdometryTrack`)."""
+        return {rid: r.track for rid, r in self.robots.items()}
 
     def connected_robots(self) -> list[int]:
         """Ids of robots in the graph."""

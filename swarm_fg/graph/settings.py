@@ -389,11 +389,16 @@ class ISAM2Settings:
     next event is fed), outside the update's latency; an update then carries the previous
     update's marginals rotated to its heading (one update interval old; a robot's first keyframe
     gets its own)."""
+    learn_sigmas_every_s: float = 30.0
+    """Re-fit the range/bearing sigmas every this many seconds of run time from the residuals of
+    the detections so far at the live estimate (:class:`~swarm_fg.solvers.sigma_learning.OnlineSigmas`;
+    no ground truth), for the detections built from then on, s; 0 = the noise settings' sigmas
+    throughout (what a run source with calibrated sigmas, MRCLAM, sets)."""
 
     def __post_init__(self) -> None:
         check_numeric_fields(self, error=ConfigError)
         _count(self, "relinearize_skip")
-        _non_negative(self, "relinearize_threshold", "live_covariance_interval_s")
+        _non_negative(self, "relinearize_threshold", "live_covariance_interval_s", "learn_sigmas_every_s")
 
 
 @dataclass(frozen=True)
@@ -416,10 +421,17 @@ class BatchSettings:
     """Levenberg-Marquardt stops when an iteration lowers the total error by less than this fraction."""
     batch_covariance: bool = True
     """Compute marginal covariances of the batch keyframes."""
+    learn_sigmas: bool = True
+    """Re-solve with the range/bearing sigmas fitted to the solution's own detection residuals
+    (:mod:`swarm_fg.solvers.sigma_learning`; no ground truth): the noise settings' sigmas are
+    the first pass's only. On by default because those are the paper's guesses; a run source
+    whose sigmas were calibrated (MRCLAM's window) turns it off in its own defaults."""
+    learn_sigmas_passes: int = 1
+    """With ``learn_sigmas``: how many times the sigmas are re-fitted and the run re-solved."""
 
     def __post_init__(self) -> None:
         check_numeric_fields(self, error=ConfigError)
-        _count(self, "batch_max_iterations")
+        _count(self, "batch_max_iterations", "learn_sigmas_passes")
         _choice(self, "batch_init", BATCH_INITS)
         if not 0 < self.batch_relative_tolerance < 1:
             raise ConfigError(f"batch_relative_tolerance must be in (0, 1), got {self.batch_relative_tolerance!r}")

@@ -130,6 +130,14 @@ MRCLAM_ESTIMATOR_DEFAULTS: dict[str, Any] = {
     # starts batch LM"); that smoother updates once per 3 s, batch_init_update_interval_s's
     # generic default
     "batch_init_lag_s": 20.0,
+    # these sigmas were fitted on the calibration window against Vicon: batch's second pass with
+    # sigmas learned from its own residuals changes the error by 1-2 % here (landmark mode 0.0564 ->
+    # 0.0552 m, relative 0.0554 -> 0.0560 m) at 1.7x the time (design notes, "Sensor sigmas
+    # learned from the run's own residuals")
+    "learn_sigmas": False,
+    # ... and the live tracker's online fit of them (relative mode 0.0940 -> 0.0991 m, landmark
+    # 0.0863 -> 0.0850 m)
+    "learn_sigmas_every_s": 0.0,
     # iSAM2 relinearizes a pose whose delta exceeds this (m, rad). The generic 0.01 suits the
     # swarm's 1 m sensing range (0.01 rad of heading moves a target 1 cm); this camera sees to
     # 8.6 m, where 0.01 rad is 9 cm, so the tighter 0.003 (1 cm at 3 m; design notes,

@@ -25,6 +25,7 @@ from ..graph.residuals import nis_of
 from ..graph.selfcal import read_scales
 from ..graph.settings import EstimatorSettings
 from .live import IncrementalSmoother, world_covariance
+from .sigma_learning import detection_residuals, fit_sigmas
 
 __all__ = ["estimate_batch", "build_graph", "solve_lm"]
 
@@ -104,8 +105,42 @@ def estimate_batch(
 ) -> SwarmEstimate:
     """Batch estimate of a whole run (method "batch"): keyframe poses of every placed robot with
     world-frame marginal covariances. ``info`` holds counts, LM figures and robots not placed.
-    ``on_progress(n)`` is told how many events were consumed since its last call (a progress bar)."""
+    ``on_progress(n)`` is told how many events were consumed since its last call (a progress bar;
+    with ``batch.learn_sigmas`` it is told of every pass, so the events count once per pass).
+
+    With ``batch.learn_sigmas`` the run is solved ``1 + learn_sigmas_passes`` times: each pass
+    after the first uses the range/bearing sigmas fitted to the previous solution's detection
+    residuals (:mod:`swarm_fg.solvers.sigma_learning`); ``info["learned_sigmas"]`` holds the fit
+    of every pass. Too few residuals to fit keeps the configured sigmas (a warning)."""
     s = settings or EstimatorSettings()
+    if not s.batch.learn_sigmas:
+        return _estimate_batch_once(run, s, on_progress)
+    t_start = time.perf_counter()
+    fits: list[dict[str, float | int]] = []
+    no_cov = replace(s.batch, batch_covariance=False)
+    est = _estimate_batch_once(run, replace(s, batch=no_cov), on_progress)
+    landmarks = {lm.id: lm for lm in run.config.landmarks} if s.placement.use_landmarks else None
+    current = s
+    for i in range(s.batch.learn_sigmas_passes):
+        try:
+            learned = fit_sigmas(detection_residuals(run, est, landmarks))
+        except EstimationError as exc:
+            log.warning("batch: sensor sigmas not learned (%s); the configured ones are kept", exc)
+            if s.batch.batch_covariance and not fits:
+                est = _estimate_batch_once(run, s, on_progress)
+            break
+        fits.append(learned.summary())
+        current = replace(current, noise=learned.applied_to(current.noise))
+        last = i == s.batch.learn_sigmas_passes - 1
+        est = _estimate_batch_once(run, replace(current, batch=s.batch if last else no_cov), on_progress)
+    est.info["learned_sigmas"] = fits
+    return SwarmEstimate("batch", est.trajectories, time.perf_counter() - t_start, est.info)
+
+
+def _estimate_batch_once(
+    run: RunLog, s: EstimatorSettings, on_progress: Callable[[int], None] | None = None
+) -> SwarmEstimate:
+    """One batch solve of ``run`` with settings ``s`` (:func:`estimate_batch` without learning)."""
     t_start = time.perf_counter()
     b = s.batch
     if b.batch_init == "live":

@@ -60,6 +60,7 @@ from ..graph.settings import EstimatorSettings
 from . import odomcal as _odomcal
 from .lag_smoother import lag_smoother
 from .marginals import window_marginals
+from .sigma_learning import OnlineSigmas
 
 _LANDMARK_CHR = ord("l")
 #: the live status's recent NIS covers the updates of this many seconds
@@ -216,6 +217,8 @@ class IncrementalSmoother:
         #: online odometry-scale outer loop (settings.selfcal.odometry_scale_online), None when off
         self.odometry_scale = _odomcal.from_settings(s.selfcal)
         self.builder.estimates.fetch = self._estimate_of
+        #: online sensor-sigma learning (settings.isam2.learn_sigmas_every_s), None when off
+        self.sigmas = OnlineSigmas(s.isam2.learn_sigmas_every_s) if s.isam2.learn_sigmas_every_s > 0 else None
         #: NIS of each update's new detection factors at the estimate just after it (graph.residuals)
         self.nis = RunningNis(NIS_WINDOW_S)
         #: compute it at all (off for the causal smoother that only starts batch LM)
@@ -237,6 +240,8 @@ class IncrementalSmoother:
         if self.odometry_scale is not None and isinstance(event, Odometry):
             event = self.odometry_scale.apply(event)
         self.builder.feed(event)
+        if self.sigmas is not None and isinstance(event, Scan):
+            self.sigmas.note(event)
         if self.build_on_arrival:
             if isinstance(event, Scan):
                 c0 = time.process_time()
@@ -326,7 +331,7 @@ class IncrementalSmoother:
                 # the samples that do not make the next tick due (it is due once t + eps >= its time)
                 done += take_odometry(rid, int(np.searchsorted(shifted[rid], t_tick, side="left")))
             while js < n_scans and scans[js].t + eps < t_tick:
-                self.builder.feed(scans[js])
+                self._take_scan(scans[js])
                 js += 1
                 done += 1
             if not done:
@@ -335,11 +340,16 @@ class IncrementalSmoother:
                 for rid, st in streams.items():
                     done += take_odometry(rid, int(np.searchsorted(st[0], t_e, side="right")))
                 while js < n_scans and scans[js].t <= t_e:
-                    self.builder.feed(scans[js])
+                    self._take_scan(scans[js])
                     js += 1
                     done += 1
             if on_progress is not None and done:
                 on_progress(done)
+
+    def _take_scan(self, scan: Scan) -> None:
+        self.builder.feed(scan)
+        if self.sigmas is not None:
+            self.sigmas.note(scan)
 
     def _advance(self, t: float) -> list[TickResult]:
         """Run the ticks due before an event at time ``t`` (s) and, after them, the online
@@ -351,7 +361,23 @@ class IncrementalSmoother:
                 out.append(r)
         if self.odometry_scale is not None and out and self.odometry_scale.due(out[-1].t):
             self.odometry_scale.update(out[-1].t, _odomcal.smoother_inputs(self))
+        if self.sigmas is not None and out and self.sigmas.due(out[-1].t):
+            self._learn_sigmas(out[-1].t)
         return out
+
+    def _learn_sigmas(self, t: float) -> None:
+        """Re-fit the sensor sigmas at run time ``t`` (s) from the settled detections' residuals at
+        the current estimate, and build the next detections with them."""
+        keyframes = {}
+        for rid in self.builder.connected_robots():
+            held = [
+                (kf.t, self._pose(kf.key)) for kf in self.builder.keyframes_of(rid) if self._held.valueExists(kf.key)
+            ]
+            if held:
+                keyframes[rid] = (np.array([h[0] for h in held]), np.array([h[1] for h in held]))
+        fit = self.sigmas.update(t, self.builder.odometry_tracks(), keyframes, self.builder.landmarks or None)
+        if fit is not None:
+            self.builder.set_sensor_noise(fit.applied_to(self.builder.settings.noise))
 
     def finish(self, extra_iterations: int = 3) -> TickResult | None:
         """Run the last (partial) tick and let the smoother converge (full mode)."""
@@ -781,4 +807,6 @@ class IncrementalSmoother:
             "marginalize_cpu_s": self.marginalize_cpu_s,
             # each update's new detection factors just after that update (graph.residuals)
             "consistency": self.nis.total.summary(),
+            # the online sensor-sigma fits (settings.isam2.learn_sigmas_every_s): run time and model
+            "learned_sigmas": [{"t_s": t, **f.summary()} for t, f in self.sigmas.fits] if self.sigmas else [],
         }

@@ -120,6 +120,15 @@ def markdown_report(summary: dict[str, Any], title: str = "Comparison") -> str:
             v = info.get(key)
             if v:
                 out.append(f"- {name} {key.replace('_', ' ')}: {v}")
+        fits = info.get("learned_sigmas")
+        if isinstance(fits, list) and fits:
+            f = fits[-1]
+            when = f" (the last of {len(fits)} online fits, at {_fmt(f.get('t_s'), 0)} s)" if "t_s" in f else ""
+            out.append(
+                f"- {name} sensor sigmas learned from its own residuals{when}: range "
+                f"{_fmt(f.get('sigma_range_m'), 4)} m + {_fmt(f.get('sigma_range_per_m'), 4)} x range, bearing "
+                f"{_fmt(f.get('sigma_bearing_rad'), 4)} rad ({f.get('n_detections')} detections)"
+            )
         if name == "direct" and info:
             out.append(
                 f"- direct: {info.get('rounds')} rounds of {_fmt(info.get('round_s'), 2)} s: {info.get('ok')} ok, "

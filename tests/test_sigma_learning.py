@@ -1,0 +1,176 @@
+"""Batch's sensor sigmas learned from its own detection residuals (swarm_fg.solvers.sigma_learning)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from _shared_runs import shared_run
+
+from swarm_fg.core.errors import ConfigError, EstimationError
+from swarm_fg.core.estimate import RobotTrajectory, SwarmEstimate
+from swarm_fg.core.run import RunLog
+from swarm_fg.graph.settings import EstimatorSettings
+from swarm_fg.metrics.scoring import evaluate
+from swarm_fg.sim import SimSettings
+from swarm_fg.sim.crb_model import bearing_sigma_rad
+from swarm_fg.solvers import estimate_batch
+from swarm_fg.solvers.sigma_learning import DetectionResiduals, detection_residuals, fit_sigmas
+
+
+def _residuals(rng, n, a, b, sigma_b, outliers=0.05):
+    r = rng.uniform(0.2, 3.0, n)
+    e = (a + b * r) * rng.standard_normal(n)
+    be = sigma_b * rng.standard_normal(n)
+    bad = rng.random(n) < outliers
+    e[bad] = rng.uniform(-2.0, 2.0, bad.sum())
+    be[bad] = rng.uniform(-np.pi, np.pi, bad.sum())
+    return DetectionResiduals(r, e, be)
+
+
+@pytest.mark.parametrize("a, b", [(0.0, 0.11), (0.05, 0.0), (0.02, 0.05)])
+def test_fit_recovers_the_range_and_bearing_model_despite_outliers(a, b):
+    rng = np.random.default_rng(3)
+    fit = fit_sigmas(_residuals(rng, 20000, a, b, 0.02))
+    for r in (0.3, 1.0, 2.5):  # the model's sigma where the data is
+        assert fit.sigma_range_m + fit.sigma_range_per_m * r == pytest.approx(a + b * r, rel=0.04)
+    assert fit.sigma_bearing_rad == pytest.approx(0.02, rel=0.03)
+    assert 0.93 < fit.n_range_inliers / fit.n_detections < 0.97  # the 5 % outliers are out
+
+
+def test_fit_includes_a_bias_the_estimator_does_not_model():
+    rng = np.random.default_rng(4)
+    res = _residuals(rng, 20000, 0.05, 0.0, 0.02, outliers=0.0)
+    biased = DetectionResiduals(res.range_pred_m, res.range_err_m, res.bearing_err_rad + 0.02)
+    assert fit_sigmas(biased).sigma_bearing_rad == pytest.approx(0.02 * np.sqrt(2.0), rel=0.03)
+
+
+def test_fit_refuses_too_few_residuals():
+    rng = np.random.default_rng(5)
+    with pytest.raises(EstimationError, match="at least 50 detections"):
+        fit_sigmas(_residuals(rng, 40, 0.05, 0.0, 0.02))
+
+
+def _truth_estimate(run: RunLog) -> SwarmEstimate:
+    trajs = {}
+    for rid in run.config.robot_ids:
+        gt = [g for g in run.ground_truth if g.robot == rid]
+        t = np.array([g.t for g in gt])
+        keep = np.concatenate(([True], np.diff(np.floor(t)) > 0))  # one pose per second
+        poses = np.array([(g.x_m, g.y_m, g.theta_rad) for g in gt])[keep]
+        trajs[rid] = RobotTrajectory(rid, t[keep], poses)
+    return SwarmEstimate("truth", trajs)
+
+
+def test_residuals_at_the_truth_are_the_simulators_noise():
+    """At the true trajectory the fitted model is the simulator's own (log-normal range of
+    relative sigma 0.113, bearing 0.0202 rad) up to its beacon spread and wheel slip."""
+    settings = SimSettings("flock", 5, 60.0, seed=2)
+    sim = shared_run(settings)
+    run = RunLog.from_events(sim.config, sim.events)
+    res = detection_residuals(run, _truth_estimate(run))
+    assert len(res) > 500
+    fit = fit_sigmas(res)
+    for r in (0.4, 1.0):
+        assert fit.sigma_range_m + fit.sigma_range_per_m * r == pytest.approx(settings.sigma_range_rel * r, rel=0.2)
+    assert fit.sigma_bearing_rad == pytest.approx(bearing_sigma_rad(settings), rel=0.2)
+    # a wrong pose (one robot shifted 0.3 m) shows in the residuals
+    est = _truth_estimate(run)
+    rid = run.config.robot_ids[0]
+    tr = est.trajectories[rid]
+    est.trajectories[rid] = replace(tr, poses=tr.poses + np.array([0.3, 0.0, 0.0]))
+    assert fit_sigmas(detection_residuals(run, est)).sigma_bearing_rad > 2 * fit.sigma_bearing_rad
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_batch_with_learned_sigmas_is_more_accurate_than_with_the_papers(seed):
+    sim = shared_run(SimSettings("flock", 5, 120.0, seed=seed))
+    run = RunLog.from_events(sim.config, sim.events)
+    paper = EstimatorSettings().with_overrides(initializer="direct", batch_covariance=False, learn_sigmas=False)
+    learned = paper.with_overrides(learn_sigmas=True)
+    e_paper = estimate_batch(run, paper)
+    e_learned = estimate_batch(run, learned)
+    (fit,) = e_learned.info["learned_sigmas"]
+    assert 0.05 < fit["sigma_range_m"] + fit["sigma_range_per_m"] * 0.6 < 0.09  # about 0.113 x 0.6 m
+    assert 0.018 < fit["sigma_bearing_rad"] < 0.035
+    rmse = {
+        n: evaluate(e, run.ground_truth).rmse_position_error_m for n, e in (("paper", e_paper), ("learned", e_learned))
+    }
+    assert rmse["learned"] < 0.7 * rmse["paper"]
+    assert "learned_sigmas" not in e_paper.info
+
+
+def test_batch_keeps_the_configured_sigmas_when_too_few_detections(caplog):
+    sim = shared_run(SimSettings("flock", 3, 4.0, seed=1))
+    run = RunLog.from_events(sim.config, sim.events)
+    s = EstimatorSettings().with_overrides(initializer="direct")  # learn_sigmas is the default
+    est = estimate_batch(run, s)
+    assert est.info["learned_sigmas"] == []
+    assert "sensor sigmas not learned" in caplog.text
+    assert any(tr.cov is not None for tr in est.trajectories.values())  # the covariances still come
+
+
+def test_learn_sigmas_passes_is_checked():
+    with pytest.raises(ConfigError, match="learn_sigmas_passes"):
+        EstimatorSettings().with_overrides(learn_sigmas_passes=0)
+
+
+def test_mrclam_runs_keep_their_calibrated_sigmas():
+    from swarm_fg.io.mrclam import MRCLAM_ESTIMATOR_DEFAULTS
+
+    assert EstimatorSettings().batch.learn_sigmas
+    mrclam = EstimatorSettings().with_overrides(**MRCLAM_ESTIMATOR_DEFAULTS)
+    assert not mrclam.batch.learn_sigmas and mrclam.isam2.learn_sigmas_every_s == 0.0
+    assert EstimatorSettings().isam2.learn_sigmas_every_s > 0
+
+
+def _live_rmse(run, settings):
+    from swarm_fg.solvers import estimate_live
+
+    est = estimate_live(run, settings)
+    return est, evaluate(est, run.ground_truth).rmse_position_error_m
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_live_tracker_learns_its_sigmas_online(seed):
+    sim = shared_run(SimSettings("flock", 5, 120.0, seed=seed))
+    run = RunLog.from_events(sim.config, sim.events)
+    paper = EstimatorSettings().with_overrides(initializer="direct", live_covariance=False, learn_sigmas_every_s=0.0)
+    est_paper, rmse_paper = _live_rmse(run, paper)
+    est, rmse = _live_rmse(run, paper.with_overrides(learn_sigmas_every_s=30.0))
+    assert est_paper.info["learned_sigmas"] == []
+    fits = est.info["learned_sigmas"]
+    assert [round(f["t_s"]) for f in fits] == [32, 62, 92]  # every 30 s from the first update's time
+    last = fits[-1]
+    assert 0.05 < last["sigma_range_m"] + last["sigma_range_per_m"] * 0.6 < 0.09
+    assert 0.015 < last["sigma_bearing_rad"] < 0.03
+    assert rmse < 0.8 * rmse_paper
+
+
+def test_online_sigmas_waits_for_settled_detections_and_keeps_the_newest():
+    from swarm_fg.core.events import Detection, Scan
+    from swarm_fg.graph.odometry import OdometryTrack
+    from swarm_fg.solvers.sigma_learning import OnlineSigmas
+
+    rng = np.random.default_rng(7)
+    tracks = {}
+    for rid in (1, 2):
+        tr = OdometryTrack(rid)
+        tr.add_many(np.arange(0.0, 100.0, 0.1), np.zeros(1000), np.zeros(1000))
+        tracks[rid] = tr
+    kf_t = np.arange(0.0, 100.0, 1.0)
+    keyframes = {1: (kf_t, np.zeros((100, 3))), 2: (kf_t, np.tile([1.0, 0.0, 0.0], (100, 1)))}
+    online = OnlineSigmas(every_s=10.0, settle_s=2.0, min_residuals=100, keep=100)
+    assert not online.due(0.0) and not online.due(9.9) and online.due(10.0)
+    for t in np.arange(0.5, 40.0, 0.1):  # robot 1 sees robot 2 at 1 m; the range noise halves at 8 s
+        sigma_r = 0.1 if t < 8.0 else 0.05
+        det = Detection(t, 1.0 + sigma_r * rng.standard_normal(), 0.01 * rng.standard_normal(), 2)
+        online.note(Scan(t, 1, (det,)))
+    assert online.update(10.0, tracks, keyframes) is None  # 76 settled residuals: too few
+    assert not online.due(19.9)
+    fit = online.update(20.0, tracks, keyframes)
+    assert fit is not None and fit.n_detections == 100  # the newest 100 of 176: all after 8 s
+    assert fit.sigma_range_m + fit.sigma_range_per_m == pytest.approx(0.05, rel=0.2)
+    assert fit.sigma_bearing_rad == pytest.approx(0.01, rel=0.2)
+    assert [t for t, _ in online.fits] == [20.0]
