@@ -56,7 +56,20 @@ def _isam2_view(est, entries):
     return out
 
 
-def _method(sim, est_isam2, method: str, loss: float, seed: int, warmup: float, overrides: dict | None = None):
+def _same_model_settings(overrides: dict | None):
+    """The centralized live smoother with the gbp robots' own fixed sensor sigmas (not learned):
+    the reference that differs from them in the estimator only."""
+    from swarm_fg.decentral.robot import DecentralSettings
+    from swarm_fg.solvers import EstimatorSettings
+
+    d = DecentralSettings(**(overrides or {}))
+    return EstimatorSettings(use_landmarks=False).with_overrides(
+        sigma_range_m=max(d.sigma_range_m, 1e-3), sigma_range_per_m=d.sigma_range_rel,
+        sigma_bearing_rad=d.sigma_bearing_rad, learn_sigmas_every_s=0.0)
+
+
+def _method(sim, est_isam2, method: str, loss: float, seed: int, warmup: float, overrides: dict | None = None,
+            est_same=None):
     from collections import defaultdict
 
     from swarm_fg.core.events import GroundTruth
@@ -70,7 +83,7 @@ def _method(sim, est_isam2, method: str, loss: float, seed: int, warmup: float, 
     run = run_decentral(sim, settings=settings, radio=RadioSettings(loss_rate=loss), seed=seed, method=method)
     cpu = time.process_time() - c0
     at = truth_lookup([e for e in sim.events if isinstance(e, GroundTruth)])
-    g_err, i_err, nees, sizes = [], [], [], []
+    g_err, i_err, s_err, nees, sizes = [], [], [], [], []
     by_t = defaultdict(list)
     for v in run.views:
         if v.t < warmup:
@@ -80,6 +93,11 @@ def _method(sim, est_isam2, method: str, loss: float, seed: int, warmup: float, 
         i = score_view(_isam2_view(est_isam2, v.entries), at)
         if g is None or i is None or len(i.errors_m) != len(g.errors_m):
             continue
+        if est_same is not None:
+            i2 = score_view(_isam2_view(est_same, v.entries), at)
+            if i2 is None or len(i2.errors_m) != len(g.errors_m):
+                continue
+            s_err.append(float(np.sqrt(np.mean(i2.errors_m**2))))
         g_err.append(float(np.sqrt(np.mean(g.errors_m**2))))
         i_err.append(float(np.sqrt(np.mean(i.errors_m**2))))
         nees += [float(x) for x in g.nees if np.isfinite(x)]
@@ -96,6 +114,8 @@ def _method(sim, est_isam2, method: str, loss: float, seed: int, warmup: float, 
         "view_rms_m": float(np.mean(g_err)) if g_err else float("nan"),
         "isam2_view_rms_m": float(np.mean(i_err)) if i_err else float("nan"),
         "ratio": float(np.mean(g_err) / np.mean(i_err)) if g_err else float("nan"),
+        "isam2_same_model_view_rms_m": float(np.mean(s_err)) if s_err else float("nan"),
+        "ratio_same_model": float(np.mean(g_err) / np.mean(s_err)) if s_err else float("nan"),
         "nees_median": float(np.median(nees)) if nees else float("nan"),
         "nees_mean": float(np.mean(nees)) if nees else float("nan"),
         "agreement_rms_m": float(np.sqrt(np.mean(np.square(agree)))) if agree else float("nan"),
@@ -145,17 +165,20 @@ def main() -> None:
         for seed in args.seeds:
             sim = simulate(SimSettings("flock", n, args.duration, seed=seed))
             c0 = time.process_time()
-            est = estimate_live(RunLog.from_events(sim.config, sim.events), EstimatorSettings(use_landmarks=False))
+            run_log = RunLog.from_events(sim.config, sim.events)
+            est = estimate_live(run_log, EstimatorSettings(use_landmarks=False))
             isam2_cpu = time.process_time() - c0
+            est_same = estimate_live(run_log, _same_model_settings(overrides))
             for loss in args.losses:
                 for method in args.methods:
-                    r = _method(sim, est, method, loss, seed, args.warmup, overrides)
+                    r = _method(sim, est, method, loss, seed, args.warmup, overrides, est_same)
                     r.update(method=method, robots=n, seed=seed, loss=loss, duration_s=args.duration)
                     r["isam2_cpu_s"] = isam2_cpu
                     rows.append(r)
                     print(
                         f"n={n} seed={seed} loss={loss:.0%} {method}: {r['view_rms_m']:.4f} m, isam2 "
-                        f"{r['isam2_view_rms_m']:.4f} m, ratio {r['ratio']:.2f}, NEES median {r['nees_median']:.2f}, "
+                        f"{r['isam2_view_rms_m']:.4f} m, ratio {r['ratio']:.2f} (same sensor model "
+                        f"{r['ratio_same_model']:.2f}), NEES median {r['nees_median']:.2f}, "
                         f"agreement {r['agreement_rms_m']:.4f} m, max {r['bits_per_s_max']:.0f} bit/s "
                         f"(budget {r['budget_bps']:.0f}), cpu {r['cpu_s']:.0f} s",
                         flush=True,
@@ -197,21 +220,23 @@ def main() -> None:
         (
             "Each robot's view of its neighbourhood, aligned to truth (RMS over the view's robots, mean over "
             f"views after {args.warmup:g} s); iSAM2 = the centralized live estimate of the same robots at the same "
-            "instants as that method's views. NEES = 2-D position NEES / 2 of the views (1 = consistent). "
+            "instants as that method's views, with its defaults (sensor sigmas learned online); iSAM2 same "
+            "model = the same smoother with the gbp robots' own fixed sensor sigmas. NEES = 2-D position "
+            "NEES / 2 of the views (1 = consistent). "
             "Agreement = RMS over pairs of robots within radio range (true positions) and view instants of the "
             "difference between their views of the robots both know (>= 3), after the best-fit SE(2) of one view "
             "onto the other (the centralized estimate is one view: 0 by construction). Bit rates on air, framing "
             "included; budget = 300 kbit/s / N."
         ),
         "",
-        "| robots | seed | loss | method | views | robots/view | view RMS (m) | iSAM2 (m) | / iSAM2 | NEES median | NEES mean | agreement (m) | pairs | max bit/s | mean bit/s | budget bit/s | collisions | CPU (s) | iSAM2 CPU (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| robots | seed | loss | method | views | robots/view | view RMS (m) | iSAM2 (m) | / iSAM2 | iSAM2 same model (m) | / same model | NEES median | NEES mean | agreement (m) | pairs | max bit/s | mean bit/s | budget bit/s | collisions | CPU (s) | iSAM2 CPU (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['robots']} | {r['seed']} | {r['loss']:.0%} | {r['method']} | {r['views']} | "
             f"{r['view_robots_mean']:.1f} | {r['view_rms_m']:.4f} | {r['isam2_view_rms_m']:.4f} | {r['ratio']:.2f} | "
-            f"{r['nees_median']:.2f} | {r['nees_mean']:.2f} | {r['agreement_rms_m']:.4f} | {r['agreement_pairs']} | "
+            f"{r['isam2_same_model_view_rms_m']:.4f} | {r['ratio_same_model']:.2f} | {r['nees_median']:.2f} | {r['nees_mean']:.2f} | {r['agreement_rms_m']:.4f} | {r['agreement_pairs']} | "
             f"{r['bits_per_s_max']:.0f} | {r['bits_per_s_mean']:.0f} | {r['budget_bps']:.0f} | "
             f"{r['radio'].get('collision', 0)} | {r['cpu_s']:.0f} | {r['isam2_cpu_s']:.0f} |"
         )

@@ -46,6 +46,15 @@ def test_fit_includes_a_bias_the_estimator_does_not_model():
     assert fit_sigmas(biased).sigma_bearing_rad == pytest.approx(0.02 * np.sqrt(2.0), rel=0.03)
 
 
+def test_noise_free_residuals_give_the_floors():
+    from swarm_fg.solvers.sigma_learning import BEARING_FLOOR_RAD, RANGE_FLOOR_M
+
+    r = np.linspace(0.2, 3.0, 200)
+    fit = fit_sigmas(DetectionResiduals(r, np.zeros(200), np.zeros(200)))
+    assert fit.sigma_range_m == pytest.approx(RANGE_FLOOR_M, rel=0.02) and fit.sigma_range_per_m < 1e-6
+    assert fit.sigma_bearing_rad == BEARING_FLOOR_RAD
+
+
 def test_fit_refuses_too_few_residuals():
     rng = np.random.default_rng(5)
     with pytest.raises(EstimationError, match="at least 50 detections"):

@@ -104,8 +104,8 @@ def test_settings_switch_it_on_and_validate():
 
 
 def test_live_smoother_estimates_a_simulated_odometry_bias():
-    """Exact measurements, odometry 8 % too long in v and omega: the loop pulls the scales
-    towards 1/1.08; with exact odometry it leaves them within 1 % of 1."""
+    """Exact measurements (the paper's sigmas kept), odometry 8 % too long in v and omega: the loop
+    pulls the scales towards 1/1.08; with exact odometry it leaves them within 1 % of 1."""
     from swarm_fg.sim import SimSettings, simulate
     from swarm_fg.solvers.live import IncrementalSmoother
 
@@ -113,7 +113,9 @@ def test_live_smoother_estimates_a_simulated_odometry_bias():
     for bias in (1.08, 1.0):
         events = [dataclasses.replace(e, v_mps=e.v_mps * bias, omega_radps=e.omega_radps * bias)
                   if isinstance(e, Odometry) else e for e in sim.events if isinstance(e, (Odometry, Scan))]
-        sm = IncrementalSmoother(sim.config, EstimatorSettings(live_covariance=False, odometry_scale_online=True))
+        sm = IncrementalSmoother(
+            sim.config, EstimatorSettings(live_covariance=False, odometry_scale_online=True, learn_sigmas_every_s=0.0)
+        )
         sm.odometry_scale = OnlineOdometryScale(OdometryScaleSettings(gain=1.0, max_step=0.05, window_s=30.0,
                                                                       min_distance_m=0.5, min_turn_rad=1.0))
         for e in events:

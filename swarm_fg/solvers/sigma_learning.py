@@ -9,7 +9,8 @@ position). The differences to the measured range and bearing are the run's resid
 
     sigma_range(r) = sigma_range_m + sigma_range_per_m * r,    sigma_bearing = sigma_bearing_rad
 
-by maximum likelihood on the inliers (iterative clipping at ``clip_sigmas`` of the current
+(``sigma_range_m`` at least :data:`RANGE_FLOOR_M`, ``sigma_bearing_rad`` at least
+:data:`BEARING_FLOOR_RAD`) by maximum likelihood on the inliers (iterative clipping at ``clip_sigmas`` of the current
 model, corrected for the clipping's truncation), so blind-spot outliers and misattributed peaks
 do not inflate it. The sigmas are the root mean square about zero of the Gaussian core: a
 bias the estimator does not model (a beacon's brightness, a bearing offset) is an error it has
@@ -35,7 +36,6 @@ from ..core.errors import EstimationError
 from ..core.estimate import SwarmEstimate
 from ..core.events import Landmark, Scan
 from ..core.run import RunLog
-from ..core.validate import MIN_SIGMA
 from ..graph.odometry import OdometryTrack, deltas_with_cov
 from ..graph.settings import NoiseSettings, OdometrySettings
 
@@ -52,6 +52,10 @@ __all__ = [
 
 #: fewer usable residuals than this and no sigma is learned (the fit would be noise itself)
 MIN_DETECTIONS = 50
+#: the learned range sigma's constant term and the bearing sigma are at least these (m, rad): a
+#: noise-free simulation would otherwise give factors as tight as float rounding
+RANGE_FLOOR_M = 1e-3
+BEARING_FLOOR_RAD = 1e-3
 
 
 @dataclass(frozen=True)
@@ -202,7 +206,7 @@ def residuals_of(
 
 def _fit_range(r: np.ndarray, e: np.ndarray, clip: float, factor: float) -> tuple[float, float, int]:
     """ML fit of sigma(r) = a + b r on the clipped residuals; returns (a, b, inliers)."""
-    a = max(robust_sigma(e, clip).sigma, MIN_SIGMA)
+    a = max(robust_sigma(e, clip).sigma, RANGE_FLOOR_M)
     b = 0.0
     mask = np.ones(len(e), dtype=bool)
     r_scale = float(np.median(r)) or 1.0
@@ -221,13 +225,13 @@ def _fit_range(r: np.ndarray, e: np.ndarray, clip: float, factor: float) -> tupl
             np.array([a, b * r_scale]),
             args=(r[new_mask], e[new_mask]),
             method="L-BFGS-B",
-            bounds=[(MIN_SIGMA, 100.0), (0.0, 100.0)],
+            bounds=[(RANGE_FLOOR_M, 100.0), (0.0, 100.0)],
         )
         a, b = float(res.x[0]) / factor, float(res.x[1]) / r_scale / factor
         if np.array_equal(new_mask, mask):
             break
         mask = new_mask
-    return max(a, MIN_SIGMA), b, int(mask.sum())
+    return max(a, RANGE_FLOOR_M), b, int(mask.sum())
 
 
 def fit_sigmas(res: DetectionResiduals, clip_sigmas: float = 3.0) -> LearnedSigmas:
@@ -246,7 +250,7 @@ def fit_sigmas(res: DetectionResiduals, clip_sigmas: float = 3.0) -> LearnedSigm
     factor = _truncation_factor(clip_sigmas)
     a, b, n_r = _fit_range(r, e, clip_sigmas, factor)
     bs = robust_sigma(be, clip_sigmas)
-    sigma_b = max(math.hypot(bs.sigma, bs.center), MIN_SIGMA)
+    sigma_b = max(math.hypot(bs.sigma, bs.center), BEARING_FLOOR_RAD)
     return LearnedSigmas(a, b, sigma_b, int(ok.sum()), n_r, bs.n_inliers)
 
 
