@@ -42,14 +42,15 @@ def test_every_method_is_scored_below_thresholds(comparison):
         assert "mean_absolute_position_error_m" not in d
     m = s["methods"]
     # this run (seed 2) with compare's defaults (the paper's sigmas for every method; batch
-    # re-solves with sigmas fitted to its own residuals); errors at most 1.5x and NEES within 1.5x
-    # either way of what was measured on it. The same run over seeds 1-5 (mean error m, NEES; the
-    # default Cauchy kernel): isam2 0.0100/0.24, 0.0065/0.17, 0.0168/3.91, 0.0115/0.28, 0.0131/0.39;
-    # batch 0.0121/2.04, 0.0117/5.73, 0.0062/1.86, 0.0048/1.28, 0.0044/0.67 (the learned sigmas cost
+    # re-solves with sigmas fitted to its own residuals, the live tracker re-fits them as it goes);
+    # errors at most 1.5x and NEES within 1.5x either way of what was measured on it. The same run
+    # over seeds 1-5 (mean error m, NEES; the default Cauchy kernel): isam2 0.0100/0.24,
+    # 0.0075/0.42, 0.0176/4.61, 0.0111/0.25, 0.0120/0.34; batch 0.0119/1.99, 0.0116/5.63,
+    # 0.0062/1.86, 0.0048/1.28, 0.0045/0.66 (the learned sigmas cost
     # batch accuracy on seeds 1 and 2 of this 30 s run: 0.0050 and 0.0030 with the paper's; over
     # eight 60 s runs they gain on every one, tests/test_sigma_learning.py); ukf 0.0160/1.26,
     # 0.0208/3.39, 0.0343/7.64, 0.0349/6.10, 0.0203/3.67; direct 0.0342-0.0414
-    for name, err, nees in (("isam2", 0.0065, 0.171), ("batch", 0.0117, 5.73), ("ukf", 0.0208, 3.385),
+    for name, err, nees in (("isam2", 0.0075, 0.422), ("batch", 0.0116, 5.63), ("ukf", 0.0208, 3.385),
                             ("direct", 0.0342, None)):
         assert m[name]["mean_position_error_m"] < 1.5 * err, (name, m[name]["mean_position_error_m"])
         if nees is None:
@@ -57,9 +58,9 @@ def test_every_method_is_scored_below_thresholds(comparison):
         else:
             assert nees / 1.5 < m[name]["nees_mean"] < 1.5 * nees, (name, m[name]["nees_mean"])
     # the smoothers beat the UKF: error ratio at most 1.5x the one measured here (batch/ukf 0.56,
-    # isam2/ukf 0.31; over seeds 1-5 batch 0.14-0.75, isam2 0.31-0.64)
+    # isam2/ukf 0.36; over seeds 1-5 batch 0.14-0.74, isam2 0.32-0.62)
     assert m["batch"]["mean_position_error_m"] < 0.84 * m["ukf"]["mean_position_error_m"]
-    assert m["isam2"]["mean_position_error_m"] < 0.47 * m["ukf"]["mean_position_error_m"]
+    assert m["isam2"]["mean_position_error_m"] < 0.54 * m["ukf"]["mean_position_error_m"]
     assert s["initialisation"]["status"] == "ok"
     # the factor graph starts from the same direct estimate as the UKF
     assert s["settings"]["estimator"]["initializer"] == "direct"

@@ -116,21 +116,21 @@ def test_live_status_carries_nis_and_compare_reports_every_consistency_figure():
     for st in with_nis:  # scalars only (status_message forwards scalar keys), finite, positive
         for k in ("nis_recent", "nis_run", "nis_inlier_fraction_recent"):
             assert isinstance(st[k], float) and 0.0 < st[k] < 50.0, (k, st[k])
-    # the run's figure is the live summary's; paper sigmas (0.15 m, 0.15 rad) are ~2x the simulated
-    # noise, so NIS is well below 1: measured 0.25 on this seed (seeds 1-5 of the 120 s run: see
-    # benchmarks/results/consistency.md)
+    # the run's figure is the live summary's; the paper's sigmas (0.15 m, 0.15 rad; ~2x the simulated
+    # noise) until the first online fit (~4 s in), the learned ones after it, which lean large: NIS
+    # measured 0.55 on this seed (seeds 2, 3: 0.43, 0.45)
     assert est.info["consistency"]["nis_mean"] == pytest.approx(sink.updates[-1].status["nis_run"], rel=1e-12)
-    assert 0.25 / 1.5 < est.info["consistency"]["nis_mean"] < 0.25 * 1.5
+    assert 0.55 / 1.5 < est.info["consistency"]["nis_mean"] < 0.55 * 1.5
     s = compare_run(run, ("isam2", "batch")).summary()["methods"]
     for m in ("isam2", "batch"):
         for k in ("nees_mean", "nees_gauge_mean", "nees_aligned_mean", "nees_alignment_corrected", "nis_mean",
                   "nis_inlier_fraction"):
             assert s[m][k] is not None and math.isfinite(s[m][k]), (m, k)
     # measured on this run (seed 1, 30 s, the paper's sigmas, the default Cauchy 2.385 kernel; batch
-    # re-solved with the sigmas fitted to its own residuals, the live tracker's first online fit is
-    # due after the run): gauge NEES isam2 0.97, batch 0.89; NIS 0.25 / 0.71 (seeds 2, 3: batch NIS
-    # 0.68, 0.67); within 1.5x either way
-    for m, nees, nis in (("isam2", 0.97, 0.25), ("batch", 0.89, 0.71)):
+    # re-solved with the sigmas fitted to its own residuals, the live tracker re-fitting them as it
+    # goes): gauge NEES isam2 0.69, batch 0.89; NIS 0.55 / 0.71 (seeds 2, 3: NEES isam2 0.33, 0.21,
+    # batch 0.72, 1.09; NIS isam2 0.43, 0.45, batch 0.68, 0.67); within 1.5x either way
+    for m, nees, nis in (("isam2", 0.69, 0.55), ("batch", 0.89, 0.71)):
         assert nees / 1.5 < s[m]["nees_gauge_mean"] < nees * 1.5, (m, s[m]["nees_gauge_mean"])
         assert nis / 1.5 < s[m]["nis_mean"] < nis * 1.5, (m, s[m]["nis_mean"])
 

@@ -150,7 +150,9 @@ def test_live_tracker_learns_its_sigmas_online(seed):
     est, rmse = _live_rmse(run, paper.with_overrides(learn_sigmas_every_s=30.0))
     assert est_paper.info["learned_sigmas"] == []
     fits = est.info["learned_sigmas"]
-    assert [round(f["t_s"]) for f in fits] == [32, 62, 92]  # every 30 s from the first update's time
+    times = np.array([f["t_s"] for f in fits])
+    assert times[0] < 25 and len(times) >= 4  # as soon as 150 residuals are in, then every 30 s
+    assert np.allclose(np.diff(times), 30.0, atol=1.01)
     last = fits[-1]
     assert 0.05 < last["sigma_range_m"] + last["sigma_range_per_m"] * 0.6 < 0.09
     assert 0.015 < last["sigma_bearing_rad"] < 0.03
@@ -171,15 +173,16 @@ def test_online_sigmas_waits_for_settled_detections_and_keeps_the_newest():
     kf_t = np.arange(0.0, 100.0, 1.0)
     keyframes = {1: (kf_t, np.zeros((100, 3))), 2: (kf_t, np.tile([1.0, 0.0, 0.0], (100, 1)))}
     online = OnlineSigmas(every_s=10.0, settle_s=2.0, min_residuals=100, keep=100)
-    assert not online.due(0.0) and not online.due(9.9) and online.due(10.0)
+    assert not online.due(0.0) and not online.due(1.9) and online.due(2.0)  # settle_s until the first fit
     for t in np.arange(0.5, 40.0, 0.1):  # robot 1 sees robot 2 at 1 m; the range noise halves at 8 s
         sigma_r = 0.1 if t < 8.0 else 0.05
         det = Detection(t, 1.0 + sigma_r * rng.standard_normal(), 0.01 * rng.standard_normal(), 2)
         online.note(Scan(t, 1, (det,)))
     assert online.update(10.0, tracks, keyframes) is None  # 76 settled residuals: too few
-    assert not online.due(19.9)
+    assert not online.due(11.9) and online.due(12.0)
     fit = online.update(20.0, tracks, keyframes)
     assert fit is not None and fit.n_detections == 100  # the newest 100 of 176: all after 8 s
     assert fit.sigma_range_m + fit.sigma_range_per_m == pytest.approx(0.05, rel=0.2)
     assert fit.sigma_bearing_rad == pytest.approx(0.01, rel=0.2)
     assert [t for t, _ in online.fits] == [20.0]
+    assert not online.due(29.9) and online.due(30.0)  # then every every_s

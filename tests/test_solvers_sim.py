@@ -32,16 +32,16 @@ def test_noise_free_simulated_run_is_recovered_exactly(scenario):
 
 def test_flock_with_the_papers_noise_meets_the_accuracy_targets():
     """Issue 3: flock, 5 robots, 120 s, seed 1 (the worst of seeds 1-3), the paper's sigmas to
-    start from (batch re-solves with sigmas fitted to its own residuals, live re-fits them every
-    30 s): errors and NEES within 1.5x of the measured values (issue 3's targets: 0.03 / 0.05 m)."""
+    start from (batch re-solves with sigmas fitted to its own residuals, live re-fits them as soon
+    as it has 150 residuals, then every 30 s): errors and NEES within 1.5x of the measured values (issue 3's targets: 0.03 / 0.05 m)."""
     run = _run("flock", 5, 120.0, seed=1, noise=True)
     s = EstimatorSettings()
     batch = evaluate(estimate_batch(run, s), run.ground_truth)
     live = evaluate(estimate_live(run, s), run.ground_truth)
-    # seeds 1-3 (mean error m, NEES): batch 0.0070/2.58, 0.0066/1.05, 0.0031/0.64; live
-    # 0.0120/2.70, 0.0070/0.31, 0.0049/0.38 (the paper's sigmas throughout: batch 0.0207/5.41,
+    # seeds 1-3 (mean error m, NEES): batch 0.0071/2.60, 0.0065/1.02, 0.0031/0.64; live
+    # 0.0087/2.05, 0.0061/0.35, 0.0043/0.22 (the paper's sigmas throughout: batch 0.0207/5.41,
     # 0.0104/1.01, 0.0081/0.99; live 0.0194/3.50, 0.0102/0.68, 0.0084/0.75)
-    assert batch.mean_position_error_m < 1.5 * 0.0070
-    assert live.mean_position_error_m < 1.5 * 0.0120
-    assert 2.58 / 1.5 < batch.nees_mean < 2.58 * 1.5
-    assert 2.70 / 1.5 < live.nees_mean < 2.70 * 1.5
+    assert batch.mean_position_error_m < 1.5 * 0.0071
+    assert live.mean_position_error_m < 1.5 * 0.0087
+    assert 2.60 / 1.5 < batch.nees_mean < 2.60 * 1.5
+    assert 2.05 / 1.5 < live.nees_mean < 2.05 * 1.5

@@ -390,10 +390,11 @@ class ISAM2Settings:
     update's marginals rotated to its heading (one update interval old; a robot's first keyframe
     gets its own)."""
     learn_sigmas_every_s: float = 30.0
-    """Re-fit the range/bearing sigmas every this many seconds of run time from the residuals of
-    the detections so far at the live estimate (:class:`~swarm_fg.solvers.sigma_learning.OnlineSigmas`;
-    no ground truth), for the detections built from then on, s; 0 = the noise settings' sigmas
-    throughout (what a run source with calibrated sigmas, MRCLAM, sets)."""
+    """Fit the range/bearing sigmas to the residuals of the settled detections at the live
+    estimate as soon as there are 150, then re-fit them every this many seconds of run time
+    (:class:`~swarm_fg.solvers.sigma_learning.OnlineSigmas`; no ground truth), for the detections
+    built from then on, s; 0 = the noise settings' sigmas throughout (what a run source with
+    calibrated sigmas, MRCLAM, sets)."""
 
     def __post_init__(self) -> None:
         check_numeric_fields(self, error=ConfigError)

@@ -218,7 +218,13 @@ class IncrementalSmoother:
         self.odometry_scale = _odomcal.from_settings(s.selfcal)
         self.builder.estimates.fetch = self._estimate_of
         #: online sensor-sigma learning (settings.isam2.learn_sigmas_every_s), None when off
-        self.sigmas = OnlineSigmas(s.isam2.learn_sigmas_every_s) if s.isam2.learn_sigmas_every_s > 0 else None
+        self.sigmas = None
+        if s.isam2.learn_sigmas_every_s > 0:
+            # a detection is predicted once settled, while its keyframes are still in a fixed lag's window
+            lag = s.isam2.fixed_lag_s
+            self.sigmas = OnlineSigmas(
+                s.isam2.learn_sigmas_every_s, settle_s=2.0 if lag is None else min(2.0, 0.5 * lag)
+            )
         #: NIS of each update's new detection factors at the estimate just after it (graph.residuals)
         self.nis = RunningNis(NIS_WINDOW_S)
         #: compute it at all (off for the causal smoother that only starts batch LM)

@@ -257,15 +257,16 @@ def fit_sigmas(res: DetectionResiduals, clip_sigmas: float = 3.0) -> LearnedSigm
 class OnlineSigmas:
     """The live tracker's sensor sigmas, re-fitted as the run goes (causal, no ground truth).
 
-    Detections are noted as they arrive. Every ``every_s`` s of run time, those at least
-    ``settle_s`` s old are predicted from the smoother's current estimate (:func:`residuals_of`)
-    and their residuals join a buffer of the newest ``keep`` ones; once it holds ``min_residuals``,
-    :meth:`update` returns the model fitted to it (:func:`fit_sigmas`), which the tracker gives to
-    the detections it builds from then on. Residuals at a causal estimate carry its error too, so
-    these sigmas lean large, never below what the data shows.
+    Detections are noted as they arrive. At each update, those at least ``settle_s`` s old are
+    predicted from the smoother's current estimate (:func:`residuals_of`) and their residuals join
+    a buffer of the newest ``keep`` ones; once it holds ``min_residuals``, :meth:`update` returns
+    the model fitted to it (:func:`fit_sigmas`), which the tracker gives to the detections it
+    builds from then on. Updates are due every ``settle_s`` s until the first fit (the factors
+    built before it keep the configured sigmas for good), then every ``every_s`` s. Residuals at
+    a causal estimate carry its error too, so these sigmas lean large.
     """
 
-    def __init__(self, every_s: float, settle_s: float = 2.0, min_residuals: int = 300, keep: int = 5000) -> None:
+    def __init__(self, every_s: float, settle_s: float = 2.0, min_residuals: int = 150, keep: int = 5000) -> None:
         self.every_s = float(every_s)
         self.settle_s = float(settle_s)
         self.min_residuals = int(min_residuals)
@@ -284,7 +285,7 @@ class OnlineSigmas:
     def due(self, t: float) -> bool:
         """Whether an update is due at run time ``t`` (s)."""
         if self._next_t == -math.inf:
-            self._next_t = t + self.every_s
+            self._next_t = t + self.settle_s
         return t >= self._next_t
 
     def update(
@@ -296,7 +297,7 @@ class OnlineSigmas:
     ) -> LearnedSigmas | None:
         """Predict the settled detections at ``keyframes`` (as :func:`residuals_of`) and re-fit;
         returns the new model, or None while too few residuals are buffered."""
-        self._next_t = t + self.every_s
+        self._next_t = t + self.settle_s  # until the first fit: as soon as enough are in
         cut = t - self.settle_s
         settled = [r for r in self._rows if r[2] <= cut]
         self._rows = [r for r in self._rows if r[2] > cut]
@@ -325,4 +326,5 @@ class OnlineSigmas:
         )
         fit = fit_sigmas(joined)
         self.fits.append((t, fit))
+        self._next_t = t + self.every_s
         return fit
