@@ -186,3 +186,28 @@ def test_online_sigmas_waits_for_settled_detections_and_keeps_the_newest():
     assert fit.sigma_bearing_rad == pytest.approx(0.01, rel=0.2)
     assert [t for t, _ in online.fits] == [20.0]
     assert not online.due(29.9) and online.due(30.0)  # then every every_s
+
+
+def test_batch_and_compare_commands_report_the_learned_sigmas(tmp_path, capsys):
+    import json
+
+    from swarm_fg.cli.main import main
+    from swarm_fg.io.log import write_log
+
+    sim = shared_run(SimSettings("flock", 5, 60.0, seed=2))
+    path = tmp_path / "run.mcap"
+    write_log(path, sim.config, sim.events)
+    assert main(["batch", str(path), "--out", str(tmp_path / "a.mcap"), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "sensor sigmas learned from the residuals: range" in out and "x range, bearing" in out
+    assert main(["batch", str(path), "--out", str(tmp_path / "b.mcap"), "--no-progress", "--no-learn-sigmas"]) == 0
+    assert "sensor sigmas learned" not in capsys.readouterr().out
+    rep = tmp_path / "rep"
+    assert main(["compare", str(path), "--methods", "isam2,batch", "--report", str(rep), "--no-progress"]) == 0
+    summary = json.loads((rep / "summary.json").read_text())
+    assert summary["settings"]["estimator"]["learn_sigmas"] is True
+    assert len(summary["methods"]["batch"]["info"]["learned_sigmas"]) == 1
+    assert summary["methods"]["isam2"]["info"]["learned_sigmas"]  # the live tracker's online fits
+    report = (rep / "report.md").read_text()
+    assert "batch sensor sigmas learned from its own residuals" in report
+    assert "isam2 sensor sigmas learned from its own residuals (the last of" in report

@@ -322,6 +322,12 @@ def run(args: argparse.Namespace) -> int:
 
         path = save_calibration(args.write_calibration, updated_calibration(log.config, info, source=str(args.log)))
         extra.append(f"calibration {path}")
+    for fit in info.get("learned_sigmas") or []:
+        print(
+            f"  sensor sigmas learned from the residuals: range {fit['sigma_range_m']:.4f} m + "
+            f"{fit['sigma_range_per_m']:.4f} x range, bearing {fit['sigma_bearing_rad']:.4f} rad "
+            f"({fit['n_detections']} detections)"
+        )
     for name in ("range_scale", "beacon_scale", "odometry_scale"):
         if info.get(name):
             print(
