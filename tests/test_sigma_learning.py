@@ -211,3 +211,22 @@ def test_batch_and_compare_commands_report_the_learned_sigmas(tmp_path, capsys):
     report = (rep / "report.md").read_text()
     assert "batch sensor sigmas learned from its own residuals" in report
     assert "isam2 sensor sigmas learned from its own residuals (the last of" in report
+
+
+@pytest.mark.parametrize(
+    "flag, run_defaults, batch, live_every",
+    [
+        (None, None, True, 30.0),
+        (False, None, False, 0.0),
+        (None, "mrclam", False, 0.0),
+        (True, "mrclam", True, 30.0),
+    ],
+)
+def test_learn_sigmas_flag_sets_batch_and_live(flag, run_defaults, batch, live_every):
+    import argparse
+
+    from swarm_fg.cli.batch import estimator_settings
+    from swarm_fg.io.mrclam import MRCLAM_ESTIMATOR_DEFAULTS
+
+    s = estimator_settings(argparse.Namespace(learn_sigmas=flag), MRCLAM_ESTIMATOR_DEFAULTS if run_defaults else None)
+    assert s.batch.learn_sigmas is batch and s.isam2.learn_sigmas_every_s == live_every

@@ -93,18 +93,21 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
         "from dead reckoning)",
     )
     g.add_argument("--no-landmarks", action="store_true", help="ignore the run's landmarks/anchors (relative mode)")
+    add_learn_sigmas_argument(g)
 
 
-def add_learn_sigmas_argument(p: argparse.ArgumentParser) -> None:
-    """Add ``--learn-sigmas`` / ``--no-learn-sigmas`` (batch's sensor sigmas fitted to its own residuals), shared by ``batch`` and ``compare``."""
+def add_learn_sigmas_argument(p: argparse._ActionsContainer) -> None:
+    """Add ``--learn-sigmas`` / ``--no-learn-sigmas`` (the sensor sigmas fitted to the run's own
+    residuals, batch and live), shared by ``batch``, ``track`` and ``compare``."""
     p.add_argument(
         "--learn-sigmas",
         action=argparse.BooleanOptionalAction,
         default=None,
-        help="batch: solve, fit the range/bearing sigmas (range sigma = a + b * range) to the "
-        "solution's own detection residuals, and solve again with them (no ground truth; about "
-        "twice the time; the fit is in the estimate's info, learned_sigmas). Default: on, but off "
-        "for runs whose sigmas were calibrated (MRCLAM)",
+        help="fit the range/bearing sigmas (range sigma = a + b * range) to the run's own detection "
+        "residuals, no ground truth: batch solves, fits and solves again (about twice the time); the "
+        "live tracker fits them once 150 detections have settled and every 30 s after, for the "
+        "detections it adds from then on. The fits are in the estimate's info (learned_sigmas). "
+        "Default: on, but off for runs whose sigmas were calibrated (MRCLAM)",
     )
 
 
@@ -129,8 +132,14 @@ def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = Non
         detection_factor=flag("detections"),
         target_pose_grid_s=flag("target_grid"),
         use_landmarks=False if flag("no_landmarks") else None,
-        learn_sigmas=flag("learn_sigmas"),
     )
+    learn = flag("learn_sigmas")
+    if learn is not None:
+        overrides["learn_sigmas"] = learn
+        if not learn:
+            overrides["learn_sigmas_every_s"] = 0.0
+        elif base.isam2.learn_sigmas_every_s == 0.0:
+            overrides["learn_sigmas_every_s"] = EstimatorSettings().isam2.learn_sigmas_every_s
     overrides.update(extra)
     return base.with_overrides(**overrides)
 
@@ -195,7 +204,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(safer on long real runs) (default: dead_reckoning)",
     )
     p.add_argument("--no-covariance", action="store_true", help="skip the marginal covariances (faster)")
-    add_learn_sigmas_argument(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--self-calibrate",
