@@ -83,7 +83,7 @@ def _method(sim, est_isam2, method: str, loss: float, seed: int, warmup: float, 
     run = run_decentral(sim, settings=settings, radio=RadioSettings(loss_rate=loss), seed=seed, method=method)
     cpu = time.process_time() - c0
     at = truth_lookup([e for e in sim.events if isinstance(e, GroundTruth)])
-    g_err, i_err, s_err, nees, sizes = [], [], [], [], []
+    g_err, i_err, s_err, gs_err, nees, sizes = [], [], [], [], [], []
     by_t = defaultdict(list)
     for v in run.views:
         if v.t < warmup:
@@ -93,13 +93,13 @@ def _method(sim, est_isam2, method: str, loss: float, seed: int, warmup: float, 
         i = score_view(_isam2_view(est_isam2, v.entries), at)
         if g is None or i is None or len(i.errors_m) != len(g.errors_m):
             continue
-        if est_same is not None:
-            i2 = score_view(_isam2_view(est_same, v.entries), at)
-            if i2 is None or len(i2.errors_m) != len(g.errors_m):
-                continue
-            s_err.append(float(np.sqrt(np.mean(i2.errors_m**2))))
         g_err.append(float(np.sqrt(np.mean(g.errors_m**2))))
         i_err.append(float(np.sqrt(np.mean(i.errors_m**2))))
+        if est_same is not None:  # scored on the views it covers too, beside the default reference
+            i2 = score_view(_isam2_view(est_same, v.entries), at)
+            if i2 is not None and len(i2.errors_m) == len(g.errors_m):
+                s_err.append(float(np.sqrt(np.mean(i2.errors_m**2))))
+                gs_err.append(g_err[-1])
         nees += [float(x) for x in g.nees if np.isfinite(x)]
         sizes.append(len(g.errors_m))
     agree = []
@@ -115,7 +115,8 @@ def _method(sim, est_isam2, method: str, loss: float, seed: int, warmup: float, 
         "isam2_view_rms_m": float(np.mean(i_err)) if i_err else float("nan"),
         "ratio": float(np.mean(g_err) / np.mean(i_err)) if g_err else float("nan"),
         "isam2_same_model_view_rms_m": float(np.mean(s_err)) if s_err else float("nan"),
-        "ratio_same_model": float(np.mean(g_err) / np.mean(s_err)) if s_err else float("nan"),
+        "ratio_same_model": float(np.mean(gs_err) / np.mean(s_err)) if s_err else float("nan"),
+        "views_same_model": len(s_err),
         "nees_median": float(np.median(nees)) if nees else float("nan"),
         "nees_mean": float(np.mean(nees)) if nees else float("nan"),
         "agreement_rms_m": float(np.sqrt(np.mean(np.square(agree)))) if agree else float("nan"),

@@ -230,3 +230,54 @@ def test_learn_sigmas_flag_sets_batch_and_live(flag, run_defaults, batch, live_e
 
     s = estimator_settings(argparse.Namespace(learn_sigmas=flag), MRCLAM_ESTIMATOR_DEFAULTS if run_defaults else None)
     assert s.batch.learn_sigmas is batch and s.isam2.learn_sigmas_every_s == live_every
+
+
+def test_batch_started_from_the_live_result_keeps_its_own_sigmas(monkeypatch):
+    """The causal smoother that starts batch LM does not learn online: each pass solves with the
+    sigmas batch gives it (the configured ones, then the fitted ones)."""
+    from swarm_fg.graph.builder import GraphBuilder
+
+    calls = []
+    monkeypatch.setattr(GraphBuilder, "set_sensor_noise", lambda self, noise: calls.append(noise))
+    sim = shared_run(SimSettings("flock", 5, 60.0, seed=2))
+    run = RunLog.from_events(sim.config, sim.events)
+    est = estimate_batch(run, EstimatorSettings().with_overrides(initializer="direct", batch_init="live"))
+    assert calls == [] and len(est.info["learned_sigmas"]) == 1
+
+
+def test_batch_reports_progress_once_per_pass_and_keeps_covariances_when_a_later_fit_fails(monkeypatch):
+    import swarm_fg.solvers.batch as batch_mod
+    from swarm_fg.solvers.batch import progress_passes
+
+    sim = shared_run(SimSettings("flock", 5, 60.0, seed=2))
+    run = RunLog.from_events(sim.config, sim.events)
+    s = EstimatorSettings().with_overrides(initializer="direct", learn_sigmas_passes=2)
+    assert progress_passes(s) == 3 and progress_passes(s.with_overrides(learn_sigmas=False)) == 1
+    real_fit, n_fits = batch_mod.fit_sigmas, []
+
+    def fit_once(res):
+        n_fits.append(1)
+        if len(n_fits) > 1:
+            raise EstimationError("too few")
+        return real_fit(res)
+
+    monkeypatch.setattr(batch_mod, "fit_sigmas", fit_once)
+    seen = []
+    est = estimate_batch(run, s, on_progress=seen.append)
+    assert len(est.info["learned_sigmas"]) == 1
+    assert all(tr.cov is not None for tr in est.trajectories.values())
+    assert sum(seen) == 3 * (len(run.odometry) + len(run.scans))
+
+
+def test_fixed_lag_tracker_predicts_its_detections_before_they_leave_the_window():
+    """Under a fixed lag the online fit keeps predicting the settled detections every half lag
+    (at most 2 s), so it sees about as many as the full smoother does."""
+    from swarm_fg.solvers import estimate_live
+
+    sim = shared_run(SimSettings("flock", 5, 120.0, seed=1))
+    run = RunLog.from_events(sim.config, sim.events)
+    s = EstimatorSettings().with_overrides(initializer="direct", live_covariance=False)
+    full = estimate_live(run, s).info["learned_sigmas"][-1]
+    lag = estimate_live(run, s.with_overrides(fixed_lag_s=6.0)).info["learned_sigmas"][-1]
+    assert lag["t_s"] == pytest.approx(full["t_s"], abs=3.0)
+    assert lag["n_detections"] > 0.85 * full["n_detections"]

@@ -267,6 +267,7 @@ def run(args: argparse.Namespace) -> int:
     from ..io.log import LogWriter
     from ..io.run import read_run
     from ..solvers import estimate_batch
+    from ..solvers.batch import progress_passes
 
     if getattr(args, "write_calibration", None) and not getattr(args, "self_calibrate", None):
         from ..core.errors import InputError
@@ -296,7 +297,8 @@ def run(args: argparse.Namespace) -> int:
 
     check_run_work(log, keyframe_interval_s=settings.odometry.keyframe_interval_s)
     n_events = len(log.odometry) + len(log.scans)
-    with progress_bar(total=n_events, desc="batch", enabled=not args.no_progress, unit="ev") as bar:
+    passes = progress_passes(settings)  # learning the sigmas solves the run more than once
+    with progress_bar(total=n_events * passes, desc="batch", enabled=not args.no_progress, unit="ev") as bar:
         est = estimate_batch(log, settings, on_progress=bar.update)
     out_config = log.config
     scales = {

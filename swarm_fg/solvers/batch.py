@@ -27,7 +27,7 @@ from ..graph.settings import EstimatorSettings
 from .live import IncrementalSmoother, world_covariance
 from .sigma_learning import detection_residuals, fit_sigmas
 
-__all__ = ["estimate_batch", "build_graph", "solve_lm"]
+__all__ = ["estimate_batch", "build_graph", "solve_lm", "progress_passes"]
 
 log = logging.getLogger(__name__)
 
@@ -106,7 +106,8 @@ def estimate_batch(
     """Batch estimate of a whole run (method "batch"): keyframe poses of every placed robot with
     world-frame marginal covariances. ``info`` holds counts, LM figures and robots not placed.
     ``on_progress(n)`` is told how many events were consumed since its last call (a progress bar;
-    with ``batch.learn_sigmas`` it is told of every pass, so the events count once per pass).
+    with ``batch.learn_sigmas`` it is told of every pass, so the events count once per pass:
+    :func:`progress_passes`).
 
     With ``batch.learn_sigmas`` the run is solved ``1 + learn_sigmas_passes`` times: each pass
     after the first uses the range/bearing sigmas fitted to the previous solution's detection
@@ -120,21 +121,31 @@ def estimate_batch(
     no_cov = replace(s.batch, batch_covariance=False)
     est = _estimate_batch_once(run, replace(s, batch=no_cov), on_progress)
     landmarks = {lm.id: lm for lm in run.config.landmarks} if s.placement.use_landmarks else None
+    max_gap = max(2.0, 2.0 * s.odometry.keyframe_interval_s)
     current = s
+    covariance_done = False
     for i in range(s.batch.learn_sigmas_passes):
         try:
-            learned = fit_sigmas(detection_residuals(run, est, landmarks))
+            learned = fit_sigmas(detection_residuals(run, est, landmarks, max_gap))
         except EstimationError as exc:
             log.warning("batch: sensor sigmas not learned (%s); the configured ones are kept", exc)
-            if s.batch.batch_covariance and not fits:
-                est = _estimate_batch_once(run, s, on_progress)
             break
         fits.append(learned.summary())
         current = replace(current, noise=learned.applied_to(current.noise))
         last = i == s.batch.learn_sigmas_passes - 1
         est = _estimate_batch_once(run, replace(current, batch=s.batch if last else no_cov), on_progress)
+        covariance_done = last and s.batch.batch_covariance
+    if s.batch.batch_covariance and not covariance_done:  # the loop stopped early: solve again with them
+        est = _estimate_batch_once(run, replace(current, batch=s.batch), on_progress)
     est.info["learned_sigmas"] = fits
     return SwarmEstimate("batch", est.trajectories, time.perf_counter() - t_start, est.info)
+
+
+def progress_passes(settings: EstimatorSettings) -> int:
+    """How many times :func:`estimate_batch` with ``settings`` reports the run's events to its
+    ``on_progress`` (a progress bar's total is that times the events)."""
+    b = settings.batch
+    return 1 + (b.learn_sigmas_passes if b.learn_sigmas else 0)
 
 
 def _estimate_batch_once(
@@ -150,7 +161,11 @@ def _estimate_batch_once(
         causal = replace(
             s,
             isam2=replace(
-                s.isam2, fixed_lag_s=b.batch_init_lag_s, live_covariance=False, marginalize_between_updates=False
+                s.isam2,
+                fixed_lag_s=b.batch_init_lag_s,
+                live_covariance=False,
+                marginalize_between_updates=False,
+                learn_sigmas_every_s=0.0,  # batch's own sigmas throughout (the ones it learned, if so)
             ),
         )
         live = IncrementalSmoother(run.config, causal, keep_graph=True, update_interval_s=interval)

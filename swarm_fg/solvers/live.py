@@ -220,10 +220,12 @@ class IncrementalSmoother:
         #: online sensor-sigma learning (settings.isam2.learn_sigmas_every_s), None when off
         self.sigmas = None
         if s.isam2.learn_sigmas_every_s > 0:
-            # a detection is predicted once settled, while its keyframes are still in a fixed lag's window
+            # under a fixed lag a detection is predicted after half the lag, and every half lag,
+            # while its keyframes are still in the window
             lag = s.isam2.fixed_lag_s
+            settle = 2.0 if lag is None else min(2.0, 0.5 * lag)
             self.sigmas = OnlineSigmas(
-                s.isam2.learn_sigmas_every_s, settle_s=2.0 if lag is None else min(2.0, 0.5 * lag)
+                s.isam2.learn_sigmas_every_s, settle_s=settle, predict_every_s=None if lag is None else settle
             )
         #: NIS of each update's new detection factors at the estimate just after it (graph.residuals)
         self.nis = RunningNis(NIS_WINDOW_S)
@@ -374,14 +376,19 @@ class IncrementalSmoother:
     def _learn_sigmas(self, t: float) -> None:
         """Re-fit the sensor sigmas at run time ``t`` (s) from the settled detections' residuals at
         the current estimate, and build the next detections with them."""
+        max_gap = max(2.0, 2.0 * self.settings.odometry.keyframe_interval_s)
+        horizon = self.sigmas.horizon(t)
+        t_min = math.inf if horizon is None else horizon - max_gap  # nothing to predict: no keyframes
         keyframes = {}
         for rid in self.builder.connected_robots():
             held = [
-                (kf.t, self._pose(kf.key)) for kf in self.builder.keyframes_of(rid) if self._held.valueExists(kf.key)
+                (kf.t, self._pose(kf.key))
+                for kf in self.builder.keyframes_of(rid)
+                if kf.t >= t_min and self._held.valueExists(kf.key)
             ]
             if held:
                 keyframes[rid] = (np.array([h[0] for h in held]), np.array([h[1] for h in held]))
-        fit = self.sigmas.update(t, self.builder.odometry_tracks(), keyframes, self.builder.landmarks or None)
+        fit = self.sigmas.update(t, self.builder.odometry_tracks(), keyframes, self.builder.landmarks or None, max_gap)
         if fit is not None:
             self.builder.set_sensor_noise(fit.applied_to(self.builder.settings.noise))
 

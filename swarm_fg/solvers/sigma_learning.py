@@ -61,7 +61,7 @@ BEARING_FLOOR_RAD = 1e-3
 @dataclass(frozen=True)
 class DetectionResiduals:
     """Residuals of a run's detections at a solution, each (N,): predicted range (m), measured
-    minus predicted range (m) and bearing (rad, wrapped to (-pi, pi])."""
+    minus predicted range (m) and bearing (rad, wrapped to [-pi, pi))."""
 
     range_pred_m: np.ndarray
     range_err_m: np.ndarray
@@ -140,13 +140,18 @@ def detection_rows(scans: Iterable[Scan]) -> list[DetectionRow]:
 
 
 def detection_residuals(
-    run: RunLog, estimate: SwarmEstimate, landmarks: Mapping[int, Landmark] | None = None
+    run: RunLog,
+    estimate: SwarmEstimate,
+    landmarks: Mapping[int, Landmark] | None = None,
+    max_gap_s: float = 2.0,
 ) -> DetectionResiduals:
     """Residuals of ``run``'s detections at ``estimate`` (its keyframe poses, world frame), the
-    poses between keyframes from ``run``'s own odometry (:func:`residuals_of`).
-    ``landmarks``: id -> surveyed landmark (landmark mode), or None."""
+    poses between keyframes from ``run``'s own odometry as recorded (:func:`residuals_of`, with
+    ``max_gap_s``). ``landmarks``: id -> surveyed landmark (landmark mode), or None. The
+    estimate's self-calibrated range or odometry scales (``selfcal``) are not applied: with range
+    self-calibration the fitted per-metre sigma also holds the scale errors."""
     trajs = {rid: (tr.t, tr.poses) for rid, tr in estimate.trajectories.items()}
-    return residuals_of(detection_rows(run.scans), _tracks(run), trajs, landmarks)
+    return residuals_of(detection_rows(run.scans), _tracks(run), trajs, landmarks, max_gap_s)
 
 
 def residuals_of(
@@ -262,19 +267,30 @@ class OnlineSigmas:
     a buffer of the newest ``keep`` ones; once it holds ``min_residuals``, :meth:`update` returns
     the model fitted to it (:func:`fit_sigmas`), which the tracker gives to the detections it
     builds from then on. Updates are due every ``settle_s`` s until the first fit (the factors
-    built before it keep the configured sigmas for good), then every ``every_s`` s. Residuals at
-    a causal estimate carry its error too, so these sigmas lean large.
+    built before it keep the configured sigmas for good); after it, the buffer is refilled every
+    ``predict_every_s`` s (default ``every_s``; a fixed-lag smoother needs its detections predicted
+    before their keyframes leave the window) and re-fitted every ``every_s`` s. Residuals at a
+    causal estimate carry its error too, so these sigmas lean large.
     """
 
-    def __init__(self, every_s: float, settle_s: float = 2.0, min_residuals: int = 150, keep: int = 5000) -> None:
+    def __init__(
+        self,
+        every_s: float,
+        settle_s: float = 2.0,
+        min_residuals: int = 150,
+        keep: int = 5000,
+        predict_every_s: float | None = None,
+    ) -> None:
         self.every_s = float(every_s)
         self.settle_s = float(settle_s)
-        self.min_residuals = int(min_residuals)
+        self.predict_every_s = self.every_s if predict_every_s is None else float(predict_every_s)
+        self.min_residuals = max(int(min_residuals), MIN_DETECTIONS)
         self._rows: list[DetectionRow] = []  # noted, not yet predicted
         self._res: list[DetectionResiduals] = []
         self._n_res = 0
         self.keep = int(keep)
-        self._next_t = -math.inf
+        self._next_t = -math.inf  # the next update
+        self._next_fit_t = -math.inf  # the next re-fit, once there is a fit
         #: every fit so far: (run time s, LearnedSigmas)
         self.fits: list[tuple[float, LearnedSigmas]] = []
 
@@ -288,21 +304,29 @@ class OnlineSigmas:
             self._next_t = t + self.settle_s
         return t >= self._next_t
 
+    def horizon(self, t: float) -> float | None:
+        """The earliest sample time (s) of the detections an update at ``t`` would predict, None
+        if there are none (the keyframes older than that are not needed)."""
+        cut = t - self.settle_s
+        times = [r[2] for r in self._rows if r[2] <= cut]
+        return min(times) if times else None
+
     def update(
         self,
         t: float,
         tracks: Mapping[int, OdometryTrack],
         keyframes: Mapping[int, tuple[np.ndarray, np.ndarray]],
         landmarks: Mapping[int, Landmark] | None = None,
+        max_gap_s: float = 2.0,
     ) -> LearnedSigmas | None:
-        """Predict the settled detections at ``keyframes`` (as :func:`residuals_of`) and re-fit;
-        returns the new model, or None while too few residuals are buffered."""
-        self._next_t = t + self.settle_s  # until the first fit: as soon as enough are in
+        """Predict the settled detections at ``keyframes`` (as :func:`residuals_of`, with
+        ``max_gap_s``) and, when due, re-fit; returns the new model, or None (no re-fit due, or
+        too few residuals buffered)."""
         cut = t - self.settle_s
         settled = [r for r in self._rows if r[2] <= cut]
         self._rows = [r for r in self._rows if r[2] > cut]
         if settled:
-            res = residuals_of(settled, tracks, keyframes, landmarks)
+            res = residuals_of(settled, tracks, keyframes, landmarks, max_gap_s)
             if len(res):
                 self._res.append(res)
                 self._n_res += len(res)
@@ -316,7 +340,11 @@ class OnlineSigmas:
                     first.range_pred_m[extra:], first.range_err_m[extra:], first.bearing_err_rad[extra:]
                 )
                 self._n_res -= extra
+        if self.fits and t < self._next_fit_t - 1e-9:
+            self._next_t = min(t + self.predict_every_s, self._next_fit_t)
+            return None
         if self._n_res < self.min_residuals:
+            self._next_t = t + self.settle_s  # until the first fit: as soon as enough are in
             return None
         joined = DetectionResiduals(
             *(
@@ -326,5 +354,6 @@ class OnlineSigmas:
         )
         fit = fit_sigmas(joined)
         self.fits.append((t, fit))
-        self._next_t = t + self.every_s
+        self._next_fit_t = t + self.every_s
+        self._next_t = min(t + self.predict_every_s, self._next_fit_t)
         return fit
