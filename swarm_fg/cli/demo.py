@@ -8,11 +8,13 @@ End to end in about a minute, the way a lab would work with real robots:
    its width, the bearing sigma);
 2. the scored run: the simulator (the paper's noise: IR range noise, standoff blind-spot
    outliers, 2-degree bearings, wheel slip) writes DIR/run.mcap;
-3. the paper's UKF (its own settings), the live iSAM2 smoother and the batch smoother (with the
-   calibration of step 1) and per-round direct estimation run on it with the same
-   initialisation; DIR/report/ gets summary.json, report.md and the figures. Prints the table.
+3. the paper's UKF (its own settings), the live iSAM2 smoother and the batch smoother (starting
+   from the calibration of step 1, then fitting their sigmas to the run's own residuals) and
+   per-round direct estimation run on it with the same initialisation; DIR/report/ gets
+   summary.json, report.md and the figures. Prints the table.
 
-``--no-calibration`` skips step 1: the factor graph then uses the paper's sigmas (15 cm, 0.15 rad).
+``--no-calibration`` skips step 1: the factor graph then starts from the paper's sigmas (15 cm,
+0.15 rad).
 """
 
 from __future__ import annotations
@@ -109,7 +111,8 @@ def run(args: argparse.Namespace) -> int:
         o = demo.estimator_settings.noise
         print(
             f"noise calibration: {demo.calibration_path} (factor graph: sigma_range {o.sigma_range_m:.3f} m, huber_k "
-            f"{o.huber_k:.2f}, sigma_bearing {o.sigma_bearing_rad:.4f} rad; the UKF keeps the paper's)"
+            f"{o.huber_k:.2f}, sigma_bearing {o.sigma_bearing_rad:.4f} rad, where live and batch start before "
+            "fitting their own to the run; the UKF keeps the paper's)"
         )
     print(f"run log:  {demo.log_path}")
     print(f"report:   {demo.paths['report']}")
