@@ -76,8 +76,9 @@ class RobustStats:
     inlier_mask: np.ndarray  #: (N,) bool
 
 
-def _truncation_factor(c: float) -> float:
-    """Std of a standard normal truncated to [-c, c]."""
+def truncation_factor(c: float) -> float:
+    """Std of a standard normal truncated to [-c, c] (the factor a clipped sample's std is
+    divided by)."""
     from scipy.stats import norm
 
     mass = 2.0 * norm.cdf(c) - 1.0
@@ -98,7 +99,7 @@ def robust_sigma(x: np.ndarray, clip_sigmas: float = 3.0, max_iter: int = 50) ->
     sigma = _MAD_TO_SIGMA * float(np.median(np.abs(x - center)))
     if sigma == 0.0:
         sigma = float(np.std(x)) or 1e-12
-    factor = _truncation_factor(clip_sigmas)
+    factor = truncation_factor(clip_sigmas)
     mask = np.ones(x.size, dtype=bool)
     for _ in range(max_iter):
         new_mask = np.abs(x - center) <= clip_sigmas * sigma

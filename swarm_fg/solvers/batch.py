@@ -25,7 +25,7 @@ from ..graph.residuals import nis_of
 from ..graph.selfcal import read_scales
 from ..graph.settings import EstimatorSettings
 from .live import IncrementalSmoother, world_covariance
-from .sigma_learning import detection_residuals, fit_sigmas
+from .sigma_learning import detection_residuals, fit_sigmas, keyframe_gap_s
 
 __all__ = ["estimate_batch", "build_graph", "solve_lm", "progress_passes"]
 
@@ -121,7 +121,7 @@ def estimate_batch(
     no_cov = replace(s.batch, batch_covariance=False)
     est = _estimate_batch_once(run, replace(s, batch=no_cov), on_progress)
     landmarks = {lm.id: lm for lm in run.config.landmarks} if s.placement.use_landmarks else None
-    max_gap = max(2.0, 2.0 * s.odometry.keyframe_interval_s)
+    max_gap = keyframe_gap_s(s.odometry.keyframe_interval_s)
     current = s
     covariance_done = False
     for i in range(s.batch.learn_sigmas_passes):

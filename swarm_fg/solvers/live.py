@@ -60,7 +60,7 @@ from ..graph.settings import EstimatorSettings
 from . import odomcal as _odomcal
 from .lag_smoother import lag_smoother
 from .marginals import window_marginals
-from .sigma_learning import OnlineSigmas
+from .sigma_learning import OnlineSigmas, keyframe_gap_s
 
 _LANDMARK_CHR = ord("l")
 #: the live status's recent NIS covers the updates of this many seconds
@@ -247,9 +247,10 @@ class IncrementalSmoother:
         out = self._advance(event.t)
         if self.odometry_scale is not None and isinstance(event, Odometry):
             event = self.odometry_scale.apply(event)
-        self.builder.feed(event)
-        if self.sigmas is not None and isinstance(event, Scan):
-            self.sigmas.note(event)
+        if isinstance(event, Scan):
+            self._take_scan(event)
+        else:
+            self.builder.feed(event)
         if self.build_on_arrival:
             if isinstance(event, Scan):
                 c0 = time.process_time()
@@ -376,7 +377,7 @@ class IncrementalSmoother:
     def _learn_sigmas(self, t: float) -> None:
         """Re-fit the sensor sigmas at run time ``t`` (s) from the settled detections' residuals at
         the current estimate, and build the next detections with them."""
-        max_gap = max(2.0, 2.0 * self.settings.odometry.keyframe_interval_s)
+        max_gap = keyframe_gap_s(self.settings.odometry.keyframe_interval_s)
         horizon = self.sigmas.horizon(t)
         t_min = math.inf if horizon is None else horizon - max_gap  # nothing to predict: no keyframes
         keyframes = {}

@@ -2,9 +2,9 @@
 
 A solution of the whole log predicts every detection: the observer's and the target's poses at
 the detection's sample time are their keyframe poses before it composed with their own
-odometry up to that time, and the prediction is the range and bearing between them
-(:func:`swarm_fg.models.sensor.predict_range_bearing`; a landmark target sits at its surveyed
-position). The differences to the measured range and bearing are the run's residuals, from which
+odometry up to that time, and the prediction is the range and bearing between them (as
+:func:`swarm_fg.models.sensor.predict_range_bearing`, for all detections at once; a landmark target
+sits at its surveyed position). The differences to the measured range and bearing are the run's residuals, from which
 :func:`fit_sigmas` fits the estimator's range/bearing model
 
     sigma_range(r) = sigma_range_m + sigma_range_per_m * r,    sigma_bearing = sigma_bearing_rad
@@ -26,17 +26,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from scipy.optimize import minimize
 
-from ..calibration.noise import _truncation_factor, robust_sigma
+from ..calibration.noise import robust_sigma, truncation_factor
+from ..core.convert import wrap_angle
 from ..core.errors import EstimationError
 from ..core.estimate import SwarmEstimate
 from ..core.events import Landmark, Scan
 from ..core.run import RunLog
-from ..graph.odometry import OdometryTrack, deltas_with_cov
+from ..graph.odometry import OdometryTrack, compose_delta, deltas_with_cov
 from ..graph.settings import NoiseSettings, OdometrySettings
 
 __all__ = [
@@ -47,6 +48,7 @@ __all__ = [
     "detection_rows",
     "residuals_of",
     "fit_sigmas",
+    "keyframe_gap_s",
     "MIN_DETECTIONS",
 ]
 
@@ -61,7 +63,7 @@ BEARING_FLOOR_RAD = 1e-3
 @dataclass(frozen=True)
 class DetectionResiduals:
     """Residuals of a run's detections at a solution, each (N,): predicted range (m), measured
-    minus predicted range (m) and bearing (rad, wrapped to [-pi, pi))."""
+    minus predicted range (m) and bearing (rad, wrapped to (-pi, pi])."""
 
     range_pred_m: np.ndarray
     range_err_m: np.ndarray
@@ -83,14 +85,6 @@ class LearnedSigmas:
     n_range_inliers: int
     n_bearing_inliers: int
 
-    def overrides(self) -> dict[str, float]:
-        """The three ``NoiseSettings`` fields to replace."""
-        return {
-            "sigma_range_m": self.sigma_range_m,
-            "sigma_range_per_m": self.sigma_range_per_m,
-            "sigma_bearing_rad": self.sigma_bearing_rad,
-        }
-
     def applied_to(self, noise: NoiseSettings) -> NoiseSettings:
         """``noise`` with these sigmas (its kernel and correlation model kept)."""
         return replace(
@@ -102,12 +96,7 @@ class LearnedSigmas:
 
     def summary(self) -> dict[str, float | int]:
         """JSON-ready figures (``info["learned_sigmas"]`` of a batch estimate)."""
-        return {
-            **self.overrides(),
-            "n_detections": self.n_detections,
-            "n_range_inliers": self.n_range_inliers,
-            "n_bearing_inliers": self.n_bearing_inliers,
-        }
+        return asdict(self)
 
 
 def _tracks(run: RunLog) -> dict[int, OdometryTrack]:
@@ -123,6 +112,13 @@ def _tracks(run: RunLog) -> dict[int, OdometryTrack]:
         tr.add_many(t[keep], v[keep], w[keep])
         tracks[rid] = tr
     return tracks
+
+
+def keyframe_gap_s(keyframe_interval_s: float) -> float:
+    """How long after its keyframe (s) a detection may be predicted from it with the odometry:
+    two keyframe intervals, at least 2 s (a robot's keyframes are that far apart at most, but
+    for gaps in its odometry)."""
+    return max(2.0, 2.0 * keyframe_interval_s)
 
 
 #: one detection for :func:`residuals_of`: (observer id, target id, sample time s, range m, bearing rad)
@@ -191,8 +187,7 @@ def residuals_of(
     if queries:
         deltas, _ = deltas_with_cov(queries)
         for (which, i, p0), d in zip(slots, deltas, strict=True):
-            c, s = math.cos(p0[2]), math.sin(p0[2])
-            poses[which][i] = (p0[0] + c * d[0] - s * d[1], p0[1] + s * d[0] + c * d[1], p0[2] + d[2])
+            poses[which][i] = compose_delta(p0, d)
     target_xy = poses[1][:, :2].copy()
     for i, row in enumerate(rows):
         if row[1] not in keyframes:
@@ -205,7 +200,7 @@ def residuals_of(
     b_pred = np.arctan2(dy, dx) - o[:, 2]
     meas = np.array([(r[3], r[4]) for r in rows], dtype=float).reshape(n, 2)[ok]
     r_err = meas[:, 0] - r_pred
-    b_err = (meas[:, 1] - b_pred + math.pi) % (2.0 * math.pi) - math.pi
+    b_err = wrap_angle(meas[:, 1] - b_pred)
     return DetectionResiduals(r_pred, r_err, b_err)
 
 
@@ -252,7 +247,7 @@ def fit_sigmas(res: DetectionResiduals, clip_sigmas: float = 3.0) -> LearnedSigm
             f"observer and target, got {int(ok.sum())}"
         )
     r, e, be = res.range_pred_m[ok], res.range_err_m[ok], res.bearing_err_rad[ok]
-    factor = _truncation_factor(clip_sigmas)
+    factor = truncation_factor(clip_sigmas)
     a, b, n_r = _fit_range(r, e, clip_sigmas, factor)
     bs = robust_sigma(be, clip_sigmas)
     sigma_b = max(math.hypot(bs.sigma, bs.center), BEARING_FLOOR_RAD)
