@@ -34,6 +34,10 @@ def test_set_consts_updates_the_host_record_and_a_later_dump(run, protocol, caps
             src.send(Command(0.0, 2, "set_consts"), written)
             # the host's record (StreamConverter: AUTO motion, range calibration) is the written one
             assert src.converter.eeprom[2] == written
+            # playback (its first frames are the session-start DUMP replies, the run's constants) is over
+            # before the next reader opens the port: a legacy DUMP reply carries no sequence number, so a
+            # stale one still on its way would be taken for the answer
+            assert gw.join(5.0)
         finally:
             src.close()
         # the simulated robot answers a later DUMP with what was written

@@ -93,22 +93,34 @@ class GatewayLink:
         return out
 
     def dump(self, robot: int, timeout_s: float) -> dict[int, Any]:
-        """EEPROM constants per answering robot id (``robot`` 0 = every robot answering in ``timeout_s``)."""
+        """EEPROM constants per answering robot id (``robot`` 0 = every robot answering in ``timeout_s``).
+
+        v2: a robot answers DUMP with CONFIG, then an ACK of the DUMP's sequence number. A robot's
+        answer is its newest CONFIG at that ACK, so a CONFIG that was on its way before the answer
+        (a boot, another host's DUMP) is not taken for it; a robot whose ACK is lost counts with its
+        newest CONFIG since the DUMP was sent. Legacy robots do not acknowledge: the first reply
+        from ``robot`` is taken.
+        """
         from ..protocol import legacy, v2
 
-        data, _ = self.encoder.encode(Command(0.0, robot, "dump"))
+        data, seq = self.encoder.encode(Command(0.0, robot, "dump"))
         self.write(data)
         found: dict[int, Any] = {}
+        answered: set[int] = set()  # v2: robots whose ACK of this DUMP arrived
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             for f in self.read_frames(end):
-                if self.protocol == "legacy" and isinstance(f, legacy.ReplyFrame) and f.cmd == legacy.Cmd.DUMP:
-                    found[f.sender] = legacy.EepromData.unpack(f.payload)
-                elif self.protocol == "v2":
-                    msg = v2.parse_message(f)
-                    if isinstance(msg, v2.Config):
-                        found[f.src] = msg.data
-            if robot != 0 and robot in found:
+                if self.protocol == "legacy":
+                    if isinstance(f, legacy.ReplyFrame) and f.cmd == legacy.Cmd.DUMP:
+                        found[f.sender] = legacy.EepromData.unpack(f.payload)
+                        answered.add(f.sender)
+                    continue
+                msg = v2.parse_message(f)
+                if isinstance(msg, v2.Config) and (f.src not in answered or f.src not in found):
+                    found[f.src] = msg.data
+                elif isinstance(msg, v2.Ack) and msg.acked_seq == seq and msg.cmd == legacy.Cmd.DUMP:
+                    answered.add(f.src)
+            if robot != 0 and robot in answered and robot in found:
                 break
         return found
 

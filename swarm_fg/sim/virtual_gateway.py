@@ -318,9 +318,9 @@ def encode_run(
                     robots.state[r].auto = True
                 elif e.name in ("drive", "stop"):
                     robots.state[r].auto = False
-                emit(e.t, robots.frame(r, v2.Ack(int(seq or 0), _cmd_byte(e.name)), e.t))
                 if e.name == "dump":
                     emit(e.t, robots.config_frame(r, e.t))
+                emit(e.t, robots.frame(r, v2.Ack(int(seq or 0), _cmd_byte(e.name)), e.t))
     heartbeats_until(t_last)
     return [r for _, _, r in sorted(out, key=lambda x: (x[0], x[1]))]
 
@@ -509,9 +509,9 @@ class PtyGateway:
                 if r not in self.config.robot_ids:
                     continue
                 status = v2.AckStatus.OK if c is not None else v2.AckStatus.UNSUPPORTED
-                out.append(self._v2_robots.frame(r, v2.Ack(f.seq, msg.cmd, status), t))
-                if msg.cmd == legacy.Cmd.DUMP:
+                if msg.cmd == legacy.Cmd.DUMP and not f.duplicate:  # as the firmware: CONFIG, then the ACK
                     out.append(self._v2_robots.config_frame(r, t, self._eeprom(r)))
+                out.append(self._v2_robots.frame(r, v2.Ack(f.seq, msg.cmd, status), t))
         return out
 
     def _written(self, robot: int, payload: bytes) -> None:
