@@ -28,10 +28,15 @@ def test_set_consts_updates_the_host_record_and_a_later_dump(run, protocol, caps
         before = robot_eeprom(run.config, 2)
         assert before.freq_hz != 1800
         written = dataclasses.replace(before, freq_hz=1800, attraction=1.5)
-        src = SerialSource(gw.device_path, run.config, protocol)
+        src = SerialSource(gw.device_path, run.config, protocol, idle_timeout_s=5.0)
         try:
             src.converter.eeprom[2] = before  # as a DUMP at the session's start left it
             src.send(Command(0.0, 2, "set_consts"), written)
+            if protocol == "v2":  # recorded at the robot's OK
+                assert src.converter.eeprom[2] == before
+                for _ in src:
+                    if src.pending_commands == 0:
+                        break
             # the host's record (StreamConverter: AUTO motion, range calibration) is the written one
             assert src.converter.eeprom[2] == written
             # playback (its first frames are the session-start DUMP replies, the run's constants) is over

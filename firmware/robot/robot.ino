@@ -205,9 +205,9 @@ static void sweepStep() {
   }
 }
 
-static void ack(uint16_t cmd_seq, uint8_t cmd, uint8_t status, bool broadcast) {
+static void ack(uint16_t cmd_seq, uint8_t cmd, uint8_t status, bool spread) {
   uint8_t p[4];
-  if (broadcast) delay(random(50));  // spread the ACKs of a broadcast
+  if (spread) delay(random(50));  // spread the ACKs of a broadcast
   sendFrame(SW_V2_ACK, p, sw_v2_pack_ack(p, cmd_seq, cmd, status));
 }
 
@@ -239,6 +239,9 @@ static void handleCommand(const sw_v2_frame_t *f) {
       setSpeeds(0, 0);
       break;
     case SW_CMD_DUMP:
+      // every robot answers a broadcast DUMP: spread the answers as the ACKs are spread, and keep
+      // CONFIG and its ACK back to back (the host takes the CONFIG numbered right before the ACK)
+      if (bc) delay(random(50));
       sendFrame(SW_V2_CONFIG, (const uint8_t *)&cfg, sizeof cfg);
       break;
     case SW_CMD_SET_CONSTS:
@@ -252,7 +255,7 @@ static void handleCommand(const sw_v2_frame_t *f) {
     default:
       status = SW_V2_ACK_UNSUPPORTED;
   }
-  ack(f->seq, cmd, status, bc);
+  ack(f->seq, cmd, status, bc && cmd != SW_CMD_DUMP);
 }
 
 void interrupt_RFM() { rfm.poll(); }

@@ -69,11 +69,11 @@ class GatewayLink:
 
     def __init__(self, ser: Any, protocol: str) -> None:
         from ..protocol import legacy, v2
-        from ..protocol.commands import CommandEncoder
+        from ..protocol.commands import CommandEncoder, random_first_seq
 
         self.ser = ser
         self.protocol = protocol
-        self.encoder = CommandEncoder(protocol, first_seq=int(time.monotonic() * 1000) & 0xFFFF)
+        self.encoder = CommandEncoder(protocol, first_seq=random_first_seq())
         self.dec: Any = v2.V2Decoder() if protocol == "v2" else legacy.LegacyDecoder()
 
     def write(self, data: bytes) -> None:
@@ -92,43 +92,61 @@ class GatewayLink:
                     return out
         return out
 
-    def dump(self, robot: int, timeout_s: float) -> dict[int, Any]:
+    def dump(self, robot: int, timeout_s: float, retries: int = 3) -> dict[int, Any]:
         """EEPROM constants per answering robot id (``robot`` 0 = every robot answering in ``timeout_s``).
 
-        v2: a robot answers DUMP with CONFIG, then an ACK of the DUMP's sequence number. A robot's
-        answer is its newest CONFIG at that ACK, so a CONFIG that was on its way before the answer
-        (a boot, another host's DUMP) is not taken for it; a robot whose ACK is lost counts with its
-        newest CONFIG since the DUMP was sent. Legacy robots do not acknowledge: the first reply
-        from ``robot`` is taken.
+        v2: a robot's answer is the CONFIG it sent right before its ACK of the DUMP
+        (:class:`~swarm_fg.protocol.commands.DumpAnswers`), never a CONFIG already on its way. A
+        DUMP to one robot is sent again, with a new sequence number, when that robot is silent for
+        ``timeout_s / (retries + 1)`` or ACKs without its answer, at most ``retries`` times; no
+        verified answer = no entry. A broadcast is sent once; a robot whose ACK was lost counts
+        with its newest CONFIG since the DUMP. Legacy robots do not acknowledge: what was waiting
+        on the port is discarded first, then the first reply of each robot is taken.
         """
         from ..protocol import legacy, v2
+        from ..protocol.commands import DumpAnswers
 
-        data, seq = self.encoder.encode(Command(0.0, robot, "dump"))
-        self.write(data)
-        found: dict[int, Any] = {}
-        answered: set[int] = set()  # v2: robots whose ACK of this DUMP arrived
-        end = time.monotonic() + timeout_s
+        answers = DumpAnswers()
+
+        def send() -> float:
+            data, seq = self.encoder.encode(Command(0.0, robot, "dump"))
+            if seq is not None:
+                answers.expect(seq)
+            self.write(data)
+            return time.monotonic()
+
+        if self.protocol == "legacy":
+            reset = getattr(self.ser, "reset_input_buffer", None)
+            if reset is not None:
+                reset()
+        per_try = timeout_s if robot == 0 else max(0.05, timeout_s / (retries + 1))
+        legacy_found: dict[int, Any] = {}
+        tries = 0
+        t_try = send()
+        end = t_try + timeout_s
         while time.monotonic() < end:
-            for f in self.read_frames(end):
+            for f in self.read_frames(min(end, t_try + per_try)):
                 if self.protocol == "legacy":
                     if isinstance(f, legacy.ReplyFrame) and f.cmd == legacy.Cmd.DUMP:
-                        found[f.sender] = legacy.EepromData.unpack(f.payload)
-                        answered.add(f.sender)
-                    continue
-                msg = v2.parse_message(f)
-                if isinstance(msg, v2.Config) and (f.src not in answered or f.src not in found):
-                    found[f.src] = msg.data
-                elif isinstance(msg, v2.Ack) and msg.acked_seq == seq and msg.cmd == legacy.Cmd.DUMP:
-                    answered.add(f.src)
-            if robot != 0 and robot in answered and robot in found:
+                        legacy_found.setdefault(f.sender, legacy.EepromData.unpack(f.payload))
+                else:
+                    answers.on_frame(f, v2.parse_message(f))
+            if robot == 0:
+                continue
+            if robot in answers.answers or robot in legacy_found:
                 break
-        return found
+            now = time.monotonic()
+            if self.protocol == "v2" and tries < retries and (robot in answers.lost or now >= t_try + per_try):
+                answers.lost.discard(robot)
+                tries += 1
+                t_try = send()
+        return legacy_found if self.protocol == "legacy" else answers.result(robot)
 
     def command(self, cmd: Any, eeprom: Any, timeout_s: float, retries: int = 3) -> str:
         """Send ``cmd`` (with ``eeprom`` for SET_CONSTS); what happened, in words. ProtocolError if a
         v2 robot does not acknowledge after ``retries`` retries."""
         from ..protocol import v2
-        from ..protocol.commands import CommandLink
+        from ..protocol.commands import CommandLink, acknowledging_robot
 
         data, seq = self.encoder.encode(cmd, eeprom)
         self.write(data)
@@ -138,7 +156,7 @@ class GatewayLink:
             return "broadcast sent (broadcasts are not retried)"
         link = CommandLink(timeout_s=max(0.05, timeout_s / (retries + 1)), max_retries=retries)
         t0 = time.monotonic()
-        link.sent(seq, cmd.robot, data, 0.0)
+        link.sent(seq, acknowledging_robot(cmd, eeprom), data, 0.0)
         while link.pending:
             for again in link.poll(time.monotonic() - t0):
                 self.write(again)
@@ -146,6 +164,8 @@ class GatewayLink:
                 msg = v2.parse_message(f)
                 if isinstance(msg, v2.Ack) and link.on_ack(f.src, msg):
                     status = v2.AckStatus(msg.status).name if msg.status in (0, 1, 2) else str(msg.status)
+                    if msg.status != v2.AckStatus.OK:
+                        raise ProtocolError(f"robot {f.src} refused {cmd.name} ({status}): nothing was changed")
                     return f"acknowledged by robot {f.src} ({status}, {link.counts['command_retries']} retries)"
         raise ProtocolError(f"robot {cmd.robot} did not acknowledge {cmd.name} after {retries} retries")
 

@@ -114,21 +114,52 @@ class CommandSession:
             else ""
         )
 
-    def dump(self, robot: int, timeout_s: float) -> dict[int, Any]:
-        """Send DUMP through the session and wait for the robots' EEPROM constants (0 = all, the whole timeout)."""
-        conv = self.source.converter
-        before = {r: e for r, e in conv.eeprom.items()}
+    def dump(self, robot: int, timeout_s: float, retries: int = 3) -> dict[int, Any]:
+        """Send DUMP through the session and wait for the robots' EEPROM constants (0 = all, the
+        whole timeout); only answers to this DUMP count, never the constants already on record.
+
+        v2: the answer rule and the re-sends of :meth:`swarm_fg.app.gateway.GatewayLink.dump`. Legacy:
+        the replies that arrive after the DUMP was sent."""
+        if self.source.protocol != "v2":
+            return self._dump_legacy(robot, timeout_s)
+        answers = self.source.watch_dumps()
+        try:
+            per_try = timeout_s if robot == 0 else max(0.05, timeout_s / (retries + 1))
+            t_try = self._submit_dump(robot, timeout_s)
+            end = t_try + timeout_s
+            tries = 0
+            while self._clock() < end:
+                if robot != 0 and robot in answers.answers:
+                    break
+                now = self._clock()
+                if robot != 0 and tries < retries and (robot in answers.lost or now >= t_try + per_try):
+                    answers.lost.discard(robot)
+                    tries += 1
+                    t_try = self._submit_dump(robot, timeout_s)
+                time.sleep(0.01)
+            return answers.result(robot)
+        finally:
+            self.source.unwatch_dumps(answers)
+
+    def _submit_dump(self, robot: int, timeout_s: float) -> float:
         self.source.submit(Command(0.0, robot, "dump"), timeout_s=max(5.0, timeout_s))
-        end = self._clock() + timeout_s
+        return self._clock()
+
+    def _dump_legacy(self, robot: int, timeout_s: float) -> dict[int, Any]:
+        conv = self.source.converter
+        before = dict(conv.eeprom)
+        end = self._submit_dump(robot, timeout_s) + timeout_s
         wanted = set(self.config.robot_ids) if robot == 0 else {robot}
-        while self._clock() < end:
-            if wanted <= set(conv.eeprom) and any(conv.eeprom[r] is not before.get(r) for r in wanted):
-                break
+
+        def fresh() -> dict[int, Any]:
+            return {r: e for r, e in conv.eeprom.items() if r in wanted and e is not before.get(r)}
+
+        while self._clock() < end and not (robot != 0 and fresh()):
             time.sleep(0.01)
-        return {r: e for r, e in conv.eeprom.items() if r in wanted and (e is not before.get(r) or robot != 0)}
+        return fresh()
 
     def _eeprom_with(self, robot: int, changes: dict, timeout_s: float) -> Any:
-        current = self.source.converter.eeprom.get(robot) or self.dump(robot, timeout_s).get(robot)
+        current = self.dump(robot, timeout_s).get(robot)  # what the robot holds now, not the session's record
         if current is None:
             raise ProtocolError(f"robot {robot} did not answer DUMP; cannot build its full EEPROM data")
         node_id = changes.get("node_id")

@@ -27,7 +27,15 @@ from ..core.errors import ConfigError, InputError
 from ..core.events import Command, Event, Landmark, RawSerial, RobotInfo, RunConfig
 from ..core.tomlfile import read_toml
 from ..core.validate import number, positive
-from ..protocol.commands import CommandEncoder, CommandLink, check_protocol
+from ..protocol import v2
+from ..protocol.commands import (
+    CommandEncoder,
+    CommandLink,
+    DumpAnswers,
+    acknowledging_robot,
+    check_protocol,
+    random_first_seq,
+)
 from ..protocol.legacy import EepromData
 from ..protocol.stream import StreamConverter
 
@@ -95,7 +103,7 @@ class SerialSource:
         self._serial = open_serial(port, baudrate, read_timeout_s)
         self._t0 = clock() if t0 is None else t0
         self.converter = StreamConverter(config, protocol, **(converter_options or {}))
-        self._encoder = CommandEncoder(protocol)
+        self._encoder = CommandEncoder(protocol, first_seq=random_first_seq())
         self._link = CommandLink(command_timeout_s, max_retries)
         self._idle_timeout_s = idle_timeout_s
         self._tx: deque[tuple[RawSerial, list[Event]]] = deque()
@@ -108,6 +116,10 @@ class SerialSource:
         self.bytes_written = 0
         import queue
 
+        #: v2 SET_CONSTS sent and not yet acknowledged: seq -> (robot, constants), recorded at the robot's OK
+        self._constants_sent: dict[int, tuple[int, EepromData]] = {}
+        #: v2 DUMP answers being waited for (:meth:`watch_dumps`); replaced, never changed in place (threads)
+        self._dump_watchers: tuple[DumpAnswers, ...] = ()
         #: commands other threads asked for (:meth:`submit`): sent by the iterating thread, the port's only writer
         self._requests: queue.SimpleQueue[_Request] = queue.SimpleQueue()
 
@@ -138,9 +150,15 @@ class SerialSource:
         events: list[Event] = [cmd]
         events.extend(self.converter.on_command(cmd))
         if cmd.name == "set_consts" and eeprom is not None:
-            self.converter.on_constants_written(cmd.robot, eeprom)
+            if seq is None:  # legacy robots do not acknowledge: the record follows the write
+                self.converter.on_constants_written(cmd.robot, eeprom)
+            else:  # v2: the record follows the robot's OK
+                self._constants_sent[seq] = (cmd.robot, eeprom)
         if seq is not None:
-            self._link.sent(seq, cmd.robot, data, t)
+            self._link.sent(seq, acknowledging_robot(cmd, eeprom), data, t)
+            if cmd.name == "dump":
+                for w in self._dump_watchers:
+                    w.expect(seq)
         self._tx.append((raw, events))
         return raw
 
@@ -161,6 +179,17 @@ class SerialSource:
             raise req.error
         assert req.raw is not None
         return req.raw
+
+    def watch_dumps(self) -> DumpAnswers:
+        """Start collecting the answers to the v2 DUMPs sent from now on (the iterating thread
+        feeds them); :meth:`unwatch_dumps` when done."""
+        w = DumpAnswers()
+        self._dump_watchers = (*self._dump_watchers, w)
+        return w
+
+    def unwatch_dumps(self, watcher: DumpAnswers) -> None:
+        """Stop feeding ``watcher``."""
+        self._dump_watchers = tuple(w for w in self._dump_watchers if w is not watcher)
 
     def _serve_requests(self) -> None:
         import queue
@@ -225,6 +254,8 @@ class SerialSource:
             for data in self._link.poll(self.now()):
                 self._write(data)
                 yield RawSerial(self.now(), data, "tx", self.protocol), []
+            for seq in [q for q in self._constants_sent if q in self._link.failed]:
+                del self._constants_sent[seq]  # never acknowledged: the record stays as it was
             try:
                 waiting = self._serial.in_waiting
                 data = self._serial.read(max(1, min(waiting, 65536)))
@@ -244,8 +275,16 @@ class SerialSource:
             raw = RawSerial(t, bytes(data), "rx", self.protocol)
             events = self.converter.feed(raw.data, t)
             for robot, ack in self.converter.acks:
-                self._link.on_ack(robot, ack)
+                if self._link.on_ack(robot, ack):
+                    written = self._constants_sent.pop(ack.acked_seq, None)
+                    if written is not None and ack.status == v2.AckStatus.OK:
+                        self.converter.on_constants_written(*written)
             self.converter.acks.clear()
+            watching = self._dump_watchers
+            for frame, msg in self.converter.dump_replies:
+                for w in watching:
+                    w.on_frame(frame, msg)
+            self.converter.dump_replies.clear()
             yield raw, events
 
 

@@ -14,6 +14,7 @@ commands (robot 0) are sent once and not retried.
 from __future__ import annotations
 
 import logging
+import secrets
 import struct
 from dataclasses import dataclass
 
@@ -28,6 +29,9 @@ __all__ = [
     "check_protocol",
     "CommandEncoder",
     "CommandLink",
+    "DumpAnswers",
+    "acknowledging_robot",
+    "random_first_seq",
     "command_from_v2",
     "command_from_legacy",
 ]
@@ -45,6 +49,22 @@ def check_protocol(protocol: str) -> str:
     if protocol not in PROTOCOLS:
         raise ProtocolError(f"unknown protocol {protocol!r}; use one of {', '.join(PROTOCOLS)}")
     return protocol
+
+
+def random_first_seq() -> int:
+    """A random first v2 host sequence number (u16). The firmware executes a command only when its
+    sequence number differs from the last one it executed (an equal one is a retransmission: ACKed,
+    not executed), and it remembers that across host sessions; a host that always started at 0
+    would have its first command dropped after a session that sent one."""
+    return secrets.randbelow(0x10000)
+
+
+def acknowledging_robot(command: Command, eeprom: EepromData | None = None) -> int:
+    """The robot id whose ACK answers ``command``: a SET_CONSTS that changes the robot's node id
+    is acknowledged from its new address (the firmware re-addresses itself before it ACKs)."""
+    if command.name == "set_consts" and eeprom is not None and eeprom.node_id != command.robot:
+        return int(eeprom.node_id)
+    return int(command.robot)
 
 
 class CommandEncoder:
@@ -166,3 +186,46 @@ class CommandLink:
     def pending(self) -> int:
         """Commands still waiting for their ACK."""
         return len(self._pending)
+
+
+class DumpAnswers:
+    """Sans-I/O: which CONFIG frame answers a v2 DUMP.
+
+    The firmware answers a DUMP with CONFIG and then the ACK of the DUMP's sequence number, back
+    to back, so the answer is the robot's CONFIG whose frame sequence number is the ACK frame's
+    minus one. A CONFIG already on its way (a boot, another host's DUMP) is not that one; when the
+    answer itself was lost, the robot ACKed without a matching CONFIG (:attr:`lost`) and the DUMP
+    has to be sent again (with a new sequence number: a retransmission is only ACKed).
+    """
+
+    def __init__(self) -> None:
+        self.expected: set[int] = set()  #: sequence numbers of the DUMPs sent
+        self.answers: dict[int, EepromData] = {}  #: robot -> the constants it answered with
+        self.newest: dict[int, EepromData] = {}  #: robot -> its newest CONFIG since the first DUMP (unverified)
+        self.lost: set[int] = set()  #: robots that ACKed a DUMP whose answer CONFIG did not arrive
+        self._last_config: dict[int, tuple[int, EepromData]] = {}
+
+    def expect(self, seq: int) -> None:
+        """A DUMP with sequence number ``seq`` was just written."""
+        self.expected.add(seq)
+
+    def on_frame(self, frame: v2.Frame, msg: v2.Message | None) -> None:
+        """Feed every decoded robot frame with its parsed message (``v2.parse_message``)."""
+        if isinstance(msg, v2.Config):
+            self._last_config[frame.src] = (frame.seq, msg.data)
+            self.newest[frame.src] = msg.data
+        elif isinstance(msg, v2.Ack) and msg.cmd == Cmd.DUMP and msg.acked_seq in self.expected:
+            last = self._last_config.get(frame.src)
+            if last is not None and last[0] == (frame.seq - 1) & 0xFFFF:
+                self.answers[frame.src] = last[1]
+                self.lost.discard(frame.src)
+            elif frame.src not in self.answers:
+                self.lost.add(frame.src)
+
+    def result(self, robot: int) -> dict[int, EepromData]:
+        """What a DUMP to ``robot`` (0 = broadcast) found: one robot's verified answer (or nothing);
+        for a broadcast every verified answer, and the newest CONFIG of each robot whose ACK was lost."""
+        if robot != 0:
+            return {robot: self.answers[robot]} if robot in self.answers else {}
+        unverified = {r: e for r, e in self.newest.items() if r not in self.lost}
+        return {**unverified, **self.answers}

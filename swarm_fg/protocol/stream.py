@@ -128,6 +128,8 @@ class StreamConverter:
         self.eeprom: dict[int, EepromData] = {}
         #: ACKs received (v2), as (robot, Ack), for the transport's CommandLink; drained by the caller
         self.acks: deque[tuple[int, v2.Ack]] = deque(maxlen=256)
+        #: v2 CONFIG and ACK frames with their messages, for a DUMP's answer (protocol.commands.DumpAnswers)
+        self.dump_replies: deque[tuple[v2.Frame, v2.Ack | v2.Config]] = deque(maxlen=256)
         self._warned: set[tuple[str, int]] = set()
         self._watermark = -math.inf
         self._assume_stopped = legacy_assume_stopped
@@ -411,9 +413,11 @@ class StreamConverter:
         t_frame = clock.observe(t_host, f.t_us)
         if isinstance(msg, v2.Ack):
             self.acks.append((robot, msg))
+            self.dump_replies.append((f, msg))
             return []
         if isinstance(msg, v2.Config):
             self.eeprom[robot] = msg.data
+            self.dump_replies.append((f, msg))
             return []
         if isinstance(msg, v2.Heartbeat):
             self._auto[robot] = msg.auto

@@ -161,9 +161,10 @@ class _V2Robots:
         self.config = config
         self.state = {r: _RobotState(i) for i, r in enumerate(config.robot_ids)}
 
-    def frame(self, robot: int, msg: v2.Message, t: float) -> bytes:
+    def frame(self, robot: int, msg: v2.Message, t: float, src: int | None = None) -> bytes:
+        """``msg`` from ``robot`` (its frame counter and clock), sent from address ``src`` (default its id)."""
         st = self.state[robot]
-        return v2.encode_message(msg, robot, v2.HOST_ID, st.next_seq(), st.t_us(t))
+        return v2.encode_message(msg, robot if src is None else src, v2.HOST_ID, st.next_seq(), st.t_us(t))
 
     def reframe(self, data: bytes) -> bytes:
         """Re-send encoded frame(s) with the robots' next live sequence numbers (same times, payloads)."""
@@ -511,7 +512,11 @@ class PtyGateway:
                 status = v2.AckStatus.OK if c is not None else v2.AckStatus.UNSUPPORTED
                 if msg.cmd == legacy.Cmd.DUMP and not f.duplicate:  # as the firmware: CONFIG, then the ACK
                     out.append(self._v2_robots.config_frame(r, t, self._eeprom(r)))
-                out.append(self._v2_robots.frame(r, v2.Ack(f.seq, msg.cmd, status), t))
+                # as the firmware: a SET_CONSTS with a new NodeID is ACKed from the new address (the
+                # simulated robot itself keeps its id: the run's frames are recorded under it)
+                renamed = msg.cmd == legacy.Cmd.SET_CONSTS and len(msg.args) == EepromData.SIZE and c is not None
+                src = EepromData.unpack(msg.args).node_id if renamed else None
+                out.append(self._v2_robots.frame(r, v2.Ack(f.seq, msg.cmd, status), t, src=src))
         return out
 
     def _written(self, robot: int, payload: bytes) -> None:
