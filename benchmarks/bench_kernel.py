@@ -145,7 +145,8 @@ def report(out: dict) -> str:
     if sim:
         lines += [f"## Simulated flock, 5 robots, {out['duration_s']:g} s, seeds {out['seeds']}: mean over seeds", "",
                   "Estimator settings: the defaults" + (f" with {json.dumps(out['override'])}" if out.get("override") else
-                                                        " (the paper's sigmas, 0.15 m / 0.15 rad)") + ".", "",
+                                                        " (the paper's sigmas, 0.15 m / 0.15 rad, as the start; "
+                                                        "batch and live learn them from the run's residuals)") + ".", "",
                   "Mean aligned position error (m) live iSAM2 / batch; NEES (dimension 2, gauge frame) live / batch.", "",
                   "| outlier rate | " + " | ".join(kernels) + " |", "|---|" + "---|" * len(kernels)]
         for rate in out["rates"]:
