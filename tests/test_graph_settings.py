@@ -70,3 +70,11 @@ def test_graph_does_not_import_solvers() -> None:
                 assert "solvers" not in mod, f"{path.name} imports {mod}"
             elif isinstance(node, ast.Import):
                 assert not any("solvers" in a.name for a in node.names), path.name
+
+
+def test_the_association_mode_is_overridden_by_its_flat_name_keeping_the_group():
+    from swarm_fg.graph.settings import EstimatorSettings
+
+    s = EstimatorSettings().with_overrides(association_gate_chi2=10.0).with_overrides(association="gated")
+    assert s.association.mode == "gated" and s.association.association_gate_chi2 == 10.0
+    assert s.with_overrides(association="max_mixture").association.mode == "max_mixture"

@@ -46,6 +46,15 @@ def test_fit_includes_a_bias_the_estimator_does_not_model():
     assert fit_sigmas(biased).sigma_bearing_rad == pytest.approx(0.02 * np.sqrt(2.0), rel=0.03)
 
 
+def test_a_range_bias_larger_than_the_spread_counts_as_error():
+    rng = np.random.default_rng(5)
+    r = rng.uniform(0.2, 3.0, 2000)
+    res = DetectionResiduals(r, 0.2 + rng.normal(0.0, 0.01, 2000), rng.normal(0.0, 0.02, 2000))
+    fit = fit_sigmas(res)
+    assert fit.sigma_range_m + fit.sigma_range_per_m * np.median(r) == pytest.approx(0.2, rel=0.05)
+    assert fit.n_range_inliers > 1900
+
+
 def test_noise_free_residuals_give_the_floors():
     from swarm_fg.solvers.sigma_learning import BEARING_FLOOR_RAD, RANGE_FLOOR_M
 
@@ -201,7 +210,13 @@ def test_batch_and_compare_commands_report_the_learned_sigmas(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "sensor sigmas learned from the residuals: range" in out and "x range, bearing" in out
     assert main(["batch", str(path), "--out", str(tmp_path / "b.mcap"), "--no-progress", "--no-learn-sigmas"]) == 0
-    assert "sensor sigmas learned" not in capsys.readouterr().out
+    assert "sensor sigmas" not in capsys.readouterr().out
+    assert main(["track", "--replay", str(path), "--no-progress"]) == 0
+    assert "sensor sigmas learned from the residuals: range" in capsys.readouterr().out  # the live fit, the last
+    short = tmp_path / "short.mcap"
+    write_log(short, sim.config, [e for e in sim.events if e.t < 4.0])
+    assert main(["track", "--replay", str(short), "--no-progress"]) == 0
+    assert "sensor sigmas not learned" in capsys.readouterr().out
     rep = tmp_path / "rep"
     assert main(["compare", str(path), "--methods", "isam2,batch", "--report", str(rep), "--no-progress"]) == 0
     summary = json.loads((rep / "summary.json").read_text())
@@ -211,6 +226,18 @@ def test_batch_and_compare_commands_report_the_learned_sigmas(tmp_path, capsys):
     report = (rep / "report.md").read_text()
     assert "batch sensor sigmas learned from its own residuals" in report
     assert "isam2 sensor sigmas learned from its own residuals (the last of" in report
+
+
+def test_sigmas_given_on_the_command_line_are_kept_unless_learning_is_asked_for():
+    import argparse
+
+    from swarm_fg.cli.batch import estimator_settings
+
+    for typed in ({"sigma_range": 0.05}, {"sigma_bearing": 0.02}):
+        kept = estimator_settings(argparse.Namespace(learn_sigmas=None, **typed))
+        assert not kept.batch.learn_sigmas and kept.isam2.learn_sigmas_every_s == 0.0
+        asked = estimator_settings(argparse.Namespace(learn_sigmas=True, **typed))
+        assert asked.batch.learn_sigmas and asked.isam2.learn_sigmas_every_s > 0.0
 
 
 @pytest.mark.parametrize(
@@ -281,3 +308,20 @@ def test_fixed_lag_tracker_predicts_its_detections_before_they_leave_the_window(
     lag = estimate_live(run, s.with_overrides(fixed_lag_s=6.0)).info["learned_sigmas"][-1]
     assert lag["t_s"] == pytest.approx(full["t_s"], abs=3.0)
     assert lag["n_detections"] > 0.85 * full["n_detections"]
+
+
+def test_a_run_whose_detections_name_no_target_is_solved_once_and_says_so(monkeypatch, caplog):
+    import swarm_fg.solvers.batch as batch
+
+    sim = shared_run(SimSettings("waypoints", 4, 20.0, seed=1, n_bins=2))  # frequency reuse: unnamed detections
+    run = RunLog.from_events(sim.config, sim.events)
+    solves, progress = [], []
+    once = batch._estimate_batch_once
+    monkeypatch.setattr(batch, "_estimate_batch_once", lambda *a, **k: solves.append(1) or once(*a, **k))
+    s = EstimatorSettings().with_overrides(initializer="direct", association="gated")
+    est = estimate_batch(run, s, on_progress=progress.append)
+    assert len(solves) == 1 and est.info["learned_sigmas"] == []
+    assert "sensor sigmas not learned" in caplog.text
+    one_pass: list[int] = []
+    estimate_batch(run, s.with_overrides(learn_sigmas=False), on_progress=one_pass.append)
+    assert sum(progress) == batch.progress_passes(s) * sum(one_pass) > 0  # the bar still ends full

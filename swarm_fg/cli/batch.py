@@ -14,7 +14,14 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["register", "run", "add_estimator_arguments", "estimator_settings", "settings_file_overrides"]
+__all__ = [
+    "register",
+    "run",
+    "add_estimator_arguments",
+    "estimator_settings",
+    "print_learned_sigmas",
+    "settings_file_overrides",
+]
 
 
 def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
@@ -36,14 +43,16 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
         type=v.float_in(MIN_SIGMA, 100.0),
         default=None,
         metavar="M",
-        help="1-sigma range noise in metres (default: 0.15)",
+        help="1-sigma range noise in metres (default: 0.15, then learned from the run); given, it is kept "
+        "(no sigma learning unless --learn-sigmas)",
     )
     g.add_argument(
         "--sigma-bearing",
         type=v.float_in(MIN_SIGMA, 10.0),
         default=None,
         metavar="RAD",
-        help="1-sigma bearing noise in radians (default: 0.15)",
+        help="1-sigma bearing noise in radians (default: 0.15, then learned from the run); given, it is "
+        "kept (no sigma learning unless --learn-sigmas)",
     )
     g.add_argument(
         "--robust",
@@ -107,8 +116,25 @@ def add_learn_sigmas_argument(p: argparse._ActionsContainer) -> None:
         "residuals, no ground truth: batch solves, fits and solves again (about twice the time); the "
         "live tracker fits them once 150 detections have settled and every 30 s after, for the "
         "detections it adds from then on. The fits are in the estimate's info (learned_sigmas). "
-        "Default: on, but off for runs whose sigmas were calibrated (MRCLAM)",
+        "Default: on, but off when --sigma-range or --sigma-bearing is given and for runs whose "
+        "sigmas were calibrated (MRCLAM); a calibration file's [noise] sigmas (--settings) are a start",
     )
+
+
+def print_learned_sigmas(info: dict, enabled: bool, every_fit: bool = True) -> None:
+    """Print the sensor sigmas an estimator learned (``info["learned_sigmas"]``: each fit, or only
+    the last), or that it learned none although ``enabled``."""
+    fits = info.get("learned_sigmas") or []
+    if enabled and not fits:
+        print(
+            "  sensor sigmas not learned (too few detections with both robots placed): the configured ones throughout"
+        )
+    for fit in fits if every_fit else fits[-1:]:
+        print(
+            f"  sensor sigmas learned from the residuals: range {fit['sigma_range_m']:.4f} m + "
+            f"{fit['sigma_range_per_m']:.4f} x range, bearing {fit['sigma_bearing_rad']:.4f} rad "
+            f"({fit['n_detections']} detections" + ("" if every_fit else f"; the last of {len(fits)} fits") + ")"
+        )
 
 
 def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = None, **extra):
@@ -134,6 +160,8 @@ def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = Non
         use_landmarks=False if flag("no_landmarks") else None,
     )
     learn = flag("learn_sigmas")
+    if learn is None and (flag("sigma_range") is not None or flag("sigma_bearing") is not None):
+        learn = False  # sigmas the user typed are the ones to use
     if learn is not None:
         overrides["learn_sigmas"] = learn
         if not learn:
@@ -332,12 +360,7 @@ def run(args: argparse.Namespace) -> int:
 
         path = save_calibration(args.write_calibration, updated_calibration(log.config, info, source=str(args.log)))
         extra.append(f"calibration {path}")
-    for fit in info.get("learned_sigmas") or []:
-        print(
-            f"  sensor sigmas learned from the residuals: range {fit['sigma_range_m']:.4f} m + "
-            f"{fit['sigma_range_per_m']:.4f} x range, bearing {fit['sigma_bearing_rad']:.4f} rad "
-            f"({fit['n_detections']} detections)"
-        )
+    print_learned_sigmas(info, settings.batch.learn_sigmas)
     for name in ("range_scale", "beacon_scale", "odometry_scale"):
         if info.get(name):
             print(

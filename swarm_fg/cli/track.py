@@ -32,7 +32,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .batch import add_estimator_arguments, estimator_settings
+from .batch import add_estimator_arguments, estimator_settings, print_learned_sigmas
 
 __all__ = ["register", "run", "DEFAULT_TRACK_LAG_S", "port_settings", "track_lag_s"]
 
@@ -395,6 +395,7 @@ def run(args: argparse.Namespace) -> int:
         + (f" -> {args.out}" if args.out else "")
         + (f"; not placed: {missing}" if missing else "")
     )
+    print_learned_sigmas(info, settings.isam2.learn_sigmas_every_s > 0.0, every_fit=False)
     if serial_source is not None:
         _report_source(serial_source, args)
     return 130 if interrupted else 0

@@ -627,4 +627,8 @@ class EstimatorSettings:
         unknown = set(overrides) - set(_FLAT)
         if unknown:
             raise ConfigError(f"unknown estimator settings: {sorted(unknown)}")
-        return EstimatorSettings(**{g: getattr(self, g) for g in GROUPS}, **overrides)
+        groups = {g: getattr(self, g) for g in GROUPS}
+        if "association" in overrides:  # the association mode's flat name is also its group's name
+            g, f = _FLAT["association"]
+            groups[g] = replace(groups[g], **{f: overrides.pop("association")})
+        return EstimatorSettings(**groups, **overrides)

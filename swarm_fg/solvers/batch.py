@@ -25,7 +25,7 @@ from ..graph.residuals import nis_of
 from ..graph.selfcal import read_scales
 from ..graph.settings import EstimatorSettings
 from .live import IncrementalSmoother, world_covariance
-from .sigma_learning import detection_residuals, fit_sigmas, keyframe_gap_s
+from .sigma_learning import MIN_DETECTIONS, detection_residuals, detection_rows, fit_sigmas, keyframe_gap_s
 
 __all__ = ["estimate_batch", "build_graph", "solve_lm", "progress_passes"]
 
@@ -116,6 +116,26 @@ def estimate_batch(
     s = settings or EstimatorSettings()
     if not s.batch.learn_sigmas:
         return _estimate_batch_once(run, s, on_progress)
+    n_identified = len(detection_rows(run.scans))
+    if n_identified < MIN_DETECTIONS:  # nothing to fit (e.g. frequency reuse: no detection names its target)
+        log.warning(
+            "batch: sensor sigmas not learned (%d detections name their target, %d needed); the configured ones are kept",
+            n_identified,
+            MIN_DETECTIONS,
+        )
+        consumed = [0]
+
+        def counted(n: int) -> None:
+            consumed[0] += n
+            if on_progress is not None:
+                on_progress(n)
+
+        est = _estimate_batch_once(run, s, counted)
+        if on_progress is not None:
+            for _ in range(s.batch.learn_sigmas_passes):  # the passes the progress bar counted on
+                on_progress(consumed[0])
+        est.info["learned_sigmas"] = []
+        return est
     t_start = time.perf_counter()
     fits: list[dict[str, float | int]] = []
     no_cov = replace(s.batch, batch_covariance=False)

@@ -32,6 +32,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from ..calibration.noise import robust_sigma, truncation_factor
+from ..core.blas import single_thread_blas
 from ..core.convert import wrap_angle
 from ..core.errors import EstimationError
 from ..core.estimate import SwarmEstimate
@@ -206,31 +207,34 @@ def residuals_of(
 
 def _fit_range(r: np.ndarray, e: np.ndarray, clip: float, factor: float) -> tuple[float, float, int]:
     """ML fit of sigma(r) = a + b r on the clipped residuals; returns (a, b, inliers)."""
-    a = max(robust_sigma(e, clip).sigma, RANGE_FLOOR_M)
+    start = robust_sigma(e, clip)
+    a = max(math.hypot(start.sigma, start.center), RANGE_FLOOR_M)  # about zero: a bias counts as error
     b = 0.0
-    mask = np.ones(len(e), dtype=bool)
+    mask = np.zeros(len(e), dtype=bool)
     r_scale = float(np.median(r)) or 1.0
 
-    def nll(x: np.ndarray, rr: np.ndarray, ee: np.ndarray) -> float:
-        s = x[0] + x[1] * rr / r_scale
-        return float(np.sum(np.log(s) + 0.5 * (ee / s) ** 2))
+    def nll(x: np.ndarray, rr: np.ndarray, ee: np.ndarray) -> tuple[float, np.ndarray]:
+        s = x[0] + x[1] * rr
+        w = 1.0 / s - ee * ee / s**3
+        return float(np.sum(np.log(s) + 0.5 * (ee / s) ** 2)), np.array([w.sum(), (w * rr).sum()])
 
-    for _ in range(30):
-        s = a + b * r
-        new_mask = np.abs(e) <= clip * s
-        if new_mask.sum() < 3:
-            break
-        res = minimize(
-            nll,
-            np.array([a, b * r_scale]),
-            args=(r[new_mask], e[new_mask]),
-            method="L-BFGS-B",
-            bounds=[(RANGE_FLOOR_M, 100.0), (0.0, 100.0)],
-        )
-        a, b = float(res.x[0]) / factor, float(res.x[1]) / r_scale / factor
-        if np.array_equal(new_mask, mask):
-            break
-        mask = new_mask
+    with single_thread_blas():  # a 2-parameter fit: BLAS threads only cost their start-up
+        for _ in range(30):
+            new_mask = np.abs(e) <= clip * (a + b * r)
+            if new_mask.sum() < 3:
+                break
+            res = minimize(
+                nll,
+                np.array([a, b * r_scale]),
+                args=(r[new_mask] / r_scale, e[new_mask]),
+                jac=True,
+                method="L-BFGS-B",
+                bounds=[(RANGE_FLOOR_M, 100.0), (0.0, 100.0)],
+            )
+            a, b = float(res.x[0]) / factor, float(res.x[1]) / r_scale / factor
+            if np.array_equal(new_mask, mask):
+                break
+            mask = new_mask
     return max(a, RANGE_FLOOR_M), b, int(mask.sum())
 
 
