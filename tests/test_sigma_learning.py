@@ -101,6 +101,30 @@ def test_residuals_at_the_truth_are_the_simulators_noise():
     assert fit_sigmas(detection_residuals(run, est)).sigma_bearing_rad > 2 * fit.sigma_bearing_rad
 
 
+def test_self_calibrated_range_scales_are_taken_out_of_the_residuals():
+    """A receiver reading 20 % long and a beacon 10 % short, both estimated (``info``): the
+    residuals are those of the unscaled run."""
+    sim = shared_run(SimSettings("flock", 5, 60.0, seed=2))
+    run = RunLog.from_events(sim.config, sim.events)
+    rx, bx = run.config.robot_ids[0], run.config.robot_ids[1]
+    scaled = [
+        replace(
+            sc,
+            detections=tuple(
+                replace(d, range_m=d.range_m * (1.2 if sc.robot == rx else 1.0) * (0.9 if d.target == bx else 1.0))
+                for d in sc.detections
+            ),
+        )
+        for sc in run.scans
+    ]
+    run_scaled = replace(run, scans=scaled)
+    truth = _truth_estimate(run)
+    plain = detection_residuals(run, truth).range_err_m
+    assert np.abs(detection_residuals(run_scaled, truth).range_err_m - plain).max() > 0.05  # the scale errors show
+    truth.info.update({"range_scale": {rx: (1.2, 0.01)}, "beacon_scale": {bx: (0.9, 0.01)}})
+    assert np.allclose(detection_residuals(run_scaled, truth).range_err_m, plain, atol=1e-9)
+
+
 @pytest.mark.parametrize("seed", [1, 3])
 def test_batch_with_learned_sigmas_is_more_accurate_than_with_the_papers(seed):
     sim = shared_run(SimSettings("flock", 5, 120.0, seed=seed))

@@ -145,10 +145,23 @@ def detection_residuals(
     """Residuals of ``run``'s detections at ``estimate`` (its keyframe poses, world frame), the
     poses between keyframes from ``run``'s own odometry as recorded (:func:`residuals_of`, with
     ``max_gap_s``). ``landmarks``: id -> surveyed landmark (landmark mode), or None. The
-    estimate's self-calibrated range or odometry scales (``selfcal``) are not applied: with range
-    self-calibration the fitted per-metre sigma also holds the scale errors."""
+    estimate's self-calibrated range scales (``info["range_scale"]``, ``info["beacon_scale"]``:
+    measured = observer's scale x target beacon's x true range) divide the measured ranges, so
+    the fit holds the sensor's noise, not the scale errors the estimate already found; its
+    odometry scales are not applied (a second-order effect over a keyframe gap)."""
     trajs = {rid: (tr.t, tr.poses) for rid, tr in estimate.trajectories.items()}
-    return residuals_of(detection_rows(run.scans), _tracks(run), trajs, landmarks, max_gap_s)
+    return residuals_of(
+        _scale_corrected(detection_rows(run.scans), estimate.info), _tracks(run), trajs, landmarks, max_gap_s
+    )
+
+
+def _scale_corrected(rows: list[DetectionRow], info: Mapping) -> list[DetectionRow]:
+    """``rows`` with each range divided by the estimated receiver and beacon scales (1 where none)."""
+    receiver = {int(k): float(v[0]) for k, v in (info.get("range_scale") or {}).items()}
+    beacon = {int(k): float(v[0]) for k, v in (info.get("beacon_scale") or {}).items()}
+    if not receiver and not beacon:
+        return rows
+    return [(o, tgt, t, r / (receiver.get(o, 1.0) * beacon.get(tgt, 1.0)), b) for o, tgt, t, r, b in rows]
 
 
 def residuals_of(
