@@ -191,3 +191,62 @@ def test_charuco_calibration_recovers_intrinsics(tmp_path, capsys):
     np.testing.assert_allclose(back.camera_matrix, cam.camera_matrix, rtol=1e-9)
     assert (back.image_width, back.image_height) == (640, 480) and "ChArUco" in back.meta["method"]
     assert main(["calibrate", "camera", paths[0], "--out", str(out)]) == 4  # one view: CalibrationError
+
+
+@pytest.mark.parametrize(
+    "edit, says",
+    [
+        ({"marker_size_m": "7.1cm"}, "marker_size_m"),
+        ({"marker_size_m": 7.1}, "marker_size_m"),  # centimetres typed as metres
+        ({"heading_offset_rad": -90}, "heading_offset_rad"),  # degrees typed as radians
+        ({"robots": "x"}, "robots"),
+        ({"robot": {"center_offset_m": 3}}, "center_offset_m"),
+        ({"robot": {"center_offset_m": [0.0]}}, "center_offset_m"),
+        ({"robot": {"gap_m": -0.5}}, "gap_m"),
+        ({"robot": {"marker_size_m": True}}, "marker_size_m"),
+    ],
+)
+def test_a_hand_edited_marker_map_with_a_wrong_type_or_unit_is_a_one_line_error(tmp_path, capsys, edit, says):
+    import tomllib
+
+    import tomlkit
+
+    src = Path(__file__).resolve().parents[1] / "calibration" / "swarm_thesis_markers.toml"
+    doc = tomllib.loads(src.read_text())
+    for k, v in edit.items():
+        if k == "robot":
+            doc["robots"][0].update(v)
+        else:
+            doc[k] = v
+    bad = tmp_path / "map.toml"
+    bad.write_text(tomlkit.dumps(doc))
+    from swarm_fg.core.errors import ConfigError
+    from swarm_fg.groundtruth.markers import load_marker_map
+
+    with pytest.raises(ConfigError, match=says):
+        load_marker_map(bad)
+    img = tmp_path / "f.png"
+    import cv2
+
+    cv2.imwrite(str(img), np.zeros((48, 64), np.uint8))
+    assert main(["mocap", str(img), "--markers", str(bad)]) != 0
+    err = capsys.readouterr().err
+    assert says in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_mocap_out_refuses_to_write_a_log_without_a_pose(tmp_path, capsys):
+    import cv2
+
+    from swarm_fg.groundtruth.camera import save_camera_calibration
+
+    cam_toml = save_camera_calibration(tmp_path / "cam.toml", _real_camera() if DATA.exists() else _synthetic_camera())
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((1080, 1920), 200, np.uint8))
+    markers = Path(__file__).resolve().parents[1] / "calibration" / "swarm_thesis_markers.toml"
+    out = tmp_path / "gt.mcap"
+    assert main(["mocap", str(blank), "--camera-calib", str(cam_toml), "--markers", str(markers), "--out", str(out)]) != 0
+    assert "no robot pose" in capsys.readouterr().err and not out.exists()
+
+
+def _synthetic_camera() -> CameraCalibration:
+    return CameraCalibration(np.array([[1400.0, 0, 960], [0, 1400.0, 540], [0, 0, 1]]), np.zeros(5), 1920, 1080)

@@ -229,6 +229,9 @@ def run(args: argparse.Namespace) -> int:
         gt_all = (
             observations_to_ground_truth(tracker.observations, mmap, tracker.plane, camera) if tracker.plane else []
         )
+        if args.out and not gt_all:
+            why = "no floor plane was found" if not tracker.plane else "no robot's board was seen"
+            raise InputError(f"no robot pose in {len(tracker.observations)} observations ({why}): {args.out} not written")
         if args.out:
             cfg = RunConfig(
                 robots=tuple(RobotInfo(r) for r in mmap.robot_ids),

@@ -136,31 +136,55 @@ def _pair_layout(ids: list[int], size: float, gap: float) -> tuple[MarkerPlaceme
     return (MarkerPlacement(ids[0], off, 0.0, size), MarkerPlacement(ids[1], -off, 0.0, size))
 
 
+#: plausible marker edge lengths, m (a value outside is most likely in the wrong unit: cm, mm)
+MARKER_SIZE_RANGE_M = (0.005, 1.0)
+
+
+def _number(value: Any, what: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+    """``value`` as a float in [lo, hi]; ConfigError naming ``what`` otherwise (booleans are not numbers)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{what} must be a number, got {value!r}")
+    if not lo <= value <= hi:
+        raise ConfigError(f"{what} must be in [{lo:g}, {hi:g}], got {value!r}")
+    return float(value)
+
+
+def _size(value: Any, what: str) -> float:
+    lo, hi = MARKER_SIZE_RANGE_M
+    return _number(value, f"{what} (m; a marker's edge is {lo * 1e3:g} mm to {hi:g} m)", lo, hi)
+
+
+def _heading(value: Any, what: str) -> float:
+    return _number(value, f"{what} (rad)", -2 * math.pi, 2 * math.pi)
+
+
 def marker_map_from_dict(data: Mapping[str, Any], where: str = "marker map") -> MarkerMap:
-    """Build a :class:`MarkerMap` from parsed MAP.toml content; ConfigError when invalid."""
+    """Build a :class:`MarkerMap` from parsed MAP.toml content; ConfigError when invalid (a wrong
+    type, or a size, offset or gap outside what a robot's marker board can be: a unit mistake)."""
     if data.get("format", FORMAT) != FORMAT:
         raise ConfigError(f"{where}: unsupported marker map format {data.get('format')!r}")
-    size0 = float(data.get("marker_size_m", SWARM_THESIS_MARKER_SIZE_M))
-    off0 = float(data.get("heading_offset_rad", 0.0))
+    size0 = _size(data.get("marker_size_m", SWARM_THESIS_MARKER_SIZE_M), f"{where}: marker_size_m")
+    off0 = _heading(data.get("heading_offset_rad", 0.0), f"{where}: heading_offset_rad")
     boards = []
     entries = data.get("robots", [])
+    if not isinstance(entries, list) or not all(isinstance(e, Mapping) for e in entries):
+        raise ConfigError(f"{where}: 'robots' must be a list of [[robots]] tables")
     if not entries:
         raise ConfigError(f"{where}: no [[robots]] entries")
     for i, e in enumerate(entries):
-        if not isinstance(e.get("id"), int):
+        if isinstance(e.get("id"), bool) or not isinstance(e.get("id"), int):
             raise ConfigError(f"{where}: robots entry {i} has no integer 'id'")
-        size = float(e.get("marker_size_m", size0))
-        if not size > 0:
-            raise ConfigError(f"{where}: robot {e['id']}: marker_size_m must be positive")
+        here = f"{where}: robot {e['id']}"
+        size = _size(e.get("marker_size_m", size0), f"{here}: marker_size_m")
         try:
             if "layout" in e:
                 placements = tuple(
                     MarkerPlacement(
                         int(m["id"]),
-                        float(m.get("x_m", 0.0)),
-                        float(m.get("y_m", 0.0)),
-                        float(m.get("size_m", size)),
-                        float(m.get("yaw_rad", 0.0)),
+                        _number(m.get("x_m", 0.0), f"{here}: layout x_m", -1.0, 1.0),
+                        _number(m.get("y_m", 0.0), f"{here}: layout y_m", -1.0, 1.0),
+                        _size(m.get("size_m", size), f"{here}: layout size_m"),
+                        _heading(m.get("yaw_rad", 0.0), f"{here}: layout yaw_rad"),
                     )
                     for m in e["layout"]
                 )
@@ -169,19 +193,20 @@ def marker_map_from_dict(data: Mapping[str, Any], where: str = "marker map") -> 
                 if len(ids) == 1:
                     placements = (MarkerPlacement(ids[0], 0.0, 0.0, size),)
                 elif len(ids) == 2:
-                    placements = _pair_layout(ids, size, float(e.get("gap_m", 0.5 * size)))
+                    gap = _number(e.get("gap_m", 0.5 * size), f"{here}: gap_m (m)", 0.0, 1.0)
+                    placements = _pair_layout(ids, size, gap)
                 else:
-                    raise ConfigError(
-                        f"{where}: robot {e['id']}: 'markers' must list 1 or 2 ids (use 'layout' for other boards)"
-                    )
+                    raise ConfigError(f"{here}: 'markers' must list 1 or 2 ids (use 'layout' for other boards)")
         except (KeyError, TypeError, ValueError) as exc:
-            raise ConfigError(f"{where}: robot {e['id']}: bad marker layout ({exc})") from None
+            raise ConfigError(f"{here}: bad marker layout ({exc})") from None
         if not placements:
-            raise ConfigError(f"{where}: robot {e['id']} has no markers")
+            raise ConfigError(f"{here} has no markers")
         co = e.get("center_offset_m", [0.0, 0.0])
-        boards.append(
-            RobotBoard(int(e["id"]), placements, float(e.get("heading_offset_rad", off0)), (float(co[0]), float(co[1])))
-        )
+        if not isinstance(co, (list, tuple)) or len(co) != 2:
+            raise ConfigError(f"{here}: center_offset_m must be [x, y] in metres, got {co!r}")
+        center = tuple(_number(c, f"{here}: center_offset_m", -1.0, 1.0) for c in co)
+        heading = _heading(e.get("heading_offset_rad", off0), f"{here}: heading_offset_rad")
+        boards.append(RobotBoard(int(e["id"]), placements, heading, (center[0], center[1])))
     return MarkerMap(tuple(boards), str(data.get("dictionary", "DICT_6X6_250")))
 
 
