@@ -192,3 +192,35 @@ def test_ranges_that_do_not_vary_are_refused_and_non_finite_ones_left_out():
     r_nan = np.r_[r, np.nan, np.inf]
     got = characterise_noise(r_nan, 0.61)
     assert got.n_samples == 200 and got.sigma_range_robust_m == pytest.approx(ref.sigma_range_robust_m)
+
+
+def test_noise_out_onto_a_range_calibration_keeps_its_laws(tmp_path, capsys):
+    from swarm_fg.calibration.files import CalibrationFile, load_calibration_file, save_calibration
+
+    rng = np.random.default_rng(6)
+    cfg, scans, gts, odo = _synthetic_run(rng, n_scans=150)
+    log = tmp_path / "noise.mcap"
+    write_log(log, cfg, [*odo, *scans, *gts])
+    cal = tmp_path / "cal.toml"
+    ranges = {3: {"range_a": 0.3, "range_b": -1.9}}
+    save_calibration(cal, CalibrationFile(meta={"tool": "swarm-fg calibrate range"}, robots=ranges))
+    assert main(["calibrate", "noise", str(log), "--distance", "0.61", "--out", str(cal)]) == 0
+    assert "its robots kept" in capsys.readouterr().out
+    both = load_calibration_file(cal)
+    assert both.robots[3]["range_a"] == pytest.approx(0.3) and both.robots[3]["range_b"] == pytest.approx(-1.9)
+    assert both.noise["sigma_range_m"] > 0
+
+
+def test_settings_refuse_a_calibration_without_noise_and_booleans_as_numbers(tmp_path):
+    from swarm_fg.calibration.files import CalibrationFile, save_calibration
+    from swarm_fg.cli.batch import settings_file_overrides
+    from swarm_fg.core.errors import ConfigError
+
+    ranges = tmp_path / "ranges.toml"
+    save_calibration(ranges, CalibrationFile(robots={3: {"range_a": 0.3, "range_b": -1.9}}))
+    with pytest.raises(ConfigError, match="without a \\[noise\\] table"):
+        settings_file_overrides(str(ranges))
+    typed = tmp_path / "bool.toml"
+    typed.write_text("[noise]\nsigma_range_m = true\n")
+    with pytest.raises(ConfigError, match="sigma_range_m must be a positive number"):
+        settings_file_overrides(str(typed))

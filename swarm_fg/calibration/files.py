@@ -156,7 +156,7 @@ def noise_estimator_overrides(noise: Mapping[str, Any] | None) -> dict[str, Any]
     for key in NOISE_ESTIMATOR_KEYS:
         if noise and key in noise:
             v = noise[key]
-            if not isinstance(v, (int, float)) or not (v > 0 and math.isfinite(v)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and math.isfinite(v)):
                 raise ConfigError(f"[noise] {key} must be a positive number, got {v!r}")
             out[key] = float(v)
     return out

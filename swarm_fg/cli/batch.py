@@ -188,6 +188,11 @@ def settings_file_overrides(path: str) -> dict:
         if not isinstance(doc["noise"], dict):
             raise ConfigError(f"{path}: [noise] must be a table")
         out.update(noise_estimator_overrides(doc["noise"]))
+    if "noise" not in doc and "estimator" not in doc and str(doc.get("format", "")).startswith("swarm_fg.calibration"):
+        raise ConfigError(
+            f"{path} is a calibration file without a [noise] table: --settings takes a [noise] or [estimator] "
+            "table (range laws go to the robots with `calibrate range --push`, or into the registry for --robots)"
+        )
     table = doc.get("estimator", {} if "noise" in doc else doc)
     if not isinstance(table, dict):
         raise ConfigError(f"{path}: [estimator] must be a table")

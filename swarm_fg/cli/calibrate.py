@@ -312,6 +312,26 @@ def _push(args: argparse.Namespace, fit) -> None:
         raise SwarmFGError(f"pushing the constants to robot {args.robot} failed: {exc}") from None
 
 
+def _keep_existing_calibration(path: str, cal):
+    """``cal``'s [noise] table on top of what the calibration file at ``path`` already holds (its
+    range laws, pairs, default), and a note of what was kept ("" when there was no such file)."""
+    import dataclasses
+    from pathlib import Path
+
+    from ..calibration.files import load_calibration_file
+    from ..core.errors import SwarmFGError
+
+    if not Path(path).is_file():
+        return cal, ""
+    try:
+        old = load_calibration_file(path)
+    except SwarmFGError:
+        return cal, ""  # not a calibration file: the output check decides whether it may be replaced
+    kept = [name for name, has in (("robots", old.robots), ("pairs", old.pairs), ("default", old.default)) if has]
+    merged = dataclasses.replace(old, noise=cal.noise, meta={**old.meta, "noise": cal.meta})
+    return merged, (f" (its {', '.join(kept)} kept)" if kept else "")
+
+
 def run_noise(args: argparse.Namespace) -> int:
     from ..calibration.files import save_calibration
     from ..calibration.noise import calibrate_noise_run
@@ -337,7 +357,9 @@ def run_noise(args: argparse.Namespace) -> int:
         from ..calibration.plots import plot_noise_histogram
 
         plot = plot_noise_histogram(nc, ps.range_m, plot, title=f"Range, robot {ps.observer} seeing {ps.target}")
+    kept = ""
     if args.out:
+        cal, kept = _keep_existing_calibration(args.out, cal)
         save_calibration(args.out, cal)
     if args.json:
         print(json.dumps({"observer": ps.observer, "target": ps.target, **nc.summary(), "recommended": rec}, indent=2))
@@ -364,6 +386,8 @@ def run_noise(args: argparse.Namespace) -> int:
         f"{nc.huber_minimax_k:.2f}); sigma_range_m = {rec['sigma_range_gaussian_m']:.4f} for a Gaussian-only filter"
         + (f"; sigma_bearing_rad = {rec['sigma_bearing_rad']:.4f}" if "sigma_bearing_rad" in rec else "")
     )
+    if args.out:
+        print(f"  wrote {args.out}: its [noise] table{kept}")
     if plot:
         print(f"  wrote {plot}")
     return 0

@@ -231,7 +231,9 @@ def run(args: argparse.Namespace) -> int:
         )
         if args.out and not gt_all:
             why = "no floor plane was found" if not tracker.plane else "no robot's board was seen"
-            raise InputError(f"no robot pose in {len(tracker.observations)} observations ({why}): {args.out} not written")
+            raise InputError(
+                f"no robot pose in {len(tracker.observations)} observations ({why}): {args.out} not written"
+            )
         if args.out:
             cfg = RunConfig(
                 robots=tuple(RobotInfo(r) for r in mmap.robot_ids),
