@@ -206,3 +206,20 @@ def test_robot_flag_must_name_a_receiver_of_the_sweep(tmp_path):
     assert main(["calibrate", "range", str(csv), "--robot", "7", "--out", str(tmp_path / "r.toml")]) == 2
     assert not (tmp_path / "r.toml").exists()
     assert main(["calibrate", "range", str(csv), "--robot", "3", "--out", str(tmp_path / "r.toml")]) == 0
+
+
+def test_a_pair_too_thin_to_fit_is_named_and_skipped_not_fatal(tmp_path, capsys):
+    rng = np.random.default_rng(7)
+    csv_path = tmp_path / "pairs.csv"
+    laws = _pair_csv(csv_path, rng)
+    with csv_path.open("a") as f:
+        f.write("4,6,30,0.9\r\n4,6,40,0.5\r\n")  # two rows only
+    out = tmp_path / "cal.toml"
+    assert main(["calibrate", "range", str(csv_path), "--out", str(out)]) == 0
+    assert "skipped pair 4 <- 6" in capsys.readouterr().err
+    assert set(load_calibration_file(out).pairs) == set(laws)
+    thin = tmp_path / "thin.csv"
+    thin.write_text("receiver,transmitter,distance_cm,magnitude\r\n" + "\r\n".join(
+        [line for line in csv_path.read_text().splitlines()[1:] if not line.startswith("4,")] + ["4,6,30,0.9"]) + "\r\n")
+    assert main(["calibrate", "range", str(thin), "--robot", "4", "--out", str(tmp_path / "r4.toml")]) != 0
+    assert "--robot 4: receiver 4" in capsys.readouterr().err

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 from . import _paths
@@ -191,7 +192,7 @@ def run_range(args: argparse.Namespace) -> int:
     from ..calibration.files import CalibrationFile, save_calibration
     from ..calibration.range_fit import fit_power_law
     from ..calibration.range_sweep import read_sweep_csv
-    from ..core.errors import InputError
+    from ..core.errors import CalibrationError, InputError
 
     if args.push and (args.port is None or args.robot is None):
         raise InputError("--push needs --port DEVICE (the gateway) and --robot ID (the robot to program)")
@@ -212,13 +213,30 @@ def run_range(args: argparse.Namespace) -> int:
     groups = sweep.groups()
     per_pair = {}
     per_rx = {}
+    skipped: list[str] = []
+
+    def fit_or_skip(what: str, idx):
+        """The fit of the rows ``idx``; a group too thin to fit is skipped (named) and the others kept."""
+        try:
+            return fit_power_law(sweep.distance_m[idx], sweep.magnitude[idx], **kw)
+        except CalibrationError as exc:
+            skipped.append(f"{what}: {exc}")
+            return None
+
     if sweep.receiver is not None:
         for rx in sorted(set(sweep.receiver.tolist())):
-            idx = sweep.receiver == rx
-            per_rx[rx] = fit_power_law(sweep.distance_m[idx], sweep.magnitude[idx], **kw)
+            fit = fit_or_skip(f"receiver {rx}", sweep.receiver == rx)
+            if fit is not None:
+                per_rx[rx] = fit
         if sweep.transmitter is not None:
             for (rx, tx), idx in sorted(groups.items()):
-                per_pair[(rx, tx)] = fit_power_law(sweep.distance_m[idx], sweep.magnitude[idx], **kw)
+                fit = fit_or_skip(f"pair {rx} <- {tx}", idx)
+                if fit is not None:
+                    per_pair[(rx, tx)] = fit
+    if args.robot is not None and sweep.receiver is not None and args.robot not in per_rx:
+        raise CalibrationError(f"--robot {args.robot}: {next(w for w in skipped if w.startswith('receiver'))}")
+    for why in skipped:
+        print(f"swarm-fg calibrate range: skipped {why}", file=sys.stderr)
 
     def entry(f):
         return {
