@@ -55,6 +55,9 @@ DESCRIPTIONS = {
                "command line in-process, a new send process",
     "crb": "UKF / iSAM2 / batch aligned RMSE against the Cramér–Rao bound of each simulated run; ablations of the gap",
     "kernel": "robust kernels (Huber, Cauchy, Geman-McClure, Tukey) on the simulated outlier sweep and MRCLAM dataset 6",
+    "learn_sigmas": "sensor sigmas learned from each run's own residuals vs the paper's: batch and live, flock seeds",
+    "carry_sigmas": "sensor sigmas carried from an earlier run's batch fit (--write-calibration, --settings) vs the "
+                    "paper's start: live and batch, flock seeds",
     "colo": "MRCLAM dataset 6 on the CoLo benchmark's protocol (600 s, 1 s bins, absolute error) beside ours",
     "decentral_mrclam": "MRCLAM dataset 6 with every robot a GBP node on its own data plus radio messages, vs the "
                         "centralized live iSAM2, landmark and relative mode",

@@ -60,7 +60,7 @@ def test_track_replay_writes_the_causal_estimate(run_file, tmp_path, capsys):
     path, _ = run_file
     out = tmp_path / "live.mcap"
     assert main(["track", "--replay", str(path), "--out", str(out), "--no-progress"]) == 0
-    line = capsys.readouterr().out.strip().splitlines()[-1]
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("track:"))
     assert line.startswith("track: 3 robots,") and "latency median" in line and "p95" in line
     live = read_log(out).estimates["isam2"]
     assert len(live) >= 3 * 5

@@ -213,9 +213,10 @@ def test_accordion_range_scales_recovered_noise_free() -> None:
     got = est.info["range_scale"]
     assert set(got) == set(truth)
     for rid, (value, sigma) in got.items():
-        # measured on this noise-free run: scale errors up to 3.4e-4, sigmas 0.0060-0.0061
-        assert value == pytest.approx(truth[rid], abs=5.1e-4)
-        assert 0.0060 / 1.5 < sigma < 0.0061 * 1.5
+        # measured on this noise-free run (the sigmas learned from it at their floors): scale
+        # errors up to 1.5e-4, sigmas 0.0038-0.0039
+        assert value == pytest.approx(truth[rid], abs=2.3e-4)
+        assert 0.0038 / 1.5 < sigma < 0.0039 * 1.5
 
 
 def test_updated_calibration_writes_pair_laws_for_beacons() -> None:

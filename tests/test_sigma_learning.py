@@ -349,3 +349,28 @@ def test_a_run_whose_detections_name_no_target_is_solved_once_and_says_so(monkey
     one_pass: list[int] = []
     estimate_batch(run, s.with_overrides(learn_sigmas=False), on_progress=one_pass.append)
     assert sum(progress) == batch.progress_passes(s) * sum(one_pass) > 0  # the bar still ends full
+
+
+def test_batch_writes_the_learned_sigmas_where_the_next_run_starts(tmp_path, capsys):
+    from swarm_fg.calibration.files import load_calibration_file
+    from swarm_fg.cli.batch import estimator_settings
+    from swarm_fg.cli.main import main
+    from swarm_fg.io.log import write_log
+
+    sim = shared_run(SimSettings("flock", 5, 60.0, seed=2))
+    path = tmp_path / "run.mcap"
+    write_log(path, sim.config, sim.events)
+    cal = tmp_path / "cal.toml"
+    assert main(["batch", str(path), "--out", str(tmp_path / "a.mcap"), "--no-progress", "--write-calibration", str(cal)]) == 0
+    noise = load_calibration_file(cal).noise
+    assert 0.05 < noise["sigma_range_m"] + 0.6 * noise["sigma_range_per_m"] < 0.09 and noise["sigma_bearing_rad"] < 0.05
+    import argparse
+
+    start = estimator_settings(argparse.Namespace(settings=str(cal), learn_sigmas=None))
+    assert start.noise.sigma_range_per_m == pytest.approx(noise["sigma_range_per_m"])
+    assert start.noise.sigma_bearing_rad == pytest.approx(noise["sigma_bearing_rad"])
+    assert start.batch.learn_sigmas  # a start: the next run learns on from there
+    capsys.readouterr()
+    args = ["batch", str(path), "--out", str(tmp_path / "b.mcap"), "--write-calibration", str(tmp_path / "c.toml")]
+    assert main([*args, "--no-learn-sigmas"]) == 2
+    assert "--write-calibration needs" in capsys.readouterr().err and not (tmp_path / "b.mcap").exists()

@@ -139,7 +139,7 @@ def load_calibration_file(path: str | os.PathLike[str]) -> CalibrationFile:
 
 
 #: [noise] keys that are estimator settings (swarm_fg.solvers.EstimatorSettings field names)
-NOISE_ESTIMATOR_KEYS = ("sigma_range_m", "sigma_bearing_rad", "huber_k")
+NOISE_ESTIMATOR_KEYS = ("sigma_range_m", "sigma_range_per_m", "sigma_bearing_rad", "huber_k")
 
 
 def noise_estimator_overrides(noise: Mapping[str, Any] | None) -> dict[str, Any]:

@@ -248,7 +248,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--write-calibration",
         metavar="FILE.toml",
         default=None,
-        help="write the run's calibration updated with the estimated scales (needs --self-calibrate)",
+        help="write the run's calibration: the estimated scales (--self-calibrate) and the learned sensor "
+        "sigmas as its [noise] table, which a later --settings FILE starts from (needs --self-calibrate or "
+        "sigma learning)",
     )
     add_estimator_arguments(p)
     add_force_argument(p)
@@ -294,6 +296,14 @@ def _check_tum_paths(args: argparse.Namespace, robot_ids) -> None:
     check_kinds([(label, p, "tum") for label, p in tums])
 
 
+def _refuse_write_calibration() -> None:
+    from ..core.errors import InputError
+
+    raise InputError(
+        "--write-calibration needs --self-calibrate range|odometry|both or sigma learning (--learn-sigmas)"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from ..core.progress import progress_bar
     from ..io.export import write_csv, write_tum
@@ -301,16 +311,18 @@ def run(args: argparse.Namespace) -> int:
     from ..io.run import read_run
     from ..solvers import estimate_batch
     from ..solvers.batch import progress_passes
-
-    if getattr(args, "write_calibration", None) and not getattr(args, "self_calibrate", None):
-        from ..core.errors import InputError
-
-        raise InputError("--write-calibration needs --self-calibrate range|odometry|both")
     from ._paths import input_file, input_files
 
     input_file(args.log, "the run log", allow_folder=True)
     input_files([("--settings", args.settings)])
     _check_paths(args)
+    typed = args.sigma_range is not None or args.sigma_bearing is not None
+    if (
+        args.write_calibration
+        and not args.self_calibrate
+        and (args.learn_sigmas is False or (typed and not args.learn_sigmas))
+    ):
+        _refuse_write_calibration()
     log = read_run(args.log, show_progress=not args.no_progress)
     _check_tum_paths(args, log.config.robot_ids)
     settings = estimator_settings(
@@ -322,6 +334,8 @@ def run(args: argparse.Namespace) -> int:
         self_calibrate_range=True if getattr(args, "self_calibrate", None) in ("range", "both") else None,
         self_calibrate_odometry=True if getattr(args, "self_calibrate", None) in ("odometry", "both") else None,
     )
+    if args.write_calibration and not (args.self_calibrate or settings.batch.learn_sigmas):
+        _refuse_write_calibration()  # this run's defaults do not learn (MRCLAM's)
     if not log.odometry:
         from ..core.errors import InputError
 
@@ -363,7 +377,12 @@ def run(args: argparse.Namespace) -> int:
         from ..calibration.files import save_calibration
         from ..graph.selfcal import updated_calibration
 
-        path = save_calibration(args.write_calibration, updated_calibration(log.config, info, source=str(args.log)))
+        cal = updated_calibration(log.config, info, source=str(args.log))
+        fits = info.get("learned_sigmas") or []
+        if fits:  # the sensor model this run learned: where the next run starts
+            learned = {k: fits[-1][k] for k in ("sigma_range_m", "sigma_range_per_m", "sigma_bearing_rad")}
+            cal.noise = {**learned, "robust": settings.noise.robust, "huber_k": settings.noise.huber_k}
+        path = save_calibration(args.write_calibration, cal)
         extra.append(f"calibration {path}")
     print_learned_sigmas(info, settings.batch.learn_sigmas)
     for name in ("range_scale", "beacon_scale", "odometry_scale"):
