@@ -223,3 +223,19 @@ def test_a_pair_too_thin_to_fit_is_named_and_skipped_not_fatal(tmp_path, capsys)
         [line for line in csv_path.read_text().splitlines()[1:] if not line.startswith("4,")] + ["4,6,30,0.9"]) + "\r\n")
     assert main(["calibrate", "range", str(thin), "--robot", "4", "--out", str(tmp_path / "r4.toml")]) != 0
     assert "--robot 4: receiver 4" in capsys.readouterr().err
+
+
+def test_a_unit_that_contradicts_the_header_is_refused_and_a_poor_fit_is_reported(tmp_path, capsys):
+    with pytest.raises(InputError, match="contradicts"):
+        parse_sweep_csv("Dist (cm),magnitude\n30,2\n", distance_unit="m")
+    rng = np.random.default_rng(3)
+    noisy = tmp_path / "noisy.csv"
+    rows = [f"{d},{0.1 * (d / 100) ** -1.9 * math.exp(rng.normal(0, 0.8)):.5f}" for d in range(15, 101, 3)]
+    noisy.write_text("distance_cm,magnitude\n" + "\n".join(rows) + "\n")
+    assert main(["calibrate", "range", str(noisy)]) == 0
+    assert "warning: a poor fit" in capsys.readouterr().err
+    clean = tmp_path / "clean.csv"
+    rows = [f"{d},{0.1 * (d / 100) ** -1.9 * math.exp(rng.normal(0, 0.02)):.5f}" for d in range(15, 101, 3)]
+    clean.write_text("distance_cm,magnitude\n" + "\n".join(rows) + "\n")
+    assert main(["calibrate", "range", str(clean)]) == 0
+    assert "poor fit" not in capsys.readouterr().err

@@ -250,3 +250,23 @@ def test_mocap_out_refuses_to_write_a_log_without_a_pose(tmp_path, capsys):
 
 def _synthetic_camera() -> CameraCalibration:
     return CameraCalibration(np.array([[1400.0, 0, 960], [0, 1400.0, 540], [0, 0, 1]]), np.zeros(5), 1920, 1080)
+
+
+def test_views_that_leave_the_intrinsics_free_are_refused_and_camera_sizes_are_checked(tmp_path):
+    from swarm_fg.core.errors import CalibrationError, ConfigError
+    from swarm_fg.groundtruth.camera import save_camera_calibration
+
+    spec = parse_board_spec("5x7:0.033:0.0165:DICT_6X6_250")
+    truth = CameraCalibration(np.array([[600.0, 0, 322], [0, 605.0, 238], [0, 0, 1]]), np.zeros(5), 640, 480)
+    frontal = (np.eye(3), np.array([-0.0825, -0.1155, 0.35]))
+    (view,) = render_charuco_views(spec, truth, 640, 480, [frontal], np.random.default_rng(1))
+    with pytest.raises(CalibrationError, match="not a camera"):
+        calibrate_camera_charuco([(f"v{i}", view) for i in range(3)], spec)  # one frontal view three times
+    cam = _synthetic_camera()
+    path = save_camera_calibration(tmp_path / "cam.toml", cam)
+    text = path.read_text()
+    for bad in (text.replace("image_width = 1920", 'image_width = "1920"'),
+                "\n".join(x for x in text.splitlines() if not x.startswith("image_height"))):
+        path.write_text(bad)
+        with pytest.raises(ConfigError, match="image_width and image_height"):
+            load_camera_calibration(path)

@@ -102,7 +102,13 @@ def parse_sweep_csv(text: str, source: str = "<text>", distance_unit: str | None
         )
     i_rx = _find(header, _RX_NAMES, exact=True)
     i_tx = _find(header, _TX_NAMES, exact=True)
-    unit = distance_unit or _unit_of(header[i_d])
+    named = _unit_of(header[i_d])
+    if distance_unit is not None and named in _UNIT_SCALE and distance_unit != named:
+        raise InputError(
+            f"{source}: the unit given ({distance_unit}) contradicts the column {header[i_d]!r} ({named}); "
+            "leave the unit out, or fix the header"
+        )
+    unit = distance_unit or named
     if unit not in _UNIT_SCALE:
         raise InputError(
             f"{source}: cannot tell the distance unit of column {header[i_d]!r}; "

@@ -20,6 +20,10 @@ from . import _paths
 
 __all__ = ["register", "run_range", "run_noise", "run_camera", "run_import_camera"]
 
+#: a range fit worse than these is reported as poor (the original system's sweep: 0.031 and 0.012 m)
+POOR_FIT_LOG_RMS = 0.15
+POOR_FIT_RANGE_RMS_M = 0.10
+
 DEFAULT_BOARD = "5x7:0.033:0.0165:DICT_6X6_250"
 
 
@@ -210,6 +214,13 @@ def run_range(args: argparse.Namespace) -> int:
             )
     kw = dict(exclude_saturated=not args.keep_saturated, plateau_tol=args.plateau_tol, knee_sigmas=args.knee_sigmas)
     pooled = fit_power_law(sweep.distance_m, sweep.magnitude, **kw)
+    if pooled.rms_log_residual > POOR_FIT_LOG_RMS or pooled.rms_range_error_m > POOR_FIT_RANGE_RMS_M:
+        print(
+            f"swarm-fg calibrate range: warning: a poor fit (range error RMS {pooled.rms_range_error_m * 100:.1f} cm, "
+            f"{pooled.rms_log_residual * 100:.0f} % in log magnitude; the original sweep's: 1.2 cm, 3 %): check the "
+            "distances' unit and the sweep",
+            file=sys.stderr,
+        )
     groups = sweep.groups()
     per_pair = {}
     per_rx = {}

@@ -88,11 +88,16 @@ def load_camera_calibration(path: str | os.PathLike[str]) -> CameraCalibration:
     for key in ("camera_matrix", "dist_coeffs"):
         if key not in data:
             raise ConfigError(f"{p}: missing {key!r}")
+    sizes = [data.get("image_width"), data.get("image_height")]
+    if any(v is not None for v in sizes) and not all(
+        isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in sizes
+    ):
+        raise ConfigError(f"{p}: image_width and image_height must both be positive integers (pixels), got {sizes}")
     return CameraCalibration(
         camera_matrix=_num_list(data["camera_matrix"], f"{p} camera_matrix"),
         dist_coeffs=_num_list(data["dist_coeffs"], f"{p} dist_coeffs"),
-        image_width=data.get("image_width"),
-        image_height=data.get("image_height"),
+        image_width=sizes[0],
+        image_height=sizes[1],
         rms_reprojection_px=data.get("rms_reprojection_px"),
         meta=dict(data.get("meta", {})),
     )

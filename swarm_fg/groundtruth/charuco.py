@@ -98,6 +98,18 @@ def detect_charuco(image: np.ndarray, spec: CharucoBoardSpec, board=None) -> tup
     return np.asarray(obj, float).reshape(-1, 3), np.asarray(imgp, float).reshape(-1, 2)
 
 
+def _check_plausible(K: np.ndarray, size: tuple[int, int], n_views: int) -> None:
+    """CalibrationError for intrinsics no real camera has: the principal point outside the image,
+    or a focal length beyond 20 image widths (views that do not differ in pose leave them free)."""
+    w, h = size
+    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    if not (0 <= cx <= w and 0 <= cy <= h) or not (0 < fx < 20 * w and 0 < fy < 20 * w):
+        raise CalibrationError(
+            f"the {n_views} views give fx {fx:.0f}, fy {fy:.0f}, cx {cx:.0f}, cy {cy:.0f} px for a {w}x{h} image: "
+            "not a camera; take views of the board at different tilts and positions"
+        )
+
+
 def calibrate_camera_charuco(
     images: Iterable[tuple[str, np.ndarray]], spec: CharucoBoardSpec, min_corners: int = 8, flags: int = 0
 ) -> tuple[CameraCalibration, dict]:
@@ -135,6 +147,7 @@ def calibrate_camera_charuco(
             f"{spec.squares_x}x{spec.squares_y}, got {len(objs)} (skipped {len(skipped)})"
         )
     rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(objs, imgs, size, None, None, flags=flags)
+    _check_plausible(K, size, len(objs))
     per_view = []
     for o, p, rv, tv in zip(objs, imgs, rvecs, tvecs):
         proj, _ = cv2.projectPoints(o, rv, tv, K, dist)
