@@ -49,5 +49,8 @@ def test_write_calibration_needs_self_calibrate(tmp_path, capsys) -> None:
     sim = simulate(SimSettings("static", 2, 3.0, seed=2))
     path = tmp_path / "run.mcap"
     write_log(path, sim.config, sim.events)
-    assert main(["batch", str(path), "--out", str(tmp_path / "e.mcap"), "--write-calibration", str(tmp_path / "c.toml")]) != 0
+    args = ["batch", str(path), "--out", str(tmp_path / "e.mcap"), "--write-calibration", str(tmp_path / "c.toml")]
+    assert main([*args, "--no-learn-sigmas"]) != 0
     assert "--self-calibrate" in capsys.readouterr().err
+    assert main(args) != 0  # too short to learn the sigmas: nothing to write
+    assert "nothing to write" in capsys.readouterr().err and not (tmp_path / "c.toml").exists()

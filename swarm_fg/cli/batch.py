@@ -379,6 +379,13 @@ def run(args: argparse.Namespace) -> int:
 
         cal = updated_calibration(log.config, info, source=str(args.log))
         fits = info.get("learned_sigmas") or []
+        if not fits and not args.self_calibrate:
+            from ..core.errors import InputError
+
+            raise InputError(
+                f"--write-calibration: nothing to write to {args.write_calibration}: the sensor sigmas were not "
+                f"learned (too few detections) and no --self-calibrate was asked for; the estimate is in {args.out}"
+            )
         if fits:  # the sensor model this run learned: where the next run starts
             learned = {k: fits[-1][k] for k in ("sigma_range_m", "sigma_range_per_m", "sigma_bearing_rad")}
             cal.noise = {**learned, "robust": settings.noise.robust, "huber_k": settings.noise.huber_k}
