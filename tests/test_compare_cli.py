@@ -98,3 +98,17 @@ def test_compare_takes_a_noise_calibration_as_settings(run_path, tmp_path):
     assert main(["compare", str(run_path), "--methods", "batch", "--settings", str(bad), "--report", str(rep)]) == 2
     bad.write_text("[noise]\nsigma_range_m = -1\n")
     assert main(["compare", str(run_path), "--methods", "batch", "--settings", str(bad), "--report", str(rep)]) == 2
+
+
+def test_compare_refuses_a_bad_settings_file_before_reading_the_log(run_path, tmp_path, monkeypatch, capsys):
+    import swarm_fg.io.run
+
+    def never(*a, **k):
+        raise AssertionError("the log was read")
+
+    monkeypatch.setattr(swarm_fg.io.run, "read_run", never)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[noise]\nsigma_range_m = nan\n")
+    argv = ["compare", str(run_path), "--methods", "batch", "--settings", str(bad), "--report", str(tmp_path / "r")]
+    assert main(argv) == 2
+    assert "sigma_range_m" in capsys.readouterr().err

@@ -137,6 +137,9 @@ def run(args: argparse.Namespace) -> int:
     input_file(args.log, "the run log", allow_folder=True)
     if args.settings:
         input_file(args.settings, "--settings")
+        from .batch import settings_file_overrides
+
+        settings_file_overrides(args.settings)  # a bad file is refused before the log is read
     for path in args.estimates:
         input_file(path, "--estimates", allow_folder=True)
     output_dir(args.report, "--report")
