@@ -224,3 +224,21 @@ def test_settings_refuse_a_calibration_without_noise_and_booleans_as_numbers(tmp
     typed.write_text("[noise]\nsigma_range_m = true\n")
     with pytest.raises(ConfigError, match="sigma_range_m must be a positive number"):
         settings_file_overrides(str(typed))
+
+
+def test_a_distance_the_ground_truth_contradicts_is_refused(tmp_path, capsys):
+    rng = np.random.default_rng(6)
+    cfg, scans, gts, odo = _synthetic_run(rng, n_scans=150)
+    log = tmp_path / "noise.mcap"
+    write_log(log, cfg, [*odo, *scans, *gts])
+    for distance in ("61", "0.9"):  # centimetres typed as metres; another distance
+        assert main(["calibrate", "noise", str(log), "--distance", distance]) != 0
+        assert "disagrees with the log's ground truth" in capsys.readouterr().err
+    assert main(["calibrate", "noise", str(log), "--distance", "0.61"]) == 0
+    from swarm_fg.sim import SimSettings, simulate
+
+    moving = tmp_path / "flock.mcap"
+    sim = simulate(SimSettings("flock", 2, 20.0, seed=1))
+    write_log(moving, sim.config, sim.events)
+    assert main(["calibrate", "noise", str(moving), "--distance", "0.61"]) != 0
+    assert "not the noise test's fixed distance" in capsys.readouterr().err

@@ -431,6 +431,29 @@ def characterise_noise(
     )
 
 
+#: how far (m) the log's true separation may stray from --distance before the two disagree
+DISTANCE_AGREEMENT_M = 0.05
+
+
+def _check_distance_against_truth(distance_m: float, true_range_m: np.ndarray) -> None:
+    """CalibrationError when the log's ground truth contradicts ``distance_m`` (another unit, or
+    robots that moved: the noise test is two robots standing a fixed distance apart)."""
+    d = true_range_m[np.isfinite(true_range_m)]
+    if len(d) == 0:
+        return
+    lo, hi = float(np.min(d)), float(np.max(d))
+    if hi - lo > 2 * DISTANCE_AGREEMENT_M:
+        raise CalibrationError(
+            f"the log's ground truth has the pair {lo:.3f}-{hi:.3f} m apart: not the noise test's fixed distance "
+            "(two robots standing apart, one rotating in place)"
+        )
+    if abs(float(np.median(d)) - distance_m) > DISTANCE_AGREEMENT_M:
+        raise CalibrationError(
+            f"--distance {distance_m:g} m disagrees with the log's ground truth ({float(np.median(d)):.3f} m): "
+            "give it in metres, or leave it out to use the ground truth"
+        )
+
+
 def calibrate_noise_run(
     run: RunLog,
     observer: int | None = None,
@@ -452,6 +475,8 @@ def calibrate_noise_run(
         if not distance_m > 0:
             raise CalibrationError("the true distance must be positive (metres)")
         truth: float | np.ndarray = distance_m
+        if ps.true_range_m is not None:
+            _check_distance_against_truth(distance_m, ps.true_range_m)
     elif ps.true_range_m is not None:
         truth = ps.true_range_m
     else:
