@@ -104,7 +104,7 @@ class GatewayLink:
         on the port is discarded first, then the first reply of each robot is taken.
         """
         from ..protocol import legacy, v2
-        from ..protocol.commands import DumpAnswers
+        from ..protocol.commands import DumpAnswers, DumpResend
 
         answers = DumpAnswers()
 
@@ -119,13 +119,11 @@ class GatewayLink:
             reset = getattr(self.ser, "reset_input_buffer", None)
             if reset is not None:
                 reset()
-        per_try = timeout_s if robot == 0 else max(0.05, timeout_s / (retries + 1))
         legacy_found: dict[int, Any] = {}
-        tries = 0
-        t_try = send()
-        end = t_try + timeout_s
+        resend = DumpResend(robot, timeout_s, retries if self.protocol == "v2" else 0, send())
+        end = resend.t_sent + timeout_s
         while time.monotonic() < end:
-            for f in self.read_frames(min(end, t_try + per_try)):
+            for f in self.read_frames(min(end, resend.deadline)):
                 if self.protocol == "legacy":
                     if isinstance(f, legacy.ReplyFrame) and f.cmd == legacy.Cmd.DUMP:
                         legacy_found.setdefault(f.sender, legacy.EepromData.unpack(f.payload))
@@ -135,11 +133,8 @@ class GatewayLink:
                 continue
             if robot in answers.answers or robot in legacy_found:
                 break
-            now = time.monotonic()
-            if self.protocol == "v2" and tries < retries and (robot in answers.lost or now >= t_try + per_try):
-                answers.lost.discard(robot)
-                tries += 1
-                t_try = send()
+            if resend.due(answers, time.monotonic()):
+                resend.sent(send())
         return legacy_found if self.protocol == "legacy" else answers.result(robot)
 
     def command(self, cmd: Any, eeprom: Any, timeout_s: float, retries: int = 3) -> str:

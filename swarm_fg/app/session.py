@@ -122,20 +122,17 @@ class CommandSession:
         the replies that arrive after the DUMP was sent."""
         if self.source.protocol != "v2":
             return self._dump_legacy(robot, timeout_s)
+        from ..protocol.commands import DumpResend
+
         answers = self.source.watch_dumps()
         try:
-            per_try = timeout_s if robot == 0 else max(0.05, timeout_s / (retries + 1))
-            t_try = self._submit_dump(robot, timeout_s)
-            end = t_try + timeout_s
-            tries = 0
+            resend = DumpResend(robot, timeout_s, retries, self._submit_dump(robot, timeout_s))
+            end = resend.t_sent + timeout_s
             while self._clock() < end:
                 if robot != 0 and robot in answers.answers:
                     break
-                now = self._clock()
-                if robot != 0 and tries < retries and (robot in answers.lost or now >= t_try + per_try):
-                    answers.lost.discard(robot)
-                    tries += 1
-                    t_try = self._submit_dump(robot, timeout_s)
+                if resend.due(answers, self._clock()):
+                    resend.sent(self._submit_dump(robot, timeout_s))
                 time.sleep(0.01)
             return answers.result(robot)
         finally:

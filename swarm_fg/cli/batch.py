@@ -137,6 +137,15 @@ def print_learned_sigmas(info: dict, enabled: bool, every_fit: bool = True) -> N
         )
 
 
+def learning_asked(args: argparse.Namespace) -> bool | None:
+    """What the flags say of sigma learning: ``--learn-sigmas`` / ``--no-learn-sigmas``, else off
+    when ``--sigma-range`` or ``--sigma-bearing`` was typed, else None (the run's defaults decide)."""
+    learn = getattr(args, "learn_sigmas", None)
+    if learn is None and any(getattr(args, n, None) is not None for n in ("sigma_range", "sigma_bearing")):
+        return False  # sigmas the user typed are the ones to use
+    return learn
+
+
 def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = None, **extra):
     """EstimatorSettings: defaults, then the run's own ``params["estimator_defaults"]`` (e.g. the
     MRCLAM camera model), then ``--settings``, then the flags; ConfigError on bad values."""
@@ -159,9 +168,7 @@ def estimator_settings(args: argparse.Namespace, run_defaults: dict | None = Non
         target_pose_grid_s=flag("target_grid"),
         use_landmarks=False if flag("no_landmarks") else None,
     )
-    learn = flag("learn_sigmas")
-    if learn is None and (flag("sigma_range") is not None or flag("sigma_bearing") is not None):
-        learn = False  # sigmas the user typed are the ones to use
+    learn = learning_asked(args)
     if learn is not None:
         overrides["learn_sigmas"] = learn
         if not learn:
@@ -316,12 +323,7 @@ def run(args: argparse.Namespace) -> int:
     input_file(args.log, "the run log", allow_folder=True)
     input_files([("--settings", args.settings)])
     _check_paths(args)
-    typed = args.sigma_range is not None or args.sigma_bearing is not None
-    if (
-        args.write_calibration
-        and not args.self_calibrate
-        and (args.learn_sigmas is False or (typed and not args.learn_sigmas))
-    ):
+    if args.write_calibration and not args.self_calibrate and learning_asked(args) is False:
         _refuse_write_calibration()
     log = read_run(args.log, show_progress=not args.no_progress)
     _check_tum_paths(args, log.config.robot_ids)

@@ -245,7 +245,8 @@ def run_range(args: argparse.Namespace) -> int:
                 if fit is not None:
                     per_pair[(rx, tx)] = fit
     if args.robot is not None and sweep.receiver is not None and args.robot not in per_rx:
-        raise CalibrationError(f"--robot {args.robot}: {next(w for w in skipped if w.startswith('receiver'))}")
+        own = f"receiver {args.robot}: "
+        raise CalibrationError(f"--robot {args.robot}: {next(w for w in skipped if w.startswith(own))}")
     for why in skipped:
         print(f"swarm-fg calibrate range: skipped {why}", file=sys.stderr)
 
@@ -345,7 +346,6 @@ def _keep_existing_calibration(path: str, cal):
     """``cal``'s [noise] table on top of what the calibration file at ``path`` already holds (its
     range laws, pairs, default), and a note of what was kept ("" when there was no such file)."""
     import dataclasses
-    from pathlib import Path
 
     from ..calibration.files import load_calibration_file
     from ..core.errors import SwarmFGError

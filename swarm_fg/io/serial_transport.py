@@ -254,8 +254,9 @@ class SerialSource:
             for data in self._link.poll(self.now()):
                 self._write(data)
                 yield RawSerial(self.now(), data, "tx", self.protocol), []
-            for seq in [q for q in self._constants_sent if q in self._link.failed]:
-                del self._constants_sent[seq]  # never acknowledged: the record stays as it was
+            if self._constants_sent:
+                for seq in [q for q in self._constants_sent if q in self._link.failed]:
+                    del self._constants_sent[seq]  # never acknowledged: the record stays as it was
             try:
                 waiting = self._serial.in_waiting
                 data = self._serial.read(max(1, min(waiting, 65536)))

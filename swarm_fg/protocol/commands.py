@@ -30,6 +30,7 @@ __all__ = [
     "CommandEncoder",
     "CommandLink",
     "DumpAnswers",
+    "DumpResend",
     "acknowledging_robot",
     "random_first_seq",
     "command_from_v2",
@@ -229,3 +230,36 @@ class DumpAnswers:
             return {robot: self.answers[robot]} if robot in self.answers else {}
         unverified = {r: e for r, e in self.newest.items() if r not in self.lost}
         return {**unverified, **self.answers}
+
+
+class DumpResend:
+    """When a DUMP to one robot is sent again (sans-I/O; times in s on the caller's clock): when
+    the robot ACKed without its answer (:attr:`DumpAnswers.lost`) or was silent for
+    ``timeout_s / (retries + 1)``, at most ``retries`` times. A broadcast (robot 0) is never re-sent
+    and waits the whole ``timeout_s``."""
+
+    def __init__(self, robot: int, timeout_s: float, retries: int, t_sent: float) -> None:
+        self.robot = robot
+        self.retries = retries
+        self.per_try_s = timeout_s if robot == 0 else max(0.05, timeout_s / (retries + 1))
+        self.t_sent = t_sent
+        self.tries = 0
+
+    @property
+    def deadline(self) -> float:
+        """When the current try is given up on."""
+        return self.t_sent + self.per_try_s
+
+    def due(self, answers: DumpAnswers, now: float) -> bool:
+        """True (and the robot's lost mark cleared) when the DUMP should be sent again now."""
+        if self.robot == 0 or self.tries >= self.retries:
+            return False
+        if self.robot in answers.lost or now >= self.deadline:
+            answers.lost.discard(self.robot)
+            return True
+        return False
+
+    def sent(self, now: float) -> None:
+        """The DUMP was just sent again."""
+        self.tries += 1
+        self.t_sent = now
